@@ -1,0 +1,81 @@
+"""Exceptions raised by pgnn-casadi.
+
+Every error names the offending file, column or parameter and says what to change.
+All of them derive from :class:`PgnnError`, so callers can catch the whole family.
+
+Examples
+--------
+>>> from pgnn_casadi.errors import UnitError, PgnnError
+>>> issubclass(UnitError, PgnnError)
+True
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ArtefactError",
+    "ConfigurationError",
+    "ExportError",
+    "IdentificationError",
+    "InputFileError",
+    "LogFormatError",
+    "OperatingPointError",
+    "OutputExistsError",
+    "ParameterError",
+    "PgnnError",
+    "StabilityError",
+    "UnitError",
+    "ValveTableError",
+]
+
+
+class PgnnError(Exception):
+    """Base class of every error raised on purpose by the toolkit."""
+
+
+class InputFileError(PgnnError):
+    """A user-supplied file is missing, unreadable or malformed."""
+
+
+class UnitError(PgnnError):
+    """A value has no unit, an unknown unit, or a unit of the wrong dimension."""
+
+
+class ParameterError(PgnnError):
+    """A parameter name is unknown or its value is physically impossible."""
+
+
+class ValveTableError(InputFileError):
+    """A valve characteristic table is malformed (not rectangular, negative flow, ...)."""
+
+
+class LogFormatError(InputFileError):
+    """An experiment log does not follow the documented CSV format."""
+
+
+class ConfigurationError(PgnnError):
+    """A simulation or job configuration is inconsistent."""
+
+
+class OutputExistsError(PgnnError):
+    """Refusing to overwrite an existing output without ``--force``."""
+
+
+class IdentificationError(PgnnError):
+    """A least-squares identification job cannot be set up."""
+
+
+class OperatingPointError(PgnnError):
+    """An operating point lies outside the physically meaningful range."""
+
+
+class StabilityError(PgnnError):
+    """A recursion (e.g. the discrete inverse in u) would be unstable."""
+
+
+class ArtefactError(PgnnError):
+    """A saved model artefact is missing, of the wrong kind, or of an incompatible version."""
+
+
+class ExportError(PgnnError):
+    """Code generation or export of a model failed."""
