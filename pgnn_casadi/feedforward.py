@@ -1,5 +1,9 @@
 """A trained feedforward as a frozen, framework-free value, and its pure CasADi SX export.
 
+This module is the hinge between learning and everything after it: the learning stage produces a
+:class:`FeedforwardSpec` (it imports this module), closed-loop simulation and code generation
+consume it. It depends on CasADi and numpy only.
+
 :class:`FeedforwardSpec` holds everything needed to evaluate a feedforward model with plain
 arithmetic: input scaling, the fixed physics layer ``theta_phy`` (PGNN and physical model), the
 dense layers of the neural part, output scaling and limits. The learning stage converts its torch
@@ -33,20 +37,29 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import json
+import os
+from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from .errors import ExportError
+from ._version import __version__
+from .errors import ArtefactError, ExportError
 
 __all__ = [
     "BENCHMARK_INPUTS",
     "RECURRENT_INPUTS",
+    "SPEC_FORMAT",
     "Activation",
     "DenseLayer",
     "FeedforwardKind",
     "FeedforwardSpec",
 ]
+
+#: Format tag of serialised specs; loading refuses anything else.
+SPEC_FORMAT = "pgnn-casadi/feedforward/1"
 
 #: Input names of the recurrent feedforwards (regressor of Eq. 50 without the constant).
 RECURRENT_INPUTS: tuple[str, ...] = ("pL_ref[k+1]", "pL_ref[k]", "pL_ref[k-1]", "pL_ref[k-2]",
@@ -283,3 +296,109 @@ class FeedforwardSpec:
     def initial_state(self, pL0: float, u0: float) -> np.ndarray:
         """Wrapper state for a reference that has been at ``pL0`` with output ``u0``."""
         return np.array([pL0, pL0, pL0, u0], dtype=float)
+
+    # ------------------------------------------------------------- stability of the recursion
+    def contraction_bound(self) -> float:
+        """Guaranteed bound on ``sup |du[k]/du[k-1]|`` over all inputs.
+
+        ``|theta_phy[u]| + |output_scale| / |input_scale[u]| * ||W_1[:, u]||_2 * prod_l ||W_l||_2``:
+        tanh and ReLU are 1-Lipschitz, so the product of the layers' spectral norms (first layer
+        restricted to the ``u[k-1]`` column) bounds the network's slope in ``u[k-1]``. A value
+        below 1 certifies that the recurrence in ``u`` is a contraction (its effect of an error in
+        ``u[k-1]`` dies out geometrically).
+        """
+        if not self.recurrent:
+            raise ExportError(f"a {self.kind.value} feedforward has no recurrence in u")
+        phys = abs(float(self.theta_phy[4])) if self.theta_phy is not None else 0.0
+        if not self.layers:
+            return phys
+        gain = float(np.linalg.norm(self.layers[0].W[:, 4]))
+        for layer in self.layers[1:]:
+            gain *= float(np.linalg.norm(layer.W, 2))
+        return phys + abs(self.output_scale) / abs(float(self.input_scale[4])) * gain
+
+    def contraction_sampled(self, X: np.ndarray) -> float:
+        """``max |du[k]/du[k-1]|`` over the input rows ``X`` (exact AD derivative)."""
+        if not self.recurrent:
+            raise ExportError(f"a {self.kind.value} feedforward has no recurrence in u")
+        x = ca.SX.sym("x", self.n_inputs)
+        u_ff = self.expressions(x)[0]
+        d = ca.Function("du_duprev", [x], [ca.jacobian(u_ff, x)[4]], ["x"], ["d"])
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        vals = np.array(d.map(X.shape[0])(X.T)).ravel()
+        return float(np.max(np.abs(vals)))
+
+    # ------------------------------------------------------------- persistence
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (floats at full precision)."""
+        return {
+            "format": SPEC_FORMAT,
+            "package_version": __version__,
+            "kind": self.kind.value,
+            "input_names": list(self.input_names),
+            "input_units": list(self.input_units),
+            "input_offset": self.input_offset.tolist(),
+            "input_scale": self.input_scale.tolist(),
+            "theta_phy": None if self.theta_phy is None else self.theta_phy.tolist(),
+            "layers": [{"W": ly.W.tolist(), "b": ly.b.tolist(), "activation": ly.activation.value}
+                       for ly in self.layers],
+            "output_offset": self.output_offset,
+            "output_scale": self.output_scale,
+            "Ts": self.Ts,
+            "u_min": self.u_min,
+            "u_max": self.u_max,
+            "metadata": dict(self.metadata),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, source: str = "feedforward spec") -> FeedforwardSpec:
+        """Inverse of :meth:`to_dict`; refuses other formats with a clear error."""
+        if not isinstance(d, dict) or d.get("format") != SPEC_FORMAT:
+            got = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise ArtefactError(
+                f"{source}: not a pgnn-casadi feedforward of format {SPEC_FORMAT!r} (found "
+                f"{got!r}); re-train or re-export it with this version of pgnn-casadi"
+            )
+        try:
+            return cls(
+                kind=FeedforwardKind(d["kind"]),
+                input_names=tuple(d["input_names"]),
+                input_units=tuple(d["input_units"]),
+                input_offset=np.asarray(d["input_offset"], dtype=float),
+                input_scale=np.asarray(d["input_scale"], dtype=float),
+                theta_phy=None if d["theta_phy"] is None else np.asarray(d["theta_phy"], dtype=float),
+                layers=tuple(DenseLayer(np.asarray(ly["W"], dtype=float), np.asarray(ly["b"], dtype=float),
+                                        Activation(ly["activation"])) for ly in d["layers"]),
+                output_offset=float(d["output_offset"]),
+                output_scale=float(d["output_scale"]),
+                Ts=float(d["Ts"]),
+                u_min=float(d["u_min"]),
+                u_max=float(d["u_max"]),
+                metadata={str(k): str(v) for k, v in d.get("metadata", {}).items()},
+            )
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ArtefactError(f"{source}: malformed feedforward spec ({exc!r})") from None
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the spec as JSON (atomic)."""
+        from .logs import atomic_write_text
+
+        return atomic_write_text(path, json.dumps(self.to_dict(), indent=1), force=True)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> FeedforwardSpec:
+        """Read a spec written by :meth:`save`.
+
+        Raises
+        ------
+        ArtefactError
+            If the file is missing, not JSON, or not a feedforward spec of this format.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ArtefactError(f"{path}: feedforward spec not found")
+        try:
+            d = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ArtefactError(f"{path}: not a JSON file ({exc})") from None
+        return cls.from_dict(d, source=str(path))

@@ -1,1 +1,69 @@
-def main(): pass
+"""``pgnn-fit``: the command-line interface.
+
+Each subcommand lives in its own private module ``pgnn_casadi.cli._<name>`` exposing
+``register(subparsers)``; this module only assembles them. Commands are thin: parse, call a
+stage of the package, print, write. Errors of the toolkit (:class:`~pgnn_casadi.errors.PgnnError`)
+are printed as ``pgnn-fit: error: ...`` with exit status 2; nothing is written on error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from .._version import __version__
+from ..errors import PgnnError
+
+__all__ = ["SUBCOMMANDS", "build_parser", "main"]
+
+#: Subcommands in the order of the data flow.
+SUBCOMMANDS: tuple[str, ...] = (
+    "simulate", "identify", "linearize", "dataset", "train", "closed_loop", "export", "reproduce",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The complete argument parser (also used to check the README's CLI reference)."""
+    parser = argparse.ArgumentParser(
+        prog="pgnn-fit",
+        description=(
+            "Physics-guided neural-network feedforward for hydraulic force control: simulate the "
+            "virtual rig, identify friction and leakage, linearise and invert the reduced model, "
+            "train the PGNN and its baselines, run the closed loop and export PLC code."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'pgnn-fit COMMAND --help' for the options of a command.",
+    )
+    parser.add_argument("--version", action="version", version=f"pgnn-casadi {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in SUBCOMMANDS:
+        modname = f"{__name__}._{name}"
+        try:
+            module = importlib.import_module(modname)
+        except ModuleNotFoundError as exc:  # a stage not built yet
+            if exc.name == modname:
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``pgnn-fit``; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        status = args.handler(args)
+    except PgnnError as exc:
+        print(f"pgnn-fit: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("pgnn-fit: interrupted", file=sys.stderr)
+        return 130
+    return int(status or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

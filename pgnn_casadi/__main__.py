@@ -1,0 +1,7 @@
+"""``python -m pgnn_casadi`` is ``pgnn-fit``."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

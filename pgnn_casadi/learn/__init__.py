@@ -1,0 +1,1 @@
+"""Learning the feedforward in torch: PGNN, standalone NN, benchmark NN, LS physical model."""
