@@ -319,9 +319,10 @@ class Process(Configuration):
 
     ``m dv/dt = F_act - F_int - F_ext`` with ``F_ext`` from
     :func:`pgnn_casadi.model.material_force` and the material's lag state ``F_lag``. The material
-    only moves forward (``v >= 0``), so the friction is Eq. 9 with ``sgn(v) = +1``: the piston
-    breaks away once ``F_act`` exceeds ``F_yield + F_c0 + F_s0``. ``F_p = F_act - F_int`` is the
-    pushing force.
+    only moves forward (``v >= 0``), so the friction is Eq. 9 with ``sgn(v) = +1`` while moving; at
+    rest, static friction carries the load up to ``F_c0 + F_s0`` before the material sees any of it
+    (the split is statically indeterminate; this is the choice made). The piston breaks away once
+    ``F_act`` exceeds ``F_yield + F_c0 + F_s0``. ``F_p = F_act - F_int`` is the pushing force.
     """
 
     kind = ConfigKind.PROCESS
@@ -340,7 +341,10 @@ class Process(Configuration):
         ds, u_eff = self._valve_opening(x[5:], w[0])
         dpA, dpB, _, _ = chamber_pressure_rates(pos, vel, pA, pB, u_eff, q, self.valve, self.options)
         F_act = actuator_force(pA, pB, q)
-        F_int = q.sigma * vel + q.F_c0 + q.F_s0 * ca.exp(-ca.fabs(vel) / q.c_s)
+        F_break = q.F_c0 + q.F_s0
+        # moving forward: Eq. 9 with sgn(v) = +1; at rest: static friction takes the load first
+        F_int = ca.if_else(vel > 0, q.sigma * vel + q.F_c0 + q.F_s0 * ca.exp(-vel / q.c_s),
+                           ca.fmin(ca.fmax(F_act, -F_break), F_break))
         F_p = F_act - F_int
         F_ext, dlag = material_force(F_p, lag, q)
         F_stop = end_stop_force(pos, vel, self.half_stroke, self.options)
@@ -354,7 +358,7 @@ class Process(Configuration):
     def default_state(self) -> np.ndarray:
         pr = self.params
         # at rest against the material with both chambers near tank pressure
-        return np.array([-0.15, 0.0, 2.0 * pr.p_T, pr.p_T * 1.0, 0.0] + [0.0] * (self.nx - 5))
+        return np.array([-0.10, 0.0, 2.0 * pr.p_T, pr.p_T, 0.0] + [0.0] * (self.nx - 5))
 
 
 class Rig(Configuration):

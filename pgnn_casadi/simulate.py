@@ -152,6 +152,29 @@ class Simulator:
         xk = ca.cse(xk)  # hoist what depends only on (w, p) out of the sub-steps
         return ca.Function("sample_step", [x, w, p], [xk], ["x", "w", "p"], ["x_next"])
 
+    @functools.cached_property
+    def rk4(self) -> ca.Function:
+        """``rk4(x, w, p) -> x_next``: one RK4 sub-step (SX)."""
+        cfg = self.config
+        x = ca.SX.sym("x", cfg.nx)
+        w = ca.SX.sym("w", cfg.nw)
+        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
+        h = self.settings.dt / self.settings.substeps
+        return ca.Function("rk4", [x, w, p], [rk4_step(cfg.rhs, x, w, p, h)], ["x", "w", "p"],
+                           ["x_next"])
+
+    @functools.cached_property
+    def _sample_loop(self) -> ca.Function:
+        """Same map as :attr:`step`, as a loop over :attr:`rk4` (MX): compact generated code, so
+        JIT compilation takes about a second instead of tens of seconds for long sub-step counts."""
+        cfg = self.config
+        m = int(self.settings.substeps)
+        x = ca.MX.sym("x", cfg.nx)
+        w = ca.MX.sym("w", cfg.nw)
+        p = ca.MX.sym("p", cfg.rhs.size1_in(2))
+        X = self.rk4.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
+        return ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
+
     @functools.lru_cache(maxsize=8)  # noqa: B019 - simulators are few and long-lived
     def horizon(self, n: int) -> ca.Function:
         """``simulate(x0, W, p) -> (X, Y)`` over ``n`` samples (MX, ``mapaccum``).
@@ -164,7 +187,7 @@ class Simulator:
         x0 = ca.MX.sym("x0", cfg.nx)
         W = ca.MX.sym("W", cfg.nw, n)
         p = ca.MX.sym("p", cfg.rhs.size1_in(2))
-        acc = self.step.mapaccum("steps", n)
+        acc = self._sample_loop.mapaccum("steps", n)
         X_after = acc(x0, W, ca.repmat(p, 1, n))
         X = ca.horzcat(x0, X_after[:, : n - 1]) if n > 1 else x0
         Y = cfg.output.map(n)(X, W, ca.repmat(p, 1, n))
@@ -291,7 +314,7 @@ class Simulator:
             wj = Wp[:, j]
             wj = ca.vertcat(*[u_cmd[u_idx.index(i)] if i in u_idx else wj[i] for i in range(cfg.nw)])
             ys.append(cfg.output(xs, wj, p))
-            xs = self.step(xs, wj, p)
+            xs = self._sample_loop(xs, wj, p)
         period_fn = ca.Function(
             "control_period", [ca.vertcat(x, c), r, Wp, p],
             [ca.vertcat(xs, c_next), ca.horzcat(*ys), ca.repmat(log, 1, m), u_cmd],
