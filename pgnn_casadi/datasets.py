@@ -32,7 +32,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .configs import FreeCylinder, Rig
+from .configs import FreeCylinder
 from .errors import ConfigurationError, LogFormatError
 from .logs import Trajectory, atomic_write_text, read_log
 from .model import chamber_pressure_rates, parameter_vector, unpack
@@ -40,6 +40,7 @@ from .params import ParameterSet
 from .pi import FORCE_PI_GAINS, PIGains, force_pi_controller
 from .protocols import random_ramps, stroke_velocity_schedule
 from .simulate import SimulationSettings, Simulator
+from .virtual_rig import VirtualRig
 
 __all__ = [
     "PressureSignal",
@@ -53,6 +54,7 @@ __all__ = [
     "read_benchmark_table",
     "paper_table4",
     "data_hash",
+    "describe_rig",
 ]
 
 
@@ -116,19 +118,20 @@ class PgnnProtocol:
 
 
 def pgnn_dataset(
-    params: ParameterSet, protocol: PgnnProtocol | None = None, *,
+    rig: VirtualRig, protocol: PgnnProtocol | None = None, *,
     settings: SimulationSettings | None = None, keep_all: bool = False,
 ) -> Trajectory:
     """Run the PGNN protocol on the virtual rig; return the positive-velocity strokes.
 
-    The returned log (250 Hz by default) has the rig's channels, ``F_ref_N`` and a ``segment``
-    column numbering the positive strokes (0, 1, ...). With ``keep_all`` every sample is returned
-    and ``segment`` is -1 outside the kept strokes.
+    The returned log (250 Hz by default) has the rig's channels (as the sensors report them, with
+    the rig's noise), ``F_ref_N`` and a ``segment`` column numbering the positive strokes (0, 1,
+    ...). With ``keep_all`` every sample is returned and ``segment`` is -1 outside the kept strokes.
     """
     proto = protocol or PgnnProtocol()
     base = settings or SimulationSettings()
     settings = dataclasses.replace(base, fs=proto.fs)
-    cfg = Rig(params)
+    params = rig.params
+    cfg = rig.configuration()
     sim = Simulator(cfg, settings)
     period = round(proto.gains.Ts * proto.fs)
     if period != 1 and abs(period - proto.gains.Ts * proto.fs) > 1e-9:
@@ -150,10 +153,11 @@ def pgnn_dataset(
                          high=hi, seed=proto.seed, start=lo)
     x0 = cfg.state(x=-x_limit)
     tr = sim.run_closed_loop(
-        ctrl, F_ref[:, None], exogenous={"v_ref": v_ref}, x0=x0,
+        ctrl, F_ref[:, None], exogenous={"v_ref": v_ref}, x0=x0, p=rig.p(),
         reference_channels={"F_ref": np.repeat(F_ref, ctrl.period)},
-        metadata={"kind": "pgnn", "protocol": _describe(proto), "pressure_signal_default":
-                  PressureSignal.FORCE_EQUIVALENT.value},
+        measurement_noise=rig.measurement_noise(n, seed=proto.seed + 1000),
+        metadata={"kind": "pgnn", "protocol": _describe(proto), "rig": describe_rig(rig),
+                  "pressure_signal_default": PressureSignal.FORCE_EQUIVALENT.value},
     )
     seg = _positive_segments(tr["v2_mm_s"] * 1e-3, tr.si("v"), proto.speed, proto.strokes)
     tr = tr.with_columns(segment=seg)
@@ -177,6 +181,16 @@ def _positive_segments(v_ref: np.ndarray, v: np.ndarray, speed: float, strokes: 
         else:
             i += 1
     return seg
+
+
+def describe_rig(rig: VirtualRig) -> str:
+    """One-line description of a virtual rig for metadata."""
+    sp = rig.spool
+    spool = ("ideal valve" if sp is None else f"spool {sp.order.name.lower()} order "
+             + (f"tau {sp.tau:g} s" if sp.tau else f"{sp.f_n:g} Hz zeta {sp.zeta:g}"))
+    noise = ("no noise" if rig.noise is None else
+             f"noise p {rig.noise.pressure / 1e5:g} bar, v {rig.noise.velocity * 1e3:g} mm/s")
+    return f"params {rig.params.name or rig.params.source}, {spool}, {noise}, valve gain {rig.valve_gain:g}"
 
 
 def _describe(proto: PgnnProtocol) -> str:
@@ -317,17 +331,19 @@ def steady_opening(params: ParameterSet, v: float, F: float, *, u_guess: float =
 
 
 def benchmark_dataset(
-    params: ParameterSet, protocol: BenchmarkProtocol | None = None, *,
-    settings: SimulationSettings | None = None,
+    rig: VirtualRig, protocol: BenchmarkProtocol | None = None, *,
+    settings: SimulationSettings | None = None, seed: int = 7,
 ) -> BenchmarkTable:
     """The benchmark grid on the rig (PI to steady state) with the ``rootfinder`` cross-check.
 
     Rig points whose force did not settle within 2 % of the set-point (out of the valve's reach at
-    that speed) are NaN.
+    that speed) are NaN. The cross-check solves the nominal model (no spool lag, no noise), which
+    in steady state is the same plant.
     """
     proto = protocol or BenchmarkProtocol()
     settings = dataclasses.replace(settings or SimulationSettings(jit=True), fs=proto.fs)
-    cfg = Rig(params)
+    params = rig.params
+    cfg = rig.configuration()
     sim = Simulator(cfg, settings)
     ctrl = force_pi_controller(proto.gains, fs=proto.fs)
     n_periods = round(proto.settle * proto.fs / ctrl.period)
@@ -340,7 +356,8 @@ def benchmark_dataset(
         for F in proto.forces:
             F_ref = np.minimum(np.arange(n_periods) * ctrl.period / proto.fs / 0.3, 1.0) * (F - 500.0) + 500.0
             x0 = cfg.state(x=-0.5 * params.stroke + 0.01)
-            tr = sim.run_closed_loop(ctrl, F_ref[:, None], exogenous={"v_ref": ramp}, x0=x0)
+            tr = sim.run_closed_loop(ctrl, F_ref[:, None], exogenous={"v_ref": ramp}, x0=x0,
+                                     p=rig.p(), measurement_noise=rig.measurement_noise(n, seed=seed))
             F_end = tr["F_N"][-n_avg:]
             settled = abs(float(F_end.mean()) - F) <= 0.02 * F and abs(float(tr["u_pct"][-1])) < 99.0
             u_rig = float(tr["u_pct"][-n_avg:].mean()) if settled else float("nan")
@@ -351,7 +368,7 @@ def benchmark_dataset(
             Fs.append(F)
             us.append(u_rig)
             uss.append(u_sol)
-    md = {"kind": "benchmark", "params": params.name or params.source,
+    md = {"kind": "benchmark", "params": params.name or params.source, "rig": describe_rig(rig),
           "protocol": f"{len(proto.speeds)} speeds x {len(proto.forces)} forces, settle {proto.settle} s, "
                       f"average last {proto.average} s, {proto.fs:g} Hz"}
     return BenchmarkTable(np.array(vs), np.array(Fs), np.array(us), np.array(uss), md)

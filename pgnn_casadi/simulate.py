@@ -284,12 +284,14 @@ class Simulator:
     # ------------------------------------------------------------- closed loop
     @functools.lru_cache(maxsize=8)  # noqa: B019
     def closed_loop_horizon(self, controller: Controller, n_periods: int) -> ca.Function:
-        """``closed_loop(z0, R, W, p) -> (Y, L, U, z_end)`` over ``n_periods`` control periods.
+        """``closed_loop(z0, R, W, p, N) -> (Y, L, U, z_end)`` over ``n_periods`` control periods.
 
         ``z = [x; c]`` (plant and controller state), ``R`` is ``nr x n_periods`` (reference per
         control period), ``W`` is ``nw x (period * n_periods)`` (exogenous inputs per sample; the
-        command rows are ignored), ``Y`` the outputs per sample, ``L`` the controller's log signals
-        per sample and ``U`` the commands per control period.
+        command rows are ignored), ``N`` is ``ny x (period * n_periods)`` measurement noise added to
+        the outputs (what the sensors report: the logged ``Y`` and the controller's measurements at
+        the control instants), ``Y`` the outputs per sample, ``L`` the controller's log signals per
+        sample and ``U`` the commands per control period.
         """
         cfg = self.config
         fn = controller.function
@@ -305,7 +307,9 @@ class Simulator:
         r = ca.MX.sym("r", nr)
         Wp = ca.MX.sym("W", cfg.nw, m)
         p = ca.MX.sym("p", cfg.rhs.size1_in(2))
-        y_now = cfg.output(x, Wp[:, 0], p)
+        ny = cfg.output.size1_out(0)
+        Np = ca.MX.sym("N", ny, m)
+        y_now = cfg.output(x, Wp[:, 0], p) + Np[:, 0]
         outs = fn(ca.vertcat(*[y_now[i] for i in y_idx]), r, c)
         u_cmd, c_next = outs[0], outs[1]
         log = outs[2] if nl else ca.MX(0, 1)
@@ -313,22 +317,23 @@ class Simulator:
         for j in range(m):
             wj = Wp[:, j]
             wj = ca.vertcat(*[u_cmd[u_idx.index(i)] if i in u_idx else wj[i] for i in range(cfg.nw)])
-            ys.append(cfg.output(xs, wj, p))
+            ys.append(cfg.output(xs, wj, p) + Np[:, j])
             xs = self._sample_loop(xs, wj, p)
         period_fn = ca.Function(
-            "control_period", [ca.vertcat(x, c), r, Wp, p],
+            "control_period", [ca.vertcat(x, c), r, Wp, p, Np],
             [ca.vertcat(xs, c_next), ca.horzcat(*ys), ca.repmat(log, 1, m), u_cmd],
-            ["z", "r", "W", "p"], ["z_next", "Y", "L", "U"],
+            ["z", "r", "W", "p", "N"], ["z_next", "Y", "L", "U"],
         )
         acc = period_fn.mapaccum("loop", n_periods)
         z0 = ca.MX.sym("z0", cfg.nx + nc)
         R = ca.MX.sym("R", nr, n_periods)
         W = ca.MX.sym("W", cfg.nw, m * n_periods)
         P_ = ca.MX.sym("p", cfg.rhs.size1_in(2))
-        Z, Y, L, U = acc(z0, R, W, ca.repmat(P_, 1, n_periods))
+        N = ca.MX.sym("N", ny, m * n_periods)
+        Z, Y, L, U = acc(z0, R, W, ca.repmat(P_, 1, n_periods), N)
         opts = jit_options() if self.settings.jit else {}
-        return ca.Function("closed_loop", [z0, R, W, P_], [Y, L, U, Z[:, -1]],
-                           ["z0", "R", "W", "p"], ["Y", "L", "U", "z_end"], opts)
+        return ca.Function("closed_loop", [z0, R, W, P_, N], [Y, L, U, Z[:, -1]],
+                           ["z0", "R", "W", "p", "N"], ["Y", "L", "U", "z_end"], opts)
 
     def run_closed_loop(
         self,
@@ -341,6 +346,7 @@ class Simulator:
         t0: float = 0.0,
         metadata: Mapping[str, str] | None = None,
         reference_channels: Mapping[str, np.ndarray] | None = None,
+        measurement_noise: Mapping[str, np.ndarray] | None = None,
     ) -> Trajectory:
         """Closed-loop simulation with ``controller`` acting every ``controller.period`` samples.
 
@@ -356,6 +362,10 @@ class Simulator:
             Initial plant state and model parameters (defaults as in :meth:`run`).
         reference_channels
             SI channels to add to the trajectory (e.g. ``{"F_ref": ...}`` per sample).
+        measurement_noise
+            Output channel -> noise per sample (SI), added to what the sensors report: the logged
+            channel and, at the control instants, the controller's measurement. Give derived
+            channels consistently (e.g. noise of ``F`` from the noise of ``pA`` and ``pB``).
         """
         cfg = self.config
         R = np.atleast_2d(np.asarray(reference, dtype=float))
@@ -368,7 +378,10 @@ class Simulator:
         x0 = cfg.default_state() if x0 is None else np.asarray(x0, dtype=float)
         p = cfg.p_nominal() if p is None else np.asarray(p, dtype=float)
         z0 = np.concatenate([x0, np.asarray(controller.c0, dtype=float).ravel()])
-        Y, L, _, _ = self.closed_loop_horizon(controller, n_periods)(z0, R.T, W.T, p)
+        Nz = np.zeros((n, cfg.output.size1_out(0)))
+        for k, v in (measurement_noise or {}).items():
+            Nz[:, cfg.output_index(k)] = np.broadcast_to(np.asarray(v, dtype=float), (n,))
+        Y, L, _, _ = self.closed_loop_horizon(controller, n_periods)(z0, R.T, W.T, p, Nz.T)
         Y = np.array(Y).T
         extra: dict[str, np.ndarray] = {}
         L = np.array(L).T

@@ -1,0 +1,124 @@
+"""Versioned model artefacts: a directory that loads back without retraining.
+
+Layout of ``DIR``::
+
+    artefact.json     format tag, kind, package version, training settings, data hash, metrics
+    feedforward.json  the FeedforwardSpec (what simulation and code generation use)
+    weights.npz       the torch state (float32 as trained), to rebuild the torch model
+    metrics.json      the metrics alone (validation MSE with u in %, contraction figures, ...)
+    history.json      loss curves per epoch
+
+Loading checks the format tag and the kind and fails with :class:`~pgnn_casadi.errors.ArtefactError`
+naming the file and the fix.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .._version import __version__
+from ..errors import ArtefactError, OutputExistsError
+from ..feedforward import FeedforwardKind, FeedforwardSpec
+from ._train import TrainedModel
+
+__all__ = ["ARTEFACT_FORMAT", "save_model", "load_model"]
+
+#: Format tag of model directories.
+ARTEFACT_FORMAT = "pgnn-casadi/model/1"
+
+
+def _json(obj: object) -> str:
+    def default(o: object) -> object:
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, np.floating | np.integer):
+            return o.item()
+        if hasattr(o, "value"):
+            return o.value
+        raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+    return json.dumps(obj, indent=1, default=default)
+
+
+def save_model(
+    model: TrainedModel, out: str | os.PathLike[str], *, data_hash: str = "", data_file: str = "",
+    force: bool = False,
+) -> Path:
+    """Write a model directory (built in a temporary sibling and renamed: never half-written).
+
+    Raises
+    ------
+    OutputExistsError
+        If ``out`` exists and is not empty, unless ``force``.
+    """
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not force:
+        raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        model.spec.save(tmp / "feedforward.json")
+        np.savez(tmp / "weights.npz", **model.state)
+        (tmp / "metrics.json").write_text(_json(model.metrics), encoding="utf-8")
+        (tmp / "history.json").write_text(_json(model.history), encoding="utf-8")
+        meta = {
+            "format": ARTEFACT_FORMAT, "kind": model.kind.value, "package_version": __version__,
+            "settings": model.settings, "data_hash": data_hash, "data_file": data_file,
+            "metrics": model.metrics,
+        }
+        (tmp / "artefact.json").write_text(_json(meta), encoding="utf-8")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = None) -> TrainedModel:
+    """Load a model directory written by :func:`save_model`.
+
+    Raises
+    ------
+    ArtefactError
+        If the directory or a file is missing, the format tag is not :data:`ARTEFACT_FORMAT`, or the
+        kind differs from ``kind``.
+    """
+    path = Path(path)
+    meta_path = path / "artefact.json"
+    if not meta_path.is_file():
+        raise ArtefactError(f"{path}: not a model directory (no artefact.json); train one with "
+                            f"'pgnn-fit train KIND --data FILE --out DIR'")
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ArtefactError(f"{meta_path}: not valid JSON ({exc})") from None
+    if meta.get("format") != ARTEFACT_FORMAT:
+        raise ArtefactError(
+            f"{meta_path}: model format {meta.get('format')!r}, this pgnn-casadi ({__version__}) reads "
+            f"{ARTEFACT_FORMAT!r}; retrain the model with this version"
+        )
+    try:
+        k = FeedforwardKind(meta["kind"])
+    except (KeyError, ValueError):
+        raise ArtefactError(f"{meta_path}: unknown model kind {meta.get('kind')!r}") from None
+    if kind is not None and k is not kind:
+        raise ArtefactError(f"{path}: holds a {k.value} model, expected {kind.value}")
+    spec = FeedforwardSpec.load(path / "feedforward.json")
+    if spec.kind is not k:
+        raise ArtefactError(f"{path}: artefact.json says {k.value}, feedforward.json {spec.kind.value}")
+    state = {}
+    wpath = path / "weights.npz"
+    if wpath.is_file():
+        with np.load(wpath) as z:
+            state = {n: z[n] for n in z.files}
+    hist_path = path / "history.json"
+    history = json.loads(hist_path.read_text(encoding="utf-8")) if hist_path.is_file() else {}
+    return TrainedModel(k, spec, state, history, meta.get("metrics", {}), meta.get("settings", {}))

@@ -1,0 +1,160 @@
+"""Regression data for the recurrent feedforwards (Eq. 50) and the benchmark NN, with the split.
+
+The split is **chronological**: the first 70 % of the regressor rows (in time order) train, the last
+30 % validate. This is what Keras' ``validation_split`` (the paper's TensorFlow) does, and it is the
+honest choice for time series: neighbouring samples at 250 Hz are nearly identical, so a shuffled
+split would put near-copies of every validation sample into the training set and report an
+optimistic error. Mini-batches are shuffled *within* the training part.
+
+Examples
+--------
+>>> import numpy as np
+>>> d = regression_rows(np.arange(8.0), np.arange(8.0) * 10, np.zeros(8))
+>>> d.phi[0].tolist(), float(d.target[0])
+([3.0, 2.0, 1.0, 0.0, 10.0, 1.0], 20.0)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+
+import numpy as np
+
+from ..datasets import BenchmarkTable, PressureSignal, load_pressure
+from ..errors import ConfigurationError, LogFormatError
+from ..logs import Trajectory
+from ..params import ParameterSet
+
+__all__ = [
+    "SplitMode",
+    "RegressionData",
+    "regression_rows",
+    "recurrent_data",
+    "BenchmarkData",
+    "benchmark_data",
+]
+
+
+class SplitMode(enum.Enum):
+    """How rows are divided into training and validation parts."""
+
+    CHRONOLOGICAL = "chronological"
+    SHUFFLED = "shuffled"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RegressionData:
+    """Rows ``phi[k] = [pL[k+1], pL[k], pL[k-1], pL[k-2], u[k-1], 1]`` (Pa, %) and targets ``u[k]`` (%).
+
+    Attributes
+    ----------
+    phi
+        ``(N, 6)`` regressor rows.
+    target
+        ``(N,)`` valve openings ``u[k]``.
+    segment
+        ``(N,)`` segment id of each row (rows never span two segments).
+    time
+        ``(N,)`` time of sample ``k``.
+    train, val
+        Index arrays of the two parts.
+    """
+
+    phi: np.ndarray
+    target: np.ndarray
+    segment: np.ndarray
+    time: np.ndarray
+    train: np.ndarray
+    val: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of rows."""
+        return int(self.target.size)
+
+
+def regression_rows(pL: np.ndarray, u: np.ndarray, t: np.ndarray) -> RegressionData:
+    """Rows of one contiguous series (no split: every row in ``train``).
+
+    Row ``j`` belongs to sample ``k = j + 2`` and uses ``pL[k+1]`` (one sample look-ahead).
+    """
+    pL = np.asarray(pL, dtype=float)
+    u = np.asarray(u, dtype=float)
+    n = pL.size
+    if n < 5:
+        raise LogFormatError(f"a segment needs at least 5 samples to form regressor rows, has {n}")
+    k = np.arange(2, n - 1)
+    phi = np.column_stack([pL[k + 1], pL[k], pL[k - 1], pL[k - 2], u[k - 1], np.ones(k.size)])
+    return RegressionData(phi, u[k].copy(), np.zeros(k.size), np.asarray(t, dtype=float)[k],
+                          np.arange(k.size), np.arange(0))
+
+
+def recurrent_data(
+    tr: Trajectory, params: ParameterSet, *, signal: PressureSignal = PressureSignal.FORCE_EQUIVALENT,
+    train_fraction: float = 0.7, split: SplitMode = SplitMode.CHRONOLOGICAL, seed: int = 0,
+) -> RegressionData:
+    """Regressor rows of a PGNN data set (segments from the ``segment`` column, or one segment).
+
+    Raises
+    ------
+    LogFormatError
+        If the log lacks ``u_pct`` or the pressure/force columns the chosen signal needs, or the
+        sample period is not uniform within a segment.
+    """
+    if not 0 < train_fraction < 1:
+        raise ConfigurationError(f"train_fraction must be in (0, 1), got {train_fraction}")
+    need = ["u_pct"] + (["F_N"] if signal is PressureSignal.FORCE_EQUIVALENT and "F_N" in tr
+                        else ["pA_bar", "pB_bar"])
+    missing = [c for c in need if c not in tr]
+    if missing:
+        raise LogFormatError(f"PGNN data set: missing column(s) {', '.join(missing)}")
+    pL = load_pressure(tr, params, signal)
+    seg = tr["segment"] if "segment" in tr else np.zeros(len(tr))
+    parts = []
+    for s in np.unique(seg[seg >= 0]):
+        m = np.nonzero(seg == s)[0]
+        if m.size < 5:
+            continue
+        dt = np.diff(tr.t[m])
+        if np.ptp(dt) > 1e-6 * dt.mean():
+            raise LogFormatError(f"PGNN data set: segment {s:g} is not uniformly sampled")
+        d = regression_rows(pL[m], tr["u_pct"][m], tr.t[m])
+        parts.append((d, s))
+    if not parts:
+        raise LogFormatError("PGNN data set: no segment with at least 5 samples")
+    phi = np.vstack([d.phi for d, _ in parts])
+    target = np.concatenate([d.target for d, _ in parts])
+    segment = np.concatenate([np.full(d.n, s) for d, s in parts])
+    time = np.concatenate([d.time for d, _ in parts])
+    order = np.argsort(time, kind="stable")
+    phi, target, segment, time = phi[order], target[order], segment[order], time[order]
+    n = target.size
+    n_train = int(round(train_fraction * n))
+    if split is SplitMode.CHRONOLOGICAL:
+        idx = np.arange(n)
+    else:
+        idx = np.random.default_rng(seed).permutation(n)
+    return RegressionData(phi, target, segment, time, np.sort(idx[:n_train]), np.sort(idx[n_train:]))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BenchmarkData:
+    """Inputs ``[v (m/s), F (N)]`` and steady openings (%) of the benchmark grid, with the split."""
+
+    X: np.ndarray
+    y: np.ndarray
+    train: np.ndarray
+    val: np.ndarray
+
+
+def benchmark_data(table: BenchmarkTable, *, train_fraction: float = 0.7, seed: int = 0) -> BenchmarkData:
+    """Valid grid points, split at random (grid points are not a time series)."""
+    ok = table.valid()
+    X = np.column_stack([table.v[ok], table.F[ok]])
+    y = table.u[ok]
+    if y.size < 4:
+        raise LogFormatError("benchmark table: fewer than 4 valid grid points")
+    idx = np.random.default_rng(seed).permutation(y.size)
+    n_train = int(round(train_fraction * y.size))
+    return BenchmarkData(X, y, np.sort(idx[:n_train]), np.sort(idx[n_train:]))
