@@ -6,12 +6,8 @@ honest choice for time series: neighbouring samples at 250 Hz are nearly identic
 split would put near-copies of every validation sample into the training set and report an
 optimistic error. Mini-batches are shuffled *within* the training part.
 
-Examples
---------
->>> import numpy as np
->>> d = regression_rows(np.arange(8.0), np.arange(8.0) * 10, np.zeros(8))
->>> d.phi[0].tolist(), float(d.target[0])
-([3.0, 2.0, 1.0, 0.0, 10.0, 1.0], 20.0)
+Rows are built per segment with :func:`pgnn_casadi.inverse.regressor_matrix`, so no regressor
+straddles the gap between two kept strokes.
 """
 
 from __future__ import annotations
@@ -23,13 +19,13 @@ import numpy as np
 
 from ..datasets import BenchmarkTable, PressureSignal, load_pressure
 from ..errors import ConfigurationError, LogFormatError
+from ..inverse import regressor_matrix
 from ..logs import Trajectory
 from ..params import ParameterSet
 
 __all__ = [
     "SplitMode",
     "RegressionData",
-    "regression_rows",
     "recurrent_data",
     "BenchmarkData",
     "benchmark_data",
@@ -74,22 +70,6 @@ class RegressionData:
         return int(self.target.size)
 
 
-def regression_rows(pL: np.ndarray, u: np.ndarray, t: np.ndarray) -> RegressionData:
-    """Rows of one contiguous series (no split: every row in ``train``).
-
-    Row ``j`` belongs to sample ``k = j + 2`` and uses ``pL[k+1]`` (one sample look-ahead).
-    """
-    pL = np.asarray(pL, dtype=float)
-    u = np.asarray(u, dtype=float)
-    n = pL.size
-    if n < 5:
-        raise LogFormatError(f"a segment needs at least 5 samples to form regressor rows, has {n}")
-    k = np.arange(2, n - 1)
-    phi = np.column_stack([pL[k + 1], pL[k], pL[k - 1], pL[k - 2], u[k - 1], np.ones(k.size)])
-    return RegressionData(phi, u[k].copy(), np.zeros(k.size), np.asarray(t, dtype=float)[k],
-                          np.arange(k.size), np.arange(0))
-
-
 def recurrent_data(
     tr: Trajectory, params: ParameterSet, *, signal: PressureSignal = PressureSignal.FORCE_EQUIVALENT,
     train_fraction: float = 0.7, split: SplitMode = SplitMode.CHRONOLOGICAL, seed: int = 0,
@@ -111,7 +91,7 @@ def recurrent_data(
         raise LogFormatError(f"PGNN data set: missing column(s) {', '.join(missing)}")
     pL = load_pressure(tr, params, signal)
     seg = tr["segment"] if "segment" in tr else np.zeros(len(tr))
-    parts = []
+    phis, targets, segs, times = [], [], [], []
     for s in np.unique(seg[seg >= 0]):
         m = np.nonzero(seg == s)[0]
         if m.size < 5:
@@ -119,14 +99,15 @@ def recurrent_data(
         dt = np.diff(tr.t[m])
         if np.ptp(dt) > 1e-6 * dt.mean():
             raise LogFormatError(f"PGNN data set: segment {s:g} is not uniformly sampled")
-        d = regression_rows(pL[m], tr["u_pct"][m], tr.t[m])
-        parts.append((d, s))
-    if not parts:
+        r = regressor_matrix(pL[m], tr["u_pct"][m])
+        phis.append(r.phi)
+        targets.append(r.target)
+        segs.append(np.full(len(r), s))
+        times.append(tr.t[m][r.k])
+    if not phis:
         raise LogFormatError("PGNN data set: no segment with at least 5 samples")
-    phi = np.vstack([d.phi for d, _ in parts])
-    target = np.concatenate([d.target for d, _ in parts])
-    segment = np.concatenate([np.full(d.n, s) for d, s in parts])
-    time = np.concatenate([d.time for d, _ in parts])
+    phi, target = np.vstack(phis), np.concatenate(targets)
+    segment, time = np.concatenate(segs), np.concatenate(times)
     order = np.argsort(time, kind="stable")
     phi, target, segment, time = phi[order], target[order], segment[order], time[order]
     n = target.size
@@ -140,21 +121,32 @@ def recurrent_data(
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class BenchmarkData:
-    """Inputs ``[v (m/s), F (N)]`` and steady openings (%) of the benchmark grid, with the split."""
+    """Inputs ``[v (m/s), F (N)]`` and steady openings (%) of the benchmark grid.
+
+    Split at random into training, validation (early stopping) and test points, 70/15/15 by
+    default as MATLAB's ``trainlm`` workflow does (grid points are not a time series).
+    """
 
     X: np.ndarray
     y: np.ndarray
     train: np.ndarray
     val: np.ndarray
+    test: np.ndarray
 
 
-def benchmark_data(table: BenchmarkTable, *, train_fraction: float = 0.7, seed: int = 0) -> BenchmarkData:
-    """Valid grid points, split at random (grid points are not a time series)."""
+def benchmark_data(table: BenchmarkTable, *, fractions: tuple[float, float] = (0.7, 0.15),
+                   seed: int = 0) -> BenchmarkData:
+    """Valid grid points, split at random into train / validation / test."""
     ok = table.valid()
     X = np.column_stack([table.v[ok], table.F[ok]])
     y = table.u[ok]
-    if y.size < 4:
-        raise LogFormatError("benchmark table: fewer than 4 valid grid points")
+    if y.size < 6:
+        raise LogFormatError("benchmark table: fewer than 6 valid grid points")
+    f_train, f_val = fractions
+    if not (0 < f_train < 1 and 0 <= f_val < 1 - f_train):
+        raise ConfigurationError(f"fractions must satisfy 0 < train < 1, 0 <= val < 1 - train: {fractions}")
     idx = np.random.default_rng(seed).permutation(y.size)
-    n_train = int(round(train_fraction * y.size))
-    return BenchmarkData(X, y, np.sort(idx[:n_train]), np.sort(idx[n_train:]))
+    n_train = int(round(f_train * y.size))
+    n_val = int(round(f_val * y.size))
+    return BenchmarkData(X, y, np.sort(idx[:n_train]), np.sort(idx[n_train:n_train + n_val]),
+                         np.sort(idx[n_train + n_val:]))

@@ -122,7 +122,8 @@ STANDALONE_SETTINGS = TrainingSettings(hidden=(32, 32))
 
 @dataclasses.dataclass(frozen=True)
 class LMSettings:
-    """Levenberg-Marquardt of Table 5."""
+    """Levenberg-Marquardt of Table 5 (and ``trainlm``'s early stopping: ``max_fail`` validation
+    increases in a row stop the run and restore the best-validation weights; 0 disables it)."""
 
     epochs: int = 500
     mu: float = 1e-3
@@ -130,6 +131,7 @@ class LMSettings:
     mu_inc: float = 10.0
     mu_max: float = 1e10
     min_grad: float = 1e-7
+    max_fail: int = 6
     hidden: tuple[int, ...] = (32, 32)
     seed: int = 0
 
@@ -452,18 +454,23 @@ def train_benchmark_nn(
         output_scale=float(ys[0]), Ts=Ts, u_min=-100.0, u_max=100.0,
     )
     pred = spec.evaluate(data.X)
+
+    def mse(idx: np.ndarray) -> float:
+        return float(np.mean((pred[idx] - data.y[idx]) ** 2)) if idx.size else math.nan
+
     metrics: dict[str, object] = {
         "kind": FeedforwardKind.BENCHMARK_NN.value, "mse_unit": "%^2 (valve opening u in %)",
-        "train_mse": float(np.mean((pred[data.train] - data.y[data.train]) ** 2)),
-        "val_mse": float(np.mean((pred[data.val] - data.y[data.val]) ** 2)) if data.val.size else math.nan,
-        "val_mse_scaled": hist["val_loss"][-1] if hist["val_loss"] else math.nan,
-        "epochs": len(hist["train_loss"]), "n_train": int(data.train.size), "n_val": int(data.val.size),
+        "train_mse": mse(data.train), "val_mse": mse(data.val), "test_mse": mse(data.test),
+        "epochs": len(hist["train_loss"]), "best_epoch": hist.pop("best_epoch", None),
+        "n_train": int(data.train.size), "n_val": int(data.val.size), "n_test": int(data.test.size),
         "seconds": round(time.perf_counter() - t0, 3), "stop_reason": hist.pop("stop_reason", ""),
     }
     if adam_epochs:
-        target = hist["val_loss"][-1]
+        target = min(hist["val_loss"]) if hist["val_loss"] else math.nan
         reached = [i + 1 for i, v in enumerate(hist["adam_val_loss"]) if v <= target]
         metrics["adam"] = {"epochs": adam_epochs, "final_val_loss_scaled": hist["adam_val_loss"][-1],
+                           "best_val_loss_scaled": min(hist["adam_val_loss"]),
+                           "lm_best_val_loss_scaled": target,
                            "epochs_to_reach_lm_val_loss": reached[0] if reached else None}
     return TrainedModel(FeedforwardKind.BENCHMARK_NN, spec, _state(net), hist, metrics,
                         dataclasses.asdict(s))
@@ -500,7 +507,8 @@ def _levenberg_marquardt(
     e = resid(w, tr)
     sse = float(e @ e)
     stop = "max epochs"
-    for _ in bar:
+    best_w, best_val, fails, best_epoch = w.clone(), math.inf, 0, 0
+    for epoch in bar:
         J = jacrev(resid)(w, tr)  # (N, P)
         g = J.T @ e
         if float(torch.linalg.vector_norm(g)) < s.min_grad:
@@ -509,6 +517,7 @@ def _levenberg_marquardt(
         JJt = J @ J.T
         accepted = False
         while mu <= s.mu_max:
+            # (J'J + mu I)^-1 J'e = J' (JJ' + mu I)^-1 e: an N x N solve, N = training points
             d = -J.T @ torch.linalg.solve(JJt + mu * torch.eye(JJt.shape[0], dtype=J.dtype), e)
             e_new = resid(w + d, tr)
             sse_new = float(e_new @ e_new)
@@ -523,13 +532,25 @@ def _levenberg_marquardt(
             break
         with torch.no_grad():
             hist["train_loss"].append(sse / max(len(train), 1))
-            ev = resid(w, va)
-            hist["val_loss"].append(float(ev @ ev) / max(len(val), 1) if len(val) else math.nan)
+            ev = resid(w, va) if len(val) else torch.zeros(0, dtype=w.dtype)
+            v_loss = float(ev @ ev) / len(val) if len(val) else math.nan
+            hist["val_loss"].append(v_loss)
             hist["mu"].append(mu)
+        if len(val) and s.max_fail:
+            if v_loss < best_val:
+                best_w, best_val, fails, best_epoch = w.clone(), v_loss, 0, epoch + 1
+            else:
+                fails += 1
+                if fails >= s.max_fail:
+                    stop = f"validation failed {s.max_fail} times in a row"
+                    break
+        else:
+            best_w, best_epoch = w, epoch + 1
     with torch.no_grad():
-        for p, v in zip(net.parameters(), unflat(w).values(), strict=True):
+        for p, v in zip(net.parameters(), unflat(best_w).values(), strict=True):
             p.copy_(v)
     hist["stop_reason"] = stop
+    hist["best_epoch"] = best_epoch
     return hist
 
 

@@ -1,0 +1,135 @@
+"""``pgnn-fit train pgnn|nn|benchmark|physical``: train a feedforward and save its artefact."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from ..datasets import PressureSignal, data_hash, read_benchmark_table
+from ..errors import ConfigurationError, OutputExistsError
+from ..feedforward import FeedforwardKind
+from ..inverse import DiscreteInverse, InverseScheme
+from ..learn import (
+    STANDALONE_SETTINGS,
+    ContractionGuard,
+    Eq44Regularizer,
+    LMSettings,
+    TrainingSettings,
+    benchmark_data,
+    fit_physical_model,
+    recurrent_data,
+    save_model,
+    train_benchmark_nn,
+    train_pgnn,
+    train_standalone_nn,
+)
+from ..logs import read_log
+from ..params import load_parameters
+from ..reduce import ReducedModel
+
+__all__ = ["register"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``train`` subcommand."""
+    p = sub.add_parser(
+        "train",
+        help="train a feedforward model (PGNN, standalone NN, benchmark NN, LS physical model)",
+        description=(
+            "Train one of the paper's feedforward models and save a versioned model directory "
+            "(artefact.json, feedforward.json, weights.npz, metrics.json, history.json, loss.png). "
+            "pgnn / nn / physical read a PGNN data set (pgnn-fit dataset pgnn); benchmark reads a "
+            "benchmark table (pgnn-fit dataset benchmark). The PGNN's physics layer is theta_phy of "
+            "the discrete inverse of the reduced model of --params. Validation MSE is reported with "
+            "u in % (unit %%^2) on the last 30 %% of the rows (chronological split)."
+        ),
+    )
+    p.add_argument("kind", choices=[k.value for k in FeedforwardKind], help="which model")
+    p.add_argument("--data", required=True, metavar="FILE", help="data set CSV")
+    p.add_argument("--out", required=True, metavar="DIR", help="model directory to write")
+    p.add_argument("--params", default="paper", metavar="FILE",
+                   help="parameter set for A_bar and the physics layer (default: paper)")
+    p.add_argument("--seed", type=int, default=0, help="seed of weights and batch order (default 0)")
+    p.add_argument("--epochs", type=int, default=None,
+                   help="epochs (default: 70 Adam epochs; benchmark: 500 LM epochs)")
+    p.add_argument("--Ts", type=float, default=0.004, metavar="S",
+                   help="sampling period of the physics layer in s (default 0.004)")
+    p.add_argument("--scheme", choices=[InverseScheme.CONSISTENT.value, InverseScheme.PAPER.value],
+                   default=InverseScheme.CONSISTENT.value,
+                   help="discretisation of the physics layer (default consistent; paper = Eq. 47 as printed)")
+    p.add_argument("--signal", choices=[s.value for s in PressureSignal],
+                   default=PressureSignal.FORCE_EQUIVALENT.value,
+                   help="load pressure seen by the recurrent models: F/A_bar (default) or p_A - p_B")
+    p.add_argument("--eq44", type=float, default=None, metavar="LAMBDA_PHY",
+                   help="pgnn: full Eq. 44 regulariser, theta_phy trainable with this weight")
+    p.add_argument("--contraction-target", type=float, default=None, metavar="X",
+                   help="pgnn/nn: penalise the certified contraction bound above X (e.g. 0.9)")
+    p.add_argument("--adam-epochs", type=int, default=0,
+                   help="benchmark: also train the same net with Adam for this many epochs (comparison)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true", help="replace an existing model directory")
+    p.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
+    kind = FeedforwardKind(args.kind)
+    params = load_parameters(args.params)
+    progress = None
+    if not args.no_progress:
+        from tqdm.auto import tqdm
+
+        def progress(it):
+            return tqdm(it, desc=f"train {kind.value}", unit="epoch", file=sys.stderr)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        if kind is FeedforwardKind.BENCHMARK_NN:
+            table = read_benchmark_table(args.data)
+            lm = LMSettings(seed=args.seed, epochs=args.epochs or 500)
+            model = train_benchmark_nn(benchmark_data(table, seed=args.seed), settings=lm,
+                                       adam_epochs=args.adam_epochs, progress=progress)
+        else:
+            tr = read_log(args.data)
+            data = recurrent_data(tr, params, signal=PressureSignal(args.signal))
+            if kind is FeedforwardKind.PHYSICAL:
+                model = fit_physical_model(data, Ts=args.Ts)
+            elif kind is FeedforwardKind.PGNN:
+                inv = DiscreteInverse.from_reduced(ReducedModel.from_parameters(params), Ts=args.Ts,
+                                                   scheme=InverseScheme(args.scheme))
+                settings = TrainingSettings(
+                    epochs=args.epochs or 70, seed=args.seed,
+                    regularizer=Eq44Regularizer(lambda_phy=args.eq44) if args.eq44 is not None else None,
+                    contraction=_guard(args.contraction_target))
+                model = train_pgnn(data, inv.theta_phy, Ts=args.Ts, settings=settings, progress=progress)
+            else:
+                settings = TrainingSettings(hidden=STANDALONE_SETTINGS.hidden, epochs=args.epochs or 70,
+                                            seed=args.seed, contraction=_guard(args.contraction_target))
+                model = train_standalone_nn(data, Ts=args.Ts, settings=settings, progress=progress)
+    for w in caught:
+        print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
+    save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force)
+    if model.history.get("train_loss"):
+        from ..plots._learn import plot_lm_vs_adam, plot_loss_curves
+
+        if kind is FeedforwardKind.BENCHMARK_NN:
+            plot_lm_vs_adam(model.history, out / "loss.png")
+        else:
+            plot_loss_curves({kind.value: model.history}, out / "loss.png")
+    print(json.dumps({"kind": kind.value, "val_mse": model.metrics.get("val_mse"),
+                      "mse_unit": model.metrics.get("mse_unit"),
+                      "contraction": model.metrics.get("contraction")}, indent=1))
+    return 0
+
+
+def _guard(target: float | None) -> ContractionGuard | None:
+    if target is None:
+        return None
+    if not 0 < target < 1:
+        raise ConfigurationError(f"--contraction-target must be in (0, 1), got {target}")
+    return ContractionGuard(target=target)
