@@ -20,6 +20,7 @@ from ._train import (
     train_benchmark_nn,
     train_pgnn,
     train_standalone_nn,
+    warn_if_not_contracting,
 )
 
 __all__ = [
@@ -46,4 +47,5 @@ __all__ = [
     "train_benchmark_nn",
     "train_pgnn",
     "train_standalone_nn",
+    "warn_if_not_contracting",
 ]

@@ -57,6 +57,7 @@ __all__ = [
     "contraction_metrics",
     "build_mlp",
     "STANDALONE_SETTINGS",
+    "warn_if_not_contracting",
 ]
 
 
@@ -292,12 +293,19 @@ def _finish(kind: FeedforwardKind, spec: FeedforwardSpec, data: RegressionData, 
         "seconds": round(seconds, 3),
         "contraction": contraction_metrics(spec, data.phi[data.train]),
     }
-    if metrics["contraction"]["bound"] >= 1.0:
-        warnings.warn(
-            f"{kind.value}: certified contraction bound {metrics['contraction']['bound']:.3g} >= 1: "
-            "the recursion in u[k-1] is not certified stable; retrain with a ContractionGuard "
-            "(pgnn-fit train --contraction-target 0.9)", ContractionWarning, stacklevel=3)
+    warn_if_not_contracting(spec, stacklevel=4)
     return TrainedModel(kind, spec, state, hist, metrics, settings)
+
+
+def warn_if_not_contracting(spec: FeedforwardSpec, *, stacklevel: int = 2) -> float:
+    """Warn (:class:`ContractionWarning`) when a recurrent spec's certified bound is >= 1; return it."""
+    bound = spec.contraction_bound()
+    if bound >= 1.0:
+        warnings.warn(
+            f"{spec.kind.value}: certified contraction bound {bound:.3g} >= 1: the recursion in "
+            "u[k-1] is not certified stable; retrain with a ContractionGuard "
+            "(pgnn-fit train --contraction-target 0.9)", ContractionWarning, stacklevel=stacklevel)
+    return bound
 
 
 def _state(model: torch.nn.Module) -> dict[str, np.ndarray]:
@@ -332,8 +340,9 @@ def train_pgnn(
             return p
 
         hist = _adam(model, Z, Y, data.train, data.val, settings, penalty, progress)
+    # the float32 parameters as trained (theta_adj and b_phy), exactly, in float64
     theta_sc = model.theta.detach().double().numpy()
-    theta_out = _theta_physical(theta_sc, b_phy, sc)
+    theta_out = _theta_physical(theta_sc, float(model.b_phy.detach().double()), sc)
     spec = FeedforwardSpec(
         kind=FeedforwardKind.PGNN, input_names=RECURRENT_INPUTS, input_units=("Pa",) * 4 + ("%",),
         input_offset=sc.m[:5], input_scale=sc.S[:5], theta_phy=theta_out,
