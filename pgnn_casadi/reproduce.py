@@ -24,6 +24,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ._version import __version__
 from .errors import OutputExistsError
 from .params import ParameterSet, paper_parameters
@@ -57,6 +59,7 @@ class Context:
     summary: dict[str, Any]
     values: dict[str, Any]
     report: list[str]
+    report_warnings: list[str] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,8 +91,219 @@ def _stage_model(ctx: Context) -> None:
     ctx.report.extend(lines)
 
 
+def _stage_reduce(ctx: Context) -> None:
+    from .inverse import DiscreteInverse, InverseScheme
+    from .plots._reduce import fig5_analogue
+    from .reduce import ReducedModel
+
+    fig5 = fig5_analogue(ctx.params, ctx.out)
+    rm = ReducedModel.from_parameters(ctx.params)
+    inv = DiscreteInverse.from_reduced(rm, Ts=0.004, scheme=InverseScheme.CONSISTENT)
+    inv_paper = DiscreteInverse.from_reduced(rm, Ts=0.004, scheme=InverseScheme.PAPER)
+    ctx.values["reduced_model"] = rm
+    ctx.values["inverse"] = inv
+    e = fig5.force_error_pct
+    ctx.summary["reduced_model"] = {
+        "force_error_percent": {"small": e[0], "nominal": e[1], "large": e[2]},
+        "openings_pct": list(fig5.openings),
+        "force_error_percent_by_case": {k: list(v) for k, v in fig5.errors.items()},
+        "coefficients": rm.coefficients(),
+    }
+    ctx.summary["inverse"] = {
+        "scheme": inv.scheme.value, "Ts": inv.Ts, "theta_phy": inv.theta_phy.tolist(),
+        "u_pole": inv.u_pole, "steady_state_gain_Pa_per_pct": inv.steady_state_gain,
+        "paper_scheme_steady_state_gain_Pa_per_pct": inv_paper.steady_state_gain,
+        "continuous_gain_Pa_per_pct": rm.B0 / rm.A0,
+    }
+    lines = ["## Reduced model and discrete inverse", "",
+             "| opening | force error ours [%] | paper [%] |", "|---|---|---|"]
+    for name, u, err, paper in zip(("small", "nominal", "large"), fig5.openings, e,
+                                   fig5.paper_error_pct, strict=True):
+        lines.append(f"| {name} ({u:g} %) | {err:.1f} | {paper:g} |")
+    lines += ["", "Headline case: the material with F_yield = 0, where the reduction's Eqs. 23 and 25 are "
+              "exact. With the paper's F_yield = 4000 N, Eq. 25 as printed drops an integration constant "
+              "and the reduced model misses the force by "
+              + ", ".join(f"{v:.0f} %" for v in fig5.errors["paper_material"]) + "; keeping it gives "
+              + ", ".join(f"{v:.1f} %" for v in fig5.errors["paper_material_yield_offset"]) + ".", "",
+              f"theta_phy (consistent scheme, Ts = 4 ms): {', '.join(f'{v:.6g}' for v in inv.theta_phy)}; "
+              f"u_pole = -B'1/B'0 = {inv.u_pole:.4f}. Steady-state gain {inv.steady_state_gain:.6g} Pa/% "
+              f"(Eq. 35: {rm.B0 / rm.A0:.6g}); the paper's printed Eq. 47 gives "
+              f"{inv_paper.steady_state_gain:.6g} (half).", "", f"![Fig. 5 analogue]({fig5.path.name})", ""]
+    ctx.report.extend(lines)
+
+
+def _stage_datasets(ctx: Context) -> None:
+    from .datasets import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, paper_table4, pgnn_dataset
+    from .plots._learn import plot_benchmark_vs_table4, plot_pgnn_dataset
+    from .simulate import SimulationSettings
+    from .virtual_rig import VirtualRig
+
+    quick = ctx.settings.quick
+    rig = VirtualRig(ctx.params)
+    settings = SimulationSettings(jit=True)
+    proto = PgnnProtocol(strokes=1 if quick else 3, seed=ctx.settings.seed)
+    tr = pgnn_dataset(rig, proto, settings=settings)
+    tr.write(ctx.out / "data_pgnn.csv")
+    plot_pgnn_dataset(tr, ctx.params.A_A, ctx.params.A_B, ctx.out)
+    bproto = BenchmarkProtocol()
+    if quick:
+        bproto = BenchmarkProtocol(speeds=(0.01, 0.02, 0.03, 0.04, 0.05),
+                                   forces=(1000.0, 2000.0, 3000.0, 4000.0, 5000.0, 6000.0), settle=1.2)
+    table = benchmark_dataset(rig, bproto, settings=settings, seed=ctx.settings.seed)
+    table.write(ctx.out / "data_benchmark.csv")
+    t4 = paper_table4()
+    plot_benchmark_vs_table4(table, t4, ctx.out / "fig_benchmark_vs_table4.png")
+    ctx.values.update(pgnn_data=tr, benchmark_table=table, rig=rig)
+    # compare with Table 4 where both exist
+    diffs, rows = [], []
+    for v, F, u in zip(t4.v, t4.F, t4.u, strict=True):
+        m = np.isclose(table.v, v) & np.isclose(table.F, F)
+        ours = float(table.u[m][0]) if m.any() else float("nan")
+        solve = float(table.u_solve[m][0]) if m.any() else float("nan")
+        rows.append((v, F, u, ours, solve))
+        if np.isfinite(ours):
+            diffs.append(ours - u)
+    rig_vs_solve = np.abs(table.u - table.u_solve)[np.isfinite(table.u) & np.isfinite(table.u_solve)]
+    pl = tr.si("pA") - tr.si("pB")
+    force_err = np.mean(np.abs(pl * ctx.params.A_bar - tr["F_N"]) / np.abs(tr["F_N"])) * 100
+    ctx.summary["datasets"] = {
+        "pgnn": {"samples": len(tr), "strokes": proto.strokes, "fs_hz": proto.fs,
+                 "force_range_N": list(proto.force_range), "speed_mm_s": proto.speed * 1e3,
+                 "mean_abs_force_error_of_pL_Abar_percent": float(force_err)},
+        "benchmark": {"grid_points": len(table.u), "reached": int(table.valid().sum()),
+                      "max_abs_rig_minus_rootfinder_pct": float(rig_vs_solve.max()) if rig_vs_solve.size else None,
+                      "vs_table4_mean_diff_pct": float(np.mean(diffs)) if diffs else None,
+                      "vs_table4_max_abs_diff_pct": float(np.max(np.abs(diffs))) if diffs else None,
+                      "table4_points_out_of_reach": int(sum(1 for r in rows if not np.isfinite(r[3])))},
+    }
+    lines = ["## Training data (virtual rig: 40 Hz spool lag, 0.1 bar pressure noise)", "",
+             f"PGNN data: {proto.strokes} positive strokes at {proto.speed * 1e3:g} mm/s, {proto.fs:g} Hz, "
+             f"{len(tr)} samples, force ramps {proto.force_range[0]:g}..{proto.force_range[1]:g} N. "
+             f"p_L A_bar misses the actuator force by {force_err:.0f} % on average (paper: about 30 %).", "",
+             "![Fig. 12](fig12_pgnn_data_force.png)", "![Fig. 13](fig13_reduced_model_force_error.png)",
+             "![Fig. 14](fig14_pgnn_data_valve.png)", "![Fig. 15](fig15_pgnn_data_velocity.png)", "",
+             f"Benchmark grid: {int(table.valid().sum())} of {len(table.u)} points reached on the rig; rig vs "
+             f"CasADi rootfinder steady-state solve: max |difference| "
+             f"{rig_vs_solve.max() if rig_vs_solve.size else float('nan'):.3f} % opening.", "",
+             "| F [kN] | v [mm/s] | Table 4 u [%] | our rig u [%] | rootfinder u [%] |", "|---|---|---|---|---|"]
+    for v, F, u, ours, solve in rows:
+        lines.append(f"| {F / 1e3:g} | {v * 1e3:g} | {u:.3f} | {ours:.3f} | {solve:.3f} |")
+    if diffs:
+        lines += ["", f"Where our rig reaches the point, it needs {np.mean(diffs):+.2f} % opening on average "
+                  f"relative to Table 4 (max |difference| {np.max(np.abs(diffs)):.2f} %). Our cylinder "
+                  "cannot push 7 kN at 55 bar (p_S A_A = 6.9 kN), and our valve's flow depends on the "
+                  "pressure drop as sqrt(dp) where Table 4's openings barely depend on force: the paper's "
+                  "rig is not ours."]
+    lines += ["", "![benchmark vs Table 4](fig_benchmark_vs_table4.png)", ""]
+    ctx.report.extend(lines)
+
+
+def _stage_training(ctx: Context) -> None:
+    import warnings
+
+    from .learn import (
+        STANDALONE_SETTINGS,
+        ContractionGuard,
+        Eq44Regularizer,
+        LMSettings,
+        TrainingSettings,
+        benchmark_data,
+        fit_physical_model,
+        recurrent_data,
+        save_model,
+        train_benchmark_nn,
+        train_pgnn,
+        train_standalone_nn,
+    )
+    from .plots._learn import plot_decomposition, plot_lm_vs_adam, plot_loss_curves, plot_model_comparison
+
+    quick = ctx.settings.quick
+    inv = ctx.values["inverse"]
+    data = recurrent_data(ctx.values["pgnn_data"], ctx.params)
+    epochs = 10 if quick else 70
+    seed = ctx.settings.seed
+    base = TrainingSettings(epochs=epochs, seed=seed)
+    models: dict[str, object] = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        models["physical_id"] = fit_physical_model(data, Ts=inv.Ts)
+        models["standalone_nn"] = train_standalone_nn(
+            data, Ts=inv.Ts, settings=TrainingSettings(hidden=STANDALONE_SETTINGS.hidden, epochs=epochs, seed=seed))
+        models["pgnn"] = train_pgnn(data, inv.theta_phy, Ts=inv.Ts, settings=base)
+        models["benchmark_nn"] = train_benchmark_nn(
+            benchmark_data(ctx.values["benchmark_table"], seed=seed),
+            settings=LMSettings(epochs=60 if quick else 500, seed=seed), adam_epochs=200 if quick else 2000)
+        variants = {}
+        if not quick:
+            from .inverse import DiscreteInverse
+            from .reduce import ReducedModel, VelocityRelation
+
+            th_yield = DiscreteInverse.from_reduced(ReducedModel.from_parameters(
+                ctx.params, velocity_relation=VelocityRelation.YIELD_OFFSET), Ts=inv.Ts).theta_phy
+            variants["pgnn_yield_offset_physics"] = train_pgnn(data, th_yield, Ts=inv.Ts, settings=base)
+            variants["pgnn_eq44"] = train_pgnn(data, inv.theta_phy, Ts=inv.Ts, settings=TrainingSettings(
+                epochs=epochs, seed=seed, regularizer=Eq44Regularizer(lambda_phy=1e-2)))
+            variants["pgnn_contraction_guard"] = train_pgnn(data, inv.theta_phy, Ts=inv.Ts, settings=TrainingSettings(
+                epochs=epochs, seed=seed, contraction=ContractionGuard(target=0.9)))
+            variants["pgnn_identified_physics"] = train_pgnn(
+                data, models["physical_id"].spec.theta_phy, Ts=inv.Ts, settings=base)
+    for w in caught:
+        ctx.report_warnings.append(str(w.message))
+    mdir = ctx.out / "models"
+    for name, m in {**models, **variants}.items():
+        save_model(m, mdir / name, data_file="data_pgnn.csv" if name != "benchmark_nn" else "data_benchmark.csv")
+    ctx.values["models"] = models
+    ctx.values["model_variants"] = variants
+    plot_loss_curves({"PGNN": models["pgnn"].history, "standalone NN": models["standalone_nn"].history},
+                     ctx.out / "fig16_loss_curves.png")
+    plot_lm_vs_adam(models["benchmark_nn"].history, ctx.out / "fig11_benchmark_training.png")
+    val = data.val
+    _, u_phy, u_nn = models["pgnn"].spec.evaluate_parts(data.phi[val, :5])
+    plot_decomposition(data.time[val], data.target[val], u_phy, u_nn, ctx.out / "fig17_pgnn_decomposition.png")
+    preds = {k: models[k].spec.evaluate(data.phi[val, :5]) for k in ("physical_id", "standalone_nn", "pgnn")}
+    plot_model_comparison(data.time[val], data.target[val], preds, ctx.out / "fig18_model_comparison.png")
+    val_mse = {k: float(models[k].metrics["val_mse"]) for k in ("physical_id", "standalone_nn", "pgnn")}
+    contraction = {k: models[k].metrics["contraction"] for k in ("physical_id", "standalone_nn", "pgnn")}
+    bm = models["benchmark_nn"].metrics
+    ctx.summary["training"] = {
+        "val_mse": val_mse, "mse_unit": "%^2 (u in %), one-step prediction on the last 30 % of the rows",
+        "contraction": contraction,
+        "benchmark_nn": {k: bm[k] for k in ("train_mse", "val_mse", "test_mse", "epochs", "best_epoch",
+                                            "stop_reason", "adam") if k in bm},
+        "variants": {k: {"val_mse": float(v.metrics["val_mse"]), "contraction": v.metrics["contraction"]}
+                     for k, v in variants.items()},
+        "ordering_holds": bool(val_mse["pgnn"] <= val_mse["standalone_nn"]
+                               and val_mse["pgnn"] <= val_mse["physical_id"]),
+    }
+    lines = ["## Training (Table 6)", "",
+             "| model | val MSE ours [%^2] | paper [%^2] | contraction sampled | bound |", "|---|---|---|---|---|"]
+    paper = {"physical_id": 2.49e-2, "standalone_nn": 2.42e-2, "pgnn": 2.33e-2}
+    for k, label in (("physical_id", "Physical model (ID)"), ("standalone_nn", "Standalone NN"), ("pgnn", "PGNN")):
+        c = contraction[k]
+        lines.append(f"| {label} | {val_mse[k]:.3e} | {paper[k]:.2e} | {c['sampled']:.3f} | {c['bound']:.3f} |")
+    for k, v in variants.items():
+        c = v.metrics["contraction"]
+        lines.append(f"| {k} (variant) | {v.metrics['val_mse']:.3e} | | {c['sampled']:.3f} | {c['bound']:.3f} |")
+    lines += ["", "Table 6's ordering (PGNN best) " + ("holds" if ctx.summary["training"]["ordering_holds"]
+              else "does NOT hold") + " with the physics layer derived from the paper's reduced model. "
+              "That physics layer describes the cylinder pushing the material (tau_ext = 2 ms), not the rig's "
+              "velocity-controlled second cylinder, and predicts openings far from the rig's (see Fig. 17), so "
+              "the correction branch has to undo most of it. The variants show what was tried.",
+              "", f"Benchmark NN (LM, Table 5 schedule with trainlm early stopping): train {bm['train_mse']:.3e}, "
+              f"validation {bm['val_mse']:.3e}, test {bm['test_mse']:.3e} %^2 after {bm['epochs']} epochs "
+              f"(best {bm['best_epoch']}; {bm['stop_reason']}). Adam on the same net: "
+              f"{bm.get('adam', {}).get('epochs_to_reach_lm_val_loss')} epochs to reach LM's best validation loss.",
+              "", "![Fig. 11](fig11_benchmark_training.png)", "![Fig. 16](fig16_loss_curves.png)",
+              "![Fig. 17](fig17_pgnn_decomposition.png)", "![Fig. 18](fig18_model_comparison.png)", ""]
+    ctx.report.extend(lines)
+
+
 STAGES: tuple[Stage, ...] = (
     Stage("model", "plant model: Fig. 2 and Fig. 4 analogues", _stage_model),
+    Stage("reduce", "reduced model (Fig. 5) and discrete inverse theta_phy", _stage_reduce),
+    Stage("datasets", "training data on the virtual rig (Figs. 12-15, Table 4)", _stage_datasets),
+    Stage("training", "PGNN, standalone NN, benchmark NN, LS physical model (Figs. 11, 16-18, Table 6)",
+          _stage_training),
 )
 
 
@@ -129,6 +343,8 @@ def reproduce(
                   f"pgnn-casadi {__version__}; {'quick' if settings.quick else 'full'} run, seed "
                   f"{settings.seed}. Every number below comes from the virtual rig of this package, "
                   "not from the paper's hardware.", ""]
+        if ctx.report_warnings:
+            ctx.report += ["## Warnings raised during the run", ""] + [f"- {w}" for w in ctx.report_warnings]
         (tmp / "REPORT.md").write_text("\n".join(header + ctx.report) + "\n", encoding="utf-8")
         if out.exists():
             shutil.rmtree(out)
