@@ -1,1 +1,57 @@
-"""Generated controller code for PLC import (C, IEC 61131-3 ST, Siemens SCL, PLCopen XML, ONNX)."""
+"""Generated controller code for PLC import (C, IEC 61131-3 ST, Siemens SCL, PLCopen XML, ONNX).
+
+Entry point: :func:`export` (``pgnn-fit export``). Every artefact is verified against the Python
+model: :func:`replay` re-runs the manifest's test vectors from an export directory alone.
+"""
+
+from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
+from ._c import CReal, compile_shared, generate_c, step_function_eng
+from ._examples import ExampleKind, example_spec
+from ._export import ContractionWarning, ExportResult, export, load_model_dir
+from ._manifest import MANIFEST_FORMAT, ReplayResult, read_manifest, replay
+from ._plcopen import plcopen_to_st, plcopen_xml, validate_plcopen
+from ._scl import render_scl, scl_to_st
+from ._st import Dialect, PouSource, feedforward_pou, render, render_st, sx_function_pou, test_program_pou
+from ._st_interpreter import STProgram, STRuntimeError, STSyntaxError, error_nodes, run_block
+from ._vectors import TestVectors, make_vectors
+
+__all__ = [
+    "MANIFEST_FORMAT",
+    "STATUS_CODES",
+    "Block",
+    "CReal",
+    "ContractionWarning",
+    "Dialect",
+    "ExampleKind",
+    "ExportOptions",
+    "ExportResult",
+    "Format",
+    "PouSource",
+    "Precision",
+    "ReplayResult",
+    "STProgram",
+    "STRuntimeError",
+    "STSyntaxError",
+    "TestVectors",
+    "compile_shared",
+    "error_nodes",
+    "example_spec",
+    "export",
+    "feedforward_pou",
+    "generate_c",
+    "load_model_dir",
+    "make_vectors",
+    "plcopen_to_st",
+    "plcopen_xml",
+    "read_manifest",
+    "render",
+    "render_scl",
+    "render_st",
+    "replay",
+    "run_block",
+    "scl_to_st",
+    "step_function_eng",
+    "sx_function_pou",
+    "test_program_pou",
+    "validate_plcopen",
+]

@@ -1,0 +1,65 @@
+"""Codegen benchmark: ns per feedforward step of the generated C (double, float) and ST op count.
+
+The C timing loop is compiled with gcc -O2 together with the generated PGNN block (2x16 tanh,
+physics layer) and calls ``<name>_step`` on a slowly varying reference; ``st_ops`` is the number of
+floating-point operations (+ - * / and EXP/ABS calls) one call of the ST function block executes,
+counted by the package's interpreter. The paper's NPU needs about 650 us per evaluation.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import tempfile
+from pathlib import Path
+
+from pgnn_casadi.codegen import (
+    Block,
+    CReal,
+    ExampleKind,
+    Precision,
+    STProgram,
+    example_spec,
+    feedforward_pou,
+    generate_c,
+    render_st,
+)
+
+_MAIN = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <time.h>
+#include "{name}.h"
+int main(void) {{
+  {name}_state s; {T} u, up, un, acc = 0; long i, n = {n}; struct timespec t0, t1;
+  {name}_init(&s, ({T})20, ({T})14);
+  for (i = 0; i < 1000; ++i) {name}_step(&s, ({T})(20 + 1e-3 * (i % 1000)), &u, &up, &un);
+  clock_gettime(CLOCK_MONOTONIC, &t0);
+  for (i = 0; i < n; ++i) {{ {name}_step(&s, ({T})(20 + 1e-3 * (i % 1000)), &u, &up, &un); acc += u; }}
+  clock_gettime(CLOCK_MONOTONIC, &t1);
+  printf("%.3f %g\n", ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec)) / n, (double)acc);
+  return 0;
+}}
+"""
+
+
+def run(quick: bool) -> dict:
+    block = Block.from_spec(example_spec(ExampleKind.PGNN, seed=1))
+    n = 200_000 if quick else 2_000_000
+    ns = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for real in CReal:
+            src = generate_c(block, real=real)
+            for fname, text in src.files.items():
+                Path(tmp, fname).write_text(text)
+            Path(tmp, f"main_{src.name}.c").write_text(_MAIN.format(name=src.name, T=real.value, n=n))
+            exe = Path(tmp, f"bench_{src.name}")
+            subprocess.run(["gcc", "-O2", "-std=c99", "-o", str(exe), str(Path(tmp, f"main_{src.name}.c")),
+                            str(Path(tmp, f"{src.name}.c")), "-lm"], check=True, capture_output=True)
+            out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.split()
+            ns[f"c_{real.value}"] = float(out[0])
+            print(f"C {real.value:6s}: {float(out[0]):8.1f} ns per step (PGNN 2x16 tanh; NPU: 650000 ns)")
+    inst = STProgram([render_st(feedforward_pou(block, precision=Precision.LREAL))]).instantiate(block.fb_name)
+    inst.call(pL_next_bar=20.0, u0_pct=14.0, reset=True)
+    inst.call(pL_next_bar=20.1, u0_pct=14.0, reset=False)
+    print(f"ST FB_PGNN_FF: {inst.ops} floating-point operations per call")
+    return {"ns_per_step": ns, "st_ops": int(inst.ops)}

@@ -1,0 +1,58 @@
+"""``pgnn-fit export``: generate verified PLC code (C, ST, SCL, PLCopen XML, ONNX) from a model directory."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+__all__ = ["register"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``export`` subcommand."""
+    p = subparsers.add_parser(
+        "export", help="generate PLC code (C, IEC 61131-3 ST, Siemens SCL, PLCopen XML, ONNX) for a model",
+        description="Generate controller code from MODEL_DIR/feedforward.json and write DIR/manifest.json "
+                    "with file hashes, the interface (bar, %, mm/s, kN) and test vectors.")
+    p.add_argument("model_dir", metavar="MODEL_DIR", help="directory with feedforward.json (and metrics.json)")
+    p.add_argument("--format", default="all", metavar="FMT",
+                   help="c, st, scl, plcopen, onnx, or all (comma-separated for several; default all)")
+    p.add_argument("--precision", default="lreal", choices=["real", "lreal"],
+                   help="floating-point type of the ST/SCL/PLCopen code (default lreal; C gets both)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created atomically)")
+    p.add_argument("--force", action="store_true", help="replace DIR if it exists and is not empty")
+    p.add_argument("--name", default=None, help="base name of files and functions (default from the model kind)")
+    p.add_argument("--vectors", type=int, default=256, help="number of test vectors in the manifest (>= 200)")
+    p.add_argument("--verify", action="store_true",
+                   help="replay the test vectors through every written artefact (compiles the C with gcc)")
+    p.set_defaults(handler=_handle)
+
+
+def _handle(args: argparse.Namespace) -> int:
+    from ..codegen import ContractionWarning, ExportOptions, Format, export, replay
+    from ..codegen._export import _parse_precision
+
+    formats = Format.parse(args.format)
+    precision = _parse_precision(args.precision)
+    options = ExportOptions(name=args.name, n_vectors=args.vectors)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ContractionWarning)
+        res = export(args.model_dir, formats=formats, out_dir=args.out, precision=precision, options=options,
+                     force=args.force)
+    for w in caught:
+        if issubclass(w.category, ContractionWarning):
+            print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    print(f"wrote {len(res['files'])} files to {res['out_dir']}: {', '.join(res['files'])}")
+    if args.verify:
+        bad = 0
+        for r in replay(res["out_dir"]):
+            prog = "" if r.program_mismatches is None else f", replay program mismatches {r.program_mismatches}"
+            print(f"  {r.artefact:28s} n={r.n} max|err|={r.max_abs_err:.3g} % mismatches={r.mismatches}{prog}")
+            bad += r.mismatches + (r.program_mismatches or 0)
+        if bad:
+            print("pgnn-fit: error: generated code does not reproduce the test vectors", file=sys.stderr)
+            return 1
+    return 0

@@ -1,0 +1,303 @@
+"""``export``: a feedforward spec (or a model directory) -> verified PLC artefacts and ``manifest.json``.
+
+Everything is built in a temporary sibling of the output directory and renamed into place at the
+end, so a failed export (unknown format, unwritable directory, a model artefact of the wrong
+format) leaves an existing output directory untouched.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import shutil
+import sys
+import tempfile
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+
+from .._version import __version__
+from ..errors import ArtefactError, ExportError, OutputExistsError
+from ..feedforward import FeedforwardSpec
+from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
+from ._c import CReal, generate_c
+from ._manifest import MANIFEST_FORMAT, sha256_file
+from ._plcopen import plcopen_xml, validate_plcopen
+from ._scl import render_scl
+from ._st import feedforward_pou, render_st, test_program_pou
+from ._vectors import make_vectors
+
+__all__ = ["ContractionWarning", "ExportResult", "export", "load_model_dir"]
+
+
+class ContractionWarning(UserWarning):
+    """The exported recurrent model is not certified contractive (``contraction_bound() >= 1``)."""
+
+
+class ExportResult(dict):
+    """Summary of an export: ``out_dir``, ``manifest`` (the dict written), ``files``, ``warnings``."""
+
+
+def load_model_dir(model: str | os.PathLike[str]) -> tuple[FeedforwardSpec, dict[str, Any] | None]:
+    """Load ``MODEL_DIR/feedforward.json`` (and ``metrics.json`` if present).
+
+    Raises
+    ------
+    ArtefactError
+        If the directory or spec is missing or of another format/version.
+    """
+    d = Path(model)
+    if not d.is_dir():
+        raise ArtefactError(f"{d}: model directory not found (expected a folder with feedforward.json)")
+    spec = FeedforwardSpec.load(d / "feedforward.json")
+    metrics = None
+    mp = d / "metrics.json"
+    if mp.is_file():
+        try:
+            metrics = json.loads(mp.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise ArtefactError(f"{mp}: not JSON ({exc}); fix or remove it") from None
+    return spec, metrics
+
+
+def _check_out_dir(out: Path, force: bool) -> None:
+    parent = out.parent if str(out.parent) else Path(".")
+    if out.exists() and not out.is_dir():
+        raise ExportError(f"{out}: exists and is not a directory; choose another --out")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise OutputExistsError(f"{out}: exists and is not empty; use --force to replace it")
+    if not parent.is_dir():
+        raise ExportError(f"{parent}: parent of the output directory does not exist; create it first")
+    if not os.access(parent, os.W_OK | os.X_OK) or (out.is_dir() and not os.access(out, os.W_OK)):
+        raise ExportError(f"{out}: directory is not writable; choose another --out")
+
+
+def _parse_formats(formats: Format | str | Sequence[Format | str]) -> tuple[Format, ...]:
+    if isinstance(formats, Format):
+        return (formats,)
+    if isinstance(formats, str):
+        return Format.parse(formats)
+    chosen: set[Format] = set()
+    for f in formats:
+        chosen |= set(_parse_formats(f))
+    if not chosen:
+        raise ExportError("no export format given; choose from c, st, scl, plcopen, onnx or all")
+    return tuple(f for f in Format if f in chosen)
+
+
+def _c_convention(block: Block, name: str, T: str) -> dict[str, str]:
+    if block.recurrent:
+        return {"state": f"{name}_state",
+                "init": f"void {name}_init({name}_state* s, {T} pL0_bar, {T} u0_pct)",
+                "step": f"int {name}_step({name}_state* s, {T} pL_next_bar, {T}* u_ff_pct, "
+                        f"{T}* u_phy_pct, {T}* u_nn_pct)  /* returns status */",
+                "stateless": f"int {name}(const {T}** arg, {T}** res, casadi_int* iw, {T}* w, int mem) "
+                             "/* CasADi C API: arg = {pL_ref_bar[4], &u_prev_pct}, res = {&u_ff, &u_phy, &u_nn} */"}
+    args = ", ".join(f"{T} {p.name}" for p in block.regressor)
+    return {"state": f"{name}_state", "init": f"void {name}_init({name}_state* s)",
+            "step": f"int {name}_step({name}_state* s, {args}, {T}* u_ff_pct, {T}* u_phy_pct, "
+                    f"{T}* u_nn_pct)  /* returns status */",
+            "stateless": f"int {name}(const {T}** arg, {T}** res, casadi_int* iw, {T}* w, int mem) "
+                         "/* CasADi C API */"}
+
+
+def export(model: FeedforwardSpec | str | os.PathLike[str], *,
+           formats: Format | str | Sequence[Format | str], out_dir: str | os.PathLike[str],
+           precision: Precision | str = Precision.LREAL, options: ExportOptions | None = None,
+           force: bool = False) -> ExportResult:
+    """Generate PLC code for a feedforward model and write ``out_dir/manifest.json``.
+
+    Parameters
+    ----------
+    model
+        A :class:`~pgnn_casadi.feedforward.FeedforwardSpec` or a model directory holding
+        ``feedforward.json`` (and optionally ``metrics.json``).
+    formats
+        :class:`Format` value(s) or a string (``"c"``, ``"st,scl"``, ``"all"``).
+    out_dir
+        Output directory; created (or, with ``force``, replaced) atomically.
+    precision
+        REAL or LREAL for the ST/SCL/PLCopen code (C always gets double and float).
+    options
+        :class:`ExportOptions` (names, limits, number of test vectors).
+
+    Returns
+    -------
+    ExportResult
+        ``out_dir``, ``files``, ``manifest`` and ``warnings``.
+
+    Raises
+    ------
+    ExportError
+        Unknown format, unwritable or invalid output directory, or a failed self-check.
+    ArtefactError
+        If the model directory or its ``feedforward.json`` is missing or of another format.
+    OutputExistsError
+        If ``out_dir`` is not empty and ``force`` is false.
+
+    Warns
+    -----
+    ContractionWarning
+        For a recurrent model whose ``contraction_bound()`` is 1 or more.
+    """
+    fmts = _parse_formats(formats)
+    prec = precision if isinstance(precision, Precision) else _parse_precision(precision)
+    out = Path(out_dir)
+    _check_out_dir(out, force)
+    metrics = None
+    source = "in-memory FeedforwardSpec"
+    if isinstance(model, FeedforwardSpec):
+        spec = model
+    else:
+        spec, metrics = load_model_dir(model)
+        source = str(Path(model).resolve())
+    options = options or ExportOptions()
+    block = Block.from_spec(spec, options)
+    notes: list[str] = []
+    bound = spec.contraction_bound() if spec.recurrent else None
+    unstable = bound is not None and bound >= 1.0
+    if unstable:
+        msg = (f"contraction_bound() = {bound:.4g} >= 1: the recursion in u[k-1] of this "
+               f"{spec.kind.value} model is not certified stable; an error in u[k-1] may not die "
+               "out on the PLC. Check the model (regularise the network) before using it.")
+        warnings.warn(msg, ContractionWarning, stacklevel=2)
+        notes.append(msg)
+    vectors = make_vectors(block, precision=prec, n=options.n_vectors, seed=options.seed)
+
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent if str(out.parent) else "."))
+    except OSError as exc:
+        raise ExportError(f"{out}: cannot create a working directory next to it ({exc}); choose another "
+                          "--out") from None
+    try:
+        files: list[dict[str, str]] = []
+        c_entries: list[dict[str, str]] = []
+        onnx_info: dict[str, Any] | None = None
+
+        def put(role: str, fmt: Format, name: str, text: str | bytes) -> None:
+            p = tmp / name
+            if isinstance(text, bytes):
+                p.write_bytes(text)
+            else:
+                p.write_text(text, encoding="utf-8")
+            files.append({"role": role, "format": fmt.value, "path": name})
+
+        fb = feedforward_pou(block, precision=prec)
+        tp = test_program_pou(block, vectors, precision=prec)
+        if Format.C in fmts:
+            for real in CReal:
+                src = generate_c(block, real=real)
+                for fname, text in src.files.items():
+                    put(f"c_{real.value}_{'source' if fname.endswith('.c') else 'header'}", Format.C, fname, text)
+                c_entries.append({"real": real.value, "function": src.name, "source": f"{src.name}.c",
+                                  "header": f"{src.name}.h", **_c_convention(block, src.name, real.value)})
+        if Format.ST in fmts:
+            put("st_block", Format.ST, f"{block.fb_name}.st", render_st(fb))
+            put("st_test", Format.ST, f"{tp.name}.st", render_st(tp))
+        if Format.SCL in fmts:
+            put("scl_block", Format.SCL, f"{block.fb_name}.scl", render_scl(fb))
+            put("scl_test", Format.SCL, f"FB_TEST_{block.base_name.upper()}.scl", render_scl(tp))
+        if Format.PLCOPEN in fmts:
+            xml = plcopen_xml([fb, tp], project_name=block.fb_name)
+            validate_plcopen(xml)
+            put("plcopen", Format.PLCOPEN, f"{block.base_name}_plcopen.xml", xml)
+        if Format.ONNX in fmts:
+            from ._onnx import export_onnx
+
+            rep = export_onnx(block, tmp / f"{block.base_name}.onnx", check_inputs=vectors.step_inputs)
+            files.append({"role": "onnx", "format": Format.ONNX.value, "path": f"{block.base_name}.onnx"})
+            onnx_info = {"opset": rep.opset, "input": "phi", "input_shape": ["batch", block.n_regressor],
+                         "outputs": ["u_ff_pct", "u_phy_pct", "u_nn_pct"], "dtype": "float32",
+                         "checked_inputs": rep.n_checked, "ort_vs_torch_rel": rep.ort_vs_torch,
+                         "float32_vs_model_abs_pct": rep.float32_vs_model,
+                         "float16_vs_model_abs_pct": rep.float16_vs_model,
+                         "tolerance_rel": 1e-4,
+                         "note": "stateless step only (no history, guard or saturation); float16 error is a "
+                                 "hint of NPU accuracy"}
+        for f in files:
+            f["sha256"] = sha256_file(tmp / f["path"])
+        manifest = {
+            "format": MANIFEST_FORMAT,
+            "package_version": __version__,
+            "casadi_version": ca.__version__,
+            "created": datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat(),
+            "source": source,
+            "formats": [f.value for f in fmts],
+            "precision": prec.value,
+            "model": {"kind": spec.kind.value, "recurrent": spec.recurrent, "Ts_s": spec.Ts,
+                      "spec_sha256": _spec_hash(spec), "contraction_bound": bound,
+                      "contraction_warning": unstable, "metadata": dict(spec.metadata),
+                      "training_metrics": metrics},
+            "interface": {
+                "block": block.fb_name, "test_program": tp.name,
+                "scl_test_block": f"FB_TEST_{block.base_name.upper()}",
+                "calling_convention": ("call the block once per sampling period Ts; recurrent models: pass the "
+                                       "reference one sample ahead (pL_next_bar = F_ref[k+1] / A_bar in bar), "
+                                       "use u_ff_pct as the valve feedforward; the history and u[k-1] live "
+                                       "inside the block"),
+                "inputs": [_port(p) for p in block.inputs],
+                "outputs": [_port(p) for p in block.outputs],
+                "regressor": [_port(p) for p in block.regressor],
+                "units_note": "SI value = value * si_factor (the generated code converts to the spec's SI "
+                              "scaling internally)",
+                "limits": {"input_min": block.in_min.tolist(), "input_max": block.in_max.tolist(),
+                           "u_min_pct": block.u_min, "u_max_pct": block.u_max,
+                           "nn_limit_pct": block.nn_limit, "finite_max": 1e30},
+                "status_codes": {str(k): v for k, v in STATUS_CODES.items()},
+            },
+            "c": c_entries,
+            "onnx": onnx_info,
+            "files": files,
+            "warnings": notes,
+            "test_vectors": vectors.to_json(),
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1), encoding="utf-8")
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    res = ExportResult(out_dir=out, files=[f["path"] for f in files] + ["manifest.json"], manifest=manifest,
+                       warnings=notes)
+    return res
+
+
+def _parse_precision(text: str) -> Precision:
+    try:
+        return Precision(str(text).lower())
+    except ValueError:
+        raise ExportError(f"unknown precision {text!r}; choose real or lreal") from None
+
+
+def _port(p: Any) -> dict[str, Any]:
+    return {"name": p.name, "unit": p.unit, "si_factor": p.si_factor, "type": p.kind,
+            "description": p.description}
+
+
+def _spec_hash(spec: FeedforwardSpec) -> str:
+    import hashlib
+
+    d = spec.to_dict()
+    d.pop("package_version", None)
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    if out.exists():
+        backup = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, backup)
+        try:
+            os.replace(tmp, out)
+        except OSError:
+            os.replace(backup, out)
+            raise
+        shutil.rmtree(backup, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+    try:
+        os.chmod(out, 0o755)
+    except OSError:  # pragma: no cover
+        print(f"pgnn-fit: note: could not set permissions of {out}", file=sys.stderr)

@@ -1,0 +1,675 @@
+"""IEC 61131-3 Structured Text emitters: the feedforward block, its replay program, any SX Function.
+
+All emitters build a :class:`PouSource` (declarations + statements), which is rendered as plain
+ST (CODESYS, TwinCAT, any IEC 61131-3 system), as Siemens SCL external source
+(:mod:`._scl`) or as PLCopen XML (:mod:`._plcopen`). Statements refer to local variables with an
+``@`` sigil that the renderer drops (ST) or turns into ``#`` (SCL).
+
+* :func:`feedforward_pou` -- the ``FUNCTION_BLOCK`` of a :class:`~._block.Block`: history,
+  input and output saturation, NaN/range guard with physics fallback and ``status``, tanh from
+  ``EXP`` with a clamp, weights as named arrays walked by ``FOR`` loops; REAL or LREAL.
+* :func:`test_program_pou` -- a ``PROGRAM`` that replays the manifest's test vectors through the
+  block in one scan and counts mismatches.
+* :func:`sx_function_pou` -- a ``FUNCTION_BLOCK`` transcribing the instruction list of any CasADi
+  SX Function (``n_instructions``, ``instruction_id/input/output/constant``), e.g. the PI step of
+  :class:`pgnn_casadi.pi.DiscretePI`.
+
+Examples
+--------
+>>> import casadi as ca
+>>> x = ca.SX.sym("x")
+>>> f = ca.Function("twice_plus_one", [x], [2 * x + 1], ["x"], ["y"])
+>>> print(render_st(sx_function_pou(f, precision=Precision.LREAL)).splitlines()[0])
+FUNCTION_BLOCK FB_TWICE_PLUS_ONE
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import re
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ExportError
+from ._block import FINITE_MAX, STATUS_CODES, TANH_CLAMP, Block, Precision, real_literal
+
+__all__ = [
+    "Dialect",
+    "PouSource",
+    "VarDecl",
+    "feedforward_pou",
+    "render",
+    "render_body",
+    "render_st",
+    "sx_function_pou",
+    "test_program_pou",
+]
+
+#: Words that cannot be used as identifiers in generated code.
+_KEYWORDS = frozenset("""
+ABS AND ARRAY AT BY CASE CONSTANT DO ELSE ELSIF END_CASE END_FOR END_FUNCTION END_FUNCTION_BLOCK
+END_IF END_PROGRAM END_REPEAT END_VAR END_WHILE EXIT EXP FALSE FOR FUNCTION FUNCTION_BLOCK IF MOD
+NOT OF OR PROGRAM REPEAT RETURN THEN TO TRUE UNTIL VAR VAR_INPUT VAR_OUTPUT VAR_TEMP WHILE XOR
+REAL LREAL INT DINT BOOL WORD DWORD BYTE TIME STRING REGION END_REGION BEGIN VERSION
+""".split())
+
+
+class Dialect(enum.Enum):
+    """Target syntax of :func:`render`."""
+
+    ST = "st"
+    SCL = "scl"
+
+
+@dataclasses.dataclass(frozen=True)
+class VarDecl:
+    """One variable: ``name : ARRAY[dims] OF type := init; (* comment *)``.
+
+    ``init`` is ``None``, a scalar, or a flat row-major sequence for arrays (last index fastest).
+    """
+
+    name: str
+    type: str
+    dims: tuple[tuple[int, int], ...] = ()
+    init: object = None
+    comment: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class PouSource:
+    """A program organisation unit before rendering.
+
+    ``sections`` maps ``input``, ``output``, ``static``, ``constant``, ``temp`` to declarations;
+    ``body`` holds statement lines (``@`` marks local variables, ``("REGION", title)`` and
+    ``("END_REGION",)`` tuples mark regions); ``kind`` is ``FUNCTION_BLOCK`` or ``PROGRAM``.
+    """
+
+    name: str
+    kind: str
+    precision: Precision
+    header: tuple[str, ...]
+    sections: tuple[tuple[str, tuple[VarDecl, ...]], ...]
+    body: tuple[object, ...]
+
+    def declarations(self, section: str) -> tuple[VarDecl, ...]:
+        """Declarations of one section (empty if absent)."""
+        for name, decls in self.sections:
+            if name == section:
+                return decls
+        return ()
+
+
+# ------------------------------------------------------------------------------ rendering
+_SECTION_KEYWORD = {"input": "VAR_INPUT", "output": "VAR_OUTPUT", "static": "VAR",
+                    "constant": "VAR CONSTANT", "temp": "VAR_TEMP"}
+
+
+def _fmt_value(v: object, base: str, precision: Precision) -> str:
+    if base == "BOOL":
+        return "TRUE" if bool(v) else "FALSE"
+    if base in ("INT", "DINT"):
+        return str(int(v))
+    p = Precision.REAL if base == "REAL" else Precision.LREAL if base == "LREAL" else precision
+    return real_literal(float(v), p)
+
+
+def _type_text(d: VarDecl, dialect: Dialect) -> str:
+    base = d.type
+    if dialect is Dialect.SCL and base not in ("REAL", "LREAL", "INT", "DINT", "BOOL"):
+        base = f'"{base}"'
+    if not d.dims:
+        return base
+    rng = ", ".join(f"{lo}..{hi}" for lo, hi in d.dims)
+    return f"ARRAY[{rng}] OF {base}"
+
+
+def _decl_lines(d: VarDecl, dialect: Dialect, precision: Precision, indent: str) -> list[str]:
+    head = f"{indent}{d.name} : {_type_text(d, dialect)}"
+    comment = f" (* {d.comment} *)" if d.comment else ""
+    if d.init is None:
+        return [head + ";" + comment]
+    if not d.dims:
+        return [f"{head} := {_fmt_value(d.init, d.type, precision)};{comment}"]
+    vals = [_fmt_value(v, d.type, precision) for v in np.asarray(d.init, dtype=object).ravel()]
+    lines = [head + " := [" + comment]
+    row: list[str] = []
+    width = len(indent) + 4
+    for i, v in enumerate(vals):
+        sep = "," if i < len(vals) - 1 else ""
+        if row and width + len(v) + 2 > 100:
+            lines.append(indent + "    " + " ".join(row))
+            row, width = [], len(indent) + 4
+        row.append(v + sep)
+        width += len(v) + 2
+    lines.append(indent + "    " + " ".join(row))
+    lines.append(indent + "];")
+    return lines
+
+
+_IDENT = re.compile(r"(?<![.#\w])([A-Za-z_]\w*)")
+
+
+def _scl_prefix(line: str, names: set[str]) -> str:
+    """Prefix the POU's own variables with ``#`` outside comments (SCL's rule for local tags)."""
+    parts = re.split(r"(\(\*.*?\*\))", line)
+    for i in range(0, len(parts), 2):
+        parts[i] = _IDENT.sub(lambda m: "#" + m.group(1) if m.group(1) in names else m.group(1), parts[i])
+    return "".join(parts)
+
+
+def render_body(pou: PouSource, dialect: Dialect, *, indent: str = "") -> str:
+    """The statement part of ``pou`` in ``dialect`` (also the ``<ST>`` body of PLCopen XML)."""
+    out: list[str] = []
+    level = 0
+    names = {d.name for _, decls in pou.sections for d in decls}
+    for item in pou.body:
+        if isinstance(item, tuple):
+            if item[0] == "REGION":
+                if dialect is Dialect.SCL:
+                    out.append(indent + "    " * level + f"REGION {item[1]}")
+                    level += 1
+                else:
+                    out.append(indent + "    " * level + f"(* ---- {item[1]} ---- *)")
+            else:
+                if dialect is Dialect.SCL:
+                    level -= 1
+                    out.append(indent + "    " * level + "END_REGION")
+            continue
+        line = str(item).replace("@", "")
+        if dialect is Dialect.SCL:
+            line = _scl_prefix(line, names)
+        out.append((indent + "    " * level + line) if line else "")
+    return "\n".join(out) + "\n"
+
+
+def render(pou: PouSource, dialect: Dialect) -> str:
+    """Complete source text of ``pou`` (plain ST or SCL external source)."""
+    lines: list[str] = []
+    kind = pou.kind
+    if dialect is Dialect.SCL:
+        kind = "FUNCTION_BLOCK"  # TIA has no PROGRAM: the replay block is an FB called from an OB
+        lines.append(f'FUNCTION_BLOCK "{pou.name}"')
+        lines.append("{ S7_Optimized_Access := 'TRUE' }")
+        lines.append("VERSION : 0.1")
+    else:
+        lines.append(f"{kind} {pou.name}")
+    lines.extend(f"(* {h} *)" if h else "" for h in pou.header)
+    for section, decls in pou.sections:
+        if not decls:
+            continue
+        if dialect is Dialect.SCL and section == "constant":
+            # constant arrays are not accepted by every TIA version: static VAR with start values
+            lines.append("VAR (* constants of the model: start values, never written *)")
+        else:
+            lines.append(_SECTION_KEYWORD[section])
+        for d in decls:
+            lines.extend(_decl_lines(d, dialect, pou.precision, "    "))
+        lines.append("END_VAR")
+    if dialect is Dialect.SCL:
+        lines.append("")
+        lines.append("BEGIN")
+    lines.append("")
+    lines.append(render_body(pou, dialect, indent="    " if dialect is Dialect.SCL else ""))
+    lines.append(f"END_{kind}")
+    return "\n".join(lines) + "\n"
+
+
+def render_st(pou: PouSource) -> str:
+    """Plain IEC 61131-3 ST text of ``pou``."""
+    return render(pou, Dialect.ST)
+
+
+# ------------------------------------------------------------------------------ feedforward block
+def _clamp_lines(var: str, lo: str, hi: str, *, flag: str | None = None) -> list[str]:
+    add = f" {flag}" if flag else ""
+    return [f"IF {var} > {hi} THEN",
+            f"    {var} := {hi};{add}",
+            f"ELSIF {var} < {lo} THEN",
+            f"    {var} := {lo};{add}",
+            "END_IF;"]
+
+
+def _layer_lines(block: Block, precision: Precision) -> list[object]:
+    lines: list[object] = []
+    src = "@z0"
+    for li, layer in enumerate(block.spec.layers, start=1):
+        n_out, n_in = layer.W.shape
+        act = layer.activation.value
+        lines.append(("REGION", f"Layer {li}: {n_in} -> {n_out}, {act}"))
+        lines += [f"FOR @i := 1 TO {n_out} DO",
+                  f"    @acc := B{li}[@i];",
+                  f"    FOR @j := 1 TO {n_in} DO",
+                  f"        @acc := @acc + W{li}[@i, @j] * {src}[@j];",
+                  "    END_FOR;"]
+        if act == "tanh":
+            lines += ["    (* tanh(acc) = 1 - 2 / (EXP(2 acc) + 1); the clamp keeps EXP finite in REAL *)"]
+            lines += ["    " + s for s in _clamp_lines("@acc", "-TANH_CLAMP", "TANH_CLAMP")]
+            lines += [f"    @h{li}[@i] := 1.0 - 2.0 / (EXP(2.0 * @acc) + 1.0);"]
+        elif act == "relu":
+            lines += ["    IF @acc < 0.0 THEN", "        @acc := 0.0;", "    END_IF;",
+                      f"    @h{li}[@i] := @acc;"]
+        else:
+            lines += [f"    @h{li}[@i] := @acc;"]
+        lines += ["END_FOR;", ("END_REGION",)]
+        src = f"@h{li}"
+    return lines
+
+
+def _const(name: str, value: object, t: str, comment: str = "", dims: tuple = ()) -> VarDecl:
+    return VarDecl(name, t, dims, value, comment)
+
+
+def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
+    """The guarded, stateful ``FUNCTION_BLOCK`` of ``block`` (see :mod:`._block` for semantics)."""
+    T = precision.st_type
+    spec = block.spec
+    n = block.n_regressor
+    header = (
+        f"{block.fb_name}: {spec.kind.value} feedforward generated by pgnn-casadi",
+        f"Sampling period Ts = {spec.Ts:g} s: call once per period. Precision {T}.",
+        "Units at the interface: " + ", ".join(f"{p.name} [{p.unit}]" for p in block.inputs + block.outputs
+                                               if p.kind != "bool"),
+        "status bits: " + "; ".join(f"{k} = {v}" for k, v in STATUS_CODES.items() if k),
+        "Weights are the trained values; arrays are row-major: W[i, j] = weight from input j to unit i.",
+    )
+    inputs = tuple(VarDecl(p.name, "BOOL" if p.kind == "bool" else T, (), None,
+                           f"{p.description} [{p.unit}]" if p.kind != "bool" else p.description)
+                   for p in block.inputs)
+    outputs = tuple(VarDecl(p.name, "INT" if p.kind == "int" else T, (), None,
+                            f"{p.description} [{p.unit}]" if p.kind != "int" else p.description)
+                    for p in block.outputs)
+    units = ", ".join(f"{p.name} [{p.unit}]" for p in block.regressor)
+    consts: list[VarDecl] = [
+        _const("U_MIN_PCT", block.u_min, T, "output saturation, low [%]"),
+        _const("U_MAX_PCT", block.u_max, T, "output saturation, high [%]"),
+        _const("NN_LIMIT_PCT", block.nn_limit, T, "largest accepted |u_nn| [%]"),
+        _const("FINITE_MAX", FINITE_MAX, T, "inputs beyond this (and NaN, Inf) are invalid"),
+    ]
+    if block.recurrent:
+        consts += [_const("PL_MIN_BAR", float(block.in_min[0]), T, "admissible pL_next_bar, low [bar]"),
+                   _const("PL_MAX_BAR", float(block.in_max[0]), T, "admissible pL_next_bar, high [bar]")]
+    else:
+        consts += [_const("IN_MIN", block.in_min.tolist(), T, "admissible inputs, low", ((1, n),)),
+                   _const("IN_MAX", block.in_max.tolist(), T, "admissible inputs, high", ((1, n),))]
+    if block.has_physics:
+        if block.recurrent:
+            th = ", ".join(f"{v:.6g}" for v in spec.theta_phy)
+            consts += [
+                _const("PHY_GAIN", block.phy_gain.tolist(), T,
+                       "physics layer per bar, Abel-summed: u_phy = G1 p0 + G2 (p1 - p0) + G3 (p2 - p1) "
+                       f"+ G4 (p3 - p2) + PHY_U u[k-1] + PHY_C; theta_phy (SI) = [{th}]", ((1, 4),)),
+                _const("PHY_U", block.phy_u, T, "physics-layer coefficient of u[k-1]"),
+                _const("PHY_C", block.phy_c, T, "physics-layer constant [%]"),
+            ]
+        else:
+            consts += [_const("PHY_W", block.phy_gain.tolist(), T, f"physics layer on {units}", ((1, n),)),
+                       _const("PHY_C", block.phy_c, T, "physics-layer constant [%]")]
+    if block.has_nn:
+        consts += [
+            _const("IN_OFFSET", block.in_offset.tolist(), T, f"network input offset of {units}", ((1, n),)),
+            _const("IN_SCALE", block.in_scale.tolist(), T, "network input scale (z = (phi - OFFSET) / SCALE)",
+                   ((1, n),)),
+            _const("TANH_CLAMP", TANH_CLAMP, T, "tanh(+-20) = +-1 to 1e-17"),
+        ]
+        for li, layer in enumerate(spec.layers, start=1):
+            n_out, n_in = layer.W.shape
+            consts.append(_const(f"W{li}", layer.W.ravel().tolist(), T, f"layer {li} weights",
+                                 ((1, n_out), (1, n_in))))
+            consts.append(_const(f"B{li}", layer.b.tolist(), T, f"layer {li} biases", ((1, n_out),)))
+        consts += [_const("OUT_OFFSET", spec.output_offset, T, "u_nn = OUT_OFFSET + OUT_SCALE * y [%]"),
+                   _const("OUT_SCALE", spec.output_scale, T, "output scale [%]")]
+    static: list[VarDecl] = []
+    if block.recurrent:
+        static += [VarDecl("initialised", "BOOL", (), False, "FALSE until the first call"),
+                   VarDecl("pL_hist_bar", T, ((1, 3),), None, "pL_ref[k], pL_ref[k-1], pL_ref[k-2] [bar]"),
+                   VarDecl("u_prev_pct", T, (), None, "u[k-1], the previous saturated output [%]")]
+    else:
+        static += [VarDecl("in_last", T, ((1, n),), block.zero_state_value().tolist(),
+                           "last valid inputs (held when an input is invalid)")]
+    temp: list[VarDecl] = [VarDecl("phi", T, ((1, n),), None, f"regressor: {units}"),
+                           VarDecl("i", "INT"), VarDecl("bad", "BOOL"), VarDecl("clamped", "BOOL")]
+    if block.recurrent:
+        temp.append(VarDecl("p", T, (), None, "guarded pL_ref[k+1] [bar]"))
+    if block.has_nn:
+        temp += [VarDecl("z0", T, ((1, n),), None, "scaled network inputs"), VarDecl("j", "INT"),
+                 VarDecl("acc", T)]
+        temp += [VarDecl(f"h{li}", T, ((1, ly.W.shape[0]),)) for li, ly in enumerate(spec.layers, start=1)]
+
+    body: list[object] = []
+    if block.recurrent:
+        body += [("REGION", "Initialisation (first call or reset)"),
+                 "IF @reset OR NOT @initialised THEN",
+                 "    IF ABS(@pL_next_bar) <= FINITE_MAX THEN",
+                 "        @p := @pL_next_bar;",
+                 "    ELSE",
+                 "        @p := 0.0;",
+                 "    END_IF;"]
+        body += ["    " + s for s in _clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR")]
+        body += ["    FOR @i := 1 TO 3 DO",
+                 "        @pL_hist_bar[@i] := @p;",
+                 "    END_FOR;",
+                 "    IF ABS(@u0_pct) <= FINITE_MAX THEN",
+                 "        @u_prev_pct := @u0_pct;",
+                 "    ELSE",
+                 "        @u_prev_pct := 0.0;",
+                 "    END_IF;"]
+        body += ["    " + s for s in _clamp_lines("@u_prev_pct", "U_MIN_PCT", "U_MAX_PCT")]
+        body += ["    @initialised := TRUE;", "END_IF;", ("END_REGION",),
+                 ("REGION", "Input guard: saturation, NaN/Inf hold"),
+                 "@status := 0;",
+                 "IF ABS(@pL_next_bar) <= FINITE_MAX THEN",
+                 "    @p := @pL_next_bar;"]
+        body += ["    " + s for s in _clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR", flag="@status := 1;")]
+        body += ["ELSE",
+                 "    @p := @pL_hist_bar[1]; (* hold the last valid reference *)",
+                 "    @status := 12; (* 8: invalid input, 4: physics layer only *)",
+                 "END_IF;",
+                 "@phi[1] := @p;",
+                 "FOR @i := 1 TO 3 DO",
+                 "    @phi[@i + 1] := @pL_hist_bar[@i];",
+                 "END_FOR;",
+                 "@phi[5] := @u_prev_pct;", ("END_REGION",)]
+    else:
+        body += [("REGION", "Input guard: saturation, NaN/Inf hold"),
+                 "@status := 0;",
+                 "@bad := FALSE;",
+                 "@clamped := FALSE;"]
+        for i, p in enumerate(block.inputs, start=1):
+            body.append(f"@phi[{i}] := @{p.name};")
+        body += [f"FOR @i := 1 TO {n} DO",
+                 "    IF ABS(@phi[@i]) <= FINITE_MAX THEN"]
+        body += ["        " + s for s in _clamp_lines("@phi[@i]", "IN_MIN[@i]", "IN_MAX[@i]",
+                                                      flag="@clamped := TRUE;")]
+        body += ["        @in_last[@i] := @phi[@i];",
+                 "    ELSE",
+                 "        @phi[@i] := @in_last[@i]; (* hold the last valid value *)",
+                 "        @bad := TRUE;",
+                 "    END_IF;",
+                 "END_FOR;",
+                 "IF @clamped THEN",
+                 "    @status := 1;",
+                 "END_IF;",
+                 "IF @bad THEN",
+                 "    @status := @status + 12; (* 8: invalid input, 4: physics layer only *)",
+                 "END_IF;", ("END_REGION",)]
+    body.append(("REGION", "Physics layer"))
+    if block.has_physics and block.recurrent:
+        body += ["@u_phy_pct := PHY_GAIN[1] * @phi[1] + PHY_U * @phi[5] + PHY_C;",
+                 "FOR @i := 2 TO 4 DO",
+                 "    @u_phy_pct := @u_phy_pct + PHY_GAIN[@i] * (@phi[@i] - @phi[@i - 1]);",
+                 "END_FOR;"]
+    elif block.has_physics:
+        body += ["@u_phy_pct := PHY_C;",
+                 f"FOR @i := 1 TO {n} DO",
+                 "    @u_phy_pct := @u_phy_pct + PHY_W[@i] * @phi[@i];",
+                 "END_FOR;"]
+    else:
+        body += ["@u_phy_pct := 0.0; (* this model has no physics layer *)"]
+    body.append(("END_REGION",))
+    if block.has_nn:
+        body += [("REGION", "Network input scaling"),
+                 f"FOR @i := 1 TO {n} DO",
+                 "    @z0[@i] := (@phi[@i] - IN_OFFSET[@i]) / IN_SCALE[@i];",
+                 "END_FOR;", ("END_REGION",)]
+        body += _layer_lines(block, precision)
+        body += [f"@u_nn_pct := OUT_OFFSET + OUT_SCALE * @h{len(spec.layers)}[1];"]
+    else:
+        body += ["@u_nn_pct := 0.0; (* this model has no network *)"]
+    body += [("REGION", "Output guard and saturation"),
+             "IF @status >= 8 THEN",
+             "    @u_ff_pct := @u_phy_pct;",
+             "ELSIF ABS(@u_nn_pct) <= NN_LIMIT_PCT THEN",
+             "    @u_ff_pct := @u_phy_pct + @u_nn_pct;",
+             "ELSE",
+             "    @u_ff_pct := @u_phy_pct; (* network rejected: physics layer only *)",
+             "    @status := @status + 4;",
+             "END_IF;"]
+    body += _clamp_lines("@u_ff_pct", "U_MIN_PCT", "U_MAX_PCT", flag="@status := @status + 2;")
+    body.append(("END_REGION",))
+    if block.recurrent:
+        body += [("REGION", "History"),
+                 "@pL_hist_bar[3] := @pL_hist_bar[2];",
+                 "@pL_hist_bar[2] := @pL_hist_bar[1];",
+                 "@pL_hist_bar[1] := @p;",
+                 "@u_prev_pct := @u_ff_pct;", ("END_REGION",)]
+    return PouSource(
+        name=block.fb_name, kind="FUNCTION_BLOCK", precision=precision, header=header,
+        sections=(("input", inputs), ("output", outputs), ("static", tuple(static)),
+                  ("constant", tuple(consts)), ("temp", tuple(temp))),
+        body=tuple(body),
+    )
+
+
+# ------------------------------------------------------------------------------ replay program
+def test_program_pou(block: Block, vectors: object, *, precision: Precision) -> PouSource:
+    """A ``PROGRAM`` that replays ``vectors`` (:class:`~._vectors.TestVectors`) through the block.
+
+    All vectors run in the first scan (``done`` then stays TRUE); ``mismatches`` counts rows
+    whose ``u_ff_pct`` or ``u_phy_pct`` differ by more than ``TOL_ABS + TOL_REL * |expected|``
+    or whose ``status`` differs. Rows with a NaN input get ``0.0 / 0.0`` at run time, or the
+    invalid surrogate ``1.0E35`` (same expected result) when ``include_nan`` is FALSE.
+    """
+    T = precision.st_type
+    N = vectors.n
+    tol_abs, tol_rel = vectors.tolerance
+    consts: list[VarDecl] = [
+        VarDecl("N_VECTORS", "INT", (), N),
+        VarDecl("TOL_ABS", T, (), tol_abs, "absolute tolerance [%]"),
+        VarDecl("TOL_REL", T, (), tol_rel, "relative tolerance"),
+        VarDecl("INVALID_SURROGATE", T, (), 1.0e35, "> FINITE_MAX: handled like NaN"),
+    ]
+    body: list[object] = [
+        "IF NOT @done THEN",
+        "    @zero := 0.0;",
+        "    IF @include_nan THEN",
+        "        @nan_value := @zero / @zero;",
+        "    ELSE",
+        "        @nan_value := INVALID_SURROGATE;",
+        "    END_IF;",
+        "    @mismatches := 0;",
+        "    @first_mismatch := 0;",
+        "    @max_err := 0.0;",
+        "    FOR @k := 1 TO N_VECTORS DO",
+    ]
+    call_args = []
+    for p in block.inputs:
+        arr = f"IN_{p.name.upper()}"
+        if p.kind == "bool":
+            consts.append(VarDecl(arr, "BOOL", ((1, N),), vectors.inputs[p.name].astype(bool).tolist()))
+            call_args.append(f"{p.name} := {arr}[@k]")
+            continue
+        vals = np.asarray(vectors.inputs[p.name], dtype=float)
+        nan = ~np.isfinite(vals)
+        consts.append(VarDecl(arr, T, ((1, N),), np.where(nan, 0.0, vals).tolist(), f"{p.name} [{p.unit}]"))
+        var = f"@x_{p.name}"
+        if nan.any():
+            consts.append(VarDecl(f"NAN_{p.name.upper()}", "BOOL", ((1, N),), nan.tolist(),
+                                  f"rows where {p.name} is NaN"))
+            body += [f"        IF NAN_{p.name.upper()}[@k] THEN",
+                     f"            {var} := @nan_value;",
+                     "        ELSE",
+                     f"            {var} := {arr}[@k];",
+                     "        END_IF;"]
+        else:
+            body.append(f"        {var} := {arr}[@k];")
+        call_args.append(f"{p.name} := {var}")
+    body.append(f"        @dut({', '.join(call_args)});")
+    body.append("        @bad := FALSE;")
+    for out in ("u_ff_pct", "u_phy_pct"):
+        arr = f"EXP_{out.upper()}"
+        consts.append(VarDecl(arr, T, ((1, N),), np.asarray(vectors.expected[out]).tolist(),
+                              f"expected {out} [%]"))
+        body += [f"        @err := ABS(@dut.{out} - {arr}[@k]);",
+                 f"        IF NOT (@err <= TOL_ABS + TOL_REL * ABS({arr}[@k])) THEN",
+                 "            @bad := TRUE;",
+                 "        END_IF;"]
+        if out == "u_ff_pct":
+            body += ["        IF @err > @max_err THEN", "            @max_err := @err;", "        END_IF;"]
+    consts.append(VarDecl("EXP_STATUS", "INT", ((1, N),), np.asarray(vectors.expected["status"]).tolist()))
+    body += ["        IF @dut.status <> EXP_STATUS[@k] THEN",
+             "            @bad := TRUE;",
+             "        END_IF;",
+             "        IF @bad THEN",
+             "            @mismatches := @mismatches + 1;",
+             "            IF @first_mismatch = 0 THEN",
+             "                @first_mismatch := @k;",
+             "            END_IF;",
+             "        END_IF;",
+             "    END_FOR;",
+             "    @checked := N_VECTORS;",
+             "    @done := TRUE;",
+             "END_IF;"]
+    static = [VarDecl("dut", block.fb_name, (), None, "device under test"),
+              VarDecl("include_nan", "BOOL", (), True, "FALSE if the runtime traps on 0.0 / 0.0"),
+              VarDecl("done", "BOOL", (), False, "TRUE after the replay (set FALSE to run it again)"),
+              VarDecl("checked", "INT", (), 0, "number of vectors replayed"),
+              VarDecl("mismatches", "INT", (), 0, "vectors outside the tolerance (0 = pass)"),
+              VarDecl("first_mismatch", "INT", (), 0, "index of the first failing vector (0 = none)"),
+              VarDecl("max_err", T, (), 0.0, "largest |u_ff_pct - expected| [%]")]
+    temp = [VarDecl("k", "INT"), VarDecl("bad", "BOOL"), VarDecl("err", T), VarDecl("zero", T),
+            VarDecl("nan_value", T)]
+    temp += [VarDecl(f"x_{p.name}", T) for p in block.inputs if p.kind != "bool"]
+    header = (f"Replays {N} test vectors of manifest.json through {block.fb_name} ({T}).",
+              "Pass: done = TRUE and mismatches = 0 after the first scan.")
+    return PouSource(name=f"PRG_TEST_{block.base_name.upper()}", kind="PROGRAM", precision=precision,
+                     header=header,
+                     sections=(("static", tuple(static)), ("constant", tuple(consts)), ("temp", tuple(temp))),
+                     body=tuple(body))
+
+
+# ------------------------------------------------------------------------------ generic SX emitter
+def _ident(name: str, used: set[str]) -> str:
+    s = re.sub(r"[^A-Za-z0-9_]", "_", name) or "v"
+    s = re.sub(r"__+", "_", s)
+    if s[0].isdigit() or s.startswith("_"):
+        s = "v" + s
+    s = s.rstrip("_") or "v"
+    if s.upper() in _KEYWORDS or s.lower() in ("w", "t", "k") or s.upper() in used:
+        s = s + "_io"
+    used.add(s.upper())
+    return s
+
+
+_BINARY = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
+_UNARY_FN = {ca.OP_EXP: "EXP", ca.OP_LOG: "LN", ca.OP_SQRT: "SQRT", ca.OP_SIN: "SIN",
+             ca.OP_COS: "COS", ca.OP_TAN: "TAN", ca.OP_ASIN: "ASIN", ca.OP_ACOS: "ACOS",
+             ca.OP_ATAN: "ATAN", ca.OP_FABS: "ABS"}
+_COMPARE = {ca.OP_LT: "<", ca.OP_LE: "<=", ca.OP_EQ: "=", ca.OP_NE: "<>"}
+
+
+def sx_function_pou(f: ca.Function, *, precision: Precision, name: str | None = None,
+                    dialect: Dialect = Dialect.ST) -> PouSource:
+    """Transcribe the instruction list of an SX Function into a ``FUNCTION_BLOCK``.
+
+    Scalar inputs/outputs become scalars, others ``ARRAY[1..nnz]`` (CasADi's column-major
+    nonzeros). Comparisons and logic produce 1.0 / 0.0 as in CasADi; ``fmin``/``fmax`` and
+    ``if_else`` use ``IF`` statements (NaN semantics of C's ``fmin`` are not reproduced: feed
+    finite values). ``tanh`` uses the clamped ``EXP`` form of the feedforward block.
+
+    Raises
+    ------
+    ExportError
+        If ``f`` is not an SX Function, has free variables, or uses an unsupported operation.
+    """
+    if not f.is_a("SXFunction"):
+        raise ExportError(f"Function {f.name()} is not an SX Function; build it from ca.SX (or "
+                          f"call .expand() on an MX Function) before emitting ST")
+    if f.has_free():
+        raise ExportError(f"Function {f.name()} has free variables {f.free_sx()}; make them inputs")
+    T = precision.st_type
+    used: set[str] = set()
+    in_names = [_ident(f.name_in(i), used) for i in range(f.n_in())]
+    out_names = [_ident(f.name_out(i), used) for i in range(f.n_out())]
+
+    def ref_in(i: int, nz: int) -> str:
+        return f"@{in_names[i]}" if f.nnz_in(i) == 1 else f"@{in_names[i]}[{nz + 1}]"
+
+    def ref_out(i: int, nz: int) -> str:
+        return f"@{out_names[i]}" if f.nnz_out(i) == 1 else f"@{out_names[i]}[{nz + 1}]"
+
+    def decl(nm: str, nnz: int, comment: str) -> VarDecl:
+        return VarDecl(nm, T, () if nnz == 1 else ((1, nnz),), None, comment)
+
+    opname = {getattr(ca, a): a[3:].lower() for a in dir(ca) if a.startswith("OP_")}
+    body: list[object] = []
+    consts: dict[int, float] = {}
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_ = list(f.instruction_input(k))
+        o_ = list(f.instruction_output(k))
+        w = [f"@w[{a}]" for a in i_]
+        dst = f"@w[{o_[0]}]" if op != ca.OP_OUTPUT else ""
+        if op != ca.OP_OUTPUT:
+            consts.pop(o_[0], None)
+        if op == ca.OP_CONST:
+            c = float(f.instruction_constant(k))
+            body.append(f"{dst} := {real_literal(c, precision)};")
+            consts[o_[0]] = c
+        elif op == ca.OP_INPUT:
+            body.append(f"{dst} := {ref_in(i_[0], i_[1])};")
+        elif op == ca.OP_OUTPUT:
+            body.append(f"{ref_out(o_[0], o_[1])} := {w[0]};")
+        elif op == ca.OP_ASSIGN:
+            body.append(f"{dst} := {w[0]};")
+        elif op in _BINARY:
+            body.append(f"{dst} := {w[0]} {_BINARY[op]} {w[1]};")
+        elif op == ca.OP_NEG:
+            body.append(f"{dst} := -{w[0]};")
+        elif op == ca.OP_TWICE:
+            body.append(f"{dst} := 2.0 * {w[0]};")
+        elif op == ca.OP_SQ:
+            body.append(f"{dst} := {w[0]} * {w[0]};")
+        elif op == ca.OP_INV:
+            body.append(f"{dst} := 1.0 / {w[0]};")
+        elif op in _UNARY_FN:
+            body.append(f"{dst} := {_UNARY_FN[op]}({w[0]});")
+        elif op == ca.OP_TANH:
+            body += [f"@t := {w[0]};"] + _clamp_lines("@t", "-TANH_CLAMP", "TANH_CLAMP")
+            body.append(f"{dst} := 1.0 - 2.0 / (EXP(2.0 * @t) + 1.0);")
+        elif op in (ca.OP_POW, ca.OP_CONSTPOW):
+            e = consts.get(i_[1])
+            if e is not None and float(e).is_integer() and 1 <= e <= 4:
+                body.append(f"{dst} := {' * '.join([w[0]] * int(e))};")
+            elif dialect is Dialect.SCL:
+                body.append(f"{dst} := {w[0]} ** {w[1]};")
+            else:
+                body.append(f"{dst} := EXPT({w[0]}, {w[1]});")
+        elif op in (ca.OP_FMIN, ca.OP_FMAX):
+            cmp = "<" if op == ca.OP_FMIN else ">"
+            body += [f"IF {w[0]} {cmp} {w[1]} THEN", f"    @t := {w[0]};", "ELSE", f"    @t := {w[1]};",
+                     "END_IF;", f"{dst} := @t;"]
+        elif op in _COMPARE:
+            body += [f"IF {w[0]} {_COMPARE[op]} {w[1]} THEN", f"    {dst} := 1.0;", "ELSE",
+                     f"    {dst} := 0.0;", "END_IF;"]
+        elif op == ca.OP_NOT:
+            body += [f"IF {w[0]} = 0.0 THEN", f"    {dst} := 1.0;", "ELSE", f"    {dst} := 0.0;", "END_IF;"]
+        elif op in (ca.OP_AND, ca.OP_OR):
+            lg = "AND" if op == ca.OP_AND else "OR"
+            body += [f"IF ({w[0]} <> 0.0) {lg} ({w[1]} <> 0.0) THEN", f"    {dst} := 1.0;", "ELSE",
+                     f"    {dst} := 0.0;", "END_IF;"]
+        elif op == ca.OP_IF_ELSE_ZERO:
+            body += [f"IF {w[0]} <> 0.0 THEN", f"    @t := {w[1]};", "ELSE", "    @t := 0.0;", "END_IF;",
+                     f"{dst} := @t;"]
+        elif op == ca.OP_SIGN:
+            body += [f"IF {w[0]} > 0.0 THEN", "    @t := 1.0;", f"ELSIF {w[0]} < 0.0 THEN", "    @t := -1.0;",
+                     "ELSE", "    @t := 0.0;", "END_IF;", f"{dst} := @t;"]
+        else:
+            raise ExportError(f"Function {f.name()}: CasADi operation {opname.get(op, op)!r} has no "
+                              f"ST transcription; rewrite it with +, -, *, /, exp, log, sqrt, fabs, "
+                              f"fmin, fmax, tanh, pow, comparisons or if_else")
+    fb = name or f"FB_{f.name().upper()}"
+    inputs = tuple(decl(nm, f.nnz_in(i), f"input {f.name_in(i)} of {f.name()}") for i, nm in enumerate(in_names))
+    outputs = tuple(decl(nm, f.nnz_out(i), f"output {f.name_out(i)} of {f.name()}")
+                    for i, nm in enumerate(out_names))
+    temp = (VarDecl("w", T, ((0, max(f.sz_w(), 1) - 1),), None, "CasADi work vector"),
+            VarDecl("t", T, (), None, "scratch"))
+    constant = (VarDecl("TANH_CLAMP", T, (), TANH_CLAMP),) if "TANH_CLAMP" in "".join(
+        s for s in body if isinstance(s, str)) else ()
+    header = (f"{fb}: transcription of the CasADi SX Function {f} by pgnn-casadi",
+              f"{f.n_instructions()} instructions; one call evaluates the Function once. Precision {T}.")
+    return PouSource(name=fb, kind="FUNCTION_BLOCK", precision=precision, header=header,
+                     sections=(("input", inputs), ("output", outputs), ("constant", constant),
+                               ("temp", temp)),
+                     body=tuple(body))

@@ -1,0 +1,137 @@
+"""export(): all formats, manifest, replay from the directory alone, CLI, and bad-input behaviour."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+
+from pgnn_casadi.cli import main
+from pgnn_casadi.codegen import (
+    ContractionWarning,
+    ExampleKind,
+    Format,
+    Precision,
+    example_spec,
+    export,
+    read_manifest,
+    replay,
+    validate_plcopen,
+)
+from pgnn_casadi.errors import ArtefactError, ExportError, OutputExistsError
+
+
+def _model_dir(tmp_path, spec, name="model"):
+    d = tmp_path / name
+    d.mkdir()
+    spec.save(d / "feedforward.json")
+    (d / "metrics.json").write_text(json.dumps({"val_mse_pct2": 0.0233}))
+    return d
+
+
+def _snapshot(d):
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+def test_export_all_and_replay_from_directory_alone(tmp_path):
+    model = _model_dir(tmp_path, example_spec(ExampleKind.PGNN, seed=1))
+    res = export(model, formats="all", out_dir=tmp_path / "out", precision=Precision.REAL)
+    # move the export elsewhere and delete the model: the replay must need only the directory
+    moved = tmp_path / "elsewhere" / "plc"
+    shutil.copytree(res["out_dir"], moved)
+    shutil.rmtree(model)
+    shutil.rmtree(res["out_dir"])
+    m = read_manifest(moved)
+    assert m["formats"] == [f.value for f in Format] and m["precision"] == "real"
+    assert m["model"]["training_metrics"] == {"val_mse_pct2": 0.0233}
+    assert m["model"]["contraction_warning"] is False and m["model"]["contraction_bound"] < 1
+    assert [p["unit"] for p in m["interface"]["inputs"]] == ["bar", "%", "1"]
+    assert len(m["test_vectors"]["sequence"]["rows"]) >= 200 and len(m["files"]) == 10
+    assert all(len(f["sha256"]) == 64 for f in m["files"])
+    validate_plcopen((moved / "pgnn_ff_plcopen.xml").read_text())
+    results = {r.artefact: r for r in replay(moved)}
+    assert set(results) == {"st", "scl", "plcopen", "c:pgnn_ff", "c:pgnn_ff_f32", "casadi.external:pgnn_ff", "onnx"}
+    for r in results.values():
+        assert r.mismatches == 0, r
+        assert r.program_mismatches in (None, 0), r
+    assert results["st"].max_rel_err <= 1e-5 and results["c:pgnn_ff"].max_rel_err <= 1e-12
+    assert m["onnx"]["ort_vs_torch_rel"] <= 1e-6 and m["onnx"]["float16_vs_model_abs_pct"] > 0
+    # a changed file is detected
+    f = moved / "FB_PGNN_FF.st"
+    f.write_text(f.read_text().replace("1.0 - 2.0", "1.0 - 2.00001", 1))
+    with pytest.raises(ArtefactError, match="SHA-256"):
+        replay(moved)
+
+
+def test_lreal_st_export_replays_at_1e_12(tmp_path):
+    res = export(example_spec(ExampleKind.PGNN, seed=2), formats=[Format.ST, Format.SCL],
+                 out_dir=tmp_path / "o", precision="lreal")
+    (r_st, r_scl) = replay(res["out_dir"])
+    assert r_st.max_rel_err <= 1e-12 and r_scl.max_rel_err <= 1e-12
+    assert r_st.program_mismatches == 0 and r_scl.program_mismatches == 0
+
+
+def test_contraction_warning_python_cli_and_manifest(tmp_path, capsys):
+    spec = example_spec(ExampleKind.PGNN, seed=1, nn_gain=3.0)
+    assert spec.contraction_bound() >= 1
+    with pytest.warns(ContractionWarning, match="contraction_bound"):
+        res = export(spec, formats="st", out_dir=tmp_path / "a")
+    assert res["manifest"]["model"]["contraction_warning"] is True and res["manifest"]["warnings"]
+    model = _model_dir(tmp_path, spec)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        status = main(["export", str(model), "--format", "st", "--out", str(tmp_path / "b")])
+    assert status == 0
+    assert "WARNING: contraction_bound()" in capsys.readouterr().err
+
+
+def test_bad_inputs_leave_directory_untouched(tmp_path, capsys, monkeypatch):
+    spec = example_spec(ExampleKind.PHYSICAL)
+    out = tmp_path / "out"
+    export(spec, formats="st", out_dir=out)
+    before = _snapshot(out)
+    with pytest.raises(ExportError, match="unknown export format"):
+        export(spec, formats="st,pdf", out_dir=out, force=True)
+    assert main(["export", str(_model_dir(tmp_path, spec)), "--format", "vhdl", "--out", str(out)]) == 2
+    assert "unknown export format" in capsys.readouterr().err
+    # a model artefact of the wrong format/version
+    wrong = tmp_path / "wrong"
+    wrong.mkdir()
+    d = spec.to_dict()
+    d["format"] = "pgnn-casadi/feedforward/0"
+    (wrong / "feedforward.json").write_text(json.dumps(d))
+    with pytest.raises(ArtefactError, match="re-train or re-export"):
+        export(wrong, formats="all", out_dir=out, force=True)
+    assert main(["export", str(wrong), "--out", str(out), "--force"]) == 2
+    # unwritable location (root can write almost anywhere, but not into /proc)
+    with pytest.raises(ExportError, match=r"cannot create a working directory|not writable"):
+        export(spec, formats="st", out_dir="/proc/pgnn_codegen_test_out")
+    # existing results are never overwritten without force
+    with pytest.raises(OutputExistsError, match="--force"):
+        export(spec, formats="st", out_dir=out)
+    # a failure in the middle of the build (with force) leaves the old export as it was
+    import pgnn_casadi.codegen._export as ex
+
+    def boom(*a, **k):
+        raise ExportError("simulated failure")
+
+    monkeypatch.setattr(ex, "render_scl", boom)
+    with pytest.raises(ExportError, match="simulated"):
+        export(spec, formats="st,scl", out_dir=out, force=True)
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temp dirs left
+
+
+def test_cli_verify_roundtrip(tmp_path, capsys):
+    model = _model_dir(tmp_path, example_spec(ExampleKind.PHYSICAL))
+    assert main(["export", str(model), "--format", "st,plcopen", "--precision", "real", "--out",
+                 str(tmp_path / "plc"), "--verify"]) == 0
+    text = capsys.readouterr().out
+    assert "FB_PHYSICAL_FF.st" in text and "mismatches=0" in text
+    m = read_manifest(tmp_path / "plc")
+    assert [p["unit"] for p in m["interface"]["inputs"]] == ["bar", "%", "1"]
+    rows = np.array([r[:1] for r in m["test_vectors"]["sequence"]["rows"]], dtype=object)
+    assert any(v == "NaN" for v in rows.ravel())  # invalid inputs are part of the vectors
