@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown benchmark {args.name!r}; available: {', '.join(available())}")
     spec = importlib.util.spec_from_file_location(f"bench_{args.name}", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses in a benchmark module look themselves up here
     spec.loader.exec_module(module)
     result = module.run(quick=args.quick)
     sys.stdout.flush()

@@ -51,38 +51,61 @@ __all__ = [
 
 @dataclasses.dataclass(frozen=True)
 class Channel:
-    """A known log column: ``column = si_value * scale``."""
+    """A known log column: ``column = si_value * num / den`` (exact integer factors).
+
+    Conversions multiply or divide by the integer factor, never by an inexact decimal such as
+    1e-5, so ``5 bar`` is exactly ``500000.0 Pa`` and back.
+    """
 
     column: str
     si_name: str
     unit: str
-    scale: float
+    num: int
+    den: int
     description: str
+
+    @property
+    def scale(self) -> float:
+        """``column / si_value``."""
+        return self.num / self.den
+
+    def to_log(self, si: np.ndarray | float) -> np.ndarray | float:
+        """SI value(s) in the column's unit."""
+        return si * self.num / self.den if self.num != 1 else si / self.den
+
+    def to_si(self, value: np.ndarray | float) -> np.ndarray | float:
+        """Column value(s) in SI."""
+        return value * self.den / self.num if self.den != 1 else value / self.num
+
+
+def _ch(column: str, si_name: str, unit: str, factor: str, description: str) -> Channel:
+    num, den = (int(v) for v in factor.split("/"))
+    return Channel(column, si_name, unit, num, den, description)
 
 
 CHANNELS: tuple[Channel, ...] = (
-    Channel("t_s", "t", "s", 1.0, "time"),
-    Channel("u_pct", "u", "%", 1.0, "valve opening command of the (force-controlled) cylinder"),
-    Channel("x_mm", "x", "mm", 1e3, "piston position from the stroke midpoint"),
-    Channel("v_mm_s", "v", "mm/s", 1e3, "piston velocity"),
-    Channel("pA_bar", "pA", "bar", 1e-5, "piston-side chamber pressure, absolute"),
-    Channel("pB_bar", "pB", "bar", 1e-5, "rod-side chamber pressure, absolute"),
-    Channel("F_ext_N", "F_ext", "N", 1.0, "external (material / load) force"),
-    Channel("F_ref_N", "F_ref", "N", 1.0, "force set-point"),
-    Channel("F_N", "F", "N", 1.0, "actuator force p_A A_A - p_B A_B"),
-    Channel("v2_mm_s", "v2_ref", "mm/s", 1e3,
-            "velocity set-point of the rig's velocity-mode cylinder 2 (cylinder 1's direction)"),
-    Channel("pA2_bar", "pA2", "bar", 1e-5, "rig cylinder 2 piston-side pressure"),
-    Channel("pB2_bar", "pB2", "bar", 1e-5, "rig cylinder 2 rod-side pressure"),
-    Channel("u2_pct", "u2", "%", 1.0, "rig cylinder 2 valve opening"),
-    Channel("F2_N", "F2", "N", 1.0, "rig cylinder 2 actuator force"),
-    Channel("F_p_N", "F_p", "N", 1.0, "pushing force F_act - F_int (process)"),
-    Channel("u_spool_pct", "u_spool", "%", 1.0, "effective spool opening (with spool dynamics)"),
-    Channel("u_spool2_pct", "u_spool2", "%", 1.0, "effective spool opening of rig cylinder 2"),
-    Channel("u_ff_pct", "u_ff", "%", 1.0, "feed-forward part of the valve command"),
-    Channel("u_fb_pct", "u_fb", "%", 1.0, "feedback (PI) part of the valve command"),
-    Channel("pL_bar", "pL", "bar", 1e-5, "load pressure p_A - p_B"),
-    Channel("pL_ref_bar", "pL_ref", "bar", 1e-5, "load-pressure reference F_ref / A_bar"),
+    _ch("t_s", "t", "s", "1/1", "time"),
+    _ch("u_pct", "u", "%", "1/1", "valve opening command of the (force-controlled) cylinder"),
+    _ch("x_mm", "x", "mm", "1000/1", "piston position from the stroke midpoint"),
+    _ch("v_mm_s", "v", "mm/s", "1000/1", "piston velocity"),
+    _ch("pA_bar", "pA", "bar", "1/100000", "piston-side chamber pressure, absolute"),
+    _ch("pB_bar", "pB", "bar", "1/100000", "rod-side chamber pressure, absolute"),
+    _ch("F_ext_N", "F_ext", "N", "1/1", "external (material / load) force"),
+    _ch("F_ref_N", "F_ref", "N", "1/1", "force set-point"),
+    _ch("F_N", "F", "N", "1/1", "actuator force p_A A_A - p_B A_B"),
+    _ch("v2_mm_s", "v2_ref", "mm/s", "1000/1",
+        "velocity set-point of the rig's velocity-mode cylinder 2 (cylinder 1's direction)"),
+    _ch("pA2_bar", "pA2", "bar", "1/100000", "rig cylinder 2 piston-side pressure"),
+    _ch("pB2_bar", "pB2", "bar", "1/100000", "rig cylinder 2 rod-side pressure"),
+    _ch("u2_pct", "u2", "%", "1/1", "rig cylinder 2 valve opening"),
+    _ch("F2_N", "F2", "N", "1/1", "rig cylinder 2 actuator force"),
+    _ch("F_p_N", "F_p", "N", "1/1", "pushing force F_act - F_int (process)"),
+    _ch("u_spool_pct", "u_spool", "%", "1/1", "effective spool opening (with spool dynamics)"),
+    _ch("u_spool2_pct", "u_spool2", "%", "1/1", "effective spool opening of rig cylinder 2"),
+    _ch("u_ff_pct", "u_ff", "%", "1/1", "feed-forward part of the valve command"),
+    _ch("u_fb_pct", "u_fb", "%", "1/1", "feedback (PI) part of the valve command"),
+    _ch("pL_bar", "pL", "bar", "1/100000", "load pressure p_A - p_B"),
+    _ch("pL_ref_bar", "pL_ref", "bar", "1/100000", "load-pressure reference F_ref / A_bar"),
 )
 
 _BY_COLUMN = {c.column: c for c in CHANNELS}
@@ -148,7 +171,7 @@ class Trajectory:
         data = {}
         for name, values in channels.items():
             ch = channel_for(name)
-            data[ch.column] = np.asarray(values, dtype=float) * ch.scale
+            data[ch.column] = ch.to_log(np.asarray(values, dtype=float))
         return cls(np.asarray(t, dtype=float), data, dict(metadata or {}))
 
     # ------------------------------------------------------------- access
@@ -175,7 +198,7 @@ class Trajectory:
     def si(self, name: str) -> np.ndarray:
         """Values of a known channel in SI (``"x"`` -> metres, from ``x_mm``)."""
         ch = channel_for(name)
-        return self[ch.column] / ch.scale
+        return ch.to_si(self[ch.column])
 
     @property
     def fs(self) -> float:
@@ -245,6 +268,9 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, *, force: bool = 
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -367,8 +393,8 @@ def _parse(text: str, src: str, require: tuple[str, ...]) -> Trajectory:
     if bad.size:
         k = int(bad[0])
         raise LogFormatError(
-            f"log {src}, line {line_numbers[k + 1]}, column t_s: time {t[k + 1]!r} does not "
-            f"increase (previous sample {t[k]!r} at line {line_numbers[k]}); t_s must be strictly "
+            f"log {src}, line {line_numbers[k + 1]}, column t_s: time {float(t[k + 1])!r} does not "
+            f"increase (previous sample {float(t[k])!r} at line {line_numbers[k]}); t_s must be strictly "
             f"increasing: sort the rows and drop duplicates"
         )
     for c in _PRESSURE_COLUMNS:
@@ -378,7 +404,7 @@ def _parse(text: str, src: str, require: tuple[str, ...]) -> Trajectory:
             if neg.size:
                 k = int(neg[0])
                 raise LogFormatError(
-                    f"log {src}, line {line_numbers[k]}, column {c}: {col[k]!r} bar is negative; "
+                    f"log {src}, line {line_numbers[k]}, column {c}: {float(col[k])!r} bar is negative; "
                     f"pressures are absolute (add the ambient ~1.013 bar to gauge readings)"
                 )
     data = {c: arr[:, j] for j, c in enumerate(cols) if c != "t_s"}

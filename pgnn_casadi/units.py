@@ -167,7 +167,7 @@ def parse_quantity(text: Any, kind: str, *, name: str = "value", source: str = "
         ) from None
     target = ureg.Unit(DIMENSIONS[kind])
     if not isinstance(q, ureg.Quantity) or q.dimensionality != target.dimensionality:
-        got = q.dimensionality if isinstance(q, ureg.Quantity) else "a plain number"
+        got = _dims_text(q.dimensionality) if isinstance(q, ureg.Quantity) else "a plain number"
         article = "an" if kind[0] in "aeiou" else "a"
         raise UnitError(
             f"{name} = {text!r}{where}: expected {article} {kind.replace('_', ' ')} "
@@ -177,6 +177,14 @@ def parse_quantity(text: Any, kind: str, *, name: str = "value", source: str = "
     if not math.isfinite(value):
         raise UnitError(f"{name} = {text!r}{where}: value is not finite")
     return value
+
+
+def _dims_text(dims: Any) -> str:
+    """``[length] ** 2`` style text of a pint dimensionality (pint cannot format Fraction exponents)."""
+    items = dict(dims).items()
+    if not items:
+        return "dimensionless"
+    return " * ".join(k if v == 1 else f"{k} ** {float(v):g}" for k, v in items)
 
 
 def to_unit(value_si: float, kind: str, unit: str) -> float:

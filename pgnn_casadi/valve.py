@@ -457,7 +457,10 @@ def _factor(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
 
     scale = max(float(np.abs(values).max()), 1e-300)
     d = grid - grid[0]
-    coef = np.polyfit(d, values, 3)
+    # cubic through the first point exactly (no flow at u = 0 or dp = 0 stays exactly none)
+    A = np.column_stack([d**3, d**2, d])
+    c3, c2, c1 = np.linalg.lstsq(A, values - values[0], rcond=None)[0]
+    coef = np.array([c3, c2, c1, values[0]])
     if np.abs(np.polyval(coef, d) - values).max() <= 1e-6 * scale:
         return coef.reshape(4, 1)
     return CubicSpline(grid, values, bc_type="not-a-knot").c

@@ -99,7 +99,7 @@ def _parse_init(text: str, state_names: tuple[str, ...]) -> dict[str, float]:
                 f"{', '.join(channel_for(s).column for s in state_names if _known(s))})"
             )
         try:
-            out[ch.si_name] = float(val) / ch.scale
+            out[ch.si_name] = float(ch.to_si(float(val)))
         except ValueError:
             raise ConfigurationError(f"--init: {key}={val!r} is not a number") from None
     return out

@@ -4,7 +4,7 @@ Public names are re-exported here; the implementation lives in private modules.
 """
 
 from ._artefact import ARTEFACT_FORMAT, load_model, save_model
-from ._data import BenchmarkData, RegressionData, SplitMode, benchmark_data, recurrent_data
+from ._data import BenchmarkData, RegressionData, SplitMode, benchmark_data, recurrent_data, regression_rows
 from ._scaling import RegressorScaling, physics_layer_scaled
 from ._train import (
     STANDALONE_SETTINGS,
@@ -43,6 +43,7 @@ __all__ = [
     "load_model",
     "physics_layer_scaled",
     "recurrent_data",
+    "regression_rows",
     "save_model",
     "train_benchmark_nn",
     "train_pgnn",

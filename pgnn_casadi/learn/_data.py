@@ -27,6 +27,7 @@ __all__ = [
     "SplitMode",
     "RegressionData",
     "recurrent_data",
+    "regression_rows",
     "BenchmarkData",
     "benchmark_data",
 ]
@@ -68,6 +69,20 @@ class RegressionData:
     def n(self) -> int:
         """Number of rows."""
         return int(self.target.size)
+
+
+def regression_rows(pL: np.ndarray, u: np.ndarray, t: np.ndarray) -> RegressionData:
+    """Rows of one contiguous series, all in ``train`` (see :func:`~pgnn_casadi.inverse.regressor_matrix`).
+
+    Examples
+    --------
+    >>> d = regression_rows(np.arange(8.0), np.arange(8.0) * 10, np.arange(8.0))
+    >>> d.phi[0].tolist(), float(d.target[0]), float(d.time[0])
+    ([3.0, 2.0, 1.0, 0.0, 10.0, 1.0], 20.0, 2.0)
+    """
+    r = regressor_matrix(pL, u)
+    return RegressionData(np.asarray(r.phi), np.asarray(r.target), np.zeros(len(r)),
+                          np.asarray(t, dtype=float)[r.k], np.arange(len(r)), np.arange(0))
 
 
 def recurrent_data(
