@@ -298,12 +298,60 @@ def _stage_training(ctx: Context) -> None:
     ctx.report.extend(lines)
 
 
+def _stage_export(ctx: Context) -> None:
+    import warnings
+
+    from .codegen import Format, Precision, export, replay
+
+    model_dir = ctx.out / "models" / "pgnn"
+    root = ctx.out / "export"
+    root.mkdir(parents=True, exist_ok=True)
+    errors: dict[str, float] = {}
+    files: dict[str, list[str]] = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for prec, formats in ((Precision.LREAL, "all"), (Precision.REAL, (Format.ST, Format.SCL, Format.PLCOPEN))):
+            out = root / f"pgnn_{prec.value}"
+            res = export(model_dir, formats=formats, out_dir=out, precision=prec)
+            files[prec.value] = sorted(str(Path(f).name) if not isinstance(f, dict) else f.get("path", "")
+                                       for f in res["manifest"]["files"])
+            for r in replay(out):
+                if r.artefact == "st":
+                    errors[f"st_{prec.value}"] = r.max_abs_err
+                elif r.artefact.startswith("c:"):
+                    errors["c_float" if r.artefact.endswith("_f32") else "c_double"] = r.max_abs_err
+                elif r.artefact == "onnx":
+                    errors["onnx"] = r.max_abs_err
+                elif r.artefact in ("scl", "plcopen"):
+                    errors[f"{r.artefact}_{prec.value}"] = r.max_abs_err
+                if r.mismatches:
+                    ctx.report_warnings.append(f"export {prec.value}: {r.artefact} has {r.mismatches} mismatching "
+                                               f"test vectors (max error {r.max_abs_err:.3g} %)")
+    for w in caught:
+        ctx.report_warnings.append(f"export: {w.message}")
+    ctx.summary["export"] = {"dir": "export", "model": "models/pgnn",
+                             "max_abs_error": {k: errors.get(k) for k in
+                                               ("c_double", "c_float", "st_lreal", "st_real", "onnx")},
+                             "max_abs_error_other": {k: v for k, v in errors.items()
+                                                     if k not in ("c_double", "c_float", "st_lreal", "st_real",
+                                                                  "onnx")},
+                             "unit": "% valve opening, against the manifest's test vectors"}
+    lines = ["## PLC code generation", "",
+             "The PGNN exported to C (double and float), IEC 61131-3 ST, Siemens SCL, PLCopen XML (LREAL and "
+             "REAL) and ONNX, each replayed against the Python model's test vectors in the manifest:", "",
+             "| artefact | max abs error [% opening] |", "|---|---|"]
+    lines += [f"| {k} | {v:.3g} |" for k, v in sorted(errors.items()) if v is not None]
+    lines += ["", "Files: `export/pgnn_lreal/`, `export/pgnn_real/` (see each `manifest.json`).", ""]
+    ctx.report.extend(lines)
+
+
 STAGES: tuple[Stage, ...] = (
     Stage("model", "plant model: Fig. 2 and Fig. 4 analogues", _stage_model),
     Stage("reduce", "reduced model (Fig. 5) and discrete inverse theta_phy", _stage_reduce),
     Stage("datasets", "training data on the virtual rig (Figs. 12-15, Table 4)", _stage_datasets),
     Stage("training", "PGNN, standalone NN, benchmark NN, LS physical model (Figs. 11, 16-18, Table 6)",
           _stage_training),
+    Stage("export", "PLC code for the PGNN: C, ST, SCL, PLCopen XML, ONNX, verified", _stage_export),
 )
 
 

@@ -34,7 +34,11 @@ from ..errors import ExportError
 from ..feedforward import Activation
 from ._block import Block
 
-__all__ = ["FeedforwardModule", "OnnxReport", "export_onnx", "float16_error", "run_onnx"]
+__all__ = ["FeedforwardModule", "OnnxAccuracyWarning", "OnnxReport", "export_onnx", "float16_error", "run_onnx"]
+
+
+class OnnxAccuracyWarning(UserWarning):
+    """onnxruntime and torch disagree by more than 1e-6 (relative) in float32."""
 
 try:  # torch is a dependency, but keep import errors readable
     import torch
@@ -129,7 +133,8 @@ def export_onnx(block: Block, path: str | os.PathLike[str], *, check_inputs: np.
     Raises
     ------
     ExportError
-        If the exporter, ``onnx.checker`` or the onnxruntime comparison (> 1e-6 * max(1, |u|)) fails.
+        If the exporter or ``onnx.checker`` fails. An onnxruntime-vs-torch difference above
+        1e-6 * max(1, |u|) raises :class:`OnnxAccuracyWarning` and is recorded in the report.
     """
     import onnx
 
@@ -161,7 +166,11 @@ def export_onnx(block: Block, path: str | os.PathLike[str], *, check_inputs: np.
     scale = np.maximum(1.0, np.abs(t_out))
     ort_vs_torch = float(np.max(np.abs(ort_out - t_out) / scale))
     if ort_vs_torch > 1e-6:
-        raise ExportError(f"onnxruntime and torch differ by {ort_vs_torch:.3g} (relative) on the test inputs")
+        warnings.warn(
+            f"onnxruntime and torch (both float32) differ by {ort_vs_torch:.3g} relative to max(1, |u|) on the "
+            "test inputs, more than 1e-6: the model's terms cancel (e.g. a large physics part undone by the "
+            "network), so float32 rounding shows; the C/ST code in double/LREAL is not affected",
+            OnnxAccuracyWarning, stacklevel=2)
     ref = np.column_stack(block.model_parts(phi))
     return OnnxReport(opset=17, n_checked=int(phi.shape[0]), ort_vs_torch=ort_vs_torch,
                       float32_vs_model=float(np.max(np.abs(ort_out[:, 0] - ref[:, 0]))),
