@@ -104,6 +104,9 @@ CHANNELS: tuple[Channel, ...] = (
     _ch("u_spool2_pct", "u_spool2", "%", "1/1", "effective spool opening of rig cylinder 2"),
     _ch("u_ff_pct", "u_ff", "%", "1/1", "feed-forward part of the valve command"),
     _ch("u_fb_pct", "u_fb", "%", "1/1", "feedback (PI) part of the valve command"),
+    _ch("u_phy_pct", "u_phy", "%", "1/1", "physics-layer part of a PGNN feed-forward"),
+    _ch("u_nn_pct", "u_nn", "%", "1/1", "network part of a feed-forward"),
+    _ch("F_true_N", "F_true", "N", "1/1", "actuator force without sensor noise (simulation only)"),
     _ch("pL_bar", "pL", "bar", "1/100000", "load pressure p_A - p_B"),
     _ch("pL_ref_bar", "pL_ref", "bar", "1/100000", "load-pressure reference F_ref / A_bar"),
 )

@@ -1,0 +1,221 @@
+"""Closed-loop speed with the PGNN feedforward: CasADi graph against a scipy ``solve_ivp`` loop.
+
+Scenario: 60 s (5 s with ``--quick``) on the virtual rig (paper parameters, 40 Hz spool, sensor
+noise), cylinder 2 at 40 mm/s reversing at +-150 mm, cylinder 1 force-controlled on random ramps
+between 1 and 5 kN by the Fig. 8 controller (PI + PGNN feedforward, 4 ms control period, logging at
+250 Hz, one sample per period). The PGNN is trained here in a few seconds (one stroke, a few
+epochs: its accuracy does not matter for timing); training time is not measured.
+
+* Toolkit: the closed loop as one CasADi Function
+  (:meth:`~pgnn_casadi.simulate.Simulator.closed_loop_horizon`: rig RK4 sub-steps, PI, PGNN
+  recurrence, ``mapaccum`` over the periods), JIT-compiled with the default RK4 step (0.125 ms,
+  32 sub-steps per period); compile time reported separately, real-time factor from the best of 3
+  warm runs. Variants with coarser RK4 steps are reported too.
+* scipy: ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-6 of each state's scale) on the same right-hand
+  side, evaluated numerically through the configuration's CasADi ``rhs`` Function (buffer call),
+  restarted every control period; the PI is computed in Python and the PGNN in torch (float32, as
+  trained, :class:`~pgnn_casadi.export_casadi.TorchFeedforward`) with its history kept in Python.
+  With ``--quick`` scipy runs the first 2 s and its time is extrapolated per simulated second.
+
+The two force traces are compared as a sanity check: they agree to a few mN in the median; they
+differ by up to kilonewtons for a while after each stroke reversal, where the piston sticks and
+slips (the discontinuous friction amplifies integrator and float32-vs-float64 feedforward
+differences; see the closed-loop docs).
+
+Goals (reported, not asserted): >= 1000x real time, >= 100x faster than scipy. Last stdout line:
+``{"realtime_factor": .., "speedup_vs_scipy": .., ...}``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from pgnn_casadi.control import ForceController
+from pgnn_casadi.datasets import PgnnProtocol, pgnn_dataset
+from pgnn_casadi.export_casadi import TorchFeedforward
+from pgnn_casadi.inverse import DiscreteInverse
+from pgnn_casadi.learn import TrainingSettings, recurrent_data, train_pgnn
+from pgnn_casadi.params import paper_parameters
+from pgnn_casadi.pi import FORCE_PI_GAINS
+from pgnn_casadi.protocols import random_ramps, stroke_velocity_schedule
+from pgnn_casadi.reduce import ReducedModel
+from pgnn_casadi.simulate import SimulationSettings, Simulator
+from pgnn_casadi.virtual_rig import VirtualRig
+
+__all__ = ["run"]
+
+FS = 250.0  #: logging rate = control rate (Hz)
+SCIPY_RTOL = 1e-6
+_STATE_SCALE = {"x": 0.1, "v": 0.1, "pA": 1e6, "pB": 1e6, "pA2": 1e6, "pB2": 1e6, "I_v": 1e-3,
+                "u_spool": 10.0, "du_spool": 1e4, "u_spool2": 10.0, "du_spool2": 1e4}
+
+
+class _Buffered:
+    """Numeric evaluation of a CasADi Function through its low-overhead buffer interface."""
+
+    def __init__(self, fn: ca.Function) -> None:
+        self._buf, self._trigger = fn.buffer()
+        self._args = [np.zeros(fn.size1_in(i)) for i in range(fn.n_in())]
+        self._res = np.zeros(fn.size1_out(0))
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        self._buf.set_res(0, memoryview(self._res))
+
+    def __call__(self, *args: np.ndarray) -> np.ndarray:
+        for dst, src in zip(self._args, args, strict=True):
+            dst[:] = src
+        self._trigger()
+        return self._res.copy()
+
+
+def _train(rig: VirtualRig, quick: bool) -> Any:
+    inv = DiscreteInverse.from_reduced(ReducedModel.from_parameters(rig.params))
+    tr = pgnn_dataset(rig, PgnnProtocol(strokes=1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return train_pgnn(recurrent_data(tr, rig.params), inv.theta_phy, Ts=inv.Ts,
+                          settings=TrainingSettings(epochs=3 if quick else 10))
+
+
+def _scenario(rig: VirtualRig, duration: float) -> dict[str, Any]:
+    n = round(duration * FS)
+    x_limit = 0.15
+    v_ref = stroke_velocity_schedule(n / FS, fs=FS, speed=0.04, x0=-x_limit, x_limit=x_limit)
+    F_ref = random_ramps((n + 1) / FS, fs=FS, low=1000.0, high=5000.0, seed=2, start=1000.0)
+    cfg = rig.configuration()
+    x0 = cfg.state(x=-x_limit)
+    noise = rig.measurement_noise(n, seed=3)
+    return {"n": n, "v_ref": v_ref, "F_ref": F_ref, "x0": x0, "noise": noise}
+
+
+def _toolkit(rig: VirtualRig, fc: ForceController, scn: dict[str, Any], settings: SimulationSettings,
+             repeats: int = 3) -> dict[str, Any]:
+    cfg = rig.configuration()
+    sim = Simulator(cfg, settings)
+    ctrl = fc.controller(fs=FS)
+    n = scn["n"]
+    R = np.vstack([scn["F_ref"][:n], scn["F_ref"][1:n + 1]])
+    W = np.zeros((cfg.nw, n))
+    W[cfg.input_index("v_ref")] = scn["v_ref"]
+    N = np.zeros((cfg.output.size1_out(0), n))
+    for k, v in scn["noise"].items():
+        N[cfg.output_index(k)] = v
+    z0 = np.concatenate([scn["x0"], fc.initial_state(float(scn["F_ref"][0]))])
+    t0 = time.perf_counter()
+    fn = sim.closed_loop_horizon(ctrl, n)
+    Y = fn(z0, R, W, rig.p(), N)[0]
+    first = time.perf_counter() - t0
+    warm = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        Y = fn(z0, R, W, rig.p(), N)[0]
+        warm.append(time.perf_counter() - t0)
+    duration = n / FS
+    return {"first_s": first, "warm_s": min(warm), "compile_s": max(first - min(warm), 0.0),
+            "realtime_factor": duration / min(warm), "F": np.array(Y)[cfg.output_index("F")]}
+
+
+def _scipy(rig: VirtualRig, fc: ForceController, model: Any, scn: dict[str, Any], n: int) -> dict[str, Any]:
+    cfg = rig.configuration()
+    p = rig.p()
+    x_s, w_s = ca.SX.sym("x", cfg.nx), ca.SX.sym("w", cfg.nw)
+    rhs = _Buffered(ca.Function("rhs_p", [x_s, w_s], [cfg.rhs(x_s, w_s, p)], ["x", "w"], ["xdot"]))
+    out = _Buffered(ca.Function("y_p", [x_s, w_s], [cfg.output(x_s, w_s, p)], ["x", "w"], ["y"]))
+    torch_ff = TorchFeedforward(model)
+    atol = np.array([1e-6 * _STATE_SCALE[s] for s in cfg.state_names])
+    g = fc.gains
+    iF, iv = cfg.output_index("F"), cfg.output_index("v")
+    noise = np.zeros((n, cfg.output.size1_out(0)))
+    for k, v in scn["noise"].items():
+        noise[:, cfg.output_index(k)] = v[:n]
+    i_u, i_v = cfg.input_index("u"), cfg.input_index("v_ref")
+    A_bar = fc.A_bar
+    c0 = fc.initial_state(float(scn["F_ref"][0]))
+    integ, hist = float(c0[0]), [float(v) for v in c0[1:]]  # pL[k], pL[k-1], pL[k-2], u_ff[k-1]
+    x = np.array(scn["x0"], dtype=float)
+    dt = 1.0 / FS
+    F_log = np.empty(n)
+    nfev = 0
+    w = np.zeros(cfg.nw)
+    t0 = time.perf_counter()
+    for k in range(n):
+        w[i_v] = scn["v_ref"][k]
+        w[i_u] = 0.0
+        y = out(x, w) + noise[k]
+        F_log[k] = y[iF]
+        pL_next = scn["F_ref"][k + 1] / A_bar
+        u_ff = float(torch_ff(np.array([[pL_next, hist[0], hist[1], hist[2], hist[3]]]))[0])
+        u_ff = min(max(u_ff, fc.feedforward.u_min), fc.feedforward.u_max)
+        hist = [pL_next, hist[0], hist[1], u_ff]
+        e = scn["F_ref"][k] - y[iF]
+        v = g.kp * e + g.ki * integ + u_ff
+        u = min(max(v, g.u_min), g.u_max)
+        if not ((v >= g.u_max and e > 0) or (v <= g.u_min and e < 0)):
+            integ += g.Ts * e
+        w[i_u] = u
+        wk = w.copy()
+        sol = solve_ivp(lambda _t, xx, wk=wk: rhs(xx, wk), (k * dt, (k + 1) * dt), x, method="RK45",
+                        rtol=SCIPY_RTOL, atol=atol)
+        if sol.status != 0:
+            raise RuntimeError(f"solve_ivp failed at period {k}: {sol.message}")
+        nfev += sol.nfev
+        x = sol.y[:, -1]
+    wall = time.perf_counter() - t0
+    _ = iv
+    return {"wall_s": wall, "per_sim_second_s": wall / (n * dt), "nfev": nfev, "F": F_log}
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """Run the toolkit and scipy loops side by side (see the module docstring)."""
+    rig = VirtualRig(paper_parameters())
+    duration = 5.0 if quick else 60.0
+    scipy_duration = 2.0 if quick else duration
+    t0 = time.perf_counter()
+    model = _train(rig, quick)
+    train_s = time.perf_counter() - t0
+    fc = ForceController(A_bar=rig.params.A_bar, feedforward=model.spec, gains=FORCE_PI_GAINS)
+    scn = _scenario(rig, duration)
+    settings = SimulationSettings(fs=FS, jit=True)
+    tk = _toolkit(rig, fc, scn, settings)
+    variants = {}
+    for step in (2.5e-4, 5e-4):
+        v = _toolkit(rig, fc, scn, dataclasses.replace(settings, max_step=step))
+        variants[f"max_step_{step:g}_s"] = v["realtime_factor"]
+        variants[f"max_step_{step:g}_s_max_dF_N"] = float(np.max(np.abs(v["F"] - tk["F"])))
+    n_sp = round(scipy_duration * FS)
+    sp = _scipy(rig, fc, model, scn, n_sp)
+    speedup = sp["per_sim_second_s"] / (tk["warm_s"] / duration)
+    diff = np.abs(tk["F"][:n_sp] - sp["F"])
+    print(f"closed loop, PI + PGNN, {duration:g} s at {FS:g} Hz control "
+          f"(PGNN trained in {train_s:.1f} s, not timed)")
+    print(f"  toolkit (CasADi JIT, RK4 0.125 ms): compile {tk['compile_s']:.2f} s, warm run "
+          f"{tk['warm_s'] * 1e3:.1f} ms -> {tk['realtime_factor']:.0f}x real time")
+    for k, v in variants.items():
+        if not k.endswith("_N"):
+            print(f"  toolkit, {k}: {v:.0f}x real time (max |dF| to the default step "
+                  f"{variants[k + '_max_dF_N']:.2f} N)")
+    print(f"  scipy solve_ivp RK45 + torch PGNN + Python PI over {scipy_duration:g} s: "
+          f"{sp['wall_s']:.2f} s ({sp['per_sim_second_s']:.3f} s per simulated s, {sp['nfev']} rhs evals)")
+    print(f"  speed-up toolkit vs scipy: {speedup:.0f}x; force traces: max |dF| {diff.max():.3g} N "
+          f"(stick-slip: start from rest, stroke reversals), p99 {np.percentile(diff, 99):.3g} N, median "
+          f"{np.median(diff):.3g} N, {np.mean(diff <= 1.0) * 100:.1f} % of samples within 1 N")
+    print("  goals: >= 1000x real time, >= 100x scipy (reported, not asserted)")
+    return {
+        "realtime_factor": tk["realtime_factor"], "speedup_vs_scipy": speedup,
+        "compile_s": tk["compile_s"], "toolkit_warm_s": tk["warm_s"], "scipy_wall_s": sp["wall_s"],
+        "scipy_simulated_s": scipy_duration, "scipy_per_sim_second_s": sp["per_sim_second_s"],
+        "realtime_factor_variants": variants,
+        "agreement_F": {"max_abs_N": float(diff.max()), "p99_abs_N": float(np.percentile(diff, 99)),
+                        "median_abs_N": float(np.median(diff)),
+                        "fraction_within_1_N": float(np.mean(diff <= 1.0))},
+        "settings": {"duration_s": duration, "control_hz": FS, "rk4_step_s": settings.max_step,
+                     "scipy": f"RK45 rtol {SCIPY_RTOL:g}, restarted every period",
+                     "quick": quick, "goals": {"realtime_factor": 1000, "speedup_vs_scipy": 100}},
+    }

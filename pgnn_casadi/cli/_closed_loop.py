@@ -1,0 +1,155 @@
+"""``pgnn-fit closed-loop``: run an experiment of Sec. 3.2 on the virtual rig, write logs, ISE and figures."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import enum
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the stage is imported lazily, when the command runs
+    from ..closed_loop import ConstantForceSpeedSteps, RandomForceRamps
+
+__all__ = ["register"]
+
+
+class _FF(enum.Enum):
+    NONE = "none"
+    BENCHMARK = "benchmark"
+    PGNN = "pgnn"
+    NN = "nn"
+    PHYSICAL = "physical"
+
+
+_ROW_NAMES = {_FF.NONE: "PI", _FF.BENCHMARK: "PI + benchmark NN", _FF.PGNN: "PI + PGNN",
+              _FF.NN: "PI + standalone NN", _FF.PHYSICAL: "PI + physical model"}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``closed-loop`` subcommand."""
+    p = sub.add_parser(
+        "closed-loop",
+        help="run a closed-loop experiment of Sec. 3.2 (PI + feedforward) on the virtual rig",
+        description=(
+            "Run the force controller of Fig. 8 (discrete PI, the same gains for every variant, plus "
+            "a feedforward) on the virtual two-cylinder rig and write, into --out, one log per "
+            "controller (<controller>.csv), ise.json (ISE = integral of (F_ref - F)^2 dt over the "
+            "experiment's window, in kN^2 s, with the paper's values beside) and figures. "
+            "EXPERIMENT: constant-force (Sec. 3.2.1: 1000 N while cylinder 2 steps 0 -> 20 mm/s) or "
+            "force-ramps (Sec. 3.2.2: random ramps 1-5 kN at 40 mm/s); 3.2.1 / 3.2.2 also work."
+        ),
+    )
+    p.add_argument("experiment", metavar="EXPERIMENT",
+                   help="constant-force | force-ramps (or 3.2.1 | 3.2.2)")
+    p.add_argument("--ff", action="append", choices=[f.value for f in _FF], metavar="KIND",
+                   help="feedforward of one controller row: none (PI alone), benchmark, pgnn, nn "
+                        "(standalone NN), physical; repeat for several rows (default: none)")
+    p.add_argument("--model", action="append", default=[], metavar="DIR",
+                   help="model directory (from 'pgnn-fit train') for each --ff other than none, in "
+                        "the same order")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="output directory (built in a temporary sibling and renamed into place)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists and is not empty")
+    p.add_argument("--params", default="paper", metavar="FILE",
+                   help="parameter TOML of the rig or built-in set name (default: paper)")
+    p.add_argument("--ideal-rig", action="store_true",
+                   help="rig without spool dynamics and sensor noise (default: the virtual rig with "
+                        "its 40 Hz spool and noise)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="force-ramps: length of the ISE window in s (default 6)")
+    p.add_argument("--speed", type=float, default=None, metavar="MM_S",
+                   help="force-ramps: cylinder 2 speed in mm/s (default 40); constant-force: final "
+                        "speed of the stair (default 20)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="force-ramps: seed of the random ramps (default 11)")
+    p.add_argument("--noise-seed", type=int, default=5,
+                   help="seed of the sensor noise, the same for every controller (default 5)")
+    p.add_argument("--jit", action="store_true",
+                   help="compile the closed loop with the C compiler (faster for long runs)")
+    p.set_defaults(handler=_run)
+
+
+def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomForceRamps:
+    from ..closed_loop import ExperimentKind, default_experiment
+    from ..errors import ConfigurationError
+
+    kind = ExperimentKind.parse(args.experiment)
+    exp = default_experiment(kind)
+    changes = {}
+    if kind is ExperimentKind.FORCE_RAMPS:
+        if args.duration is not None:
+            changes["duration"] = args.duration
+        if args.speed is not None:
+            changes["speed"] = args.speed * 1e-3
+        if args.seed is not None:
+            changes["seed"] = args.seed
+    else:
+        if args.duration is not None or args.seed is not None:
+            raise ConfigurationError("--duration and --seed apply to force-ramps only")
+        if args.speed is not None:
+            changes["speed_max"] = args.speed * 1e-3
+    return dataclasses.replace(exp, **changes)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ..closed_loop import run_experiment, write_experiment
+    from ..errors import ConfigurationError, OutputExistsError
+    from ..learn import load_model
+    from ..params import load_parameters
+    from ..plots._closed_loop import plot_experiment
+    from ..simulate import SimulationSettings
+    from ..virtual_rig import VirtualRig
+
+    exp = _experiment(args)
+    kinds = [_FF(k) for k in (args.ff or ["none"])]
+    need = [k for k in kinds if k is not _FF.NONE]
+    if len(need) != len(args.model):
+        raise ConfigurationError(
+            f"{len(need)} --ff option(s) need a model ({', '.join(k.value for k in need) or 'none'}) but "
+            f"{len(args.model)} --model DIR given; give one --model per --ff other than none, in order")
+    models = iter(args.model)
+    ffs = {}
+    for k in kinds:
+        if k is _FF.NONE:
+            ffs[_ROW_NAMES[k]] = None
+            continue
+        from ..feedforward import FeedforwardKind
+
+        ffs[_ROW_NAMES[k]] = load_model(next(models), kind=FeedforwardKind(k.value)).spec
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
+    params = load_parameters(args.params)
+    rig = VirtualRig(params)
+    if args.ideal_rig:
+        rig = rig.ideal()
+    settings = SimulationSettings(fs=250.0, jit=args.jit)
+    result = run_experiment(exp, ffs, rig, settings=settings,
+                            noise_seed=None if args.ideal_rig else args.noise_seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    tmp.chmod(0o755)
+    try:
+        write_experiment(result, tmp)
+        plot_experiment(result, tmp, prefix=exp.kind.value)
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    d = result.to_dict()
+    print(f"experiment {exp.section} ({exp.kind.value}); ISE [kN^2 s] over "
+          f"{result.runs[0].window[0]:g}..{result.runs[0].window[1]:g} s:")
+    paper = d.get("paper_ise", {})
+    for name, value in result.ise.items():
+        ratio = d.get("ise_ratio_to_pi", {}).get(name)
+        extra = f"  ratio to PI {ratio:.3f}" if ratio is not None else ""
+        extra += f"  (paper: {paper[name]:g})" if name in paper else ""
+        print(f"  {name:22s} {value:.4g}{extra}")
+    print(f"wrote {out}", file=sys.stderr)
+    return 0

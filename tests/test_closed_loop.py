@@ -1,0 +1,364 @@
+"""The Fig. 8 controller, the closed-loop experiments, ISE, the OOD and Monte-Carlo studies, the CLI.
+
+The models are small (one PGNN data stroke of the virtual rig, two epochs; the benchmark NN on a
+coarse speed x force grid of steady openings from the model's steady-state solve), trained once
+per module. The reference implementations (controller step, the plain Python closed loop, ISE)
+are written out here by hand.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from pgnn_casadi.cli import main
+from pgnn_casadi.closed_loop import (
+    ISE_UNIT,
+    PAPER_ISE,
+    ConstantForceSpeedSteps,
+    ExperimentKind,
+    Perturbation,
+    RandomForceRamps,
+    SeedVariation,
+    ise,
+    monte_carlo,
+    ood_study,
+    run_experiment,
+    seed_study,
+)
+from pgnn_casadi.control import ForceController
+from pgnn_casadi.datasets import BenchmarkTable, PgnnProtocol, pgnn_dataset, steady_opening
+from pgnn_casadi.errors import ConfigurationError
+from pgnn_casadi.export_casadi import TorchFeedforward
+from pgnn_casadi.feedforward import FeedforwardKind
+from pgnn_casadi.inverse import DiscreteInverse
+from pgnn_casadi.learn import (
+    LMSettings,
+    TrainingSettings,
+    benchmark_data,
+    fit_physical_model,
+    recurrent_data,
+    save_model,
+    train_benchmark_nn,
+    train_pgnn,
+)
+from pgnn_casadi.params import paper_parameters
+from pgnn_casadi.pi import FORCE_PI_GAINS
+from pgnn_casadi.reduce import ReducedModel
+from pgnn_casadi.simulate import SimulationSettings, Simulator
+from pgnn_casadi.virtual_rig import VirtualRig
+
+SHORT = RandomForceRamps(duration=1.0, settle=0.4)
+
+
+@pytest.fixture(scope="module")
+def rig() -> VirtualRig:
+    return VirtualRig(paper_parameters())
+
+
+@pytest.fixture(scope="module")
+def models(rig):
+    ps = rig.params
+    data = recurrent_data(pgnn_dataset(rig, PgnnProtocol(strokes=1)), ps)
+    theta = DiscreteInverse.from_reduced(ReducedModel.from_parameters(ps)).theta_phy
+    v = np.repeat(np.array([10.0, 20.0, 30.0, 40.0, 50.0]) * 1e-3, 5)
+    F = np.tile(np.array([1000.0, 2000.0, 3000.0, 4000.0, 5000.0]), 5)
+    u = np.array([steady_opening(ps, vv, FF) for vv, FF in zip(v, F, strict=True)])
+    table = BenchmarkTable(v, F, u, u)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return {
+            FeedforwardKind.PGNN: train_pgnn(data, theta, Ts=0.004, settings=TrainingSettings(epochs=2)),
+            FeedforwardKind.PHYSICAL: fit_physical_model(data, Ts=0.004),
+            FeedforwardKind.BENCHMARK_NN: train_benchmark_nn(benchmark_data(table),
+                                                             settings=LMSettings(epochs=15)),
+        }
+
+
+# ----------------------------------------------------------------------------- controller
+def _pi_by_hand(e: float, u_ff: float, integ: float) -> tuple[float, float]:
+    g = FORCE_PI_GAINS
+    v = g.kp * e + g.ki * integ + u_ff
+    u = min(max(v, g.u_min), g.u_max)
+    hold = (v >= g.u_max and e > 0) or (v <= g.u_min and e < 0)
+    return u, integ if hold else integ + g.Ts * e
+
+
+def test_recurrent_controller_step_by_hand(models, rig) -> None:
+    spec = models[FeedforwardKind.PGNN].spec
+    A = rig.params.A_bar
+    fc = ForceController(A_bar=A, feedforward=spec)
+    assert fc.measured == ("F",) and fc.state_names[0] == "I" and len(fc.state_names) == 5
+    f = fc.function()
+    c = np.array([0.3, 3000.0 / A, 2900.0 / A, 2800.0 / A, 11.0])
+    y, r = 2950.0, np.array([3050.0, 3100.0])
+    u, c_next, log = (np.array(o).ravel() for o in f(y, r, c))
+    x = np.array([r[1] / A, *c[1:]])
+    u_ff = float(np.clip(spec.evaluate(x), spec.u_min, spec.u_max))
+    u_hand, I_hand = _pi_by_hand(r[0] - y, u_ff, c[0])
+    assert float(u[0]) == pytest.approx(u_hand, abs=1e-12)
+    np.testing.assert_allclose(c_next, [I_hand, r[1] / A, c[1], c[2], u_ff], rtol=1e-14, atol=1e-12)
+    assert log[0] == pytest.approx(u_ff, abs=1e-12)  # u_ff
+    assert log[1] == pytest.approx(u_hand - u_ff, abs=1e-12)  # u_fb
+    assert log[2] == pytest.approx(r[0] / A, rel=1e-14)  # pL_ref = F_ref / A_bar
+    assert log[3] + log[4] == pytest.approx(float(spec.evaluate(x)), abs=1e-10)  # u_phy + u_nn
+
+
+def test_benchmark_controller_uses_speed_and_desired_force(models, rig) -> None:
+    spec = models[FeedforwardKind.BENCHMARK_NN].spec
+    fc = ForceController(A_bar=rig.params.A_bar, feedforward=spec)
+    assert fc.measured == ("F", "v") and fc.state_names == ("I",)
+    u, c_next, log = (np.array(o).ravel() for o in fc.function()([2000.0, 0.03], [2500.0, 9e9], [0.1]))
+    u_ff = float(spec.evaluate(np.array([0.03, 2500.0])))
+    u_hand, I_hand = _pi_by_hand(500.0, u_ff, 0.1)
+    assert float(u[0]) == pytest.approx(u_hand, abs=1e-12)
+    assert float(c_next[0]) == pytest.approx(I_hand, abs=1e-15)
+    assert float(log[0]) == pytest.approx(u_ff, abs=1e-12)  # the look-ahead is not used
+
+
+def test_pi_saturates_and_holds_the_integrator(rig) -> None:
+    f = ForceController(A_bar=rig.params.A_bar).function()
+    u, c_next, _ = f(0.0, [1e6, 1e6], [10.0])  # huge error: saturated at +100 %, integrator held
+    assert float(u) == 100.0 and float(c_next) == 10.0
+    u, c_next, _ = f(1e6, [0.0, 0.0], [10.0])  # saturated low, error negative: held
+    assert float(u) == -100.0 and float(c_next) == 10.0
+
+
+def test_fixed_point_of_the_physical_feedforward(models, rig) -> None:
+    spec = models[FeedforwardKind.PHYSICAL].spec
+    th = spec.theta_phy
+    fc = ForceController(A_bar=rig.params.A_bar, feedforward=spec)
+    pL = 3000.0 / rig.params.A_bar
+    closed_form = (th[:4].sum() * pL + th[5]) / (1.0 - th[4])  # u = theta . [pL x4, u, 1]
+    assert fc.feedforward_fixed_point(3000.0, iterations=5000) == pytest.approx(closed_form, rel=1e-9)
+    c0 = fc.initial_state(3000.0)
+    assert c0[0] == 0.0 and c0[1:4].tolist() == [pL] * 3
+
+
+def test_feedforward_rate_must_match_the_pi(models, rig) -> None:
+    spec = dataclasses.replace(models[FeedforwardKind.PHYSICAL].spec, Ts=0.002)
+    with pytest.raises(ConfigurationError, match="Ts"):
+        ForceController(A_bar=rig.params.A_bar, feedforward=spec)
+
+
+# ----------------------------------------------------------------------------- acceptance check 2
+def _python_loop(rig, spec, prof, noise_seed):
+    """Plain step-by-step loop: torch feedforward (float64 copy), the simulator's RK4 step, PI.
+
+    Each 4 ms sample is ``substeps`` calls of the simulator's RK4 sub-step Function (the same
+    arithmetic as its sample step; the unrolled, CSE-simplified ``Simulator.step`` rounds
+    differently, and the discontinuous friction at break-away turns 1e-16 into 1e-2 N).
+    """
+    cfg = rig.configuration()
+    sim = Simulator(cfg, SimulationSettings(fs=250.0))
+    rk4, out, m = sim.rk4, cfg.output, sim.settings.substeps
+    p = rig.p()
+    A = rig.params.A_bar
+    torch_ff = TorchFeedforward(spec, dtype="float64") if spec is not None else None
+    noise = rig.measurement_noise(prof.n, seed=noise_seed)
+    iF, iv = cfg.output_index("F"), cfg.output_index("v")
+    nF, nv = noise.get("F", np.zeros(prof.n)), noise.get("v", np.zeros(prof.n))
+    ps = rig.params
+    pB = 10e5
+    pA = (prof.F_ref[0] + pB * ps.A_B) / ps.A_A
+    x = cfg.state(x=prof.x0, pA=pA, pB=pB, pA2=pA, pB2=pB)
+    fc = ForceController(A_bar=A, feedforward=None if spec is None else spec.spec)
+    c = fc.initial_state(float(prof.F_ref[0]))
+    integ, hist = float(c[0]), [float(v) for v in c[1:]]
+    F_log, u_log = np.empty(prof.n), np.empty(prof.n)
+    for k in range(prof.n):
+        w = np.array([0.0, prof.v_ref[k]])
+        y = np.array(out(x, w, p)).ravel()
+        F_meas, v_meas = y[iF] + nF[k], y[iv] + nv[k]
+        if spec is None:
+            u_ff = 0.0
+        elif spec.spec.recurrent:
+            pL_next = prof.F_ref[k + 1] / A
+            u_ff = float(torch_ff(np.array([[pL_next, *hist]]))[0])
+            u_ff = min(max(u_ff, spec.spec.u_min), spec.spec.u_max)
+            hist = [pL_next, hist[0], hist[1], u_ff]
+        else:
+            u_ff = min(max(float(torch_ff(np.array([[v_meas, prof.F_ref[k]]]))[0]), -100.0), 100.0)
+        u, integ = _pi_by_hand(prof.F_ref[k] - F_meas, u_ff, integ)
+        F_log[k], u_log[k] = F_meas, u
+        wk = np.array([u, prof.v_ref[k]])
+        for _ in range(m):
+            x = rk4(x, wk, p)
+        x = np.array(x).ravel()
+    return F_log, u_log
+
+
+@pytest.mark.parametrize("kind", [FeedforwardKind.PGNN, FeedforwardKind.BENCHMARK_NN, None])
+def test_casadi_closed_loop_equals_python_loop(models, rig, kind) -> None:
+    """Acceptance check 2: the one-graph closed loop equals a plain Python loop to 1e-8 (relative),
+    on the virtual rig (spool, identical sensor noise)."""
+    m = None if kind is None else models[kind]
+    res = run_experiment(SHORT, {"ctl": None if m is None else m.spec}, rig, noise_seed=9)
+    tr = res.runs[0].trajectory
+    prof = SHORT.profile(rig.params.stroke, fs=250.0, period=1)
+    F_py, u_py = _python_loop(rig, m, prof, noise_seed=9)
+    F_ca, u_ca = tr["F_N"], tr["u_pct"]
+    assert np.max(np.abs(F_ca - F_py)) <= 1e-8 * np.max(np.abs(F_py))
+    assert np.max(np.abs(u_ca - u_py)) <= 1e-8 * max(1.0, np.max(np.abs(u_py)))
+    assert np.ptp(F_py) > 100.0  # a real transient, not a constant
+
+
+def test_closed_loop_equals_python_loop_bitwise_through_stick_slip(models, rig) -> None:
+    """With the same operation order (the linear physical model), the two loops agree even through
+    the stick-slip limit cycle of the rig at low speed, where any rounding difference is amplified
+    about 1000x per sample (torch and CasADi sum the network's products in different orders)."""
+    m = models[FeedforwardKind.PHYSICAL]
+    exp = ConstantForceSpeedSteps(settle=0.4, n_steps=2, step_time=0.3, hold_end=0.0)
+    tr = run_experiment(exp, {"ctl": m.spec}, rig, noise_seed=9).runs[0].trajectory
+    F_py, u_py = _python_loop(rig, m, exp.profile(rig.params.stroke, fs=250.0, period=1), noise_seed=9)
+    assert np.max(np.abs(tr["F_N"] - F_py)) <= 1e-8 * np.max(np.abs(F_py))
+    assert np.max(np.abs(tr["u_pct"] - u_py)) <= 1e-8 * max(1.0, np.max(np.abs(u_py)))
+    assert np.std(tr["v_mm_s"]) > 0.5  # the piston does stick and slip here
+
+
+# ----------------------------------------------------------------------------- experiments, ISE
+def test_ise_by_hand() -> None:
+    F_ref = np.array([1000.0, 2000.0, 3000.0])
+    F = np.array([900.0, 2100.0, 3000.0])
+    assert ise(F_ref, F, dt=0.004) == pytest.approx((0.1 ** 2 + 0.1 ** 2) * 0.004, rel=1e-14)
+    assert ISE_UNIT == "kN^2 s"
+
+
+def test_speed_stair_resembles_a_linear_change(rig) -> None:
+    exp = ConstantForceSpeedSteps()
+    prof = exp.profile(rig.params.stroke, fs=250.0, period=1)
+    a, b = prof.window
+    v = prof.v_ref[a:b]
+    assert np.all(prof.v_ref[:a] == 0.0)
+    assert np.unique(v).size == exp.n_steps and v.max() == pytest.approx(0.020)
+    assert np.all(np.diff(v) >= 0)
+    t = np.arange(v.size)
+    ramp = t <= exp.n_steps * exp.step_time * 250 - 1
+    assert np.corrcoef(t[ramp], v[ramp])[0, 1] > 0.99
+    assert np.all(prof.F_ref == 1000.0) and prof.F_ref.size == prof.n_periods + 1
+
+
+def test_force_ramps_profile_and_travel_check(rig) -> None:
+    prof = RandomForceRamps().profile(rig.params.stroke, fs=250.0, period=1)
+    a, b = prof.window
+    assert (b - a) == 6.0 * 250 and a == 250
+    assert prof.F_ref.min() >= 1000.0 and prof.F_ref.max() <= 5000.0
+    assert np.ptp(prof.F_ref[a:b]) > 1000.0
+    assert prof.v_ref[a:].min() == pytest.approx(0.040)
+    R = prof.reference()
+    np.testing.assert_array_equal(R[1:, 0], R[:-1, 1])  # look-ahead: r[k][1] = F_ref[k+1]
+    with pytest.raises(ConfigurationError, match="travel"):
+        RandomForceRamps(speed=0.05, duration=8.0).profile(rig.params.stroke, fs=250.0, period=1)
+    assert ExperimentKind.parse("3.2.2") is ExperimentKind.FORCE_RAMPS
+    with pytest.raises(ConfigurationError, match="constant-force"):
+        ExperimentKind.parse("3.2.3")
+
+
+def test_experiment_result_ise_window_and_dict(models, rig) -> None:
+    res = run_experiment(SHORT, {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec},
+                         rig)
+    windows = {r.window for r in res.runs}
+    assert windows == {(0.4, 1.4)}
+    for run in res.runs:
+        tr = run.trajectory
+        sel = (tr.t >= run.window[0] - 1e-9) & (tr.t < run.window[1] - 1e-9)
+        hand = np.sum(((tr["F_ref_N"][sel] - tr["F_true_N"][sel]) * 1e-3) ** 2) / 250.0
+        assert run.ise == pytest.approx(hand, rel=1e-12)
+        # F_true is the force without the sensor noise the controller saw
+        assert 0 < np.std(tr["F_N"] - tr["F_true_N"]) < 100.0
+    d = json.loads(json.dumps(res.to_dict()))
+    assert d["ise_unit"] == "kN^2 s" and d["ise_ratio_to_pi"]["PI"] == 1.0
+    assert d["paper_ise"] == PAPER_ISE["3.2.2"]
+    assert d["runs"][1]["recursion_slope"] is not None and d["runs"][0]["recursion_slope"] is None
+
+
+def test_ood_study_table(models, rig) -> None:
+    ffs = {"PI": None, "PI + PGNN": models[FeedforwardKind.PGNN].spec}
+    o = ood_study(ffs, rig, speeds=(0.02, 0.04), force_ranges=(("forces above", (5000.0, 6000.0)),),
+                  base=RandomForceRamps(duration=0.6, settle=0.2))
+    assert o.ise.shape == (3, 2) and np.all(o.ise > 0)
+    assert [c.in_distribution for c in o.conditions] == [False, True, False]
+    np.testing.assert_allclose(o.ratio_to("PI")[:, 0], 1.0)
+    single = run_experiment(RandomForceRamps(duration=0.6, settle=0.2, speed=0.02), ffs, rig)
+    np.testing.assert_allclose(o.ise[0], list(single.ise.values()), rtol=1e-12)
+    md = o.markdown()
+    assert md.count("\n") == 4 and "(training)" in md
+    assert json.loads(json.dumps(o.to_dict()))["conditions"][2]["force_range_N"] == [5000.0, 6000.0]
+
+
+def test_seed_study_equals_single_runs_and_pools(models, rig) -> None:
+    ffs = {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec}
+    base = RandomForceRamps(duration=0.6, settle=0.2)
+    st = seed_study(base, ffs, rig, seeds=(1, 2))
+    for i, sd in enumerate((1, 2)):
+        single = run_experiment(dataclasses.replace(base, seed=sd), ffs, rig)
+        np.testing.assert_allclose(st.ise[i], list(single.ise.values()), rtol=1e-12)
+    pooled = st.pooled_ratio_to("PI")["PI + physical model"]
+    assert pooled == pytest.approx(st.ise[:, 1].sum() / st.ise[:, 0].sum(), rel=1e-14)
+    noise = seed_study(base, ffs, rig, seeds=(3, 4), variation=SeedVariation.NOISE)
+    assert noise.ise[0, 0] != noise.ise[1, 0]
+    assert json.loads(json.dumps(noise.to_dict()))["variation"] == "noise"
+    with pytest.raises(ConfigurationError, match="RandomForceRamps"):
+        seed_study(ConstantForceSpeedSteps(), ffs, rig, seeds=(1,))
+
+
+def test_monte_carlo_map_equals_individual_perturbed_rigs(models, rig) -> None:
+    """The mapped evaluation over p equals separate runs on rigs built from perturbed parameter sets."""
+    ffs = {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec}
+    exp = RandomForceRamps(duration=0.6, settle=0.2)
+    mc = monte_carlo(ffs, rig, n=3, experiment=exp, seed=4)
+    assert mc.ise.shape == (3, 2) and np.all(np.isfinite(mc.ise))
+    f = mc.factors
+    assert np.all((f["beta"] >= 0.7) & (f["beta"] <= 1.3)) and np.all((f["C_i"] >= 0.5) & (f["C_i"] <= 2))
+    for i in range(3):
+        ps = rig.params
+        pert = ps.replace(beta=ps.beta * f["beta"][i], sigma=ps.sigma * f["sigma"][i],
+                          F_c0=ps.F_c0 * f["F_c0"][i], F_s0=ps.F_s0 * f["F_s0"][i], C_i=ps.C_i * f["C_i"][i])
+        rig_i = dataclasses.replace(rig, params=pert, valve_gain=f["valve_gain"][i])
+        single = run_experiment(exp, ffs, rig_i)
+        np.testing.assert_allclose(mc.ise[i], list(single.ise.values()), rtol=1e-9)
+    nominal = run_experiment(exp, ffs, rig).ise
+    assert mc.nominal_ise == pytest.approx(nominal, rel=1e-12)
+    st = mc.stats()
+    assert st["PI"]["q05"] <= st["PI"]["median"] <= st["PI"]["q95"]
+    with pytest.raises(ConfigurationError):
+        Perturbation(beta=1.5)
+
+
+# ----------------------------------------------------------------------------- CLI, plots
+def test_cli_closed_loop(models, rig, tmp_path, capsys) -> None:
+    mdir = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "phys")
+    out = tmp_path / "run"
+    args = ["closed-loop", "force-ramps", "--ff", "none", "--ff", "physical", "--model", str(mdir),
+            "--out", str(out), "--duration", "0.6"]
+    assert main(args) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert "ise.json" in names and "pi.csv" in names and "pi_physical_model.csv" in names
+    assert "force-ramps_force.png" in names
+    d = json.loads((out / "ise.json").read_text())
+    direct = run_experiment(RandomForceRamps(duration=0.6), {"PI": None, "PI + physical model":
+                            models[FeedforwardKind.PHYSICAL].spec}, rig)
+    assert d["ise"] == pytest.approx(direct.ise, rel=1e-12)
+    assert "ratio to PI" in capsys.readouterr().out
+    assert main(args) == 2  # exists: refuses without --force
+    assert main(["closed-loop", "force-ramps", "--ff", "pgnn", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
+    assert main(["closed-loop", "3.2.7", "--out", str(tmp_path / "y")]) == 2
+
+
+def test_plots_are_small_pngs(models, rig, tmp_path) -> None:
+    from pgnn_casadi.plots._closed_loop import plot_experiment, plot_monte_carlo, plot_ood
+
+    ffs = {"PI": None, "PI + PGNN": models[FeedforwardKind.PGNN].spec}
+    res = run_experiment(dataclasses.replace(SHORT, duration=0.6), ffs, rig)
+    paths = list(plot_experiment(res, tmp_path, prefix="t"))
+    o = ood_study(ffs, rig, speeds=(0.04,), force_ranges=(), base=RandomForceRamps(duration=0.4, settle=0.2))
+    paths.append(plot_ood(o, tmp_path / "ood.png"))
+    mc = monte_carlo(ffs, rig, n=2, experiment=RandomForceRamps(duration=0.4, settle=0.2))
+    paths.append(plot_monte_carlo(mc, tmp_path / "mc.png"))
+    for p in paths:
+        assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size < 300_000
