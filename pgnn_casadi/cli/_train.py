@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import enum
 import json
 import sys
 import warnings
@@ -30,7 +31,14 @@ from ..logs import read_log
 from ..params import load_parameters
 from ..reduce import ReducedModel
 
-__all__ = ["register"]
+__all__ = ["register", "PhysicsSource"]
+
+
+class PhysicsSource(enum.Enum):
+    """Where the PGNN's fixed physics layer theta* comes from."""
+
+    DERIVED = "derived"  #: the discrete inverse of the reduced model (Eqs. 46-50), as the paper
+    IDENTIFIED = "identified"  #: linear least squares on the training rows (Eq. 44's "identified")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -63,6 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--signal", choices=[s.value for s in PressureSignal],
                    default=PressureSignal.FORCE_EQUIVALENT.value,
                    help="load pressure seen by the recurrent models: F/A_bar (default) or p_A - p_B")
+    p.add_argument("--physics", choices=[ps.value for ps in PhysicsSource], default=PhysicsSource.DERIVED.value,
+                   help="pgnn: physics layer from the reduced model of --params (derived, the paper's "
+                        "Eq. 48) or theta identified by linear least squares on the training rows")
     p.add_argument("--eq44", type=float, default=None, metavar="LAMBDA_PHY",
                    help="pgnn: full Eq. 44 regulariser, theta_phy trainable with this weight")
     p.add_argument("--contraction-target", type=float, default=None, metavar="X",
@@ -100,13 +111,16 @@ def _run(args: argparse.Namespace) -> int:
             if kind is FeedforwardKind.PHYSICAL:
                 model = fit_physical_model(data, Ts=args.Ts)
             elif kind is FeedforwardKind.PGNN:
-                inv = DiscreteInverse.from_reduced(ReducedModel.from_parameters(params), Ts=args.Ts,
-                                                   scheme=InverseScheme(args.scheme))
+                if PhysicsSource(args.physics) is PhysicsSource.IDENTIFIED:
+                    theta = fit_physical_model(data, Ts=args.Ts).spec.theta_phy
+                else:
+                    theta = DiscreteInverse.from_reduced(ReducedModel.from_parameters(params), Ts=args.Ts,
+                                                         scheme=InverseScheme(args.scheme)).theta_phy
                 settings = TrainingSettings(
                     epochs=args.epochs or 70, seed=args.seed,
                     regularizer=Eq44Regularizer(lambda_phy=args.eq44) if args.eq44 is not None else None,
                     contraction=_guard(args.contraction_target))
-                model = train_pgnn(data, inv.theta_phy, Ts=args.Ts, settings=settings, progress=progress)
+                model = train_pgnn(data, theta, Ts=args.Ts, settings=settings, progress=progress)
             else:
                 settings = TrainingSettings(hidden=STANDALONE_SETTINGS.hidden, epochs=args.epochs or 70,
                                             seed=args.seed, contraction=_guard(args.contraction_target))
@@ -114,6 +128,9 @@ def _run(args: argparse.Namespace) -> int:
     for w in caught:
         print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
     save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force)
+    from ..export_casadi import write_casadi_functions
+
+    write_casadi_functions(model, out, force=True)
     if model.history.get("train_loss"):
         from ..plots._learn import plot_lm_vs_adam, plot_loss_curves
 
