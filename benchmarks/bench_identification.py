@@ -1,0 +1,103 @@
+"""Identification speed: the toolkit vs scipy ``least_squares`` with finite-difference Jacobians.
+
+Both solve the same problem, side by side in one run: the virtual-rig campaign (valve steps and
+the blocked-piston test) with the same scaled unknowns, bounds, start point and noise-weighted
+residuals, simulated by the same RK4 discretisation.
+
+* toolkit: :func:`pgnn_casadi.identify.identify` (exact AD sensitivities, Levenberg-Marquardt,
+  compiled Functions from the on-disk cache; the one-time compilation is timed separately);
+* scipy: ``least_squares(method="trf", jac="2-point")`` on a residual function that simulates
+  every experiment with the toolkit's :class:`~pgnn_casadi.simulate.Simulator` (``horizon``,
+  default settings, as a user would call it), tolerances tight enough to reach the same minimum.
+
+Headline problem: ``sigma``, ``F_c0``, ``C_i`` and the initial pressures of every experiment (the
+cost is smooth enough in these that both methods reach the same minimum). The second comparison is
+the campaign job itself, which also fits the Stribeck pair ``F_s0``, ``c_s``: the stick band makes
+the cost piecewise smooth in them, with shallow local minima along their correlation valley, so
+the two methods may stop in different ones (reported, not part of the headline). Timing goals are
+reported, never asserted. Last stdout line: ``{"speedup_vs_scipy", "cost_rel_diff", "seconds":
+{"toolkit", "scipy"}}`` plus details.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from pgnn_casadi._identify_problem import Problem
+from pgnn_casadi.campaign import make_identification_campaign
+from pgnn_casadi.identify import IdentificationJob, identify, load_job
+from pgnn_casadi.simulate import SimulationSettings, Simulator
+
+
+def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
+    """scipy least_squares with 2-point finite differences; returns (cost, seconds, nfev)."""
+    problem = Problem(job, jit=False, max_step=job.options.max_step)  # layout, data, scaling only
+    sims = []
+    for d in problem.data:
+        sim = Simulator(d.config, SimulationSettings(fs=float(d.experiment.fs),
+                                                     max_step=job.options.max_step))
+        sims.append(sim.horizon(d.Y.shape[1]))
+
+    def residual(z: np.ndarray) -> np.ndarray:
+        p = problem.parameters(z)
+        out = []
+        for d, h in zip(problem.data, sims, strict=True):
+            _, Y, _ = h(problem.initial_state(d, z), d.W, p)
+            Y = np.array(Y)[list(d.out_idx)]
+            out.append(((Y - d.Y) / d.sigma[:, None]).ravel())
+        return np.concatenate(out)
+
+    z0 = problem.z0()
+    lo, hi = problem.bounds()
+    t0 = time.perf_counter()
+    sol = least_squares(residual, z0, bounds=(lo, hi), jac="2-point", method="trf",
+                        ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=20000)
+    return float(sol.cost), time.perf_counter() - t0, int(sol.nfev + sol.njev * z0.size)
+
+
+def _toolkit_fit(job: IdentificationJob) -> tuple[float, float, float, int]:
+    """identify(); returns (cost, fit seconds, compile/load seconds, iterations)."""
+    t0 = time.perf_counter()
+    Problem(job, jit=True, max_step=job.options.max_step).functions_ready()
+    t_compile = time.perf_counter() - t0
+    res = identify(job, options=dataclasses.replace(job.options, jit=True, tolerance=1e-12))
+    return res.cost, res.seconds, t_compile, res.iterations
+
+
+def _compare(job: IdentificationJob, label: str) -> dict:
+    cost_t, sec_t, sec_c, iters = _toolkit_fit(job)
+    print(f"[{label}] toolkit: cost {cost_t:.12g} in {sec_t:.2f} s ({iters} iterations; "
+          f"compile or cache load before: {sec_c:.1f} s)", flush=True)
+    cost_s, sec_s, nsim = _scipy_fit(job)
+    print(f"[{label}] scipy  : cost {cost_s:.12g} in {sec_s:.2f} s (~{nsim} residual "
+          f"evaluations)", flush=True)
+    rel = abs(cost_t - cost_s) / max(abs(cost_s), 1e-300)
+    return {"speedup_vs_scipy": sec_s / sec_t, "cost_rel_diff": rel,
+            "seconds": {"toolkit": sec_t, "scipy": sec_s}, "compile_seconds": sec_c,
+            "toolkit_below_scipy": cost_t <= cost_s}
+
+
+def run(quick: bool) -> dict:
+    """Run both comparisons; ``quick`` uses the quick campaign (4 steps of 0.6 s)."""
+    with tempfile.TemporaryDirectory(prefix="pgnn_bench_id_") as tmp:
+        job_path = make_identification_campaign(Path(tmp) / "campaign", seed=7, quick=quick)
+        job = load_job(job_path)
+        smooth = IdentificationJob.build(
+            job.params, ("sigma", "F_c0", "C_i"), job.experiments,
+            initial={n: job.initial[n] for n in ("sigma", "F_c0", "C_i")}, spool=job.spool,
+            options=job.options)
+        main = _compare(smooth, "sigma, F_c0, C_i + initial pressures")
+        full = _compare(job, "campaign job: + F_s0, c_s")
+    print(f"speedup {main['speedup_vs_scipy']:.1f}x (goal >= 20x), final costs agree to "
+          f"{main['cost_rel_diff']:.2e} relative (goal 1e-6); with the Stribeck pair: "
+          f"{full['speedup_vs_scipy']:.1f}x, costs differ by {full['cost_rel_diff']:.2e} "
+          f"(lower: {'toolkit' if full['toolkit_below_scipy'] else 'scipy'})")
+    out = dict(main)
+    out["campaign_job"] = full
+    return out

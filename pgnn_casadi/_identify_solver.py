@@ -1,0 +1,221 @@
+"""A projected Levenberg-Marquardt / constrained Gauss-Newton solver on exact Jacobians.
+
+Each iteration solves the damped Gauss-Newton subproblem on the free (not bound-active) unknowns::
+
+    min_d  g^T d + 1/2 d^T (H + lam diag(H)) d      s.t.  c + C d = 0
+
+(``g = J^T r``, ``H = J^T J`` from the exact AD Jacobian; the continuity constraints ``c`` of
+multiple shooting, absent for single shooting), projects the step onto the bounds and accepts it
+when the actual decrease of the merit ``1/2 |r|^2 + mu |c|_1`` is a fair fraction of the
+predicted one (Nielsen's update of ``lam``). A variable sitting on a bound with the gradient
+pushing outward is held there for the iteration (active set).
+
+It stops (converged, with the constraints satisfied) when the undamped Gauss-Newton step
+predicts a relative decrease below ``tolerance``, or when two accepted steps in a row change the
+cost by less than ``tolerance`` (relative): the model is only piecewise smooth (Karnopp stick
+band, valve blend), so near a kink the Gauss-Newton prediction may never drop further.
+Otherwise it stops at ``max_iter`` iterations (not converged).
+
+Examples
+--------
+A straight-line fit ``y = a t + b`` is solved in one Gauss-Newton step:
+
+>>> import numpy as np
+>>> t = np.array([0.0, 1.0, 2.0]); y = np.array([1.0, 3.0, 5.0])
+>>> def lin(z, jacobian):
+...     r = z[0] * t + z[1] - y
+...     J = np.column_stack([t, np.ones(3)])
+...     return Point(0.5 * r @ r, np.zeros(0), J.T @ r if jacobian else None,
+...                  J.T @ J if jacobian else None)
+>>> out = solve(lin, np.zeros(2), np.full(2, -np.inf), np.full(2, np.inf))
+>>> out.converged, np.round(out.z, 12).tolist()
+(True, [2.0, 1.0])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = ["Iteration", "Point", "SolverOutcome", "solve"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """What the solver needs at a point: cost, constraints and (optionally) the GN model."""
+
+    cost: float
+    c: np.ndarray
+    g: np.ndarray | None = None
+    H: np.ndarray | None = None
+    C: object | None = None  # scipy.sparse matrix of the constraint Jacobian
+
+
+@dataclasses.dataclass(frozen=True)
+class Iteration:
+    """One solver iteration, as reported to a progress callback."""
+
+    iteration: int
+    cost: float
+    accepted: bool
+    lam: float
+    step: float
+    constraint: float
+    predicted: float
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SolverOutcome:
+    """Solution, final point, iteration count, convergence flag and message."""
+
+    z: np.ndarray
+    point: Point
+    iterations: int
+    converged: bool
+    message: str
+    history: tuple[Iteration, ...]
+
+
+def _kkt_solve(H: np.ndarray, g: np.ndarray, C: object | None, c: np.ndarray,
+               free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``[H C^T; C 0] [d; y] = [-g; -c]`` on the free variables; returns ``(d, y)``."""
+    nz = g.size
+    d = np.zeros(nz)
+    fi = np.nonzero(free)[0]
+    Hf = H[np.ix_(fi, fi)]
+    if C is None or c.size == 0:
+        try:
+            d[fi] = np.linalg.solve(Hf, -g[fi])
+        except np.linalg.LinAlgError:
+            d[fi] = np.linalg.lstsq(Hf, -g[fi], rcond=None)[0]
+        return d, np.zeros(0)
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    Cf = sp.csr_matrix(C)[:, fi]
+    K = sp.bmat([[sp.csr_matrix(Hf), Cf.T], [Cf, None]], format="csc")
+    rhs = np.concatenate([-g[fi], -c])
+    try:
+        sol = spl.spsolve(K, rhs)
+        if not np.all(np.isfinite(sol)):
+            raise RuntimeError
+    except (RuntimeError, ValueError):
+        sol = spl.lsqr(K, rhs, atol=1e-14, btol=1e-14)[0]
+    d[fi] = sol[: fi.size]
+    return d, sol[fi.size:]
+
+
+def solve(
+    evaluate: Callable[[np.ndarray, bool], Point],
+    z0: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    max_iter: int = 100,
+    tolerance: float = 1e-10,
+    progress: Callable[[Iteration], None] | None = None,
+) -> SolverOutcome:
+    """Minimise ``cost`` subject to ``c = 0`` and the bounds (see the module docstring).
+
+    Parameters
+    ----------
+    evaluate
+        ``evaluate(z, jacobian) -> Point``; may raise ``FloatingPointError`` for points where the
+        model cannot be evaluated (treated as a rejected step).
+    z0, lower, upper
+        Start point and bounds of the (scaled) unknowns.
+    max_iter
+        Iteration limit (accepted and rejected steps).
+    tolerance
+        Relative decrease predicted by the undamped Gauss-Newton step below which the solution
+        is converged.
+    progress
+        Called after every iteration.
+    """
+    z = np.clip(np.asarray(z0, dtype=float), lower, upper)
+    pt = evaluate(z, True)
+    mu = 0.0
+    diag = np.maximum(np.diag(pt.H), 1e-12 * max(float(np.max(np.diag(pt.H))), 1e-300))
+    lam = 1e-3
+    nu = 2.0
+    history: list[Iteration] = []
+    converged = False
+    message = f"iteration limit ({max_iter}) reached before convergence"
+    it = 0
+    stalls = 0
+    span = np.maximum(upper - lower, 0.0)
+    eps_b = 1e-12 * np.where(np.isfinite(span), span, 1.0)
+
+    def merit(p: Point) -> float:
+        return p.cost + mu * float(np.abs(p.c).sum())
+
+    while it < max_iter:
+        it += 1
+        g, H = pt.g, pt.H
+        at_lo = (z <= lower + eps_b) & (g > 0)
+        at_hi = (z >= upper - eps_b) & (g < 0)
+        free = ~(at_lo | at_hi)
+        # undamped Gauss-Newton step: the convergence test
+        d_gn, y = _kkt_solve(H, g, pt.C, pt.c, free)
+        pred_gn = -(g @ d_gn + 0.5 * d_gn @ H @ d_gn)
+        cviol = float(np.abs(pt.c).max()) if pt.c.size else 0.0
+        if y.size:
+            mu = max(mu, 1.1 * float(np.abs(y).max()))
+        tiny_step = float(np.abs(d_gn).max(initial=0.0)) <= 1e-12 * (1.0 + float(np.abs(z).max()))
+        if (pred_gn <= tolerance * pt.cost or tiny_step) and cviol <= 1e-7:
+            converged = True
+            message = ("converged: the Gauss-Newton step predicts a relative decrease below the "
+                       "tolerance" if not tiny_step else
+                       "converged: the Gauss-Newton step is below the resolution of the unknowns")
+            it -= 1
+            break
+        diag = np.maximum(diag, np.diag(H))  # Moré's scaling: never decreases
+        d, y = _kkt_solve(H + lam * np.diag(diag), g, pt.C, pt.c, free)
+        if y.size:
+            mu = max(mu, 1.1 * float(np.abs(y).max()))
+        z_new = np.clip(z + d, lower, upper)
+        step = z_new - z
+        lin_c = pt.c + (pt.C @ step if pt.C is not None else 0.0)
+        pred = -(g @ step + 0.5 * step @ H @ step) + mu * (float(np.abs(pt.c).sum())
+                                                            - float(np.abs(lin_c).sum()))
+        try:
+            new = evaluate(z_new, True)
+            ok = math.isfinite(new.cost)
+        except FloatingPointError:
+            ok = False
+        old_merit = merit(pt)
+        rho = (old_merit - merit(new)) / pred if ok and pred > 0 else -1.0
+        accepted = rho > 1e-4
+        if accepted:
+            z, pt = z_new, new
+            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+        else:
+            lam *= nu
+            nu *= 2.0
+        rec = Iteration(it, pt.cost, accepted, lam, float(np.linalg.norm(step)),
+                        float(np.abs(pt.c).max()) if pt.c.size else 0.0, float(pred_gn))
+        history.append(rec)
+        if progress is not None:
+            progress(rec)
+        if accepted and (pt.c.size == 0 or float(np.abs(pt.c).max()) <= 1e-7):
+            # the cost is only piecewise smooth (stick band, valve blend): near a kink the
+            # Gauss-Newton prediction need not drop below the tolerance, so also stop when two
+            # accepted steps in a row no longer change the cost (or the unknowns)
+            tiny = (old_merit - merit(pt) <= tolerance * old_merit
+                    or np.linalg.norm(step) <= tolerance * (tolerance + np.linalg.norm(z)))
+            stalls = stalls + 1 if tiny else 0
+            if stalls >= 2:
+                converged = True
+                message = (f"converged: accepted steps change the cost by less than the tolerance "
+                           f"(Gauss-Newton still predicts a relative decrease of "
+                           f"{pred_gn / max(old_merit, 1e-300):.1e}: the cost is not smooth here)")
+                break
+        if lam > 1e20:
+            message = ("stopped: no step decreases the cost any further (the problem is "
+                       "numerically flat or the model is not smooth here)")
+            break
+    return SolverOutcome(z, pt, it, converged, message, tuple(history))
