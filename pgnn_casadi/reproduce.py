@@ -98,6 +98,54 @@ def _stage_model(ctx: Context) -> None:
     ctx.report.extend(lines)
 
 
+def _stage_identification(ctx: Context) -> None:
+    import shutil as _sh
+
+    from .campaign import make_identification_campaign
+    from .identify import identify, load_job, write_outputs
+    from .plots._identify import plot_fit
+
+    quick = ctx.settings.quick
+    job_path = make_identification_campaign(ctx.art / "identification_campaign", seed=ctx.settings.seed,
+                                            quick=quick)
+    job = load_job(job_path)
+    result = identify(job)
+    fit_dir = write_outputs(result, ctx.art / "identification_fit", job=job, figures=plot_fit)
+    figs = []
+    for png in sorted(fit_dir.glob("*.png")):
+        target = ctx.out / f"fig02_identification_{png.name}"
+        _sh.copy(png, target)
+        figs.append(target.name)
+    true = {n: getattr(ctx.params, n) for n in result.names if hasattr(ctx.params, n)}
+    rel = {n: (result.estimates[n] - true[n]) / true[n] if true.get(n) else None for n in true}
+    ctx.values["identification"] = result
+    ctx.summary["identification"] = {
+        "true": true, "estimate": dict(result.estimates),
+        "ci95": {n: list(v) for n, v in result.ci95.items()}, "rel_error": rel,
+        "std_error": dict(result.std_error), "converged": result.converged, "iterations": result.iterations,
+        "poorly_identifiable": list(result.poorly_identifiable), "warnings": list(result.warnings),
+        "fit_percent": {e: dict(c) for e, c in result.fit_percent.items()},
+        "truth_inside_ci95": {n: bool(result.ci95[n][0] <= true[n] <= result.ci95[n][1]) for n in true},
+    }
+    lines = ["## Identification (Sec. 2.1.1): friction and leakage from the virtual-rig campaign", "",
+             f"Campaign: valve steps from rest of several amplitudes (F_ext = 0) and a blocked-piston test on a "
+             f"rig with spool lag and sensor noise; fit of {', '.join(result.names)} by Gauss-Newton / "
+             f"Levenberg-Marquardt with exact CasADi Jacobians ({result.iterations} iterations, "
+             f"{'converged' if result.converged else 'NOT converged'}, {result.seconds:.1f} s).", "",
+             "| parameter | rig (Table 2) | estimate | 95 % CI | rel. error | truth in CI |",
+             "|---|---|---|---|---|---|"]
+    for n in result.names:
+        lo, hi = result.ci95[n]
+        t = true.get(n, float("nan"))
+        lines.append(f"| {n} | {t:.4g} | {result.estimates[n]:.4g} | [{lo:.4g}, {hi:.4g}] | "
+                     f"{100 * (result.estimates[n] - t) / t:+.2f} % | "
+                     f"{'yes' if lo <= t <= hi else 'NO'} |")
+    if result.warnings:
+        lines += ["", "Warnings of the fit:", ""] + [f"- {w}" for w in result.warnings]
+    lines += [""] + [f"![{f}]({f})" for f in figs] + [""]
+    ctx.report.extend(lines)
+
+
 def _stage_reduce(ctx: Context) -> None:
     from .inverse import DiscreteInverse, InverseScheme
     from .plots._reduce import fig5_analogue
@@ -110,8 +158,14 @@ def _stage_reduce(ctx: Context) -> None:
     ctx.values["reduced_model"] = rm
     ctx.values["inverse"] = inv
     e = fig5.force_error_pct
+    from .reduce import OperatingPoint
+    from .valve import BAR, LPM
+
+    vop = OperatingPoint.from_params(ctx.params, from_valve=True)
     ctx.summary["reduced_model"] = {
         "force_error_percent": {"small": e[0], "nominal": e[1], "large": e[2]},
+        "valve_operating_point": {"QL_hat_lpm": vop.QL_hat / LPM, "C_q_lpm_per_pct": vop.C_q / LPM,
+                                  "C_qp_lpm_per_bar": vop.C_qp / LPM * BAR},
         "openings_pct": list(fig5.openings),
         "force_error_percent_by_case": {k: list(v) for k, v in fig5.errors.items()},
         "coefficients": rm.coefficients(),
@@ -148,7 +202,7 @@ def _stage_datasets(ctx: Context) -> None:
     quick = ctx.settings.quick
     rig = VirtualRig(ctx.params)
     settings = SimulationSettings(jit=True)
-    proto = PgnnProtocol(strokes=1 if quick else 3, seed=ctx.settings.seed)
+    proto = PgnnProtocol(strokes=2 if quick else 3, seed=ctx.settings.seed)
     tr = pgnn_dataset(rig, proto, settings=settings)
     tr.write(ctx.art / "data_pgnn.csv")
     plot_pgnn_dataset(tr, ctx.params.A_A, ctx.params.A_B, ctx.out)
@@ -227,7 +281,7 @@ def _stage_training(ctx: Context) -> None:
     quick = ctx.settings.quick
     inv = ctx.values["inverse"]
     data = recurrent_data(ctx.values["pgnn_data"], ctx.params)
-    epochs = 10 if quick else 70
+    epochs = 70  # the paper's; with fewer the PGNN's correction cannot undo its physics layer yet
     seed = ctx.settings.seed
     base = TrainingSettings(epochs=epochs, seed=seed)
     models: dict[str, object] = {}
@@ -444,6 +498,8 @@ def _stage_closed_loop(ctx: Context) -> None:
 
 STAGES: tuple[Stage, ...] = (
     Stage("model", "plant model: Fig. 2 and Fig. 4 analogues", _stage_model),
+    Stage("identification", "identification of friction and leakage on the virtual-rig campaign",
+          _stage_identification),
     Stage("reduce", "reduced model (Fig. 5) and discrete inverse theta_phy", _stage_reduce),
     Stage("datasets", "training data on the virtual rig (Figs. 12-15, Table 4)", _stage_datasets),
     Stage("training", "PGNN, standalone NN, benchmark NN, LS physical model (Figs. 11, 16-18, Table 6)",
@@ -452,6 +508,83 @@ STAGES: tuple[Stage, ...] = (
           _stage_closed_loop),
     Stage("export", "PLC code for the PGNN: C, ST, SCL, PLCopen XML, ONNX, verified", _stage_export),
 )
+
+
+def _paper_vs_ours(ctx: Context) -> list[str]:
+    """The table of every number of the paper's reference values beside ours."""
+    S = ctx.summary
+    P = ctx.params
+    rows: list[tuple[str, str, str, str]] = []
+
+    def add(what: str, paper: str, ours: str, where: str) -> None:
+        rows.append((what, paper, ours, where))
+
+    add("model parameters m, A_A, A_B, beta, p_S, p_T, V_A0, V_B0",
+        "10 kg, 1257 mm^2, 616 mm^2, 1.5e9 Pa, 55 bar, 1 bar, 2.136283e-4 m^3, 1.089504e-4 m^3",
+        f"{P.m:g} kg, {P.A_A * 1e6:g} mm^2, {P.A_B * 1e6:g} mm^2, {P.beta:g} Pa, {P.p_S / 1e5:g} bar, "
+        f"{P.p_T / 1e5:g} bar, {P.V_A0:g} m^3, {P.V_B0:g} m^3 (the `paper` set)", "Table 1")
+    ident = S.get("identification", {})
+    est = ident.get("estimate", {})
+
+    def fmt(name: str, scale: float, unit: str) -> str:
+        if name not in est:
+            return "not fitted"
+        ci = ident.get("ci95", {}).get(name)
+        ci_s = f" [{ci[0] * scale:.4g}, {ci[1] * scale:.4g}]" if ci else ""
+        return f"{est[name] * scale:.4g}{ci_s} {unit}"
+
+    add("C_i, C_e", "0.006 L/(min bar) (printed L/bar), 0",
+        f"identified C_i {fmt('C_i', 6e9, 'L/(min bar)')}; C_e fixed 0", "Table 2")
+    add("sigma, F_c0, F_s0, c_s", "2000 N s/m, 400 N, 300 N, 0.001 m/s",
+        ", ".join(fmt(n, sc, u) for n, sc, u in (("sigma", 1, "N s/m"), ("F_c0", 1, "N"), ("F_s0", 1, "N"),
+                                                 ("c_s", 1, "m/s"))) + " (95 % CI)", "Table 2")
+    add("tau_ext, F_yield", "0.002 s, 4000 N", f"{P.tau_ext:g} s, {P.F_yield:g} N (Fig. 4 analogue)", "Fig. 4")
+    valve_op = S.get("reduced_model", {}).get("valve_operating_point", {})
+    add("u_hat, pL_hat, QL_hat, C_q, C_qp", "14 %, 20 bar, 3.37 L/min, 0.286634 L/min/%, 0.019195 L/min/bar",
+        f"given as Table 3; from our valve table: QL_hat {valve_op.get('QL_hat_lpm', float('nan')):.4g} L/min, "
+        f"C_q {valve_op.get('C_q_lpm_per_pct', float('nan')):.6g} L/min/%, "
+        f"C_qp {valve_op.get('C_qp_lpm_per_bar', float('nan')):.4g} L/min/bar", "Table 3")
+    fe = S.get("reduced_model", {}).get("force_error_percent", {})
+    add("reduced-model force error (small / nominal / large opening)", "45 / 33 / 20 %",
+        " / ".join(f"{fe.get(k, float('nan')):.1f}" for k in ("small", "nominal", "large")) + " % (F_yield = 0 case; "
+        "see the reduced-model section for the paper's material)", "Fig. 5 text")
+    ds = S.get("datasets", {}).get("pgnn", {})
+    add("PGNN data set", "250 Hz, stroke 340 mm, 40 mm/s, about 8 s per positive stroke, 70/30 split",
+        f"{ds.get('fs_hz', float('nan')):g} Hz, stroke {P.stroke * 1e3:g} mm, {ds.get('speed_mm_s', float('nan')):g} "
+        f"mm/s, {ds.get('strokes', 0)} strokes of about 8 s, 70/30 chronological split", "Sec. 3.1.2")
+    add("PGNN", "2 x 16 tanh, Adam lr 1e-3, 70 epochs, batch 32, lambda_NN 1e-5", "the same", "Sec. 3.1.2")
+    bm = S.get("training", {}).get("benchmark_nn", {})
+    add("benchmark NN", "v [mm/s], F [kN]; 2 x 32 ReLU; LM 500 epochs, mu 1e-3, x0.1 / x10, min grad 1e-7",
+        f"the same, with trainlm's early stopping (stopped after {bm.get('epochs', '?')} epochs: "
+        f"{bm.get('stop_reason', '')})", "Sec. 3.1.1, Table 5")
+    vm = S.get("training", {}).get("val_mse", {})
+    add("training MSE (%): physical (ID) / standalone NN / PGNN", "2.49e-2 / 2.42e-2 / 2.33e-2",
+        " / ".join(f"{vm.get(k, float('nan')):.3g}" for k in ("physical_id", "standalone_nn", "pgnn"))
+        + " %^2 (validation, u in %)", "Table 6")
+    cl = S.get("closed_loop", {})
+    c1 = cl.get("constant_setpoint", {}).get("ise", {})
+    add("ISE 3.2.1: PI / benchmark NN", "150.44 / 134.75 (ratio 0.896)",
+        f"{c1.get('pi', float('nan')):.4g} / {c1.get('benchmark_nn', float('nan')):.4g} kN^2 s (ratio "
+        f"{c1.get('benchmark_nn', float('nan')) / c1.get('pi', float('nan')):.3f})", "Sec. 3.2.1")
+    c2 = cl.get("varying_setpoint", {}).get("ise", {})
+    pi2 = c2.get("pi", float("nan"))
+    add("ISE 3.2.2: PI / benchmark NN / PGNN", "20.3985 / 3.9848 / 3.6953 (ratios 0.195 / 0.181)",
+        f"{pi2:.4g} / {c2.get('benchmark_nn', float('nan')):.4g} / {c2.get('pgnn', float('nan')):.4g} kN^2 s "
+        f"(ratios {c2.get('benchmark_nn', float('nan')) / pi2:.3f} / {c2.get('pgnn', float('nan')) / pi2:.3f}; "
+        f"PGNN with identified physics {c2.get('pgnn_identified_physics', float('nan')) / pi2:.3f})", "Sec. 3.2.2")
+    add("real time", "NN on the NPU about 650 us; PLC <-> NPU exchange every 4 ms",
+        "compiled C about 0.6 us per PGNN step (benchmarks/run.py codegen); feedforward period 4 ms", "Sec. 2.3")
+    out = ["## The paper's numbers beside ours", "",
+           "Every number of the paper's reference table (`paper_reference_values.md`), with ours from this run:",
+           "", "| what | paper | ours | where |", "|---|---|---|---|"]
+    out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    out += ["", "The paper's Eq. 47 note: applying the half-sample shift to the output side of Eq. 46 gives "
+            "A'1 = -1 + A0 Ts^2, A'2 = -1 - A1 Ts, A'3 = 1; the printed A'1..A'3 make the inverse's steady-state "
+            "gain half that of Eq. 35. This run uses the consistent scheme (steady-state gain "
+            f"{S.get('inverse', {}).get('steady_state_gain_Pa_per_pct', float('nan')):.6g} Pa/% = Eq. 35's "
+            f"{S.get('inverse', {}).get('continuous_gain_Pa_per_pct', float('nan')):.6g}; printed scheme "
+            f"{S.get('inverse', {}).get('paper_scheme_steady_state_gain_Pa_per_pct', float('nan')):.6g}).", ""]
+    return out
 
 
 def reproduce(
@@ -486,6 +619,7 @@ def reproduce(
         ctx.summary["versions"] = _versions()
         ctx.summary["settings"] = dataclasses.asdict(settings)
         (tmp / "summary.json").write_text(json.dumps(ctx.summary, indent=1), encoding="utf-8")
+        ctx.report[:0] = _paper_vs_ours(ctx)
         header = ["# pgnn-casadi: reproduction of the paper on the virtual rig", "",
                   f"pgnn-casadi {__version__}; {'quick' if settings.quick else 'full'} run, seed "
                   f"{settings.seed}. Every number below comes from the virtual rig of this package, "
