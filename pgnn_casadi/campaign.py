@@ -45,9 +45,11 @@ from .errors import OutputExistsError
 from .logs import Trajectory, atomic_write_text
 from .params import ParameterSet, paper_parameters
 from .simulate import SimulationSettings, Simulator
+from .virtual_rig import SensorNoise
 
 __all__ = [
     "BLOCKED_POSITION",
+    "CAMPAIGN_NOISE",
     "QUICK_AMPLITUDES",
     "STEP_AMPLITUDES",
     "START_POSITION",
@@ -82,13 +84,8 @@ class SpoolChoice(enum.Enum):
     SAME_AS_RIG = "same_as_rig"
 
 
-@dataclasses.dataclass(frozen=True)
-class SensorNoise:
-    """Standard deviations (SI) of the rig's white sensor noise."""
-
-    pressure: float = 5.0e3
-    velocity: float = 2.0e-4
-    position: float = 1.0e-5
+#: Sensor noise of the campaign's rig (standard deviations): 0.05 bar, 0.2 mm/s, 0.01 mm.
+CAMPAIGN_NOISE = SensorNoise(pressure=5.0e3, velocity=2.0e-4, position=1.0e-5)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +113,7 @@ class CampaignRig:
 
     params: ParameterSet = dataclasses.field(default_factory=paper_parameters)
     spool: SpoolDynamics = SpoolDynamics.second_order(60.0, 0.8)
-    noise: SensorNoise = SensorNoise()
+    noise: SensorNoise = CAMPAIGN_NOISE
     fs: float = 1000.0
     max_step: float = 1.0 / 32000.0
 

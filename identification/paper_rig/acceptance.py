@@ -15,7 +15,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from pgnn_casadi.campaign import CampaignRig, SensorNoise, make_identification_campaign
+from pgnn_casadi.campaign import CAMPAIGN_NOISE, CampaignRig, SensorNoise, make_identification_campaign
 from pgnn_casadi.identify import FitResult, identify, load_job
 from pgnn_casadi.model import MODEL_PARAMETERS, parameter_vector
 
@@ -41,7 +41,7 @@ def main() -> None:
         rig = CampaignRig(noise=SensorNoise(pressure=0.0, velocity=0.0, position=0.0),
                          max_step=1.25e-4)
         job = make_identification_campaign(Path(tmp) / "noiseless", seed=1, rig=rig,
-                                           stated_noise=SensorNoise())  # CIs at the sensor noise
+                                           stated_noise=CAMPAIGN_NOISE)  # CIs at the sensor noise
         show("check 1: noiseless data from the model itself", identify(load_job(job)))
     show("check 2: noisy virtual rig, steps + blocked piston (job.toml)",
          identify(load_job(HERE / "job.toml")))
