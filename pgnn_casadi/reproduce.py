@@ -464,14 +464,20 @@ def _stage_closed_loop(ctx: Context) -> None:
     if not quick:
         s1 = seed_study(ConstantForceSpeedSteps(), ffs, rig, seeds=(5, 6, 7, 8, 9), variation=SeedVariation.NOISE)
         s2 = seed_study(RandomForceRamps(), ffs, rig, seeds=(11, 12, 13, 14, 15))
-        out["constant_setpoint"]["pooled_ratio_over_noise_seeds"] = {
-            _CL_NAMES[k]: v for k, v in s1.pooled_ratio_to().items()}
-        out["varying_setpoint"]["pooled_ratio_over_ramp_seeds"] = {
-            _CL_NAMES[k]: v for k, v in s2.pooled_ratio_to().items()}
-        lines += ["Repeated with other seeds (ISE summed over 5 runs, ratio to the PI): 3.2.1 over noise seeds "
-                  + ", ".join(f"{k} {v:.3f}" for k, v in s1.pooled_ratio_to().items())
-                  + "; 3.2.2 over ramp seeds " + ", ".join(f"{k} {v:.3f}" for k, v in s2.pooled_ratio_to().items())
-                  + ".", ""]
+        for key, st, what in (("constant_setpoint", s1, "noise"), ("varying_setpoint", s2, "ramp")):
+            d = st.to_dict()
+            out[key][f"pooled_ratio_over_{what}_seeds"] = {_CL_NAMES[k]: v for k, v in st.pooled_ratio_to().items()}
+            out[key][f"ratio_to_pi_per_{what}_seed"] = {_CL_NAMES[k]: v for k, v in d["ratio_to_pi"].items()}
+        lines += ["Repeated with other seeds (ratio to the PI per seed; 3.2.1 over sensor-noise seeds 5-9, 3.2.2 over "
+                  "ramp seeds 11-15):", "", "| controller | 3.2.1 per noise seed | 3.2.2 per ramp seed |",
+                  "|---|---|---|"]
+        r1, r2 = s1.to_dict()["ratio_to_pi"], s2.to_dict()["ratio_to_pi"]
+        for name in r1:
+            lines.append(f"| {name} | {', '.join(f'{v:.3g}' for v in r1[name])} | "
+                         f"{', '.join(f'{v:.3g}' for v in r2[name])} |")
+        lines += ["", "The PGNN with the paper's physics layer is not certified contracting (see the training "
+                  "section); where its ratio is far above 1, its recursion runs away from the rig's opening and "
+                  "the PI has to fight it.", ""]
     ood = ood_study(ffs, rig, speeds=(0.010, 0.040) if quick else (0.010, 0.020, 0.030, 0.040, 0.050))
     plot_ood(ood, ctx.out / "fig_ood_ise.png")
     od = ood.to_dict()
