@@ -35,6 +35,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from _common import BufferedFunction
 from scipy.integrate import solve_ivp
 
 from pgnn_casadi.control import ForceController
@@ -55,24 +56,6 @@ FS = 250.0  #: logging rate = control rate (Hz)
 SCIPY_RTOL = 1e-6
 _STATE_SCALE = {"x": 0.1, "v": 0.1, "pA": 1e6, "pB": 1e6, "pA2": 1e6, "pB2": 1e6, "I_v": 1e-3,
                 "u_spool": 10.0, "du_spool": 1e4, "u_spool2": 10.0, "du_spool2": 1e4}
-
-
-class _Buffered:
-    """Numeric evaluation of a CasADi Function through its low-overhead buffer interface."""
-
-    def __init__(self, fn: ca.Function) -> None:
-        self._buf, self._trigger = fn.buffer()
-        self._args = [np.zeros(fn.size1_in(i)) for i in range(fn.n_in())]
-        self._res = np.zeros(fn.size1_out(0))
-        for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a))
-        self._buf.set_res(0, memoryview(self._res))
-
-    def __call__(self, *args: np.ndarray) -> np.ndarray:
-        for dst, src in zip(self._args, args, strict=True):
-            dst[:] = src
-        self._trigger()
-        return self._res.copy()
 
 
 def _train(rig: VirtualRig, quick: bool) -> Any:
@@ -126,8 +109,8 @@ def _scipy(rig: VirtualRig, fc: ForceController, model: Any, scn: dict[str, Any]
     cfg = rig.configuration()
     p = rig.p()
     x_s, w_s = ca.SX.sym("x", cfg.nx), ca.SX.sym("w", cfg.nw)
-    rhs = _Buffered(ca.Function("rhs_p", [x_s, w_s], [cfg.rhs(x_s, w_s, p)], ["x", "w"], ["xdot"]))
-    out = _Buffered(ca.Function("y_p", [x_s, w_s], [cfg.output(x_s, w_s, p)], ["x", "w"], ["y"]))
+    rhs = BufferedFunction(ca.Function("rhs_p", [x_s, w_s], [cfg.rhs(x_s, w_s, p)], ["x", "w"], ["xdot"]))
+    out = BufferedFunction(ca.Function("y_p", [x_s, w_s], [cfg.output(x_s, w_s, p)], ["x", "w"], ["y"]))
     torch_ff = TorchFeedforward(model)
     atol = np.array([1e-6 * _STATE_SCALE[s] for s in cfg.state_names])
     g = fc.gains

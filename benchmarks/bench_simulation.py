@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
+from _common import BufferedFunction
 from scipy.integrate import solve_ivp
 
 from pgnn_casadi.configs import Configuration, Process, Rig
@@ -122,25 +123,6 @@ def _toolkit(scn: Scenario, settings: SimulationSettings, *, warm_runs: int = 3)
 
 
 # ---------------------------------------------------------------------------------- scipy
-class _BufferedFunction:
-    """Numeric evaluation of a CasADi Function through its low-overhead buffer interface."""
-
-    def __init__(self, fn: ca.Function) -> None:
-        self._fn = fn
-        self._buf, self._trigger = fn.buffer()
-        self._args = [np.zeros(fn.size1_in(i)) for i in range(fn.n_in())]
-        self._res = np.zeros(fn.size1_out(0))
-        for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a))
-        self._buf.set_res(0, memoryview(self._res))
-
-    def __call__(self, *args: np.ndarray) -> np.ndarray:
-        for dst, src in zip(self._args, args, strict=True):
-            dst[:] = src
-        self._trigger()
-        return self._res.copy()
-
-
 def _scipy(scn: Scenario, n_periods: int, period: int, *, plain_call: bool = False) -> dict[str, Any]:
     cfg = scn.config
     p = cfg.p_nominal()
@@ -156,8 +138,8 @@ def _scipy(scn: Scenario, n_periods: int, period: int, *, plain_call: bool = Fal
         def force(x: np.ndarray, w: np.ndarray) -> np.ndarray:
             return np.asarray(force_fn(x, w)).ravel()
     else:
-        rhs = _BufferedFunction(rhs_fn)
-        force = _BufferedFunction(force_fn)
+        rhs = BufferedFunction(rhs_fn)
+        force = BufferedFunction(force_fn)
     atol = np.array([1e-6 * _STATE_SCALE[s] for s in cfg.state_names])
     g = FORCE_PI_GAINS
     n = n_periods * period

@@ -30,6 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     path = HERE / f"bench_{args.name}.py"
     if not path.is_file():
         parser.error(f"unknown benchmark {args.name!r}; available: {', '.join(available())}")
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))  # shared helpers: benchmarks/_common.py
     spec = importlib.util.spec_from_file_location(f"bench_{args.name}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses in a benchmark module look themselves up here

@@ -54,26 +54,20 @@ def plot_pgnn_dataset(tr: Trajectory, A_A: float, A_B: float, out_dir: str | os.
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     paths.append(_save(fig, out / "fig12_pgnn_data_force.png"))
-    fig, ax = plt.subplots(figsize=(8, 3))
     err = 100.0 * (pl_abar - tr["F_N"]) / np.maximum(np.abs(tr["F_N"]), 1.0)
-    ax.plot(t, err, lw=1)
-    ax.set(xlabel="t [s] (positive strokes only)", ylabel="(p_L A_bar - F) / F [%]")
-    ax.set_title(f"Force error of the reduced model (Fig. 13 analogue), mean {np.mean(np.abs(err)):.0f} %",
-                 fontsize=9)
-    ax.grid(alpha=0.3)
-    paths.append(_save(fig, out / "fig13_reduced_model_force_error.png"))
-    fig, ax = plt.subplots(figsize=(8, 3))
-    ax.plot(t, tr["u_pct"], lw=1)
-    ax.set(xlabel="t [s] (positive strokes only)", ylabel="valve opening u [%]")
-    ax.set_title("Valve opening (Fig. 14 analogue)", fontsize=9)
-    ax.grid(alpha=0.3)
-    paths.append(_save(fig, out / "fig14_pgnn_data_valve.png"))
-    fig, ax = plt.subplots(figsize=(8, 3))
-    ax.plot(t, tr["v_mm_s"], lw=1)
-    ax.set(xlabel="t [s] (positive strokes only)", ylabel="piston velocity [mm/s]")
-    ax.set_title("Piston speed (Fig. 15 analogue)", fontsize=9)
-    ax.grid(alpha=0.3)
-    paths.append(_save(fig, out / "fig15_pgnn_data_velocity.png"))
+    for y, ylabel, title, name in (
+        (err, "(p_L A_bar - F) / F [%]",
+         f"Force error of the reduced model (Fig. 13 analogue), mean {np.mean(np.abs(err)):.0f} %",
+         "fig13_reduced_model_force_error.png"),
+        (tr["u_pct"], "valve opening u [%]", "Valve opening (Fig. 14 analogue)", "fig14_pgnn_data_valve.png"),
+        (tr["v_mm_s"], "piston velocity [mm/s]", "Piston speed (Fig. 15 analogue)", "fig15_pgnn_data_velocity.png"),
+    ):
+        fig, ax = plt.subplots(figsize=(8, 3))
+        ax.plot(t, y, lw=1)
+        ax.set(xlabel="t [s] (positive strokes only)", ylabel=ylabel)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+        paths.append(_save(fig, out / name))
     return paths
 
 
