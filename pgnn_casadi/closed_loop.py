@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 
-from .control import LOG_NAMES, ForceController
+from .control import DEFAULT_SPEED_FILTER, LOG_NAMES, ForceController
 from .datasets import describe_rig
 from .errors import ConfigurationError
 from .feedforward import FeedforwardSpec
@@ -383,12 +383,15 @@ class ExperimentResult:
         One :class:`ControllerRun` per controller, in the order given.
     gains
         The PI gains (the same for every run).
+    speed_filter
+        Time constant (s) of the low-pass on the speed fed to the benchmark NN.
     """
 
     experiment: dict[str, Any]
     rig: str
     runs: tuple[ControllerRun, ...]
     gains: PIGains
+    speed_filter: float = DEFAULT_SPEED_FILTER
 
     @property
     def ise(self) -> dict[str, float]:
@@ -407,7 +410,8 @@ class ExperimentResult:
         d: dict[str, Any] = {
             "experiment": self.experiment, "rig": self.rig, "ise_unit": ISE_UNIT,
             "ise_definition": "integral over the window of (F_ref - F)^2 dt, F = true actuator force",
-            "pi_gains": dataclasses.asdict(self.gains), "ise": self.ise,
+            "pi_gains": dataclasses.asdict(self.gains), "benchmark_speed_filter_s": self.speed_filter,
+            "ise": self.ise,
             "runs": [r.to_dict() for r in self.runs],
         }
         if "PI" in self.ise and self.ise["PI"] > 0:
@@ -430,8 +434,10 @@ def _initial_state(rig: VirtualRig, x0: float, F0: float) -> np.ndarray:
 class _Runner:
     """Builds the simulator once and runs controllers on profiles (internal)."""
 
-    def __init__(self, rig: VirtualRig, settings: SimulationSettings, gains: PIGains) -> None:
+    def __init__(self, rig: VirtualRig, settings: SimulationSettings, gains: PIGains,
+                 speed_filter: float = DEFAULT_SPEED_FILTER) -> None:
         self.rig = rig
+        self.speed_filter = speed_filter
         self.cfg = rig.configuration()
         self.sim = Simulator(self.cfg, settings)
         self.gains = gains
@@ -443,7 +449,8 @@ class _Runner:
         """The controller of a feedforward (cached per spec, so its closed-loop Function is reused)."""
         key = id(ff)
         if key not in self._controllers:
-            fc = ForceController(A_bar=self.rig.params.A_bar, feedforward=ff, gains=self.gains)
+            fc = ForceController(A_bar=self.rig.params.A_bar, feedforward=ff, gains=self.gains,
+                                 speed_filter=self.speed_filter)
             self._controllers[key] = (ff, fc, fc.controller(fs=self.fs))
         _, fc, ctrl = self._controllers[key]
         return fc, ctrl
@@ -517,7 +524,7 @@ def _settings(settings: SimulationSettings | None, gains: PIGains) -> Simulation
 def run_experiment(
     experiment: Experiment, feedforwards: Mapping[str, FeedforwardSpec | None], rig: VirtualRig, *,
     gains: PIGains = FORCE_PI_GAINS, settings: SimulationSettings | None = None,
-    noise_seed: int | None = 5,
+    noise_seed: int | None = 5, speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> ExperimentResult:
     """Run every controller (``name -> feedforward spec``, ``None`` = PI alone) on one experiment.
 
@@ -536,14 +543,17 @@ def run_experiment(
         the default RK4 step, no JIT).
     noise_seed
         Seed of the sensor noise (the same realisation for every controller); ``None`` for none.
+    speed_filter
+        Time constant (s) of the low-pass on the speed fed to the benchmark NN
+        (:class:`~pgnn_casadi.control.ForceController`); 0 for the raw sample.
     """
     if not feedforwards:
         raise ConfigurationError("give at least one controller (e.g. {'PI': None})")
-    runner = _Runner(rig, _settings(settings, gains), gains)
+    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
     prof = experiment.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
     md = {"experiment": experiment.kind.value, "rig": describe_rig(rig)}
     runs = tuple(runner.run(name, ff, prof, noise_seed, metadata=md) for name, ff in feedforwards.items())
-    return ExperimentResult(experiment.describe(), describe_rig(rig), runs, gains)
+    return ExperimentResult(experiment.describe(), describe_rig(rig), runs, gains, speed_filter)
 
 
 # ----------------------------------------------------------------------------- seed study
@@ -608,6 +618,7 @@ def seed_study(
     experiment: Experiment, feedforwards: Mapping[str, FeedforwardSpec | None], rig: VirtualRig, *,
     seeds: tuple[int, ...] = (11, 12, 13, 14, 15), variation: SeedVariation = SeedVariation.RAMPS,
     gains: PIGains = FORCE_PI_GAINS, settings: SimulationSettings | None = None, noise_seed: int = 5,
+    speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> SeedStudy:
     """Repeat one experiment for several seeds (of the ramps, or of the sensor noise).
 
@@ -617,7 +628,7 @@ def seed_study(
     """
     if variation is SeedVariation.RAMPS and not isinstance(experiment, RandomForceRamps):
         raise ConfigurationError("varying the ramp seed needs a RandomForceRamps experiment")
-    runner = _Runner(rig, _settings(settings, gains), gains)
+    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
     names = tuple(feedforwards)
     table = np.zeros((len(seeds), len(names)))
     for i, sd in enumerate(seeds):
@@ -717,6 +728,7 @@ def ood_study(
     training_speed: float = 0.040, training_forces: tuple[float, float] = (1000.0, 5000.0),
     base: RandomForceRamps | None = None, gains: PIGains = FORCE_PI_GAINS,
     settings: SimulationSettings | None = None, noise_seed: int | None = 5,
+    speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> OodResult:
     """Closed-loop ISE of every controller at other speeds and force ranges than the training data.
 
@@ -726,7 +738,7 @@ def ood_study(
     grid; the function only runs what it is given.
     """
     base = base or RandomForceRamps(duration=5.0)
-    runner = _Runner(rig, _settings(settings, gains), gains)
+    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
     conds = [OodCondition(f"{s * 1e3:g} mm/s", s, training_forces,
                           abs(s - training_speed) < 1e-12) for s in speeds]
     conds += [OodCondition(label, training_speed, fr, False) for label, fr in force_ranges]
@@ -833,6 +845,7 @@ def monte_carlo(
     experiment: RandomForceRamps | None = None, perturbation: Perturbation | None = None,
     seed: int = 0, gains: PIGains = FORCE_PI_GAINS, settings: SimulationSettings | None = None,
     noise_seed: int | None = 5, parallelization: str = "thread", workers: int = 2,
+    speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> MonteCarloResult:
     """ISE of every controller on ``n`` randomly perturbed rigs (the controllers stay nominal).
 
@@ -845,7 +858,7 @@ def monte_carlo(
     perturbation = perturbation or Perturbation()
     if n < 1:
         raise ConfigurationError(f"n must be >= 1, got {n}")
-    runner = _Runner(rig, _settings(settings, gains), gains)
+    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
     prof = experiment.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
     factors = perturbation.factors(n, seed=seed)
     p0 = rig.p()

@@ -11,7 +11,12 @@ comes from a :class:`~pgnn_casadi.feedforward.FeedforwardSpec` (or is 0 for the 
   their *own* previous output ``u_ff[k-1]`` (the recurrence of Fig. 6, internal to the feedforward);
   the controller state holds the PI integrator and the feedforward's history
   ``[pL_ref[k], pL_ref[k-1], pL_ref[k-2], u_ff[k-1]]`` (the ``s`` of ``ff_update``);
-* the benchmark NN gets the measured piston speed ``v[k]`` and the desired force ``F_ref[k]``.
+* the benchmark NN gets the measured piston speed and the desired force ``F_ref[k]``. The speed
+  passes a first-order low-pass ``v_f[k] = v_f[k-1] + Ts/(tau + Ts) (v[k] - v_f[k-1])`` with
+  ``tau = speed_filter`` (default :data:`DEFAULT_SPEED_FILTER`, 20 ms = 5 control periods), as a
+  PLC derives a speed signal from an encoder; ``speed_filter = 0`` feeds the raw sample. On the
+  virtual rig the raw speed, fed straight into the valve, excites the low-speed stick-slip; the
+  closed-loop report shows both (see the README, "Closed loop").
 
 The reference vector per control period is always ``r[k] = [F_ref[k], F_ref[k+1]]`` (N), so every
 variant runs on the same reference array. The controller is the Function
@@ -32,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 
 import casadi as ca
 import numpy as np
@@ -41,7 +47,10 @@ from .feedforward import FeedforwardKind, FeedforwardSpec
 from .pi import FORCE_PI_GAINS, DiscretePI, PIGains
 from .simulate import Controller
 
-__all__ = ["FeedforwardFeed", "ForceController", "LOG_NAMES", "REFERENCE_NAMES"]
+__all__ = ["DEFAULT_SPEED_FILTER", "FeedforwardFeed", "ForceController", "LOG_NAMES", "REFERENCE_NAMES"]
+
+#: Time constant (s) of the low-pass on the measured speed fed to the benchmark NN.
+DEFAULT_SPEED_FILTER: float = 0.020
 
 #: Rows of the controller's ``log`` output (SI names; u in %, pL_ref in Pa).
 LOG_NAMES: tuple[str, ...] = ("u_ff", "u_fb", "pL_ref", "u_phy", "u_nn")
@@ -71,6 +80,9 @@ class ForceController:
         PI gains and valve range (the same for every variant).
     measured_force, measured_speed
         Output channels of the plant configuration fed to the controller.
+    speed_filter
+        Time constant (s) of the first-order low-pass on the measured speed fed to a speed-fed
+        feedforward (the benchmark NN); 0 feeds the raw sample.
     """
 
     A_bar: float
@@ -78,10 +90,14 @@ class ForceController:
     gains: PIGains = FORCE_PI_GAINS
     measured_force: str = "F"
     measured_speed: str = "v"
+    speed_filter: float = DEFAULT_SPEED_FILTER
 
     def __post_init__(self) -> None:
         if not self.A_bar > 0:
             raise ConfigurationError(f"A_bar must be a positive area in m^2, got {self.A_bar!r}")
+        if not (math.isfinite(self.speed_filter) and self.speed_filter >= 0):
+            raise ConfigurationError(f"speed_filter = {self.speed_filter!r} s: give a time constant >= 0 "
+                                     f"(0 = raw speed; default {DEFAULT_SPEED_FILTER} s)")
         ff = self.feedforward
         if ff is not None and abs(ff.Ts - self.gains.Ts) > 1e-12:
             raise ConfigurationError(
@@ -112,6 +128,8 @@ class ForceController:
         """Controller state ``c``: the PI integrator (N s) and the feedforward history."""
         if self.feed is FeedforwardFeed.RECURRENT:
             return ("I", "pL_ref[k]", "pL_ref[k-1]", "pL_ref[k-2]", "u_ff[k-1]")
+        if self.feed is FeedforwardFeed.SPEED_FORCE and self.speed_filter > 0:
+            return ("I", "v_filtered")
         return ("I",)
 
     @property
@@ -135,8 +153,13 @@ class ForceController:
             upd = self.feedforward.recurrent_step_function()
             u_ff, s_next, u_phy, u_nn = upd(c[1:], r[1] / self.A_bar)
         else:
-            u_ff, u_phy, u_nn = self.feedforward.step_function()(y[1], r[0])
-            s_next = ca.SX(0, 1)
+            if self.speed_filter > 0:
+                a = self.gains.Ts / (self.speed_filter + self.gains.Ts)
+                v_in = c[1] + a * (y[1] - c[1])
+                s_next = v_in
+            else:
+                v_in, s_next = y[1], ca.SX(0, 1)
+            u_ff, u_phy, u_nn = self.feedforward.step_function()(v_in, r[0])
             lo, hi = self.feedforward.u_min, self.feedforward.u_max
             u_ff = ca.fmin(ca.fmax(u_ff, lo), hi)
         u, I_next, u_fb = DiscretePI(self.gains).expressions(e, u_ff, c[0])
@@ -172,7 +195,7 @@ class ForceController:
             pL = F_ref0 / self.A_bar
             return np.concatenate([[0.0], self.feedforward.initial_state(
                 pL, self.feedforward_fixed_point(F_ref0))])
-        return np.zeros(1)
+        return np.zeros(len(self.state_names))
 
     def controller(self, *, fs: float, F_ref0: float = 0.0) -> Controller:
         """The :class:`~pgnn_casadi.simulate.Controller` for a simulator logging at ``fs`` Hz.

@@ -68,6 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="force-ramps: seed of the random ramps (default 11)")
     p.add_argument("--noise-seed", type=int, default=5,
                    help="seed of the sensor noise, the same for every controller (default 5)")
+    p.add_argument("--speed-filter", type=float, default=None, metavar="MS",
+                   help="time constant in ms of the first-order low-pass on the measured speed fed to "
+                        "the benchmark NN (default 20; 0 = the raw speed sample)")
     p.add_argument("--jit", action="store_true",
                    help="compile the closed loop with the C compiler (faster for long runs)")
     p.set_defaults(handler=_run)
@@ -119,7 +122,14 @@ def _run(args: argparse.Namespace) -> int:
             continue
         from ..feedforward import FeedforwardKind
 
-        ffs[_ROW_NAMES[k]] = load_model(next(models), kind=FeedforwardKind(k.value)).spec
+        mdir = next(models)
+        name = _ROW_NAMES[k]
+        if name in ffs:  # two models of one kind (e.g. PGNNs with different physics): name by directory
+            name = f"{name} ({Path(mdir).name})"
+        if name in ffs:
+            raise ConfigurationError(f"two --model directories named {Path(mdir).name!r} for --ff {k.value}; "
+                                     f"rename one")
+        ffs[name] = load_model(mdir, kind=FeedforwardKind(k.value)).spec
     out = Path(args.out)
     if out.exists() and any(out.iterdir()) and not args.force:
         raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
@@ -128,8 +138,11 @@ def _run(args: argparse.Namespace) -> int:
     if args.ideal_rig:
         rig = rig.ideal()
     settings = SimulationSettings(fs=250.0, jit=args.jit)
+    from ..control import DEFAULT_SPEED_FILTER
+
+    tau = DEFAULT_SPEED_FILTER if args.speed_filter is None else args.speed_filter * 1e-3
     result = run_experiment(exp, ffs, rig, settings=settings,
-                            noise_seed=None if args.ideal_rig else args.noise_seed)
+                            noise_seed=None if args.ideal_rig else args.noise_seed, speed_filter=tau)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     tmp.chmod(0o755)
