@@ -53,7 +53,7 @@ from numpy.polynomial import polynomial as npoly
 
 from .errors import ConfigurationError, IdentificationError, StabilityError
 from .logs import Trajectory
-from .reduce import ReducedModel
+from .reduce import ImposedSpeedModel, ReducedModel
 
 __all__ = [
     "DEFAULT_TS",
@@ -159,7 +159,8 @@ class DiscreteInverse:
     regressor
         Names of the regressor entries, :data:`REGRESSOR`.
     model
-        The :class:`~pgnn_casadi.reduce.ReducedModel` it was derived from (``None`` if identified).
+        The :class:`~pgnn_casadi.reduce.ReducedModel` or
+        :class:`~pgnn_casadi.reduce.ImposedSpeedModel` it was derived from (``None`` if identified).
 
     Raises
     ------
@@ -172,7 +173,7 @@ class DiscreteInverse:
     A_prime: np.ndarray
     B_prime: np.ndarray
     D_prime: float
-    model: ReducedModel | None = None
+    model: ReducedModel | ImposedSpeedModel | None = None
     theta_phy: np.ndarray = dataclasses.field(init=False)
     regressor: tuple[str, ...] = dataclasses.field(init=False, default=REGRESSOR)
 
@@ -234,6 +235,43 @@ class DiscreteInverse:
         """Discretise a :class:`~pgnn_casadi.reduce.ReducedModel` (default 4 ms, consistent)."""
         return cls.from_coefficients(A1=model.A1, A0=model.A0, B1=model.B1, B0=model.B0,
                                      C=model.C, Ts=Ts, scheme=scheme, model=model)
+
+    @classmethod
+    def from_imposed_speed(
+        cls, model: ImposedSpeedModel, *, Ts: float = DEFAULT_TS,
+        scheme: InverseScheme = InverseScheme.CONSISTENT,
+    ) -> DiscreteInverse:
+        """Discretise the first-order rig model ``pL' + a pL = b u + c`` the same way as Eq. 35.
+
+        Backward difference ``s -> (1 - q)/T_s`` times ``T_s``: ``P(q) = (1 - q) + a T_s``,
+        ``Q = b T_s``, constant ``c T_s``; ``CONSISTENT`` applies the half-sample shift to the output
+        side (``A' = (1 + q) P = [1 + a T_s, a T_s, -1, 0]``, ``B' = [2 b T_s, 0]``, ``D' = 2 c T_s``),
+        ``UNSHIFTED`` does not. There is no ``u[k-1]`` term (``u_pole = 0``): the physics layer
+        alone is not recurrent. Eq. 47 as printed is for the second-order model only, so ``PAPER``
+        is refused.
+
+        Examples
+        --------
+        >>> from pgnn_casadi.params import paper_parameters
+        >>> from pgnn_casadi.reduce import ImposedSpeedModel
+        >>> inv = DiscreteInverse.from_imposed_speed(
+        ...     ImposedSpeedModel.from_parameters(paper_parameters(), speed=0.040))
+        >>> abs(inv.u_pole), round(float(inv.theta_phy[5]), 4)
+        (0.0, 8.7449)
+        """
+        Ts = _check_Ts(Ts)
+        if not isinstance(model, ImposedSpeedModel):
+            raise ConfigurationError(f"model must be an ImposedSpeedModel, got {type(model).__name__}")
+        aT, bT, cT = model.a * Ts, model.b * Ts, model.c * Ts
+        if scheme is InverseScheme.CONSISTENT:
+            A_p, B_p, D_p = [1.0 + aT, aT, -1.0, 0.0], [2.0 * bT, 0.0], 2.0 * cT
+        elif scheme is InverseScheme.UNSHIFTED:
+            A_p, B_p, D_p = [0.0, 1.0 + aT, -1.0, 0.0], [bT, 0.0], cT
+        else:
+            raise ConfigurationError(
+                f"scheme {scheme!r}: the imposed-speed model is discretised CONSISTENT or UNSHIFTED "
+                f"(Eq. 47 as printed belongs to the second-order Eq. 35)")
+        return cls(Ts=Ts, scheme=scheme, A_prime=A_p, B_prime=B_p, D_prime=D_p, model=model)
 
     @classmethod
     def from_theta(cls, theta_phy: Any, *, Ts: float,

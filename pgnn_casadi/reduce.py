@@ -56,6 +56,7 @@ __all__ = [
     "COEFFICIENT_NAMES",
     "COEFFICIENT_UNITS",
     "ControlModel",
+    "ImposedSpeedModel",
     "OperatingPoint",
     "OperatingPointSource",
     "ReducedModel",
@@ -537,6 +538,92 @@ class ReducedModel:
         x_off.setflags(write=False)
         return ControlModel(tf=tf, ss=ss, ss_affine=ss_aff, x_offset=x_off,
                             pL_offset=float(x_off[0]))
+
+
+# ---------------------------------------------------------------------------------- imposed speed
+@dataclasses.dataclass(frozen=True)
+class ImposedSpeedModel:
+    """First-order load-pressure model of an actuator whose speed is imposed by the load.
+
+    The paper's reduction (:class:`ReducedModel`) lets the *material* set the speed
+    (``v = tau_ext/m F_ext``, Eq. 25), so its inverse asks for an opening that grows with the force.
+    On the two-cylinder rig of Sec. 3.1.2 / 3.2.2 the second cylinder holds the speed in velocity
+    mode, whatever the force. With the same assumptions as Eqs. 14-22 (Eq. 16 pressures, Eq. 17
+    linearised load flow, one chamber equation with ``V_t`` and ``A_bar``, no leakage) but the
+    speed ``v`` given, Eq. 21 becomes first order::
+
+        V_t/(4 beta) pL' = QL_hat + C_q (u - u_hat) - C_qp (pL - pL_hat) - A_bar v
+        pL' + a pL = b u + c,   a = C1 = k C_qp,  b = C2 = k C_q,
+                                c = k (QL_hat - C_q u_hat + C_qp pL_hat - A_bar v),  k = 4 beta / V_t
+
+    The friction does not appear: the force on the piston is balanced by the velocity-mode
+    cylinder, not by the piston's acceleration. This is the rig's physics layer of the PGNN
+    (``pgnn-fit train pgnn --physics rig``); its discrete inverse is
+    :meth:`pgnn_casadi.inverse.DiscreteInverse.from_imposed_speed`.
+
+    Attributes
+    ----------
+    operating_point
+        The :class:`OperatingPoint` of Eq. 17.
+    beta, V_t, A_bar
+        Bulk modulus (Pa), total volume ``V_A0 + V_B0`` (m^3), mean area (m^2).
+    speed
+        The imposed piston speed (m/s), e.g. the rig's 40 mm/s.
+    a, b, c
+        Coefficients (1/s, Pa/(s %), Pa/s) of ``pL' + a pL = b u + c``.
+
+    Examples
+    --------
+    >>> from pgnn_casadi.params import paper_parameters
+    >>> m = ImposedSpeedModel.from_parameters(paper_parameters(), speed=0.040)
+    >>> round(m.a, 3), round(m.b / 1e7, 4)
+    (59.505, 8.8857)
+    >>> round(float(m.steady_opening(3000 / paper_parameters().A_bar)), 3)  # % for 3 kN at 40 mm/s
+    10.89
+    """
+
+    operating_point: OperatingPoint
+    beta: float
+    V_t: float
+    A_bar: float
+    speed: float
+    a: float = dataclasses.field(init=False)
+    b: float = dataclasses.field(init=False)
+    c: float = dataclasses.field(init=False)
+
+    def __post_init__(self) -> None:
+        for n in ("beta", "V_t", "A_bar"):
+            if not getattr(self, n) > 0:
+                raise ParameterError(f"imposed-speed model: {n} = {getattr(self, n)!r} must be positive")
+        if not math.isfinite(self.speed):
+            raise ParameterError(f"imposed-speed model: speed = {self.speed!r} m/s is not finite")
+        op = self.operating_point
+        k = 4.0 * self.beta / self.V_t
+        object.__setattr__(self, "a", float(k * op.C_qp))
+        object.__setattr__(self, "b", float(k * op.C_q))
+        object.__setattr__(self, "c", float(k * (op.QL_hat - op.C_q * op.u_hat + op.C_qp * op.pL_hat
+                                                 - self.A_bar * self.speed)))
+
+    @classmethod
+    def from_parameters(cls, params: ParameterSet, *, speed: float,
+                        operating_point: OperatingPoint | None = None) -> ImposedSpeedModel:
+        """The model of a parameter set at its operating point (default) and an imposed ``speed`` (m/s)."""
+        op = operating_point if operating_point is not None else OperatingPoint.from_params(params)
+        return cls(operating_point=op, beta=params.beta, V_t=params.V_t, A_bar=params.A_bar,
+                   speed=float(speed))
+
+    def steady_opening(self, pL: np.ndarray | float) -> np.ndarray | float:
+        """Opening (%) that holds the load pressure ``pL`` (Pa) at the imposed speed: ``(a pL - c)/b``."""
+        return (self.a * np.asarray(pL) - self.c) / self.b
+
+    def rhs_function(self) -> ca.Function:
+        """Named Function ``imposed_speed_rhs(pL, u) -> pL_dot``, written from the physical values."""
+        op = self.operating_point
+        pL = ca.SX.sym("pL")
+        u = ca.SX.sym("u")
+        Q = op.QL_hat + op.C_q * (u - op.u_hat) - op.C_qp * (pL - op.pL_hat)  # Eq. 17
+        dpL = 4.0 * self.beta / self.V_t * (Q - self.A_bar * self.speed)  # Eq. 21, v given
+        return ca.Function("imposed_speed_rhs", [pL, u], [dpL], ["pL", "u"], ["pL_dot"])
 
 
 # ---------------------------------------------------------------------------------- Fig. 5 analogue

@@ -249,3 +249,74 @@ def test_identify_from_trajectory_uses_positive_speed_only(model):
     assert fit.inverse.Ts == pytest.approx(TS, rel=1e-9)
     with pytest.raises(IdentificationError, match="v_mm_s"):
         identify_theta_from_trajectory(Trajectory.from_si(tr.t, {"u": u, "pA": pL, "pB": pB}))
+
+
+# ----------------------------------------------------------------------------- imposed speed (rig)
+def _rig_model(speed: float = 0.040):
+    from pgnn_casadi.reduce import ImposedSpeedModel
+
+    return ImposedSpeedModel.from_parameters(paper_parameters(), speed=speed)
+
+
+def test_imposed_speed_model_coefficients_by_hand() -> None:
+    """Table 1/3 values by hand: k = 4 beta / V_t, a = k C_qp, b = k C_q, c = k (Q^ - C_q u^ + C_qp p^ - A v)."""
+    m = _rig_model()
+    lpm, bar = 1e-3 / 60.0, 1e5
+    V_t = 2.136283e-4 + 1.089504e-4
+    A_bar = (1257e-6 + 616e-6) / 2.0
+    k = 4.0 * 1.5e9 / V_t
+    C_q, C_qp, Q_hat = 0.286634 * lpm, 0.019195 * lpm / bar, 3.37 * lpm
+    assert m.a == pytest.approx(k * C_qp, rel=1e-4)
+    assert m.b == pytest.approx(k * C_q, rel=1e-4)
+    assert m.c == pytest.approx(k * (Q_hat - C_q * 14.0 + C_qp * 20e5 - A_bar * 0.040), rel=1e-4)
+    # steady opening: the flow that moves the piston at 40 mm/s plus the pressure-dependent loss
+    pL = 3000.0 / A_bar
+    u = (A_bar * 0.040 + C_qp * pL - Q_hat + C_q * 14.0 - C_qp * 20e5) / C_q
+    assert float(m.steady_opening(pL)) == pytest.approx(u, rel=1e-4)
+    # the rhs Function is written from the physical values: its AD Jacobians give -a and b
+    import casadi as ca
+
+    f = m.rhs_function()
+    pLs, us = ca.SX.sym("pL"), ca.SX.sym("u")
+    jac = ca.Function("j", [pLs, us], [ca.jacobian(f(pLs, us), pLs), ca.jacobian(f(pLs, us), us)])
+    da, db = (float(v) for v in jac(1e6, 10.0))
+    assert da == pytest.approx(-m.a, rel=1e-12) and db == pytest.approx(m.b, rel=1e-12)
+    assert float(f(0.0, 0.0)) == pytest.approx(m.c, rel=1e-12)
+
+
+def test_imposed_speed_inverse_recovers_zoh_input_of_the_exact_model() -> None:
+    """The first-order model sampled exactly (ZOH, matrix exponential by hand): the consistent
+    inverse recovers the opening to a small fraction of its swing, better than the unshifted one."""
+    m = _rig_model()
+    Ts = 0.004
+    rng = np.random.default_rng(7)
+    n = 600
+    u = 11.0 + np.cumsum(rng.normal(0.0, 0.15, n))  # a random walk of openings, held per sample
+    e = np.exp(-m.a * Ts)
+    pL = np.empty(n + 1)
+    pL[0] = (m.b * u[0] + m.c) / m.a
+    for k in range(n):  # exact discretisation of pL' = -a pL + b u + c under ZOH
+        pL[k + 1] = e * pL[k] + (1.0 - e) / m.a * (m.b * u[k] + m.c)
+    errs = {}
+    for scheme in (InverseScheme.CONSISTENT, InverseScheme.UNSHIFTED):
+        inv = DiscreteInverse.from_imposed_speed(m, Ts=Ts, scheme=scheme)
+        assert inv.u_pole == 0.0 and inv.theta_phy[3] == 0.0 and inv.theta_phy[4] == 0.0
+        ks = np.arange(2, n)
+        phi = np.column_stack([pL[ks + 1], pL[ks], pL[ks - 1], pL[ks - 2], u[ks - 1], np.ones(ks.size)])
+        errs[scheme] = np.max(np.abs(phi @ inv.theta_phy - u[ks]))
+    assert errs[InverseScheme.CONSISTENT] < 0.02 * np.ptp(u)
+    assert errs[InverseScheme.CONSISTENT] < errs[InverseScheme.UNSHIFTED]
+    # steady state: the inverse's gain is b / a (Pa per %), its opening the model's steady opening
+    inv = DiscreteInverse.from_imposed_speed(m, Ts=Ts)
+    assert inv.steady_state_gain == pytest.approx(m.b / m.a, rel=1e-12)
+    pLs = 3.2e6
+    assert float(inv.evaluate(np.array([pLs, pLs, pLs, pLs, 0.0, 1.0]))) == pytest.approx(
+        float(m.steady_opening(pLs)), rel=1e-12)
+
+
+def test_imposed_speed_refuses_the_printed_eq47_and_wrong_models() -> None:
+    m = _rig_model()
+    with pytest.raises(ConfigurationError, match="CONSISTENT or UNSHIFTED"):
+        DiscreteInverse.from_imposed_speed(m, scheme=InverseScheme.PAPER)
+    with pytest.raises(ConfigurationError, match="ImposedSpeedModel"):
+        DiscreteInverse.from_imposed_speed(ReducedModel.from_parameters(paper_parameters()))

@@ -262,3 +262,26 @@ def test_cli_train_physical_and_refuse_existing(pgnn_log, tmp_path, capsys):
     assert main(["train", "physical", "--data", str(data_file), "--out", str(out), "--no-progress"]) == 2
     assert (out / "feedforward.json").read_bytes() == before
     assert "exists" in capsys.readouterr().err
+
+
+def test_cli_train_pgnn_with_rig_physics(pgnn_log, tmp_path, capsys):
+    """--physics rig: the physics layer is the discrete inverse of the imposed-speed model."""
+    from pgnn_casadi.reduce import ImposedSpeedModel
+
+    data_file = tmp_path / "d.csv"
+    pgnn_log.write(data_file)
+    out = tmp_path / "rig"
+    args = ["train", "pgnn", "--data", str(data_file), "--out", str(out), "--no-progress", "--epochs", "2",
+            "--physics", "rig", "--speed", "36 mm/s"]
+    assert main(args) == 0
+    theta = load_model(out).spec.theta_phy
+    want = DiscreteInverse.from_imposed_speed(ImposedSpeedModel.from_parameters(PARAMS, speed=0.036)).theta_phy
+    np.testing.assert_allclose(theta, want, rtol=2e-7)  # stored as the model's float32 weights
+    # a bare number is refused (units travel with data), as is the printed Eq. 47; nothing is written
+    for bad, msg in ((["--speed", "36"], "unit"), (["--speed", "40 mm/s", "--scheme", "paper"], "Eq. 47")):
+        o2 = tmp_path / f"bad{len(bad)}"
+        argv = ["train", "pgnn", "--data", str(data_file), "--out", str(o2), "--no-progress", "--epochs", "1",
+                "--physics", "rig", *bad]
+        assert main(argv) == 2
+        assert msg in capsys.readouterr().err
+        assert not o2.exists() or not any(o2.iterdir())

@@ -29,7 +29,8 @@ from ..learn import (
 )
 from ..logs import read_log
 from ..params import load_parameters
-from ..reduce import ReducedModel
+from ..reduce import ImposedSpeedModel, ReducedModel
+from ..units import parse_quantity
 
 __all__ = ["register", "PhysicsSource"]
 
@@ -39,6 +40,7 @@ class PhysicsSource(enum.Enum):
 
     DERIVED = "derived"  #: the discrete inverse of the reduced model (Eqs. 46-50), as the paper
     IDENTIFIED = "identified"  #: linear least squares on the training rows (Eq. 44's "identified")
+    RIG = "rig"  #: the rig's own reduction: speed imposed by cylinder 2 (ImposedSpeedModel)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,8 +74,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    default=PressureSignal.FORCE_EQUIVALENT.value,
                    help="load pressure seen by the recurrent models: F/A_bar (default) or p_A - p_B")
     p.add_argument("--physics", choices=[ps.value for ps in PhysicsSource], default=PhysicsSource.DERIVED.value,
-                   help="pgnn: physics layer from the reduced model of --params (derived, the paper's "
-                        "Eq. 48) or theta identified by linear least squares on the training rows")
+                   help="pgnn: physics layer from the reduced model of --params (derived: the paper's "
+                        "Eq. 48, the cylinder pushing the material), from the first-order model of the "
+                        "rig whose speed cylinder 2 imposes (rig: see --speed), or theta identified by "
+                        "linear least squares on the training rows (identified)")
+    p.add_argument("--speed", default="40 mm/s", metavar="SPEED",
+                   help="pgnn --physics rig: the speed cylinder 2 imposes, with unit (default '40 mm/s', "
+                        "the data set's stroke speed)")
     p.add_argument("--eq44", type=float, default=None, metavar="LAMBDA_PHY",
                    help="pgnn: full Eq. 44 regulariser, theta_phy trainable with this weight")
     p.add_argument("--contraction-target", type=float, default=None, metavar="X",
@@ -111,8 +118,16 @@ def _run(args: argparse.Namespace) -> int:
             if kind is FeedforwardKind.PHYSICAL:
                 model = fit_physical_model(data, Ts=args.Ts)
             elif kind is FeedforwardKind.PGNN:
-                if PhysicsSource(args.physics) is PhysicsSource.IDENTIFIED:
+                source = PhysicsSource(args.physics)
+                if source is PhysicsSource.IDENTIFIED:
                     theta = fit_physical_model(data, Ts=args.Ts).spec.theta_phy
+                elif source is PhysicsSource.RIG:
+                    if InverseScheme(args.scheme) is InverseScheme.PAPER:
+                        raise ConfigurationError("--physics rig is first order; Eq. 47 as printed "
+                                                 "(--scheme paper) is for the second-order Eq. 35")
+                    speed = parse_quantity(args.speed, "velocity", name="--speed")
+                    theta = DiscreteInverse.from_imposed_speed(
+                        ImposedSpeedModel.from_parameters(params, speed=speed), Ts=args.Ts).theta_phy
                 else:
                     theta = DiscreteInverse.from_reduced(ReducedModel.from_parameters(params), Ts=args.Ts,
                                                          scheme=InverseScheme(args.scheme)).theta_phy
