@@ -127,11 +127,12 @@ def test_bad_inputs_leave_directory_untouched(tmp_path, capsys, monkeypatch):
 
 def test_cli_verify_roundtrip(tmp_path, capsys):
     model = _model_dir(tmp_path, example_spec(ExampleKind.PHYSICAL))
+    out = tmp_path / "plc" / "physical"  # missing parents are created (the README tour's plc/pgnn)
     assert main(["export", str(model), "--format", "st,plcopen", "--precision", "real", "--out",
-                 str(tmp_path / "plc"), "--verify"]) == 0
+                 str(out), "--verify"]) == 0
     text = capsys.readouterr().out
     assert "FB_PHYSICAL_FF.st" in text and "mismatches=0" in text
-    m = read_manifest(tmp_path / "plc")
+    m = read_manifest(out)
     assert [p["unit"] for p in m["interface"]["inputs"]] == ["bar", "%", "1"]
     rows = np.array([r[:1] for r in m["test_vectors"]["sequence"]["rows"]], dtype=object)
     assert any(v == "NaN" for v in rows.ravel())  # invalid inputs are part of the vectors

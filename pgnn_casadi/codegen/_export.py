@@ -70,8 +70,12 @@ def _check_out_dir(out: Path, force: bool) -> None:
         raise ExportError(f"{out}: exists and is not a directory; choose another --out")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise OutputExistsError(f"{out}: exists and is not empty; use --force to replace it")
-    if not parent.is_dir():
-        raise ExportError(f"{parent}: parent of the output directory does not exist; create it first")
+    if not parent.is_dir():  # like train and closed-loop: create missing parents (README tour: plc/pgnn)
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ExportError(f"{parent}: cannot create the parent of the output directory ({exc}); "
+                              f"choose another --out") from None
     if not os.access(parent, os.W_OK | os.X_OK) or (out.is_dir() and not os.access(out, os.W_OK)):
         raise ExportError(f"{out}: directory is not writable; choose another --out")
 
