@@ -30,7 +30,10 @@ from ._version import __version__
 from .errors import OutputExistsError
 from .params import ParameterSet, paper_parameters
 
-__all__ = ["ReproduceSettings", "Stage", "STAGES", "reproduce"]
+__all__ = ["ReproduceSettings", "Stage", "STAGES", "SPEED_FILTER_SWEEP", "reproduce"]
+
+#: Time constants (s) of the benchmark NN's speed low-pass compared in the closed-loop report.
+SPEED_FILTER_SWEEP: tuple[float, ...] = (0.0, 0.004, 0.010, 0.020, 0.050)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +207,7 @@ def _stage_datasets(ctx: Context) -> None:
     settings = SimulationSettings(jit=True)
     proto = PgnnProtocol(strokes=2 if quick else 3, seed=ctx.settings.seed)
     tr = pgnn_dataset(rig, proto, settings=settings)
+    ctx.values["pgnn_protocol"] = proto
     tr.write(ctx.art / "data_pgnn.csv")
     plot_pgnn_dataset(tr, ctx.params.A_A, ctx.params.A_B, ctx.out)
     bproto = BenchmarkProtocol()
@@ -294,10 +298,15 @@ def _stage_training(ctx: Context) -> None:
         models["benchmark_nn"] = train_benchmark_nn(
             benchmark_data(ctx.values["benchmark_table"], seed=seed),
             settings=LMSettings(epochs=60 if quick else 500, seed=seed), adam_epochs=200 if quick else 2000)
-        variants = {"pgnn_identified_physics": train_pgnn(
-            data, models["physical_id"].spec.theta_phy, Ts=inv.Ts, settings=base)}
+        from .inverse import DiscreteInverse
+        from .reduce import ImposedSpeedModel
+
+        th_rig = DiscreteInverse.from_imposed_speed(ImposedSpeedModel.from_parameters(
+            ctx.params, speed=ctx.values["pgnn_protocol"].speed), Ts=inv.Ts).theta_phy
+        variants = {"pgnn_rig_physics": train_pgnn(data, th_rig, Ts=inv.Ts, settings=base),
+                    "pgnn_identified_physics": train_pgnn(
+                        data, models["physical_id"].spec.theta_phy, Ts=inv.Ts, settings=base)}
         if not quick:
-            from .inverse import DiscreteInverse
             from .reduce import ReducedModel, VelocityRelation
 
             th_yield = DiscreteInverse.from_reduced(ReducedModel.from_parameters(
@@ -348,7 +357,10 @@ def _stage_training(ctx: Context) -> None:
               else "does NOT hold") + " with the physics layer derived from the paper's reduced model. "
               "That physics layer describes the cylinder pushing the material (tau_ext = 2 ms), not the rig's "
               "velocity-controlled second cylinder, and predicts openings far from the rig's (see Fig. 17), so "
-              "the correction branch has to undo most of it. The variants show what was tried.",
+              "the correction branch has to undo most of it. The variants show what was tried; "
+              "`pgnn_rig_physics` derives its physics layer from the rig's own first-order reduction "
+              "(speed imposed by cylinder 2, `ImposedSpeedModel`, no fitting), `pgnn_identified_physics` "
+              "uses the least-squares theta.",
               "", f"Benchmark NN (LM, Table 5 schedule with trainlm early stopping): train {bm['train_mse']:.3e}, "
               f"validation {bm['val_mse']:.3e}, test {bm['test_mse']:.3e} %^2 after {bm['epochs']} epochs "
               f"(best {bm['best_epoch']}; {bm['stop_reason']}). Adam on the same net: "
@@ -408,10 +420,12 @@ def _stage_export(ctx: Context) -> None:
 
 _CL_NAMES = {"PI": "pi", "PI + benchmark NN": "benchmark_nn", "PI + PGNN": "pgnn",
              "PI + standalone NN": "standalone_nn", "PI + physical model": "physical_id",
+             "PI + PGNN (rig physics)": "pgnn_rig_physics",
              "PI + PGNN (identified physics)": "pgnn_identified_physics"}
 
 
 def _stage_closed_loop(ctx: Context) -> None:
+    from .control import DEFAULT_SPEED_FILTER
     from .closed_loop import (
         ConstantForceSpeedSteps,
         RandomForceRamps,
@@ -429,6 +443,7 @@ def _stage_closed_loop(ctx: Context) -> None:
     models, variants = ctx.values["models"], ctx.values["model_variants"]
     ffs = {"PI": None, "PI + benchmark NN": models["benchmark_nn"].spec, "PI + PGNN": models["pgnn"].spec,
            "PI + standalone NN": models["standalone_nn"].spec, "PI + physical model": models["physical_id"].spec,
+           "PI + PGNN (rig physics)": variants["pgnn_rig_physics"].spec,
            "PI + PGNN (identified physics)": variants["pgnn_identified_physics"].spec}
     cl_dir = ctx.art / "closed_loop"
     cl_dir.mkdir(exist_ok=True)
@@ -436,7 +451,8 @@ def _stage_closed_loop(ctx: Context) -> None:
     lines = ["## Closed loop (Sec. 3.2): PI + feedforward on the virtual rig", "",
              "Same PI gains for every variant (kp 1.5e-3 %/N, ki 0.05 %/(N s), Ts 4 ms). ISE = integral of "
              "(F_ref - F)^2 dt over the same window for every controller, in kN^2 s (the paper gives no unit; "
-             "compare the ratios to the PI).", ""]
+             "compare the ratios to the PI). The benchmark NN gets the measured speed through a first-order "
+             f"low-pass of {DEFAULT_SPEED_FILTER * 1e3:g} ms (the sweep below shows the raw speed too).", ""]
     for key, exp, pre in (("constant_setpoint", ConstantForceSpeedSteps(), "fig19-21_"),
                           ("varying_setpoint", RandomForceRamps(), "fig22-23_")):
         r = run_experiment(exp, ffs, rig)
@@ -478,6 +494,28 @@ def _stage_closed_loop(ctx: Context) -> None:
         lines += ["", "The PGNN with the paper's physics layer is not certified contracting (see the training "
                   "section); where its ratio is far above 1, its recursion runs away from the rig's opening and "
                   "the PI has to fight it.", ""]
+    if not quick:
+        sweep = {}
+        for tau in SPEED_FILTER_SWEEP:
+            r1 = seed_study(ConstantForceSpeedSteps(), {"PI": None, "PI + benchmark NN": ffs["PI + benchmark NN"]},
+                            rig, seeds=(5, 6, 7, 8, 9), variation=SeedVariation.NOISE, speed_filter=tau)
+            r2 = seed_study(RandomForceRamps(), {"PI": None, "PI + benchmark NN": ffs["PI + benchmark NN"]},
+                            rig, seeds=(11, 12, 13, 14, 15), speed_filter=tau)
+            sweep[f"{tau * 1e3:g}"] = {"constant_setpoint": r1.to_dict()["ratio_to_pi"]["PI + benchmark NN"],
+                                       "varying_setpoint": r2.to_dict()["ratio_to_pi"]["PI + benchmark NN"]}
+        out["benchmark_speed_filter_sweep"] = {"unit": "ms time constant -> ISE ratio to the PI per seed",
+                                               "default_ms": DEFAULT_SPEED_FILTER * 1e3, "ratios": sweep}
+        lines += ["Benchmark NN: ISE ratio to the PI against the time constant of its speed low-pass "
+                  "(0 = raw measured speed; the same seeds as above):", "",
+                  "| speed filter [ms] | 3.2.1 per noise seed | 3.2.2 per ramp seed |", "|---|---|---|"]
+        for k, v in sweep.items():
+            lines.append(f"| {k}{' (default)' if float(k) == DEFAULT_SPEED_FILTER * 1e3 else ''} | "
+                         f"{', '.join(f'{x:.3g}' for x in v['constant_setpoint'])} | "
+                         f"{', '.join(f'{x:.3g}' for x in v['varying_setpoint'])} |")
+        lines += ["", "Fed the raw speed, the benchmark NN's opening follows every sample of the speed "
+                  "measurement into the valve; on the rig's stick-slip at a few mm/s this excites the limit "
+                  "cycle. Filtered, it is better than the PI above about 5 mm/s in 3.2.1, and worse in the "
+                  "stick-slip of the first two speed levels, which dominates that experiment's ISE.", ""]
     ood = ood_study(ffs, rig, speeds=(0.010, 0.040) if quick else (0.010, 0.020, 0.030, 0.040, 0.050))
     plot_ood(ood, ctx.out / "fig_ood_ise.png")
     od = ood.to_dict()
@@ -577,7 +615,8 @@ def _paper_vs_ours(ctx: Context) -> list[str]:
     add("ISE 3.2.2: PI / benchmark NN / PGNN", "20.3985 / 3.9848 / 3.6953 (ratios 0.195 / 0.181)",
         f"{pi2:.4g} / {c2.get('benchmark_nn', float('nan')):.4g} / {c2.get('pgnn', float('nan')):.4g} kN^2 s "
         f"(ratios {c2.get('benchmark_nn', float('nan')) / pi2:.3f} / {c2.get('pgnn', float('nan')) / pi2:.3f}; "
-        f"PGNN with identified physics {c2.get('pgnn_identified_physics', float('nan')) / pi2:.3f})", "Sec. 3.2.2")
+        f"PGNN with rig physics {c2.get('pgnn_rig_physics', float('nan')) / pi2:.3f}, "
+        f"with identified physics {c2.get('pgnn_identified_physics', float('nan')) / pi2:.3f})", "Sec. 3.2.2")
     add("real time", "NN on the NPU about 650 us; PLC <-> NPU exchange every 4 ms",
         "compiled C about 0.6 us per PGNN step (benchmarks/run.py codegen); feedforward period 4 ms", "Sec. 2.3")
     out = ["## The paper's numbers beside ours", "",

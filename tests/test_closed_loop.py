@@ -383,6 +383,24 @@ def test_cli_closed_loop(models, rig, tmp_path, capsys) -> None:
     assert main(["closed-loop", "3.2.7", "--out", str(tmp_path / "y")]) == 2
 
 
+def test_cli_closed_loop_two_models_of_one_kind_and_speed_filter(models, rig, tmp_path) -> None:
+    """A second row of one kind is named by its model directory; --speed-filter reaches the run."""
+    a = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "phys_a")
+    b = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "phys_b")
+    bench = save_model(models[FeedforwardKind.BENCHMARK_NN], tmp_path / "bench")
+    out = tmp_path / "run"
+    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(a), "--ff", "physical",
+                 "--model", str(b), "--ff", "benchmark", "--model", str(bench), "--speed-filter", "0",
+                 "--out", str(out), "--duration", "0.4"]) == 0
+    d = json.loads((out / "ise.json").read_text())
+    assert list(d["ise"]) == ["PI + physical model", "PI + physical model (phys_b)", "PI + benchmark NN"]
+    assert d["ise"]["PI + physical model"] == d["ise"]["PI + physical model (phys_b)"]
+    assert d["benchmark_speed_filter_s"] == 0.0
+    direct = run_experiment(RandomForceRamps(duration=0.4), {"b": models[FeedforwardKind.BENCHMARK_NN].spec},
+                            rig, speed_filter=0.0)
+    assert d["ise"]["PI + benchmark NN"] == pytest.approx(direct.ise["b"], rel=1e-12)
+
+
 def test_plots_are_small_pngs(models, rig, tmp_path) -> None:
     from pgnn_casadi.plots._closed_loop import plot_experiment, plot_monte_carlo, plot_ood
 
