@@ -172,7 +172,7 @@ def test_feedforward_rate_must_match_the_pi(models, rig) -> None:
 
 
 # ----------------------------------------------------------------------------- acceptance check 2
-def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER):
+def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER, casadi_benchmark=False):
     """Plain step-by-step loop: torch feedforward (float64 copy), the simulator's RK4 step, PI.
 
     Each 4 ms sample is ``substeps`` calls of the simulator's RK4 sub-step Function (the same
@@ -211,7 +211,11 @@ def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER)
             hist = [pL_next, hist[0], hist[1], u_ff]
         else:
             v_f = v_f + a_f * (v_meas - v_f) if filtered else v_meas
-            u_ff = min(max(float(torch_ff(np.array([[v_f, prof.F_ref[k]]]))[0]), -100.0), 100.0)
+            if casadi_benchmark:  # the exported ff_step in place of torch (same arithmetic as the graph)
+                u_nn = float(spec.spec.step_function()(v_f, prof.F_ref[k])[0])
+            else:
+                u_nn = float(torch_ff(np.array([[v_f, prof.F_ref[k]]]))[0])
+            u_ff = min(max(u_nn, -100.0), 100.0)
         u, integ = _pi_by_hand(prof.F_ref[k] - F_meas, u_ff, integ)
         F_log[k], u_log[k] = F_meas, u
         wk = np.array([u, prof.v_ref[k]])
@@ -238,6 +242,22 @@ def test_casadi_closed_loop_equals_python_loop(models, rig, kind) -> None:
     assert np.max(np.abs(F_ca - F_py)) <= 1e-8 * np.max(np.abs(F_py))
     assert np.max(np.abs(u_ca - u_py)) <= 1e-8 * max(1.0, np.max(np.abs(u_py)))
     assert np.ptp(F_py) > 100.0  # a real transient, not a constant
+
+
+def test_closed_loop_with_filtered_benchmark_speed_equals_python_loop(models, rig) -> None:
+    """The default configuration (20 ms speed low-pass) against the Python loop with the filter
+    written out; the network is evaluated by its exported ff_step, whose equality with torch is
+    acceptance check 1, so that torch's different summation order is not amplified at break-away."""
+    m = models[FeedforwardKind.BENCHMARK_NN]
+    res = run_experiment(SHORT, {"ctl": m.spec}, rig, noise_seed=9)
+    tr = res.runs[0].trajectory
+    prof = SHORT.profile(rig.params.stroke, fs=250.0, period=1)
+    F_py, u_py = _python_loop(rig, m, prof, noise_seed=9, casadi_benchmark=True)
+    assert np.max(np.abs(tr["F_N"] - F_py)) <= 1e-8 * np.max(np.abs(F_py))
+    assert np.max(np.abs(tr["u_pct"] - u_py)) <= 1e-8 * max(1.0, np.max(np.abs(u_py)))
+    # and the filter matters: the raw-speed run differs
+    raw = run_experiment(SHORT, {"ctl": m.spec}, rig, noise_seed=9, speed_filter=0.0).runs[0].trajectory
+    assert np.max(np.abs(raw["u_pct"] - tr["u_pct"])) > 1e-3
 
 
 def test_closed_loop_equals_python_loop_bitwise_through_stick_slip(models, rig) -> None:
