@@ -119,7 +119,16 @@ def _derive(A1: float, A0: float, B1: float, B0: float, C: float, Ts: float,
     d = np.array([1.0, -1.0])  # 1 - q = Ts * backward difference
     P = npoly.polyadd(npoly.polyadd(npoly.polymul(d, d), A1 * Ts * d), [A0 * Ts**2])
     Q = npoly.polyadd(B1 * Ts * d, [B0 * Ts**2])
-    const = C * Ts**2
+    return _discretise(P, Q, C * Ts**2, Ts, scheme, (A1, A0))
+
+
+def _discretise(P: np.ndarray, Q: np.ndarray, const: float, Ts: float, scheme: InverseScheme,
+                second_order: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(A'[4], B'[2], D')`` of ``P(q) pL[k] = Q(q) u[k] + const`` under a derived scheme.
+
+    ``second_order = (A1, A0)`` of Eq. 35 for the ``PAPER`` scheme (Eq. 47 as printed exists only
+    for the second-order model; ``None`` refuses it).
+    """
     if scheme is InverseScheme.UNSHIFTED:
         # Eq. 46 as is: P(q) pL[k] = Q(q) u[k] + C Ts^2; pL[k+1] does not appear
         return np.concatenate([[0.0], _pad(P, 3)]), _pad(Q, 2), const
@@ -128,11 +137,16 @@ def _derive(A1: float, A0: float, B1: float, B0: float, C: float, Ts: float,
     D_prime = 2.0 * const
     if scheme is InverseScheme.CONSISTENT:
         return _pad(npoly.polymul(shift, P), 4), B_prime, D_prime
-    if scheme is InverseScheme.PAPER:
+    if scheme is InverseScheme.PAPER and second_order is not None:
         # Eq. 47 as printed (a misprint, reproduced on purpose; see the reference-values note)
+        A1, A0 = second_order
         a1, a0 = A1 * Ts, A0 * Ts**2
         A_prime = np.array([1 + a1 + a0, -1 + a1 + a0, -1 - a1 + a0, 1 - a1 + a0])
         return A_prime, B_prime, D_prime
+    if scheme is InverseScheme.PAPER:
+        raise ConfigurationError(
+            f"scheme {scheme!r}: this model is discretised CONSISTENT or UNSHIFTED (Eq. 47 as printed "
+            f"belongs to the second-order Eq. 35)")
     raise ConfigurationError(f"scheme {scheme!r} is not derived from a model; use from_theta")
 
 
@@ -262,15 +276,10 @@ class DiscreteInverse:
         Ts = _check_Ts(Ts)
         if not isinstance(model, ImposedSpeedModel):
             raise ConfigurationError(f"model must be an ImposedSpeedModel, got {type(model).__name__}")
-        aT, bT, cT = model.a * Ts, model.b * Ts, model.c * Ts
-        if scheme is InverseScheme.CONSISTENT:
-            A_p, B_p, D_p = [1.0 + aT, aT, -1.0, 0.0], [2.0 * bT, 0.0], 2.0 * cT
-        elif scheme is InverseScheme.UNSHIFTED:
-            A_p, B_p, D_p = [0.0, 1.0 + aT, -1.0, 0.0], [bT, 0.0], cT
-        else:
-            raise ConfigurationError(
-                f"scheme {scheme!r}: the imposed-speed model is discretised CONSISTENT or UNSHIFTED "
-                f"(Eq. 47 as printed belongs to the second-order Eq. 35)")
+        if not isinstance(scheme, InverseScheme) or scheme is InverseScheme.IDENTIFIED:
+            raise ConfigurationError(f"scheme must be CONSISTENT or UNSHIFTED, got {scheme!r}")
+        P = np.array([1.0 + model.a * Ts, -1.0])  # (1 - q) + a Ts
+        A_p, B_p, D_p = _discretise(P, np.array([model.b * Ts]), model.c * Ts, Ts, scheme, None)
         return cls(Ts=Ts, scheme=scheme, A_prime=A_p, B_prime=B_p, D_prime=D_p, model=model)
 
     @classmethod

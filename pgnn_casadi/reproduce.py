@@ -425,7 +425,6 @@ _CL_NAMES = {"PI": "pi", "PI + benchmark NN": "benchmark_nn", "PI + PGNN": "pgnn
 
 
 def _stage_closed_loop(ctx: Context) -> None:
-    from .control import DEFAULT_SPEED_FILTER
     from .closed_loop import (
         ConstantForceSpeedSteps,
         RandomForceRamps,
@@ -436,6 +435,7 @@ def _stage_closed_loop(ctx: Context) -> None:
         seed_study,
         write_experiment,
     )
+    from .control import DEFAULT_SPEED_FILTER
     from .plots._closed_loop import plot_experiment, plot_monte_carlo, plot_ood
 
     quick = ctx.settings.quick
