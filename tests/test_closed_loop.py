@@ -419,6 +419,17 @@ def test_cli_closed_loop_two_models_of_one_kind_and_speed_filter(models, rig, tm
     direct = run_experiment(RandomForceRamps(duration=0.4), {"b": models[FeedforwardKind.BENCHMARK_NN].spec},
                             rig, speed_filter=0.0)
     assert d["ise"]["PI + benchmark NN"] == pytest.approx(direct.ise["b"], rel=1e-12)
+    # --speed and --speed-filter: a bare number in mm/s and ms, or a value with its unit
+    runs = {}
+    for tag, extra in (("bare", ["--speed", "30", "--speed-filter", "10"]),
+                       ("units", ["--speed", "0.03 m/s", "--speed-filter", "0.01 s"])):
+        assert main(["closed-loop", "force-ramps", "--ff", "benchmark", "--model", str(bench), *extra,
+                     "--out", str(tmp_path / tag), "--duration", "0.4"]) == 0
+        runs[tag] = json.loads((tmp_path / tag / "ise.json").read_text())
+    assert runs["bare"]["ise"] == runs["units"]["ise"] and runs["bare"]["experiment"]["speed"] == 0.03
+    assert runs["units"]["benchmark_speed_filter_s"] == pytest.approx(0.01, rel=1e-15)
+    assert main(["closed-loop", "force-ramps", "--speed", "30 bar", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
 
 
 def test_plots_are_small_pngs(models, rig, tmp_path) -> None:

@@ -61,16 +61,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "its 40 Hz spool and noise)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="force-ramps: length of the ISE window in s (default 6)")
-    p.add_argument("--speed", type=float, default=None, metavar="MM_S",
-                   help="force-ramps: cylinder 2 speed in mm/s (default 40); constant-force: final "
-                        "speed of the stair (default 20)")
+    p.add_argument("--speed", default=None, metavar="SPEED",
+                   help="force-ramps: cylinder 2 speed (default 40 mm/s); constant-force: final "
+                        "speed of the stair (default 20 mm/s); a bare number is in mm/s, or give a "
+                        "unit ('0.04 m/s')")
     p.add_argument("--seed", type=int, default=None,
                    help="force-ramps: seed of the random ramps (default 11)")
     p.add_argument("--noise-seed", type=int, default=5,
                    help="seed of the sensor noise, the same for every controller (default 5)")
-    p.add_argument("--speed-filter", type=float, default=None, metavar="MS",
-                   help="time constant in ms of the first-order low-pass on the measured speed fed to "
-                        "the benchmark NN (default 20; 0 = the raw speed sample)")
+    p.add_argument("--speed-filter", default=None, metavar="TAU",
+                   help="time constant of the first-order low-pass on the measured speed fed to the "
+                        "benchmark NN (default 20 ms; 0 = the raw speed sample); a bare number is in "
+                        "ms, or give a unit ('0.02 s')")
     p.add_argument("--jit", action="store_true",
                    help="compile the closed loop with the C compiler (faster for long runs)")
     p.set_defaults(handler=_run)
@@ -80,21 +82,24 @@ def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomFor
     from ..closed_loop import ExperimentKind, default_experiment
     from ..errors import ConfigurationError
 
+    from ._linearize import _quantity
+
     kind = ExperimentKind.parse(args.experiment)
+    speed = None if args.speed is None else _quantity(args.speed, "velocity", "mm/s", name="--speed")
     exp = default_experiment(kind)
     changes = {}
     if kind is ExperimentKind.FORCE_RAMPS:
         if args.duration is not None:
             changes["duration"] = args.duration
-        if args.speed is not None:
-            changes["speed"] = args.speed * 1e-3
+        if speed is not None:
+            changes["speed"] = speed
         if args.seed is not None:
             changes["seed"] = args.seed
     else:
         if args.duration is not None or args.seed is not None:
             raise ConfigurationError("--duration and --seed apply to force-ramps only")
-        if args.speed is not None:
-            changes["speed_max"] = args.speed * 1e-3
+        if speed is not None:
+            changes["speed_max"] = speed
     return dataclasses.replace(exp, **changes)
 
 
@@ -140,7 +145,10 @@ def _run(args: argparse.Namespace) -> int:
     settings = SimulationSettings(fs=250.0, jit=args.jit)
     from ..control import DEFAULT_SPEED_FILTER
 
-    tau = DEFAULT_SPEED_FILTER if args.speed_filter is None else args.speed_filter * 1e-3
+    from ._linearize import _quantity
+
+    tau = DEFAULT_SPEED_FILTER if args.speed_filter is None else \
+        _quantity(args.speed_filter, "time", "ms", name="--speed-filter")
     result = run_experiment(exp, ffs, rig, settings=settings,
                             noise_seed=None if args.ideal_rig else args.noise_seed, speed_filter=tau)
     out.parent.mkdir(parents=True, exist_ok=True)
