@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ._textio import read_user_text
 from .configs import SpoolDynamics
 from .errors import ConfigurationError, IdentificationError, InputFileError, PgnnError
 from .logs import Trajectory, channel_for, read_log
@@ -551,11 +552,9 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
     if not path.is_file():
         raise InputFileError(f"job file {path}: not found")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_user_text(path, "job file"))
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"job file {path}: not valid TOML ({exc})") from None
-    except UnicodeDecodeError as exc:
-        raise InputFileError(f"job file {path}: not a UTF-8 text file ({exc})") from None
     src = str(path)
     base_dir = path.parent
     unknown = [k for k in data if k not in _TOP_KEYS]

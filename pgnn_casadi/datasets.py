@@ -32,6 +32,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from ._textio import read_user_text
 from .configs import FreeCylinder
 from .errors import ConfigurationError, LogFormatError
 from .logs import Trajectory, atomic_write_text, read_log
@@ -269,7 +270,7 @@ def read_benchmark_table(path: str | os.PathLike[str]) -> BenchmarkTable:
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"benchmark table {path}: file not found")
-    lines = path.read_text(encoding="utf-8").splitlines()
+    lines = read_user_text(path, "benchmark table", LogFormatError).splitlines()
     md = {}
     rows = []
     header = None

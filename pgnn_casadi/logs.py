@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._textio import read_user_text
 from .errors import LogFormatError, OutputExistsError
 
 __all__ = [
@@ -319,10 +320,7 @@ def read_log(path: str | os.PathLike[str], *, require: tuple[str, ...] = ("u_pct
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"log {path}: file not found")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise LogFormatError(f"log {path}: not a UTF-8 text file ({exc})") from None
+    text = read_user_text(path, "log", LogFormatError)
     return _parse(text, str(path), require)
 
 

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from ._textio import read_user_text
 from .errors import InputFileError, ParameterError, UnitError
 from .units import SI_LABEL, parse_quantity
 from .valve import BAR, LPM, ValveCharacteristic, ValveLaw
@@ -346,7 +347,7 @@ def _load(source: str | os.PathLike[str], chain: tuple[str, ...]) -> ParameterSe
     if resolved in chain:
         raise InputFileError(f"parameter file {path}: 'base' chain loops back to itself")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_user_text(path, "parameter file"))
     except tomllib.TOMLDecodeError as exc:
         raise InputFileError(f"parameter file {path}: not valid TOML ({exc})") from None
     return _from_mapping(data, path=path, name=name, chain=chain + (resolved,))

@@ -43,7 +43,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .errors import ValveTableError
+from ._textio import read_user_text
+from .errors import ParameterError, ValveTableError
 
 __all__ = [
     "BAR",
@@ -119,6 +120,13 @@ class ValveCharacteristic:
     dp_smooth: float = 1.0 * BAR
     source: str = ""
 
+    def __post_init__(self) -> None:
+        if not (isinstance(self.dp_smooth, (int, float)) and math.isfinite(self.dp_smooth)
+                and self.dp_smooth > 0):
+            raise ParameterError(
+                f"valve {self.source or self.law.value}: dp_smooth = {self.dp_smooth!r} Pa must be a "
+                f"positive pressure (the width of the laminar band around dp = 0; default \"1 bar\")")
+
     # ------------------------------------------------------------------ constructors
     @classmethod
     def orifice(
@@ -160,6 +168,9 @@ class ValveCharacteristic:
         dp = np.asarray(dp_bar, dtype=float)
         Q = np.asarray(Q_lpm, dtype=float)
         where = f"valve table {source}"
+        if u.size == 0 or dp.size == 0:
+            raise ValveTableError(f"{where}: no data rows; give one row u_pct,dp_bar,Q_lpm per grid "
+                                  f"point (at least 3 openings x 3 pressure drops)")
         if u.ndim != 1 or dp.ndim != 1 or Q.shape != (u.size, dp.size):
             raise ValveTableError(
                 f"{where}: flow grid has shape {Q.shape}, expected ({u.size}, {dp.size}) for "
@@ -184,6 +195,11 @@ class ValveCharacteristic:
             raise ValveTableError(
                 f"{where}: negative flow Q_lpm={Q[i, j]} at u_pct={u[i]}, dp_bar={dp[j]}; "
                 f"give flow magnitudes (the sign follows the pressure drop)"
+            )
+        if u[0] != 0.0:
+            raise ValveTableError(
+                f"{where}: the u_pct grid must start at 0 (the closed valve); it starts at {u[0]}. "
+                f"Add the rows u_pct = 0 with Q_lpm = 0 (or the leakage flow of your valve)"
             )
         if dp[0] != 0.0:
             raise ValveTableError(
@@ -214,7 +230,7 @@ class ValveCharacteristic:
         path = Path(path)
         if not path.is_file():
             raise ValveTableError(f"valve table {path}: file not found")
-        text = path.read_text(encoding="utf-8")
+        text = read_user_text(path, "valve table", ValveTableError)
         return cls._from_csv_text(text, source=str(path))
 
     @classmethod
@@ -455,6 +471,9 @@ def _factor(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
     else the not-a-knot cubic spline."""
     from scipy.interpolate import CubicSpline
 
+    if grid.size < 4:
+        # three points: a cubic is underdetermined; the not-a-knot spline is their parabola
+        return CubicSpline(grid, values, bc_type="not-a-knot").c
     scale = max(float(np.abs(values).max()), 1e-300)
     d = grid - grid[0]
     # cubic through the first point exactly (no flow at u = 0 or dp = 0 stays exactly none)

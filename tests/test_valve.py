@@ -228,6 +228,9 @@ def test_table_csv_round_trip(paper: ParameterSet, tmp_path) -> None:
      r"flow at dp_bar = 0 must be 0"),
     ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (0, 1) for d in (0, 1, 2)),
      r"column u_pct has 2 distinct values; give at least 3"),
+    ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (10, 20, 30) for d in (0, 1, 2)),
+     r"u_pct grid must start at 0 \(the closed valve\); it starts at 10.0"),
+    ("# only a header\nu_pct,dp_bar,Q_lpm\n", r"no data rows"),
 ])
 def test_valve_table_errors(tmp_path, text: str, message: str) -> None:
     path = tmp_path / "bad_valve.csv"
@@ -235,3 +238,40 @@ def test_valve_table_errors(tmp_path, text: str, message: str) -> None:
     with pytest.raises(ValveTableError, match=message) as exc:
         ValveCharacteristic.from_csv(path)
     assert "bad_valve.csv" in str(exc.value)
+
+
+@pytest.mark.parametrize("axis", ["u", "dp"])
+def test_three_point_axis_is_the_not_a_knot_spline(tmp_path, axis: str) -> None:
+    """Three points on an axis (the documented minimum): the not-a-knot spline through three points
+    is their parabola, so a flow exactly linear in u (or in sqrt(dp)) is reproduced between nodes."""
+    us = (0.0, 50.0, 100.0) if axis == "u" else tuple(range(0, 101, 10))
+    dps = (0.0, 25.0, 100.0) if axis == "dp" else (0.0, 1.0, 4.0, 9.0, 25.0, 49.0, 100.0)
+    rows = "".join(f"{u},{d},{0.08 * u * d ** 0.5!r}\n" for u in us for d in dps)
+    path = tmp_path / "three.csv"
+    path.write_text("u_pct,dp_bar,Q_lpm\n" + rows, encoding="utf-8")
+    f = ValveCharacteristic.from_csv(path).edge_flow_function()
+    for u, d in ((10.0, 40.0), (73.0, 4.0), (35.0, 81.0)):
+        assert float(f(u, d * BAR)) / LPM == pytest.approx(0.08 * u * d ** 0.5, rel=1e-9)
+
+
+def test_table_files_with_bom_or_another_encoding(tmp_path) -> None:
+    rows = "".join(f"{u},{d},{u * d}\n" for u in (0, 1, 2) for d in (0, 1, 2))
+    bom = tmp_path / "excel.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + ("u_pct,dp_bar,Q_lpm\n" + rows).encode())
+    assert ValveCharacteristic.from_csv(bom).u_pct == (0.0, 1.0, 2.0)  # "CSV UTF-8" with its BOM
+    latin = tmp_path / "latin.csv"
+    latin.write_bytes(("# Durchfluss bei 50 \u00b0C\nu_pct,dp_bar,Q_lpm\n" + rows).encode("latin-1"))
+    with pytest.raises(ValveTableError, match=r"latin.csv: not UTF-8 text \(byte 0xb0"):
+        ValveCharacteristic.from_csv(latin)
+
+
+def test_dp_smooth_must_be_positive(tmp_path) -> None:
+    from pgnn_casadi.errors import ParameterError
+    from pgnn_casadi.params import load_parameters
+
+    for bad in ("-1 bar", "0 bar"):
+        p = tmp_path / "p.toml"
+        p.write_text(f'base = "paper"\n[valve]\nlaw = "orifice"\nQ_nom = "40 L/min"\ndp_nom = "35 bar"\n'
+                     f'dp_smooth = "{bad}"\n', encoding="utf-8")
+        with pytest.raises(ParameterError, match="dp_smooth"):
+            load_parameters(p)

@@ -81,7 +81,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomForceRamps:
     from ..closed_loop import ExperimentKind, default_experiment
     from ..errors import ConfigurationError
-
     from ._linearize import _quantity
 
     kind = ExperimentKind.parse(args.experiment)
@@ -144,7 +143,6 @@ def _run(args: argparse.Namespace) -> int:
         rig = rig.ideal()
     settings = SimulationSettings(fs=250.0, jit=args.jit)
     from ..control import DEFAULT_SPEED_FILTER
-
     from ._linearize import _quantity
 
     tau = DEFAULT_SPEED_FILTER if args.speed_filter is None else \
