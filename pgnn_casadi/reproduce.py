@@ -274,6 +274,7 @@ def _stage_training(ctx: Context) -> None:
         TrainingSettings,
         benchmark_data,
         fit_physical_model,
+        plant_record,
         recurrent_data,
         save_model,
         train_benchmark_nn,
@@ -319,8 +320,17 @@ def _stage_training(ctx: Context) -> None:
     for w in caught:
         ctx.report_warnings.append(str(w.message))
     mdir = ctx.art / "models"
+    physics = {"pgnn": {"physics": "derived", "scheme": inv.scheme.value},
+               "pgnn_rig_physics": {"physics": "rig", "scheme": inv.scheme.value,
+                                    "speed_m_s": ctx.values["pgnn_protocol"].speed},
+               "pgnn_identified_physics": {"physics": "identified"},
+               "pgnn_yield_offset_physics": {"physics": "derived_yield_offset", "scheme": inv.scheme.value},
+               "pgnn_eq44": {"physics": "derived_eq44_trainable", "scheme": inv.scheme.value},
+               "pgnn_contraction_guard": {"physics": "derived", "scheme": inv.scheme.value}}
     for name, m in {**models, **variants}.items():
-        save_model(m, mdir / name, data_file="data_pgnn.csv" if name != "benchmark_nn" else "data_benchmark.csv")
+        extra = {} if name == "benchmark_nn" else {"Ts_s": inv.Ts, "signal": "force_equivalent"}
+        save_model(m, mdir / name, data_file="data_pgnn.csv" if name != "benchmark_nn" else "data_benchmark.csv",
+                   plant=plant_record(ctx.params, **extra, **physics.get(name, {})))
     ctx.values["models"] = models
     ctx.values["model_variants"] = variants
     plot_loss_curves({"PGNN": models["pgnn"].history, "standalone NN": models["standalone_nn"].history},

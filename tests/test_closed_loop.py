@@ -432,6 +432,23 @@ def test_cli_closed_loop_two_models_of_one_kind_and_speed_filter(models, rig, tm
     assert not (tmp_path / "bad").exists()
 
 
+def test_cli_closed_loop_refuses_a_model_trained_for_another_cylinder(models, tmp_path, capsys) -> None:
+    from pgnn_casadi.learn import plant_record
+
+    other = dataclasses.replace(paper_parameters(), A_A=2000e-6, A_B=1000e-6, V_A0=3.4e-4, V_B0=1.7e-4,
+                                name="big")
+    d = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "big", plant=plant_record(other))
+    out = tmp_path / "run"
+    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(d), "--out", str(out),
+                 "--duration", "0.4"]) == 2
+    err = capsys.readouterr().err
+    assert "trained for A_bar = 1500 mm^2" in err and "'big'" in err and "936.5 mm^2" in err
+    assert not out.exists()
+    ok = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "ok", plant=plant_record(paper_parameters()))
+    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(ok), "--out", str(out),
+                 "--duration", "0.4"]) == 0
+
+
 def test_plots_are_small_pngs(models, rig, tmp_path) -> None:
     from pgnn_casadi.plots._closed_loop import plot_experiment, plot_monte_carlo, plot_ood
 

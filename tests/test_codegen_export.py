@@ -136,3 +136,37 @@ def test_cli_verify_roundtrip(tmp_path, capsys):
     assert [p["unit"] for p in m["interface"]["inputs"]] == ["bar", "%", "1"]
     rows = np.array([r[:1] for r in m["test_vectors"]["sequence"]["rows"]], dtype=object)
     assert any(v == "NaN" for v in rows.ravel())  # invalid inputs are part of the vectors
+
+
+def test_input_ranges_come_from_the_training_parameter_set(tmp_path, capsys):
+    """A model trained for p_S = 100 bar gets a +-100 bar block (not the paper's 55 bar); the benchmark
+    block gets [-p_S A_B, p_S A_A]; --pL-range overrides; a bad pair is refused."""
+    from pgnn_casadi.feedforward import FeedforwardKind
+    from pgnn_casadi.learn import TrainedModel, plant_record, save_model
+    from pgnn_casadi.params import paper_parameters
+    import dataclasses
+
+    ps = dataclasses.replace(paper_parameters(), p_S=100e5, name="p100")
+    for kind, example in ((FeedforwardKind.PGNN, ExampleKind.PGNN), (FeedforwardKind.BENCHMARK_NN,
+                                                                     ExampleKind.BENCHMARK_NN)):
+        spec = example_spec(example)
+        tm = TrainedModel(kind, spec, {}, {}, {}, {})
+        d = save_model(tm, tmp_path / f"m_{kind.value}", plant=plant_record(ps))
+        assert json.loads((d / "artefact.json").read_text())["plant"]["p_S_Pa"] == 100e5
+        res = export(d, formats="st", out_dir=tmp_path / f"st_{kind.value}")
+        lim = res["manifest"]["interface"]["limits"]
+        assert "p100" in lim["input_range_source"] and "100 bar" in lim["input_range_source"]
+        if kind is FeedforwardKind.PGNN:
+            assert lim["input_min"] == [-100.0] and lim["input_max"] == [100.0]
+        else:
+            assert lim["input_min"][1] == pytest.approx(-100e5 * ps.A_B / 1e3)
+            assert lim["input_max"][1] == pytest.approx(100e5 * ps.A_A / 1e3)
+    d = tmp_path / f"m_{FeedforwardKind.PGNN.value}"
+    assert main(["export", str(d), "--format", "st", "--pL-range=-80,80", "--out", str(tmp_path / "o")]) == 0
+    assert read_manifest(tmp_path / "o")["interface"]["limits"]["input_max"] == [80.0]
+    assert main(["export", str(d), "--format", "st", "--pL-range", "80", "--out", str(tmp_path / "o2")]) == 2
+    assert "LO,HI" in capsys.readouterr().err and not (tmp_path / "o2").exists()
+    # a spec without a training record keeps the paper's range
+    res = export(_model_dir(tmp_path, example_spec(ExampleKind.PGNN), name="bare"), formats="st",
+                 out_dir=tmp_path / "bare_st")
+    assert res["manifest"]["interface"]["limits"]["input_max"] == [55.0]

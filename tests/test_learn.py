@@ -274,7 +274,10 @@ def test_cli_train_pgnn_with_rig_physics(pgnn_log, tmp_path, capsys):
     args = ["train", "pgnn", "--data", str(data_file), "--out", str(out), "--no-progress", "--epochs", "2",
             "--physics", "rig", "--speed", "36 mm/s"]
     assert main(args) == 0
-    theta = load_model(out).spec.theta_phy
+    tm = load_model(out)
+    theta = tm.spec.theta_phy
+    assert tm.plant["physics"] == "rig" and tm.plant["speed_m_s"] == pytest.approx(0.036)
+    assert tm.plant["A_bar_m2"] == PARAMS.A_bar and tm.plant["p_S_Pa"] == PARAMS.p_S
     want = DiscreteInverse.from_imposed_speed(ImposedSpeedModel.from_parameters(PARAMS, speed=0.036)).theta_phy
     np.testing.assert_allclose(theta, want, rtol=2e-7)  # stored as the model's float32 weights
     # a bare number is refused (units travel with data), as is the printed Eq. 47; nothing is written

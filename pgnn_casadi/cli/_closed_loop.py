@@ -120,6 +120,7 @@ def _run(args: argparse.Namespace) -> int:
             f"{len(args.model)} --model DIR given; give one --model per --ff other than none, in order")
     models = iter(args.model)
     ffs = {}
+    trained_for: list[tuple[str, dict]] = []
     for k in kinds:
         if k is _FF.NONE:
             ffs[_ROW_NAMES[k]] = None
@@ -133,11 +134,21 @@ def _run(args: argparse.Namespace) -> int:
         if name in ffs:
             raise ConfigurationError(f"two --model directories named {Path(mdir).name!r} for --ff {k.value}; "
                                      f"rename one")
-        ffs[name] = load_model(mdir, kind=FeedforwardKind(k.value)).spec
+        tm = load_model(mdir, kind=FeedforwardKind(k.value))
+        trained_for.append((mdir, tm.plant))
+        ffs[name] = tm.spec
     out = Path(args.out)
     if out.exists() and any(out.iterdir()) and not args.force:
         raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
     params = load_parameters(args.params)
+    for mdir, plant in trained_for:
+        A = plant.get("A_bar_m2")
+        if isinstance(A, int | float) and abs(A - params.A_bar) > 1e-9 * params.A_bar:
+            raise ConfigurationError(
+                f"{mdir}: trained for A_bar = {A * 1e6:.6g} mm^2 (parameter set {plant.get('params')!r}), "
+                f"but the rig of --params {args.params} has A_bar = {params.A_bar * 1e6:.6g} mm^2; the "
+                f"feedforward would see F_ref / A_bar on the wrong scale. Give --params of the training "
+                f"rig, or retrain on this rig's data")
     rig = VirtualRig(params)
     if args.ideal_rig:
         rig = rig.ideal()

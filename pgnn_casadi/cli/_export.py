@@ -24,6 +24,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace DIR if it exists and is not empty")
     p.add_argument("--name", default=None, help="base name of files and functions (default from the model kind)")
     p.add_argument("--vectors", type=int, default=256, help="number of test vectors in the manifest (>= 200)")
+    p.add_argument("--pL-range", default=None, metavar="LO,HI",
+                   help="admissible load-pressure reference of a recurrent block in bar (default: -p_S,p_S "
+                        "of the parameter set the model was trained for, from artefact.json); write --pL-range=-80,80")
+    p.add_argument("--F-range", default=None, metavar="LO,HI",
+                   help="benchmark block: admissible force in kN (default: -p_S A_B,p_S A_A of the "
+                        "training parameter set); write --F-range=-3,6")
+    p.add_argument("--v-range", default=None, metavar="LO,HI",
+                   help="benchmark block: admissible speed in mm/s (default -500,500); write --v-range=-300,300")
     p.add_argument("--verify", action="store_true",
                    help="replay the test vectors through every written artefact (compiles the C with gcc)")
     p.set_defaults(handler=_handle)
@@ -35,7 +43,8 @@ def _handle(args: argparse.Namespace) -> int:
 
     formats = Format.parse(args.format)
     precision = _parse_precision(args.precision)
-    options = ExportOptions(name=args.name, n_vectors=args.vectors)
+    options = ExportOptions(name=args.name, n_vectors=args.vectors, pL_range_bar=_pair(args.pL_range, "--pL-range"),
+                            F_range_kN=_pair(args.F_range, "--F-range"), v_range_mm_s=_pair(args.v_range, "--v-range"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ContractionWarning)
         res = export(args.model_dir, formats=formats, out_dir=args.out, precision=precision, options=options,
@@ -56,3 +65,17 @@ def _handle(args: argparse.Namespace) -> int:
             print("pgnn-fit: error: generated code does not reproduce the test vectors", file=sys.stderr)
             return 1
     return 0
+
+
+def _pair(text: str | None, option: str) -> tuple[float, float] | None:
+    """``"LO,HI"`` -> ``(lo, hi)`` (numbers in the option's unit)."""
+    from ..errors import ExportError
+
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        lo, hi = (float(x) for x in parts)
+    except ValueError:
+        raise ExportError(f"{option} {text!r}: give two numbers LO,HI (e.g. {option}=-100,100)") from None
+    return lo, hi

@@ -21,6 +21,7 @@ from ..learn import (
     TrainingSettings,
     benchmark_data,
     fit_physical_model,
+    plant_record,
     recurrent_data,
     save_model,
     train_benchmark_nn,
@@ -142,7 +143,18 @@ def _run(args: argparse.Namespace) -> int:
                 model = train_standalone_nn(data, Ts=args.Ts, settings=settings, progress=progress)
     for w in caught:
         print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
-    save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force)
+    if kind is FeedforwardKind.BENCHMARK_NN:
+        plant = plant_record(params)
+    elif kind is FeedforwardKind.PGNN:
+        source = PhysicsSource(args.physics)
+        plant = plant_record(params, physics=source.value, Ts_s=args.Ts, signal=args.signal,
+                             **({"speed_m_s": parse_quantity(args.speed, "velocity", name="--speed")}
+                                if source is PhysicsSource.RIG else {}),
+                             **({"scheme": args.scheme} if source is not PhysicsSource.IDENTIFIED else {}))
+    else:
+        plant = plant_record(params, Ts_s=args.Ts, signal=args.signal)
+    save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force,
+               plant=plant)
     from ..export_casadi import write_casadi_functions
 
     write_casadi_functions(model, out, force=True)

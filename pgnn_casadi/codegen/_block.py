@@ -49,6 +49,7 @@ from ..errors import ExportError
 from ..feedforward import Activation, FeedforwardKind, FeedforwardSpec
 
 __all__ = [
+    "DEFAULT_RANGES",
     "FINITE_MAX",
     "STATUS_CODES",
     "TANH_CLAMP",
@@ -142,6 +143,11 @@ class Port:
     kind: str = "real"  # "real" | "bool" | "int"
 
 
+#: Input ranges of a block whose model carries no training record (the paper's rig: p_S = 55 bar).
+DEFAULT_RANGES: dict[str, tuple[float, float]] = {
+    "pL_range_bar": (-55.0, 55.0), "v_range_mm_s": (-500.0, 500.0), "F_range_kN": (-7.0, 7.0)}
+
+
 @dataclasses.dataclass(frozen=True)
 class ExportOptions:
     """Choices of the generated block (all keyword-only).
@@ -152,10 +158,13 @@ class ExportOptions:
         Base name of the generated files and functions (default from the model kind, e.g.
         ``pgnn_ff``; the block is ``FB_`` + upper case).
     pL_range_bar
-        Admissible load-pressure reference (bar); default the paper's supply pressure
-        ``[-55, 55]`` bar.
+        Admissible load-pressure reference (bar). Default ``None``: ``[-p_S, p_S]`` of the
+        parameter set the model was trained for (``artefact.json`` ``"plant"``), or the paper's
+        ``[-55, 55]`` bar for a spec without that record.
     v_range_mm_s, F_range_kN
-        Admissible inputs of the benchmark NN (mm/s, kN).
+        Admissible inputs of the benchmark NN (mm/s, kN). Default ``None``: ``[-500, 500]`` mm/s
+        and ``[-p_S A_B, p_S A_A]`` of the training parameter set (the paper's ``[-7, 7]`` kN
+        without a record).
     nn_limit_pct
         Largest accepted network correction ``|u_nn|`` (%); default ``u_max - u_min``.
     n_vectors
@@ -165,15 +174,17 @@ class ExportOptions:
     """
 
     name: str | None = None
-    pL_range_bar: tuple[float, float] = (-55.0, 55.0)
-    v_range_mm_s: tuple[float, float] = (-500.0, 500.0)
-    F_range_kN: tuple[float, float] = (-7.0, 7.0)
+    pL_range_bar: tuple[float, float] | None = None
+    v_range_mm_s: tuple[float, float] | None = None
+    F_range_kN: tuple[float, float] | None = None
     nn_limit_pct: float | None = None
     n_vectors: int = 256
     seed: int = 0
 
     def __post_init__(self) -> None:
         for nm in ("pL_range_bar", "v_range_mm_s", "F_range_kN"):
+            if getattr(self, nm) is None:
+                continue
             lo, hi = getattr(self, nm)
             if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
                 raise ExportError(f"ExportOptions.{nm} must be a finite (low, high) pair, got {(lo, hi)}")
@@ -295,7 +306,7 @@ class Block:
                 Port("reset", "1", 1.0, "TRUE: restart the history at pL_next_bar and u0_pct",
                      kind="bool"),
             )
-            lo, hi = options.pL_range_bar
+            lo, hi = options.pL_range_bar or DEFAULT_RANGES["pL_range_bar"]
             in_min, in_max = np.array([lo]), np.array([hi])
         else:
             regressor = (
@@ -303,8 +314,10 @@ class Block:
                 Port("F_ref_kN", "kN", 1e3, "force set-point"),
             )
             inputs = regressor
-            in_min = np.array([options.v_range_mm_s[0], options.F_range_kN[0]])
-            in_max = np.array([options.v_range_mm_s[1], options.F_range_kN[1]])
+            v_rng = options.v_range_mm_s or DEFAULT_RANGES["v_range_mm_s"]
+            F_rng = options.F_range_kN or DEFAULT_RANGES["F_range_kN"]
+            in_min = np.array([v_rng[0], F_rng[0]])
+            in_max = np.array([v_rng[1], F_rng[1]])
         factor = np.array([p.si_factor for p in regressor])
         in_offset = np.asarray(spec.input_offset, dtype=float) / factor
         in_scale = np.asarray(spec.input_scale, dtype=float) / factor

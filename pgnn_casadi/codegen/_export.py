@@ -7,6 +7,7 @@ format) leaves an existing output directory untouched.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import json
 import os
@@ -62,6 +63,29 @@ def load_model_dir(model: str | os.PathLike[str]) -> tuple[FeedforwardSpec, dict
         except json.JSONDecodeError as exc:
             raise ArtefactError(f"{mp}: not JSON ({exc}); fix or remove it") from None
     return spec, metrics
+
+
+def _ranges_from_plant(options: ExportOptions, model_dir: Path) -> tuple[ExportOptions, str]:
+    """Fill unset input ranges from ``artefact.json``'s ``"plant"`` (the training parameter set)."""
+    ap = model_dir / "artefact.json"
+    try:
+        plant = json.loads(ap.read_text(encoding="utf-8")).get("plant") or {} if ap.is_file() else {}
+    except json.JSONDecodeError as exc:
+        raise ArtefactError(f"{ap}: not valid JSON ({exc}); fix or remove it") from None
+    p_S = plant.get("p_S_Pa")
+    if not isinstance(p_S, int | float) or not p_S > 0:
+        return options, ""
+    changes: dict[str, tuple[float, float]] = {}
+    if options.pL_range_bar is None:
+        changes["pL_range_bar"] = (-p_S / 1e5, p_S / 1e5)
+    A_A, A_B = plant.get("A_A_m2"), plant.get("A_B_m2")
+    if options.F_range_kN is None and isinstance(A_A, int | float) and isinstance(A_B, int | float):
+        changes["F_range_kN"] = (-p_S * A_B / 1e3, p_S * A_A / 1e3)
+    if not changes:
+        return options, ""
+    note = (f"input ranges from the training parameter set {plant.get('params', '')!r} (p_S = "
+            f"{p_S / 1e5:g} bar): " + ", ".join(f"{k} = [{lo:.6g}, {hi:.6g}]" for k, (lo, hi) in changes.items()))
+    return dataclasses.replace(options, **changes), note
 
 
 def _check_out_dir(out: Path, force: bool) -> None:
@@ -160,6 +184,10 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
         spec, metrics = load_model_dir(model)
         source = str(Path(model).resolve())
     options = options or ExportOptions()
+    limits_source = "options or the defaults without a training record (paper: p_S = 55 bar)"
+    if not isinstance(model, FeedforwardSpec):
+        options, note = _ranges_from_plant(options, Path(model))
+        limits_source = note or limits_source
     block = Block.from_spec(spec, options)
     notes: list[str] = []
     bound = spec.contraction_bound() if spec.recurrent else None
@@ -251,7 +279,8 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
                               "scaling internally)",
                 "limits": {"input_min": block.in_min.tolist(), "input_max": block.in_max.tolist(),
                            "u_min_pct": block.u_min, "u_max_pct": block.u_max,
-                           "nn_limit_pct": block.nn_limit, "finite_max": 1e30},
+                           "nn_limit_pct": block.nn_limit, "finite_max": 1e30,
+                           "input_range_source": limits_source},
                 "status_codes": {str(k): v for k, v in STATUS_CODES.items()},
             },
             "c": c_entries,

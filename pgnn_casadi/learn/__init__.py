@@ -3,7 +3,7 @@
 Public names are re-exported here; the implementation lives in private modules.
 """
 
-from ._artefact import ARTEFACT_FORMAT, load_model, save_model
+from ._artefact import ARTEFACT_FORMAT, load_model, plant_record, save_model
 from ._data import BenchmarkData, RegressionData, SplitMode, benchmark_data, recurrent_data, regression_rows
 from ._scaling import RegressorScaling, physics_layer_scaled
 from ._train import (
@@ -36,6 +36,7 @@ __all__ = [
     "SplitMode",
     "TrainedModel",
     "TrainingSettings",
+    "plant_record",
     "benchmark_data",
     "build_mlp",
     "contraction_metrics",

@@ -19,15 +19,17 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .._version import __version__
 from ..errors import ArtefactError, OutputExistsError
 from ..feedforward import FeedforwardKind, FeedforwardSpec
+from ..params import ParameterSet
 from ._train import TrainedModel
 
-__all__ = ["ARTEFACT_FORMAT", "save_model", "load_model"]
+__all__ = ["ARTEFACT_FORMAT", "plant_record", "save_model", "load_model"]
 
 #: Format tag of model directories.
 ARTEFACT_FORMAT = "pgnn-casadi/model/1"
@@ -46,11 +48,34 @@ def _json(obj: object) -> str:
     return json.dumps(obj, indent=1, default=default)
 
 
+def plant_record(params: ParameterSet, **physics: Any) -> dict[str, Any]:
+    """What a model is trained for, as stored under ``"plant"`` in ``artefact.json`` (SI).
+
+    ``params`` is the parameter set of the training data (its ``A_bar`` turns forces into the
+    load pressure the recurrent models see; ``p_S`` bounds the load pressure the PLC block
+    accepts); keyword arguments describe the physics layer (e.g. ``physics="rig"``,
+    ``speed_m_s=0.04``).
+
+    Examples
+    --------
+    >>> from pgnn_casadi.params import paper_parameters
+    >>> r = plant_record(paper_parameters(), physics="derived")
+    >>> r["params"], round(r["A_bar_m2"] * 1e6, 1), r["p_S_Pa"], r["physics"]
+    ('paper', 936.5, 5500000.0, 'derived')
+    """
+    return {"params": params.name or params.source, "A_A_m2": params.A_A, "A_B_m2": params.A_B,
+            "A_bar_m2": params.A_bar, "p_S_Pa": params.p_S, "p_T_Pa": params.p_T, **physics}
+
+
 def save_model(
     model: TrainedModel, out: str | os.PathLike[str], *, data_hash: str = "", data_file: str = "",
-    force: bool = False,
+    force: bool = False, plant: dict[str, Any] | None = None,
 ) -> Path:
     """Write a model directory (built in a temporary sibling and renamed: never half-written).
+
+    ``plant`` (default ``model.plant``) is written to ``artefact.json`` as ``"plant"``; the closed
+    loop checks its ``A_bar_m2`` against the rig, and the PLC export takes its load-pressure range
+    from ``p_S_Pa``.
 
     Raises
     ------
@@ -70,7 +95,7 @@ def save_model(
         meta = {
             "format": ARTEFACT_FORMAT, "kind": model.kind.value, "package_version": __version__,
             "settings": model.settings, "data_hash": data_hash, "data_file": data_file,
-            "metrics": model.metrics,
+            "metrics": model.metrics, "plant": plant if plant is not None else model.plant,
         }
         (tmp / "artefact.json").write_text(_json(meta), encoding="utf-8")
         if out.exists():
@@ -121,4 +146,5 @@ def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = N
             state = {n: z[n] for n in z.files}
     hist_path = path / "history.json"
     history = json.loads(hist_path.read_text(encoding="utf-8")) if hist_path.is_file() else {}
-    return TrainedModel(k, spec, state, history, meta.get("metrics", {}), meta.get("settings", {}))
+    return TrainedModel(k, spec, state, history, meta.get("metrics", {}), meta.get("settings", {}),
+                        dict(meta.get("plant") or {}))

@@ -139,7 +139,11 @@ class LMSettings:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class TrainedModel:
-    """A trained feedforward: the spec, the torch state, loss curves and metrics."""
+    """A trained feedforward: the spec, the torch state, loss curves and metrics.
+
+    ``plant`` records what the model was trained for (:func:`~pgnn_casadi.learn.plant_record`:
+    parameter set, A_bar, p_S, physics layer); empty when not given.
+    """
 
     kind: FeedforwardKind
     spec: FeedforwardSpec
@@ -147,6 +151,7 @@ class TrainedModel:
     history: dict[str, list[float]]
     metrics: dict[str, object]
     settings: dict[str, object]
+    plant: dict[str, object] = dataclasses.field(default_factory=dict)
 
 
 @contextlib.contextmanager
