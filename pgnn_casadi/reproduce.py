@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ._outdir import check_output_dir
 from ._version import __version__
 from .errors import OutputExistsError
 from .params import ParameterSet, paper_parameters
@@ -655,6 +656,7 @@ def reproduce(
     """
     settings = settings or ReproduceSettings()
     out = Path(out)
+    check_output_dir(out)
     if out.exists() and any(out.iterdir()) and not force:
         raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)

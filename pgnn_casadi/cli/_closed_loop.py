@@ -103,6 +103,7 @@ def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomFor
 
 
 def _run(args: argparse.Namespace) -> int:
+    from .._outdir import check_output_dir
     from ..closed_loop import run_experiment, write_experiment
     from ..errors import ConfigurationError, OutputExistsError
     from ..learn import load_model
@@ -111,6 +112,7 @@ def _run(args: argparse.Namespace) -> int:
     from ..simulate import SimulationSettings
     from ..virtual_rig import VirtualRig
 
+    check_output_dir(args.out, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])])
     exp = _experiment(args)
     kinds = [_FF(k) for k in (args.ff or ["none"])]
     need = [k for k in kinds if k is not _FF.NONE]

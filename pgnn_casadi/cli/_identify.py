@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from .._identify_job import model_parameter_units
+from .._outdir import check_output_dir
 from ..errors import ConfigurationError, OutputExistsError
 from ..identify import FitResult, Iteration, Shooting, identify, load_job, write_outputs
 
@@ -82,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         raise OutputExistsError(f"output directory {out} exists; refusing to overwrite it (use "
                                 f"--force, or choose another --out)")
     job = load_job(args.job)
+    check_output_dir(out, inputs=[args.job, *(e.source for e in job.experiments if e.source)])
     opts = job.options
     if args.max_iter is not None:
         if args.max_iter < 1:

@@ -9,6 +9,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from .._outdir import check_output_dir
 from ..datasets import PressureSignal, data_hash, read_benchmark_table
 from ..errors import ConfigurationError, OutputExistsError
 from ..feedforward import FeedforwardKind
@@ -95,6 +96,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     out = Path(args.out)
+    check_output_dir(out, inputs=[args.data, *([args.params] if Path(args.params).is_file() else [])])
     if out.exists() and any(out.iterdir()) and not args.force:
         raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
     kind = FeedforwardKind(args.kind)

@@ -21,6 +21,7 @@ from typing import Any
 
 import casadi as ca
 
+from .._outdir import check_output_dir
 from .._version import __version__
 from ..errors import ArtefactError, ExportError, OutputExistsError
 from ..feedforward import FeedforwardSpec
@@ -175,6 +176,7 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
     fmts = _parse_formats(formats)
     prec = precision if isinstance(precision, Precision) else _parse_precision(precision)
     out = Path(out_dir)
+    check_output_dir(out, inputs=[] if isinstance(model, FeedforwardSpec) else [model])
     _check_out_dir(out, force)
     metrics = None
     source = "in-memory FeedforwardSpec"

@@ -1,0 +1,49 @@
+"""Output directories are replaced as a whole: no command may replace its own inputs or the cwd."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from pgnn_casadi.cli import main
+
+CAMPAIGN = Path(__file__).resolve().parents[1] / "identification" / "paper_rig"
+
+
+@pytest.fixture()
+def campaign(tmp_path, monkeypatch) -> Path:
+    d = tmp_path / "camp"
+    shutil.copytree(CAMPAIGN, d)
+    monkeypatch.chdir(d)
+    return d
+
+
+def _snapshot(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize(("out", "message"), [
+    (".", "is the current directory"),
+    ("..", "is the current directory or one of its parents"),
+    ("step_p05.csv", "is an existing file, not a directory"),
+])
+def test_identify_refuses_outputs_that_would_delete_inputs(campaign, capsys, out, message) -> None:
+    before = _snapshot(campaign.parent)
+    assert main(["identify", "job.toml", "--out", out, "--force"]) == 2
+    assert message in capsys.readouterr().err
+    assert _snapshot(campaign.parent) == before  # nothing deleted, nothing written
+
+
+def test_outputs_holding_an_input_are_refused(campaign, capsys, monkeypatch) -> None:
+    before = _snapshot(campaign.parent)
+    monkeypatch.chdir(campaign.parent)
+    assert main(["identify", str(campaign / "job.toml"), "--out", str(campaign), "--force"]) == 2
+    assert "holds the input job.toml" in capsys.readouterr().err
+    assert main(["train", "physical", "--data", "camp/step_p05.csv", "--out", "camp", "--force"]) == 2
+    assert "holds the input step_p05.csv" in capsys.readouterr().err
+    assert main(["train", "physical", "--data", "camp/step_p05.csv", "--out", ".", "--force"]) == 2
+    assert "is the current directory or one of its parents" in capsys.readouterr().err
+    assert main(["reproduce", "--quick", "--out", ".", "--force"]) == 2
+    assert _snapshot(campaign.parent) == before
