@@ -12,9 +12,12 @@ pushing outward is held there for the iteration (active set).
 
 It stops (converged, with the constraints satisfied) when the undamped Gauss-Newton step
 predicts a relative decrease below ``tolerance``, or when two accepted steps in a row change the
-cost by less than ``tolerance`` (relative): the model is only piecewise smooth (Karnopp stick
-band, valve blend), so near a kink the Gauss-Newton prediction may never drop further.
-Otherwise it stops at ``max_iter`` iterations (not converged).
+cost by less than ``tolerance`` (relative) while the Gauss-Newton step predicts less than 1e-3:
+the model is only piecewise smooth (Karnopp stick band, valve blend), so near a kink the
+Gauss-Newton prediction may never drop further. Steps that vanish while a larger decrease is
+still predicted mean the point sits on a kink (e.g. a friction parameter started at 0): that
+stop is reported as *not* converged. Otherwise it stops at ``max_iter`` iterations (not
+converged).
 
 Examples
 --------
@@ -41,6 +44,10 @@ from collections.abc import Callable
 import numpy as np
 
 __all__ = ["Iteration", "Point", "SolverOutcome", "solve"]
+
+#: Largest relative decrease the undamped Gauss-Newton step may still predict when the solver
+#: stops on stalled steps (a kink of the model); above it the stop is reported as not converged.
+_STALL_PREDICTION = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,6 +156,8 @@ def solve(
     span = np.maximum(upper - lower, 0.0)
     eps_b = 1e-12 * np.where(np.isfinite(span), span, 1.0)
 
+    floor = 1e-14 * pt.cost  # a decrease this small is rounding (noiseless data reach it)
+
     def merit(p: Point) -> float:
         return p.cost + mu * float(np.abs(p.c).sum())
 
@@ -165,6 +174,15 @@ def solve(
         if y.size:
             mu = max(mu, 1.1 * float(np.abs(y).max()))
         tiny_step = float(np.abs(d_gn).max(initial=0.0)) <= 1e-12 * (1.0 + float(np.abs(z).max()))
+        if tiny_step and pred_gn > max(_STALL_PREDICTION * pt.cost, floor):
+            # a vanishing step that still predicts a large decrease: the sensitivities are huge
+            # (the point sits on a kink of the model, e.g. a friction parameter at 0), not a minimum
+            message = (f"stopped: the Gauss-Newton step is below the resolution of the unknowns but "
+                       f"predicts a relative decrease of {pred_gn / max(pt.cost, 1e-300):.1e}: the model "
+                       f"is not smooth at this point (a start value on a bound or at 0?); start from "
+                       f"other [initial] values")
+            it -= 1
+            break
         if (pred_gn <= tolerance * pt.cost or tiny_step) and cviol <= 1e-7:
             converged = True
             message = ("converged: the Gauss-Newton step predicts a relative decrease below the "
@@ -207,7 +225,7 @@ def solve(
             # accepted steps in a row no longer change the cost (or the unknowns)
             tiny = (old_merit - merit(pt) <= tolerance * old_merit
                     or np.linalg.norm(step) <= tolerance * (tolerance + np.linalg.norm(z)))
-            stalls = stalls + 1 if tiny else 0
+            stalls = stalls + 1 if tiny and pred_gn <= max(_STALL_PREDICTION * old_merit, floor) else 0
             if stalls >= 2:
                 converged = True
                 message = (f"converged: accepted steps change the cost by less than the tolerance "

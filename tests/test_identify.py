@@ -405,3 +405,14 @@ def test_robust_covariance_follows_correlated_residuals():
     spread = float(np.std(slopes, ddof=1))
     assert abs(np.mean(robust) / spread - 1.0) < 0.25
     assert np.mean(white) / spread < 0.4
+
+
+def test_a_start_on_a_kink_is_not_reported_as_converged():
+    """F_c0 started at 0 (its lower bound, where the friction model has a kink): the solver's steps
+    vanish while Gauss-Newton still predicts a real decrease. That is a stop, not a minimum."""
+    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=200)
+    job = IdentificationJob.build(PS, ("sigma", "F_c0"), exps, initial={"sigma": 1500.0, "F_c0": 0.0},
+                                  options=FitOptions(jit=False, max_step=2.5e-4))
+    res = identify(job)
+    assert not res.converged
+    assert "not smooth at this point" in res.message and "[initial]" in res.message
