@@ -133,6 +133,11 @@ def test_simulate_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFix
     (["--init", "F_N=3"], "--init: F_N is not a state of this configuration"),
     (["--init", "x_mm"], "--init: expected KEY=VALUE"),
     (["--duration", "0"], "--duration must be positive"),
+    (["--u", "nan"], "--u nan: give a finite number"),
+    (["--u", "inf"], "--u inf: give a finite number"),
+    (["--init", "x_mm=-300"], "x_mm=-300 mm is outside the stroke (+-170 mm"),
+    (["--init", "pA_bar=-1"], "pressures are absolute and cannot be negative"),
+    (["--init", "v_mm_s=nan"], "must be a finite number"),
 ])
 def test_simulate_errors_write_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                        extra: list[str], message: str) -> None:
@@ -183,3 +188,13 @@ def test_rig_and_prescribed_from_the_cli(tmp_path: Path) -> None:
     assert np.all(tr["x_mm"] == 10.0)
     assert np.abs(tr["v_mm_s"]).max() < 1e-9  # v from the gradient of x (round-off only)
     assert np.all(np.diff(tr["pA_bar"]) >= 0) and tr["pA_bar"][-1] > 20.0  # blocked piston fills
+
+
+@pytest.mark.parametrize(("value", "message"), [("1000", "expected two numbers LO,HI"),
+                                                ("1,2,3", "expected two numbers LO,HI"),
+                                                ("a,b", "expected comma-separated numbers")])
+def test_dataset_force_range_needs_two_numbers(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                               value: str, message: str) -> None:
+    out = tmp_path / "d.csv"
+    assert main(["dataset", "pgnn", "--force-range", value, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err and not out.exists()

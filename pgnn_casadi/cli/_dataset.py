@@ -76,7 +76,11 @@ def _run(args: argparse.Namespace) -> int:
         rig = rig.ideal()
     settings = SimulationSettings(jit=True)
     if DatasetKind(args.kind) is DatasetKind.PGNN:
-        lo, hi = _floats(args.force_range, "--force-range")[:2]
+        rng = _floats(args.force_range, "--force-range")
+        if len(rng) != 2:
+            raise ConfigurationError(f"--force-range: expected two numbers LO,HI in N (e.g. 1000,5000), "
+                                     f"got {args.force_range!r}")
+        lo, hi = rng
         proto = PgnnProtocol(speed=args.speed * 1e-3, return_speed=args.speed * 1e-3,
                              strokes=args.strokes, force_range=(lo, hi), seed=args.seed)
         tr = pgnn_dataset(rig, proto, settings=settings)

@@ -6,6 +6,7 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -99,10 +100,26 @@ def _parse_init(text: str, state_names: tuple[str, ...]) -> dict[str, float]:
                 f"{', '.join(channel_for(s).column for s in state_names if _known(s))})"
             )
         try:
-            out[ch.si_name] = float(ch.to_si(float(val)))
+            v = float(val)
         except ValueError:
             raise ConfigurationError(f"--init: {key}={val!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ConfigurationError(f"--init: {key}={val!r} must be a finite number")
+        if key.endswith("_bar") and v < 0:
+            raise ConfigurationError(f"--init: {key}={val} bar: pressures are absolute and cannot be "
+                                     f"negative (add the ambient ~1.013 bar to a gauge reading)")
+        out[ch.si_name] = float(ch.to_si(v))
     return out
+
+
+def _check_init(init: dict[str, float], params: Any) -> None:
+    """Initial positions must lie on the stroke (|x| <= stroke/2, x from the stroke midpoint)."""
+    half = params.stroke / 2
+    for name in ("x", "x2"):
+        if name in init and abs(init[name]) > half * (1 + 1e-12):
+            raise ConfigurationError(
+                f"--init: {channel_for(name).column}={init[name] * 1e3:g} mm is outside the stroke "
+                f"(+-{half * 1e3:g} mm from the stroke midpoint of parameter set {params.name})")
 
 
 def _known(name: str) -> bool:
@@ -145,6 +162,9 @@ def _run(args: argparse.Namespace) -> int:
             x_init = args.x_mm * 1e-3
             inputs["x"] = x_init + np.concatenate([[0.0], np.cumsum(inputs["v"][:-1]) / args.fs])
     else:
+        for opt in ("u", "duration", "t_step"):
+            if not math.isfinite(getattr(args, opt)):
+                raise ConfigurationError(f"--{opt.replace('_', '-')} {getattr(args, opt)!r}: give a finite number")
         if args.duration <= 0:
             raise ConfigurationError(f"--duration must be positive, got {args.duration}")
         n = round(args.duration * args.fs)
@@ -158,6 +178,7 @@ def _run(args: argparse.Namespace) -> int:
             if name != "u":
                 inputs[name] = np.full(n, defaults[name])
     init = _parse_init(args.init, cfg.state_names)
+    _check_init(init, params)
     x0 = cfg.state(**init)
     sim = Simulator(cfg, settings)
     tr = sim.run(inputs, x0=x0, t0=t0, metadata={
