@@ -478,13 +478,24 @@ def _parse_spool(value: Any, src: str) -> SpoolDynamics:
             return SpoolDynamics.first_order(_parse_time(tbl["tau"], src, "spool.tau"))
         if "f_n" in tbl:
             f_n = parse_quantity(tbl["f_n"], "frequency", name="spool.f_n", source=f"job {src}")
-            zeta = parse_quantity(tbl.get("zeta", 0.7), "dimensionless", name="spool.zeta",
-                                  source=f"job {src}")
+            if "zeta" not in tbl:
+                raise IdentificationError(f"{_where(src, '[spool]')}: f_n needs its damping ratio, e.g. "
+                                          f"zeta = 0.7 (from the valve data sheet's phase at f_n); the "
+                                          f"spool model is declared, not fitted, so nothing is assumed")
+            zeta = parse_quantity(tbl["zeta"], "dimensionless", name="spool.zeta", source=f"job {src}")
             return SpoolDynamics.second_order(f_n, zeta)
     except ConfigurationError as exc:
         raise IdentificationError(f"{_where(src, '[spool]')}: {exc}") from None
     raise IdentificationError(f"{_where(src, '[spool]')}: give tau = \"4 ms\" (first order) or "
                               f"f_n = \"60 Hz\" with zeta = 0.7 (second order)")
+
+
+#: An example pair of bounds per parameter kind, for error messages.
+_EXAMPLE_BOUNDS: dict[str, str] = {
+    "damping": '"0 N*s/m", "5000 N*s/m"', "force": '"0 N", "2000 N"', "velocity": '"0.1 mm/s", "10 mm/s"',
+    "leakage": '"0 L/(min*bar)", "0.1 L/(min*bar)"', "pressure": '"1e8 Pa", "2e9 Pa"',
+    "mass": '"1 kg", "100 kg"', "dimensionless": '"0.5", "1.5"',
+}
 
 
 def _parse_param_value(name: str, value: Any, src: str, key: str) -> float:
@@ -603,11 +614,14 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
         if n not in free_t:
             raise IdentificationError(f"{_where(src, '[bounds]')}: {n} is not in free; bounds "
                                       f"apply to fitted parameters only")
+        ex = _EXAMPLE_BOUNDS.get(model_parameter_kind(n), '"0 N", "2000 N"')
         if not isinstance(v, list) or len(v) != 2:
             raise IdentificationError(f"{_where(src, f'bounds.{n}')}: expected [lower, upper] with "
-                                      f"units, e.g. [\"0 N\", \"2000 N\"], got {v!r}")
-        bounds[n] = (_parse_param_value(n, v[0], src, "bounds"),
-                     _parse_param_value(n, v[1], src, "bounds"))
+                                      f"units, e.g. [{ex}] (\"inf\" for no upper bound), got {v!r}")
+        lo = _parse_param_value(n, v[0], src, "bounds")
+        hi = math.inf if isinstance(v[1], str) and v[1].strip().lower() in ("inf", "+inf") \
+            else _parse_param_value(n, v[1], src, "bounds")
+        bounds[n] = (lo, hi)
 
     options = _parse_solver(data, src)
     spool = _parse_spool(data["spool"], src) if "spool" in data else None

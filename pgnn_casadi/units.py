@@ -104,6 +104,9 @@ def registry() -> Any:
 _NUMBER_ONLY = re.compile(r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$")
 
 
+_NON_FINITE = re.compile(r"^\s*[-+]?(inf|infinity|nan)\b", re.IGNORECASE)
+
+
 def parse_quantity(text: Any, kind: str, *, name: str = "value", source: str = "") -> float:
     """Parse a string with units into an SI float of the given physical kind.
 
@@ -152,6 +155,17 @@ def parse_quantity(text: Any, kind: str, *, name: str = "value", source: str = "
             f"{name} = {text!r}{where}: a unit is missing; write it as a string with units, "
             f"e.g. {name} = \"{example}\""
         )
+    if _NON_FINITE.match(str(text)):
+        raise UnitError(f"{name} = {text!r}{where}: the value is not finite; give a number, e.g. "
+                        f"{name} = \"{example}\"")
+    # pint reads "%" as the number 0.01, so a forgotten or extra "%" would pass silently
+    has_pct = "%" in str(text) or "percent" in str(text)
+    wants_pct = "percent" in DIMENSIONS[kind]
+    if kind != "dimensionless" and has_pct != wants_pct:
+        raise UnitError(
+            f"{name} = {text!r}{where}: " + ("the unit needs a % (per cent of the valve opening)"
+                                             if wants_pct else "a % does not belong in this unit")
+            + f"; write e.g. \"{example}\"")
     ureg = registry()
     import pint
 

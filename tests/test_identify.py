@@ -308,6 +308,11 @@ BAD_JOBS = {
     "unknown kind": (GOOD_JOB.replace('kind = "free"', 'kind = "blocked"'), "unknown kind 'blocked'"),
     "initial out of bounds": (GOOD_JOB.replace('["0 N", "2000 N"]', '["500 N", "2000 N"]'),
                               "outside its bounds"),
+    "spool without zeta": (GOOD_JOB.replace("[solver]", '[spool]\nf_n = "60 Hz"\n[solver]'),
+                           "f_n needs its damping ratio, e.g. zeta = 0.7"),
+    "bad bound pair": (GOOD_JOB.replace('["0 N", "2000 N"]', '["0 N"]'),
+                       'e.g. ["0 N", "2000 N"] ("inf" for no upper bound)'),
+    "nan bound": (GOOD_JOB.replace('["0 N", "2000 N"]', '["nan N", "2000 N"]'), "not finite"),
 }
 
 
@@ -416,3 +421,8 @@ def test_a_start_on_a_kink_is_not_reported_as_converged():
     res = identify(job)
     assert not res.converged
     assert "not smooth at this point" in res.message and "[initial]" in res.message
+
+
+def test_inf_upper_bound(tmp_path):
+    job = load_job(_write_job(tmp_path, GOOD_JOB.replace('["0 N", "2000 N"]', '["100 N", "inf"]')))
+    assert job.bounds["F_c0"] == (100.0, math.inf)

@@ -63,7 +63,12 @@ def test_parse_quantity_is_exact_for_decimal_inputs() -> None:
     ("55 barr", "pressure", r"p_S = '55 barr' in f.toml: unknown unit"),
     ("55 m", "pressure", r"p_S = '55 m' in f.toml: expected a pressure \(e.g. \"55 bar\"\), got units "
                          r"of \[length\]"),
-    ("14 %", "pressure", r"expected a pressure"),
+    ("14 %", "pressure", r"p_S = '14 %' in f.toml: a % does not belong in this unit; .*\"55 bar\""),
+    # pint reads % as the number 0.01: a forgotten or extra % must not pass silently
+    ("0.5 L/min", "flow_gain", r"the unit needs a %.*\"0.2866 L/min/%\""),
+    ("15 L/min/%", "flow", r"a % does not belong in this unit"),
+    ("inf bar", "pressure", r"the value is not finite; give a number"),
+    ("nan kg", "mass", r"the value is not finite"),
     (["55 bar"], "pressure", r"p_S in f.toml: expected a string with units"),
     (True, "pressure", r"expected a string with units"),
     ("55 bar", "pressur", r"unknown quantity kind 'pressur'; valid kinds: mass, area"),
