@@ -141,10 +141,11 @@ def test_cli_verify_roundtrip(tmp_path, capsys):
 def test_input_ranges_come_from_the_training_parameter_set(tmp_path, capsys):
     """A model trained for p_S = 100 bar gets a +-100 bar block (not the paper's 55 bar); the benchmark
     block gets [-p_S A_B, p_S A_A]; --pL-range overrides; a bad pair is refused."""
+    import dataclasses
+
     from pgnn_casadi.feedforward import FeedforwardKind
     from pgnn_casadi.learn import TrainedModel, plant_record, save_model
     from pgnn_casadi.params import paper_parameters
-    import dataclasses
 
     ps = dataclasses.replace(paper_parameters(), p_S=100e5, name="p100")
     for kind, example in ((FeedforwardKind.PGNN, ExampleKind.PGNN), (FeedforwardKind.BENCHMARK_NN,
