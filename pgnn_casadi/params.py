@@ -404,8 +404,10 @@ def _from_mapping(
         )
 
     op_section = data.get("operating_point")
-    op = _parse_operating_point(op_section, base, valve_changed=valve_section is not None,
-                                src=src)
+    # Q_L, C_q, C_qp of the base belong to its valve at its supply and tank pressures (Eq. 16)
+    flows_changed = valve_section is not None or (base is not None and (
+        values["p_S"] != base.p_S or values["p_T"] != base.p_T))
+    op = _parse_operating_point(op_section, base, valve_changed=flows_changed, src=src)
     return ParameterSet(**values, valve=valve, operating_point=op, name=name, source=src)
 
 
@@ -476,7 +478,8 @@ def _parse_operating_point(
         k: parse_quantity(section[k], _OP_KINDS[k], name=f"operating_point.{k}", source=src)
         for k in OPERATING_POINT_NAMES if k in section
     }
-    moved = "u_hat" in vals or "pL_hat" in vals
+    moved = base is not None and any(k in vals and vals[k] != getattr(base.operating_point, k)
+                                     for k in ("u_hat", "pL_hat"))
     for k in ("u_hat", "pL_hat"):
         if k not in vals:
             if base is None:

@@ -175,7 +175,10 @@ class OperatingPoint:
                 f"operating point u_hat = {self.u_hat:g} %: the reduced model linearises about an "
                 f"opening u_hat > 0 (positive piston speed, Eq. 26); the paper uses 14 %"
             )
-        where = (f" (from the valve {self.valve})" if self.computed else " (given)")
+        def where_of(key: str) -> str:
+            return f" (from the valve {self.valve})" if key in self.computed else " (given)"
+
+        where = where_of("C_q")
         if not self.C_q > 0:
             raise OperatingPointError(
                 f"operating point u_hat = {self.u_hat:g} %, pL_hat = {self.pL_hat / BAR:g} bar: "
@@ -183,6 +186,7 @@ class OperatingPoint:
                 f"does not meter there (opening beyond the table, or pL_hat too close to p_S). "
                 f"Choose u_hat inside the valve's range and pL_hat well below p_S"
             )
+        where = where_of("C_qp")
         if self.C_qp < 0:
             raise OperatingPointError(
                 f"operating point: C_qp = {self.C_qp / LPM * BAR:.6g} L/min/bar{where} is negative; "

@@ -225,6 +225,13 @@ _ORIFICE = '[valve]\nlaw = "orifice"\nQ_nom = "40 L/min"\ndp_nom = "35 bar"\n'
                                                   C_qp=None)),
     ('[operating_point]\npL_hat = "25 bar"\nC_q = "0.3 L/min/%"\n',
      dict(u_hat=14.0, pL_hat=25e5, QL_hat=None, C_q=0.3 * LPM, C_qp=None)),
+    # another supply or tank pressure: the base's values were for its Eq. 16 pressures
+    ('p_S = "100 bar"\n', dict(u_hat=14.0, pL_hat=20e5, QL_hat=None, C_q=None, C_qp=None)),
+    ('p_T = "2 bar"\n[operating_point]\nC_qp = "0.05 L/min/bar"\n',
+     dict(u_hat=14.0, pL_hat=20e5, QL_hat=None, C_q=None, C_qp=0.05 * LPM / BAR)),
+    # restating the same supply or the same point changes nothing
+    ('p_S = "55 bar"\n[operating_point]\nu_hat = "14 %"\npL_hat = "20 bar"\n',
+     dict(u_hat=14.0, pL_hat=20e5, QL_hat="base", C_q="base", C_qp="base")),
     # a new valve with a section keeping the point: only what is given
     (_ORIFICE + '[operating_point]\nQL_hat = "3 L/min"\n',
      dict(u_hat=14.0, pL_hat=20e5, QL_hat=3 * LPM, C_q=None, C_qp=None)),
