@@ -87,6 +87,7 @@ __all__ = [
     "monte_carlo",
     "ood_study",
     "run_experiment",
+    "run_slugs",
     "seed_study",
     "write_experiment",
 ]
@@ -893,6 +894,26 @@ def _slug(name: str) -> str:
     return "_".join("".join(ch if ch.isalnum() else " " for ch in name.lower()).split())
 
 
+def run_slugs(result: ExperimentResult) -> dict[str, str]:
+    """File-name stem per controller row, unique within the result (``_2``, ``_3`` on a clash).
+
+    Examples
+    --------
+    >>> [_slug(n) for n in ("PI + PGNN (a b)", "PI + PGNN (a-b)")]
+    ['pi_pgnn_a_b', 'pi_pgnn_a_b']
+    """
+    out: dict[str, str] = {}
+    used: set[str] = set()
+    for run in result.runs:
+        base = stem = _slug(run.name)
+        i = 2
+        while stem in used:
+            stem, i = f"{base}_{i}", i + 1
+        used.add(stem)
+        out[run.name] = stem
+    return out
+
+
 def write_experiment(result: ExperimentResult, out: str | os.PathLike[str], *,
                      prefix: str = "") -> tuple[Path, ...]:
     """Write one log per controller (``<prefix><controller>.csv``) and ``<prefix>ise.json`` into ``out``.
@@ -903,7 +924,8 @@ def write_experiment(result: ExperimentResult, out: str | os.PathLike[str], *,
     out = Path(out)
     if not out.is_dir():
         raise ConfigurationError(f"{out}: output directory does not exist")
-    paths = [run.trajectory.write(out / f"{prefix}{_slug(run.name)}.csv", force=True) for run in result.runs]
+    slugs = run_slugs(result)
+    paths = [run.trajectory.write(out / f"{prefix}{slugs[run.name]}.csv", force=True) for run in result.runs]
     paths.append(atomic_write_text(out / f"{prefix}ise.json", json.dumps(result.to_dict(), indent=1),
                                    force=True))
     return tuple(paths)

@@ -26,6 +26,7 @@ import dataclasses
 import enum
 import hashlib
 import io
+import math
 import os
 from pathlib import Path
 
@@ -290,15 +291,31 @@ def read_benchmark_table(path: str | os.PathLike[str]) -> BenchmarkTable:
             if missing:
                 raise LogFormatError(f"benchmark table {path}, line {n}: missing column(s) "
                                      f"{', '.join(missing)} (expected v_mm_s,F_N,u_pct[,u_solve_pct])")
+            dup = sorted({c for c in header if header.count(c) > 1})
+            if dup:
+                raise LogFormatError(f"benchmark table {path}, line {n}: duplicate column(s) {', '.join(dup)}")
             continue
         try:
-            rows.append([float(x) for x in s.split(",")])
+            row = [float(x) if x.strip() else math.nan for x in s.split(",")]
         except ValueError:
             raise LogFormatError(f"benchmark table {path}, line {n}: not a row of numbers") from None
+        if len(row) != len(header):
+            raise LogFormatError(f"benchmark table {path}, line {n}: {len(row)} values, the header has "
+                                 f"{len(header)} columns ({','.join(header)}); give one value per column")
+        rows.append(row)
     if header is None or not rows:
         raise LogFormatError(f"benchmark table {path}: no data rows")
     arr = np.array(rows)
     col = {c: arr[:, i] for i, c in enumerate(header)}
+    for c in ("v_mm_s", "F_N"):
+        bad = np.nonzero(~np.isfinite(col[c]))[0]
+        if bad.size:
+            raise LogFormatError(f"benchmark table {path}: {c} must be a finite number in every row "
+                                 f"(row {int(bad[0]) + 1} of the data has {col[c][bad[0]]}); only u_pct "
+                                 f"may be NaN (a grid point out of reach)")
+    if np.any(np.isinf(col["u_pct"])):
+        raise LogFormatError(f"benchmark table {path}: u_pct holds an infinite value; give the opening "
+                             f"in %, or NaN (empty) for a grid point out of reach")
     return BenchmarkTable(col["v_mm_s"] * 1e-3, col["F_N"], col["u_pct"],
                           col.get("u_solve_pct", np.full(len(arr), np.nan)), md)
 

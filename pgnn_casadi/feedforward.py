@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -106,6 +107,8 @@ class DenseLayer:
         object.__setattr__(self, "b", _ro(self.b, ndim=1))
         if self.b.shape[0] != self.W.shape[0]:
             raise ExportError(f"layer bias has {self.b.size} entries, W has {self.W.shape[0]} rows")
+        if not (np.all(np.isfinite(self.W)) and np.all(np.isfinite(self.b))):
+            raise ExportError("a layer has non-finite weights (NaN or inf); re-train the model")
 
 
 def _act_np(a: Activation, x: np.ndarray) -> np.ndarray:
@@ -187,6 +190,13 @@ class FeedforwardSpec:
             raise ExportError(f"the last layer must have one output, has {fan_in}")
         if not self.u_min < self.u_max:
             raise ExportError("u_min must be below u_max")
+        if not (math.isfinite(self.Ts) and self.Ts > 0):
+            raise ExportError(f"Ts = {self.Ts!r}: the sampling period must be a positive number of seconds")
+        finite = [np.all(np.isfinite(self.input_offset)), math.isfinite(self.output_offset),
+                  math.isfinite(self.output_scale), math.isfinite(self.u_min), math.isfinite(self.u_max),
+                  self.theta_phy is None or np.all(np.isfinite(self.theta_phy))]
+        if not all(finite):
+            raise ExportError("scaling, theta_phy or the output range holds NaN or inf; re-train the model")
 
     # ------------------------------------------------------------- constructors
     @classmethod
@@ -378,6 +388,8 @@ class FeedforwardSpec:
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise ArtefactError(f"{source}: malformed feedforward spec ({exc!r})") from None
+        except ExportError as exc:
+            raise ArtefactError(f"{source}: {exc}") from None
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the spec as JSON (atomic)."""

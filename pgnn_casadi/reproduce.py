@@ -286,7 +286,7 @@ def _stage_training(ctx: Context) -> None:
 
     quick = ctx.settings.quick
     inv = ctx.values["inverse"]
-    data = recurrent_data(ctx.values["pgnn_data"], ctx.params)
+    data = recurrent_data(ctx.values["pgnn_data"], ctx.params, Ts=inv.Ts)
     epochs = 70  # the paper's; with fewer the PGNN's correction cannot undo its physics layer yet
     seed = ctx.settings.seed
     base = TrainingSettings(epochs=epochs, seed=seed)

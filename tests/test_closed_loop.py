@@ -432,6 +432,23 @@ def test_cli_closed_loop_two_models_of_one_kind_and_speed_filter(models, rig, tm
     assert not (tmp_path / "bad").exists()
 
 
+def test_rows_whose_names_slug_alike_get_their_own_logs(models, rig, tmp_path) -> None:
+    from pgnn_casadi.closed_loop import run_slugs, write_experiment
+
+    spec = models[FeedforwardKind.PHYSICAL].spec
+    res = run_experiment(dataclasses.replace(SHORT, duration=0.2), {"PI + m (a b)": spec, "PI + m (a-b)": spec,
+                                                                    "PI + m (a_b)": spec}, rig)
+    assert list(run_slugs(res).values()) == ["pi_m_a_b", "pi_m_a_b_2", "pi_m_a_b_3"]
+    names = {p.name for p in write_experiment(res, tmp_path)}
+    assert {"pi_m_a_b.csv", "pi_m_a_b_2.csv", "pi_m_a_b_3.csv", "ise.json"} <= names
+
+
+@pytest.mark.parametrize("opt", ["--seed", "--noise-seed"])
+def test_cli_closed_loop_refuses_negative_seeds(tmp_path, capsys, opt) -> None:
+    assert main(["closed-loop", "force-ramps", opt, "-1", "--out", str(tmp_path / "o")]) == 2
+    assert "give a non-negative integer" in capsys.readouterr().err
+
+
 def test_cli_closed_loop_refuses_a_model_trained_for_another_cylinder(models, tmp_path, capsys) -> None:
     from pgnn_casadi.learn import plant_record
 

@@ -157,8 +157,9 @@ def test_input_ranges_come_from_the_training_parameter_set(tmp_path, capsys):
         res = export(d, formats="st", out_dir=tmp_path / f"st_{kind.value}")
         lim = res["manifest"]["interface"]["limits"]
         assert "p100" in lim["input_range_source"] and "100 bar" in lim["input_range_source"]
-        if kind is FeedforwardKind.PGNN:
-            assert lim["input_min"] == [-100.0] and lim["input_max"] == [100.0]
+        if kind is FeedforwardKind.PGNN:  # F_ref / A_bar of the largest push p_S A_A
+            assert lim["input_min"] == [-100.0]
+            assert lim["input_max"] == [pytest.approx(100.0 * ps.A_A / ps.A_bar, rel=1e-12)]
         else:
             assert lim["input_min"][1] == pytest.approx(-100e5 * ps.A_B / 1e3)
             assert lim["input_max"][1] == pytest.approx(100e5 * ps.A_A / 1e3)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import warnings
 
 import numpy as np
@@ -288,3 +289,70 @@ def test_cli_train_pgnn_with_rig_physics(pgnn_log, tmp_path, capsys):
         assert main(argv) == 2
         assert msg in capsys.readouterr().err
         assert not o2.exists() or not any(o2.iterdir())
+
+
+def test_data_sampled_at_another_rate_than_ts_is_refused(pgnn_log, tmp_path, capsys):
+    """A 500 Hz log must not train a model labelled Ts = 4 ms (its regressor rows are 2 ms apart)."""
+    import dataclasses
+
+    from pgnn_casadi.errors import LogFormatError
+
+    fast = dataclasses.replace(pgnn_log, t=pgnn_log.t / 2)  # the same samples, 2 ms apart
+    with pytest.raises(LogFormatError, match=r"sampled every 2 ms but the models run at Ts = 4 ms"):
+        recurrent_data(fast, PARAMS, Ts=0.004)
+    assert recurrent_data(fast, PARAMS, Ts=0.002).target.size == recurrent_data(pgnn_log, PARAMS, Ts=0.004).target.size
+    f = tmp_path / "fast.csv"
+    fast.write(f)
+    assert main(["train", "physical", "--data", str(f), "--out", str(tmp_path / "m"), "--no-progress"]) == 2
+    assert "--Ts 0.002" in capsys.readouterr().err and not (tmp_path / "m").exists()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["physical", "--Ts", "0"], "--Ts 0.0: the sampling period must be a positive"),
+    (["nn", "--Ts", "nan"], "--Ts nan"),
+    (["pgnn", "--epochs", "0"], "--epochs 0: give at least 1"),
+    (["benchmark", "--epochs", "-3"], "--epochs -3"),
+    (["pgnn", "--eq44", "nan"], "--eq44 nan"),
+    (["pgnn", "--eq44", "-1"], "--eq44 -1.0"),
+    (["benchmark", "--seed", "-1"], "--seed -1: give a non-negative integer"),
+    (["nn", "--physics", "rig"], "--physics does not apply to 'train nn'"),
+    (["pgnn", "--speed", "30 mm/s"], "--speed does not apply to 'train pgnn' without --physics rig"),
+])
+def test_cli_train_refuses_options_that_would_mislabel_the_model(pgnn_log, tmp_path, capsys, argv, message):
+    f = tmp_path / "d.csv"
+    pgnn_log.write(f)
+    out = tmp_path / "m"
+    assert main(["train", argv[0], "--data", str(f), "--out", str(out), "--no-progress", *argv[1:]]) == 2
+    assert message in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("v_mm_s,F_N,u_pct\n10,1000,2.5\n10,2000\n", "line 3: 2 values, the header has 3 columns"),
+    ("v_mm_s,F_N,F_N,u_pct\n10,1000,1000,2.5\n", "duplicate column(s) F_N"),
+    ("v_mm_s,F_N,u_pct\nnan,1000,2.5\n", "v_mm_s must be a finite number in every row"),
+    ("v_mm_s,F_N,u_pct\n10,1000,inf\n", "u_pct holds an infinite value"),
+])
+def test_benchmark_table_errors_name_file_and_line(tmp_path, text, message):
+    from pgnn_casadi.datasets import read_benchmark_table
+    from pgnn_casadi.errors import LogFormatError
+
+    p = tmp_path / "bench.csv"
+    p.write_text(text, encoding="utf-8")
+    with pytest.raises(LogFormatError, match=re.escape(message)) as exc:
+        read_benchmark_table(p)
+    assert "bench.csv" in str(exc.value)
+
+
+def test_a_spec_with_non_finite_numbers_is_refused(pgnn_model, tmp_path):
+    """A corrupted feedforward.json (NaN weight, NaN Ts) must not run in a closed loop."""
+    d = save_model(pgnn_model, tmp_path / "m")
+    spec = json.loads((d / "feedforward.json").read_text())
+    for key, value in (("W", None), ("Ts", float("nan"))):
+        broken = json.loads(json.dumps(spec))
+        if key == "W":
+            broken["layers"][0]["W"][0][0] = float("nan")
+        else:
+            broken["Ts"] = value
+        (d / "feedforward.json").write_text(json.dumps(broken))
+        with pytest.raises(ArtefactError, match=r"feedforward\.json: .*(non-finite weights|Ts = nan)"):
+            load_model(d)

@@ -113,6 +113,9 @@ def _run(args: argparse.Namespace) -> int:
     from ..virtual_rig import VirtualRig
 
     check_output_dir(args.out, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])])
+    for opt in ("seed", "noise_seed"):
+        if getattr(args, opt) is not None and getattr(args, opt) < 0:
+            raise ConfigurationError(f"--{opt.replace('_', '-')} {getattr(args, opt)}: give a non-negative integer")
     exp = _experiment(args)
     kinds = [_FF(k) for k in (args.ff or ["none"])]
     need = [k for k in kinds if k is not _FF.NONE]

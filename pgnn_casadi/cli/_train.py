@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import enum
 import json
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -100,6 +101,7 @@ def _run(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()) and not args.force:
         raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
     kind = FeedforwardKind(args.kind)
+    _check_options(args, kind)
     params = load_parameters(args.params)
     progress = None
     if not args.no_progress:
@@ -117,7 +119,7 @@ def _run(args: argparse.Namespace) -> int:
                                        adam_epochs=args.adam_epochs, progress=progress)
         else:
             tr = read_log(args.data)
-            data = recurrent_data(tr, params, signal=PressureSignal(args.signal))
+            data = recurrent_data(tr, params, signal=PressureSignal(args.signal), Ts=args.Ts)
             if kind is FeedforwardKind.PHYSICAL:
                 model = fit_physical_model(data, Ts=args.Ts)
             elif kind is FeedforwardKind.PGNN:
@@ -179,3 +181,29 @@ def _guard(target: float | None) -> ContractionGuard | None:
     if not 0 < target < 1:
         raise ConfigurationError(f"--contraction-target must be in (0, 1), got {target}")
     return ContractionGuard(target=target)
+
+
+def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
+    """Refuse option values that would train a broken or mislabelled model."""
+    if not (math.isfinite(args.Ts) and args.Ts > 0):
+        raise ConfigurationError(f"--Ts {args.Ts!r}: the sampling period must be a positive number of seconds")
+    if args.epochs is not None and args.epochs < 1:
+        raise ConfigurationError(f"--epochs {args.epochs}: give at least 1 (or leave it out for the default)")
+    if args.seed < 0:
+        raise ConfigurationError(f"--seed {args.seed}: give a non-negative integer")
+    if args.eq44 is not None and not (math.isfinite(args.eq44) and args.eq44 > 0):
+        raise ConfigurationError(f"--eq44 {args.eq44!r}: the weight lambda_phy must be a positive number")
+    if args.adam_epochs < 0:
+        raise ConfigurationError(f"--adam-epochs {args.adam_epochs}: give 0 or more")
+    ignored = []
+    if kind is not FeedforwardKind.PGNN:
+        if args.physics != PhysicsSource.DERIVED.value:
+            ignored.append("--physics")
+        if args.eq44 is not None:
+            ignored.append("--eq44")
+    if args.speed != "40 mm/s" and not (kind is FeedforwardKind.PGNN and args.physics == PhysicsSource.RIG.value):
+        ignored.append("--speed")
+    if ignored:
+        raise ConfigurationError(f"{', '.join(ignored)} {'does' if len(ignored) == 1 else 'do'} not apply to "
+                                 f"'train {kind.value}'" + ("" if kind is not FeedforwardKind.PGNN else
+                                                            " without --physics rig"))

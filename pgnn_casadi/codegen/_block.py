@@ -158,9 +158,10 @@ class ExportOptions:
         Base name of the generated files and functions (default from the model kind, e.g.
         ``pgnn_ff``; the block is ``FB_`` + upper case).
     pL_range_bar
-        Admissible load-pressure reference (bar). Default ``None``: ``[-p_S, p_S]`` of the
-        parameter set the model was trained for (``artefact.json`` ``"plant"``), or the paper's
-        ``[-55, 55]`` bar for a spec without that record.
+        Admissible load-pressure reference (bar). Default ``None``: from the parameter set the
+        model was trained for (``artefact.json`` ``"plant"``), ``[-p_S, p_S A_A / A_bar]``: the
+        reference ``F_ref / A_bar`` of the largest push ``p_S A_A`` exceeds ``p_S`` on a
+        differential cylinder. The paper's ``[-55, 55]`` bar for a spec without that record.
     v_range_mm_s, F_range_kN
         Admissible inputs of the benchmark NN (mm/s, kN). Default ``None``: ``[-500, 500]`` mm/s
         and ``[-p_S A_B, p_S A_A]`` of the training parameter set (the paper's ``[-7, 7]`` kN

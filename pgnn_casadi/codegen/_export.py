@@ -77,9 +77,14 @@ def _ranges_from_plant(options: ExportOptions, model_dir: Path) -> tuple[ExportO
     if not isinstance(p_S, int | float) or not p_S > 0:
         return options, ""
     changes: dict[str, tuple[float, float]] = {}
+    A_A, A_B, A_bar = plant.get("A_A_m2"), plant.get("A_B_m2"), plant.get("A_bar_m2")
     if options.pL_range_bar is None:
-        changes["pL_range_bar"] = (-p_S / 1e5, p_S / 1e5)
-    A_A, A_B = plant.get("A_A_m2"), plant.get("A_B_m2")
+        # pL_ref = F_ref / A_bar reaches p_S A_A / A_bar (> p_S on a differential cylinder) at the
+        # largest push; a measured p_A - p_B stays within +-p_S
+        areas = all(isinstance(a, int | float) and a > 0 for a in (A_A, A_B, A_bar))
+        hi = p_S * max(1.0, A_A / A_bar) if areas else p_S
+        lo = -p_S * max(1.0, A_B / A_bar) if areas else -p_S
+        changes["pL_range_bar"] = (lo / 1e5, hi / 1e5)
     if options.F_range_kN is None and isinstance(A_A, int | float) and isinstance(A_B, int | float):
         changes["F_range_kN"] = (-p_S * A_B / 1e3, p_S * A_A / 1e3)
     if not changes:

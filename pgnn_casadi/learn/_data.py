@@ -88,14 +88,18 @@ def regression_rows(pL: np.ndarray, u: np.ndarray, t: np.ndarray) -> RegressionD
 def recurrent_data(
     tr: Trajectory, params: ParameterSet, *, signal: PressureSignal = PressureSignal.FORCE_EQUIVALENT,
     train_fraction: float = 0.7, split: SplitMode = SplitMode.CHRONOLOGICAL, seed: int = 0,
+    Ts: float | None = None,
 ) -> RegressionData:
     """Regressor rows of a PGNN data set (segments from the ``segment`` column, or one segment).
+
+    ``Ts`` (s), when given, must be the sample period of every segment: the regressor's
+    ``pL[k+1] .. pL[k-2]`` are one sample apart and the physics layer is discretised at ``Ts``.
 
     Raises
     ------
     LogFormatError
         If the log lacks ``u_pct`` or the pressure/force columns the chosen signal needs, or the
-        sample period is not uniform within a segment.
+        sample period is not uniform within a segment or differs from ``Ts``.
     """
     if not 0 < train_fraction < 1:
         raise ConfigurationError(f"train_fraction must be in (0, 1), got {train_fraction}")
@@ -112,8 +116,17 @@ def recurrent_data(
         if m.size < 5:
             continue
         dt = np.diff(tr.t[m])
-        if np.ptp(dt) > 1e-6 * dt.mean():
-            raise LogFormatError(f"PGNN data set: segment {s:g} is not uniformly sampled")
+        if np.ptp(dt) > 1e-6 * np.median(dt):
+            j = int(np.argmax(np.abs(dt - np.median(dt))))
+            raise LogFormatError(
+                f"PGNN data set: segment {s:g} is not uniformly sampled: the step from t = "
+                f"{tr.t[m][j]:.6g} s to {tr.t[m][j + 1]:.6g} s is {dt[j]:.6g} s where the others are "
+                f"{np.median(dt):.6g} s; resample the log, or number the gap-free runs in a 'segment' "
+                f"column (rows with segment < 0 are ignored)")
+        if Ts is not None and abs(dt.mean() - Ts) > 1e-6 * Ts:
+            raise LogFormatError(
+                f"PGNN data set: segment {s:g} is sampled every {dt.mean() * 1e3:.6g} ms but the models "
+                f"run at Ts = {Ts * 1e3:.6g} ms; give --Ts {dt.mean():.6g} (s) or resample the log to Ts")
         r = regressor_matrix(pL[m], tr["u_pct"][m])
         phis.append(r.phi)
         targets.append(r.target)

@@ -12,7 +12,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..closed_loop import ControllerRun, ExperimentResult, MonteCarloResult, OodResult
+from ..closed_loop import ControllerRun, ExperimentResult, MonteCarloResult, OodResult, run_slugs
 
 __all__ = [
     "plot_force_tracking",
@@ -110,10 +110,10 @@ def plot_experiment(result: ExperimentResult, out: str | os.PathLike[str], *, pr
     out = Path(out)
     paths = [plot_force_tracking(result, out / f"{prefix}_force.png"),
              plot_velocities(result, out / f"{prefix}_speed.png")]
+    slugs = run_slugs(result)
     for run in result.runs:
         if run.feedforward != "none":
-            text = run.name.replace("PI + ", "").lower()
-            slug = "_".join("".join(ch if ch.isalnum() else " " for ch in text).split())
+            slug = slugs[run.name].removeprefix("pi_")
             paths.append(plot_valve_opening(run, out / f"{prefix}_valve_{slug}.png"))
     return tuple(paths)
 
