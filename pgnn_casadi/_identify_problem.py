@@ -211,6 +211,8 @@ class ExperimentData:
         Scale of every state.
     intervals
         ``(start, length)`` of the shooting intervals (one for single shooting).
+    sigma_at_floor
+        Whether each estimated noise level hit its floor (a quantised or noiseless channel).
     """
 
     experiment: Experiment
@@ -224,6 +226,7 @@ class ExperimentData:
     est_idx: tuple[int, ...]
     x_scale: np.ndarray
     intervals: tuple[tuple[int, int], ...]
+    sigma_at_floor: tuple[bool, ...] = ()
 
     @property
     def multiple(self) -> bool:
@@ -290,20 +293,23 @@ def prepare(exp: Experiment, params: ParameterSet, spool: SpoolDynamics | None) 
     Y = np.vstack([exp.log.si(channel_for(c).si_name) for c in exp.fit])
     sigma = np.zeros(len(exp.fit))
     given = []
+    at_floor = []
     for i, c in enumerate(exp.fit):
         if c in exp.noise:
             sigma[i] = exp.noise[c]
             given.append(True)
+            at_floor.append(False)
         else:
             s = estimate_noise(Y[i])
             floor = 1e-9 * max(float(np.ptp(Y[i])), float(np.abs(Y[i]).max()), 1e-30)
             sigma[i] = max(s, floor)
             given.append(False)
+            at_floor.append(bool(s <= floor))
     x0 = _initial_state(exp, cfg, W)
     est_idx = tuple(cfg.state_names.index(s) for s in exp.estimate_x0)
     x_scale = np.array([STATE_SCALES.get(s, 1.0) for s in cfg.state_names])
     return ExperimentData(exp, cfg, W, Y, out_idx, sigma, tuple(given), x0, est_idx, x_scale,
-                          _intervals(len(exp.log), exp))
+                          _intervals(len(exp.log), exp), tuple(at_floor))
 
 
 # ---------------------------------------------------------------------- the problem

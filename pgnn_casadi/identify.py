@@ -246,6 +246,7 @@ def _warnings(job: IdentificationJob, problem: Problem, outcome: object, est: di
             side = "lower" if abs(v - lo) <= tol else "upper"
             out.append(f"{n} ended at its {side} bound {v:.6g} {units[n]}: the best fit lies at or "
                        f"beyond it and its interval ignores the bound; widen [bounds] if physical")
+    out += _data_warnings(problem)
     if vf > 2.0:
         out.append(f"the weighted residuals are {math.sqrt(vf):.2f} times the noise levels "
                    f"(variance factor {vf:.3g}): the model does not explain the data down to the "
@@ -253,6 +254,36 @@ def _warnings(job: IdentificationJob, problem: Problem, outcome: object, est: di
                    f"small); the confidence intervals were widened by this factor, but "
                    f"systematic errors are not random and may still bias the estimates")
     return out, flagged
+
+
+def _data_warnings(problem: Problem) -> list[str]:
+    """Noise estimates at their floor, and fitted positions started from one noisy logged sample."""
+    out = []
+    for d in problem.data:
+        e = d.experiment
+        for k, c in enumerate(e.fit):
+            if d.sigma_at_floor and d.sigma_at_floor[k]:
+                out.append(f"experiment {e.name}: the noise of {c} estimated from the data is at its "
+                           f"floor ({channel_for(c).to_log(d.sigma[k]):.3g}): the channel is quantised or "
+                           f"noiseless, so its residuals dominate the fit and the intervals mean little; "
+                           f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
+                           f"sensor)")
+        if d.multiple:
+            continue  # every interval start is estimated
+        for k, c in enumerate(e.fit):
+            s = channel_for(c).si_name
+            # positions integrate the speed and never forget a start error (pressures and speeds
+            # relax within milliseconds)
+            if s not in ("x", "x2") or s not in d.config.state_names or s in e.initial_state:
+                continue
+            i = d.config.state_names.index(s)
+            if i in d.est_idx or not d.sigma[k] > 0:
+                continue
+            out.append(f"experiment {e.name}: {s} starts from the first logged sample of {c}, which is "
+                       f"also fitted: one noise sample ({channel_for(c).to_log(d.sigma[k]):.3g}) of start "
+                       f"error then biases the estimates; add \"{s}\" to x0 (estimate it) or leave "
+                       f"{c} out of fit")
+    return out
 
 
 def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentFit, ...], dict]:

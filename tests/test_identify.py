@@ -426,3 +426,20 @@ def test_a_start_on_a_kink_is_not_reported_as_converged():
 def test_inf_upper_bound(tmp_path):
     job = load_job(_write_job(tmp_path, GOOD_JOB.replace('["0 N", "2000 N"]', '["100 N", "inf"]')))
     assert job.bounds["F_c0"] == (100.0, math.inf)
+
+
+def test_warns_about_a_fitted_state_started_from_one_sample_and_a_noise_floor(tmp_path, capsys):
+    """x_mm fitted while x starts from its first logged sample (helper QA: sigma biased by ~6
+    standard errors), and x_mm logged without noise (its estimated noise hits the floor)."""
+    body = GOOD_JOB.replace('fit = ["v_mm_s", "pA_bar", "pB_bar"]', 'fit = ["v_mm_s", "pA_bar", "pB_bar", "x_mm"]')
+    body = body.replace('pB_bar = "0.05 bar"\n', 'pB_bar = "0.05 bar"\n', 1)
+    job = _write_job(tmp_path, body)
+    main(["identify", str(job), "--out", str(tmp_path / "fit"), "--quiet", "--max-iter", "1", "--no-plots"])
+    err = capsys.readouterr().err
+    assert 'x starts from the first logged sample of x_mm, which is also fitted' in err
+    assert 'add "x" to x0' in err
+    assert "the noise of x_mm estimated from the data is at its floor" in err  # simulated x has none
+    body_x0 = body.replace('initial_state = { v = "0 m/s" }', 'x0 = ["x"]\ninitial_state = { v = "0 m/s" }')
+    job = _write_job(tmp_path, body_x0, with_log=False)
+    main(["identify", str(job), "--out", str(tmp_path / "fit2"), "--quiet", "--max-iter", "1", "--no-plots"])
+    assert "starts from the first logged sample" not in capsys.readouterr().err
