@@ -172,3 +172,12 @@ def test_input_ranges_come_from_the_training_parameter_set(tmp_path, capsys):
     res = export(_model_dir(tmp_path, example_spec(ExampleKind.PGNN), name="bare"), formats="st",
                  out_dir=tmp_path / "bare_st")
     assert res["manifest"]["interface"]["limits"]["input_max"] == [55.0]
+
+
+def test_reserved_block_names_and_all_among_formats(tmp_path):
+    from pgnn_casadi.codegen import ExportOptions
+
+    for bad in ("int", "tanh", "exp", "REAL", "program"):
+        with pytest.raises(ExportError, match="keyword or a C library function"):
+            ExportOptions(name=bad)
+    assert Format.parse("all,c") == Format.parse("all")

@@ -119,7 +119,7 @@ class Format(enum.Enum):
         5
         """
         names = [t.strip().lower() for t in str(text).split(",") if t.strip()]
-        if names == ["all"]:
+        if "all" in names:  # "all" covers every format, also next to others
             return tuple(cls)
         known = {f.value: f for f in cls}
         bad = [n for n in names if n not in known]
@@ -146,6 +146,16 @@ class Port:
 #: Input ranges of a block whose model carries no training record (the paper's rig: p_S = 55 bar).
 DEFAULT_RANGES: dict[str, tuple[float, float]] = {
     "pL_range_bar": (-55.0, 55.0), "v_range_mm_s": (-500.0, 500.0), "F_range_kN": (-7.0, 7.0)}
+
+
+#: Names the generated functions must not take: C keywords, libm functions the code calls, and
+#: IEC 61131-3 keywords (case-insensitive there).
+_RESERVED_NAMES = frozenset("""
+auto break case char const continue default do double else enum extern float for goto if inline int
+long register restrict return short signed sizeof static struct switch typedef union unsigned void
+volatile while main exp tanh fabs sqrt fmin fmax floor ceil pow log sin cos isnan isinf memcpy
+and or xor not mod abs function function_block program var end_var real lreal bool dint true false
+""".split())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,6 +203,9 @@ class ExportOptions:
             raise ExportError(f"ExportOptions.n_vectors must be at least 200, got {self.n_vectors}")
         if self.name is not None and not (self.name.isidentifier() and self.name.isascii()):
             raise ExportError(f"ExportOptions.name {self.name!r} must be an ASCII identifier")
+        if self.name is not None and self.name.lower() in _RESERVED_NAMES:
+            raise ExportError(f"ExportOptions.name {self.name!r} is a C/IEC 61131-3 keyword or a C library "
+                              f"function; choose another name (e.g. {self.name}_ff)")
         if self.nn_limit_pct is not None and not self.nn_limit_pct > 0:
             raise ExportError("ExportOptions.nn_limit_pct must be positive")
 
