@@ -282,6 +282,23 @@ class Simulator:
         return Trajectory.from_si(t, channels, md)
 
     # ------------------------------------------------------------- closed loop
+    def _sensors(self, y: ca.MX, noise: ca.MX) -> ca.MX:
+        """What the sensors report: ``y + noise``, absolute pressures saturated at 0.
+
+        A pressure transducer cannot read below 0 bar absolute; white noise on a pressure near
+        cavitation would otherwise log negative values (which :func:`~pgnn_casadi.logs.read_log`
+        refuses). The force channels keep ``F_true + noise`` (their noise is that of the
+        unsaturated readings), so ``F - noise`` stays the true force the ISE is computed from;
+        the two differ only where a pressure is within a few noise levels of 0 bar.
+        """
+        names = self.config.output_names
+        rows = [y[i] + noise[i] for i in range(len(names))]
+        for k in ("pA", "pB", "pA2", "pB2"):
+            if k in names:
+                i = names.index(k)
+                rows[i] = ca.fmax(rows[i], 0.0)
+        return ca.vertcat(*rows)
+
     @functools.lru_cache(maxsize=8)  # noqa: B019
     def closed_loop_horizon(self, controller: Controller, n_periods: int) -> ca.Function:
         """``closed_loop(z0, R, W, p, N) -> (Y, L, U, z_end)`` over ``n_periods`` control periods.
@@ -309,7 +326,7 @@ class Simulator:
         p = ca.MX.sym("p", cfg.rhs.size1_in(2))
         ny = cfg.output.size1_out(0)
         Np = ca.MX.sym("N", ny, m)
-        y_now = cfg.output(x, Wp[:, 0], p) + Np[:, 0]
+        y_now = self._sensors(cfg.output(x, Wp[:, 0], p), Np[:, 0])
         outs = fn(ca.vertcat(*[y_now[i] for i in y_idx]), r, c)
         u_cmd, c_next = outs[0], outs[1]
         log = outs[2] if nl else ca.MX(0, 1)
@@ -317,7 +334,7 @@ class Simulator:
         for j in range(m):
             wj = Wp[:, j]
             wj = ca.vertcat(*[u_cmd[u_idx.index(i)] if i in u_idx else wj[i] for i in range(cfg.nw)])
-            ys.append(cfg.output(xs, wj, p) + Np[:, j])
+            ys.append(self._sensors(cfg.output(xs, wj, p), Np[:, j]))
             xs = self._sample_loop(xs, wj, p)
         period_fn = ca.Function(
             "control_period", [ca.vertcat(x, c), r, Wp, p, Np],

@@ -478,3 +478,20 @@ def test_plots_are_small_pngs(models, rig, tmp_path) -> None:
     paths.append(plot_monte_carlo(mc, tmp_path / "mc.png"))
     for p in paths:
         assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size < 300_000
+
+
+def test_pressure_sensors_saturate_at_zero_absolute(rig) -> None:
+    """Noise on a pressure near 0 bar must not log a negative absolute pressure (read_log refuses
+    those); the force channel keeps F_true + noise, so the ISE still sees the true force."""
+    import casadi as ca
+
+    sim = Simulator(rig.configuration(), SimulationSettings(fs=250.0))
+    names = rig.configuration().output_names
+    y = np.zeros(len(names))
+    y[names.index("pB2")], y[names.index("pA")], y[names.index("F")] = 0.05e5, 30e5, 2000.0
+    n = np.zeros(len(names))
+    n[names.index("pB2")], n[names.index("pA")], n[names.index("F")] = -0.2e5, -0.2e5, 7.0
+    out = np.array(sim._sensors(ca.DM(y), ca.DM(n))).ravel()
+    assert out[names.index("pB2")] == 0.0  # 0.05 bar - 0.2 bar noise: reads 0, not -0.15
+    assert out[names.index("pA")] == pytest.approx(29.8e5, rel=1e-15)
+    assert out[names.index("F")] == 2007.0
