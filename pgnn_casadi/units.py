@@ -159,7 +159,10 @@ def parse_quantity(text: Any, kind: str, *, name: str = "value", source: str = "
         raise UnitError(f"{name} = {text!r}{where}: the value is not finite; give a number, e.g. "
                         f"{name} = \"{example}\"")
     # pint reads "%" as the number 0.01, so a forgotten or extra "%" would pass silently
-    has_pct = "%" in str(text) or "percent" in str(text)
+    n_pct = str(text).count("%") + str(text).count("percent")
+    has_pct = n_pct > 0
+    if n_pct > 1:
+        raise UnitError(f"{name} = {text!r}{where}: more than one % in the unit; write e.g. \"{example}\"")
     wants_pct = "percent" in DIMENSIONS[kind]
     if kind != "dimensionless" and has_pct != wants_pct:
         raise UnitError(

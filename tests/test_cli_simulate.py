@@ -138,6 +138,8 @@ def test_simulate_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFix
     (["--init", "x_mm=-300"], "x_mm=-300 mm is outside the stroke (+-170 mm"),
     (["--init", "pA_bar=-1"], "pressures are absolute and cannot be negative"),
     (["--init", "v_mm_s=nan"], "must be a finite number"),
+    (["--F-ext", "nan"], "--F-ext nan: give a finite number"),
+    (["--config", "prescribed", "--x-mm", "400"], "the prescribed position reaches 400 mm"),
 ])
 def test_simulate_errors_write_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                        extra: list[str], message: str) -> None:

@@ -181,3 +181,17 @@ def test_reserved_block_names_and_all_among_formats(tmp_path):
         with pytest.raises(ExportError, match="keyword or a C library function"):
             ExportOptions(name=bad)
     assert Format.parse("all,c") == Format.parse("all")
+
+
+def test_more_bad_names_and_ranges():
+    from pgnn_casadi.codegen import ExportOptions
+
+    for bad in ("printf", "strlen", "malloc"):
+        with pytest.raises(ExportError, match="C library function"):
+            ExportOptions(name=bad)
+    for bad in ("_x", "x__y"):
+        with pytest.raises(ExportError, match="underscores"):
+            ExportOptions(name=bad)
+    for rng in ((-1e40, 1e40), (80.0, -80.0)):
+        with pytest.raises(ExportError, match="give LO < HI, both finite and within"):
+            ExportOptions(pL_range_bar=rng)

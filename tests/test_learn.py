@@ -356,3 +356,13 @@ def test_a_spec_with_non_finite_numbers_is_refused(pgnn_model, tmp_path):
         (d / "feedforward.json").write_text(json.dumps(broken))
         with pytest.raises(ArtefactError, match=r"feedforward\.json: .*(non-finite weights|Ts = nan)"):
             load_model(d)
+
+
+def test_benchmark_data_needs_two_speeds_and_two_forces():
+    from pgnn_casadi.datasets import BenchmarkTable
+    from pgnn_casadi.errors import LogFormatError
+
+    v = np.full(8, 0.02)
+    F = np.linspace(1000.0, 4000.0, 8)
+    with pytest.raises(LogFormatError, match="every valid row has the same v_mm_s"):
+        benchmark_data(BenchmarkTable(v, F, 0.25 * v * 1e3 + 3e-4 * F, np.full(8, np.nan)))

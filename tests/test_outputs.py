@@ -47,3 +47,26 @@ def test_outputs_holding_an_input_are_refused(campaign, capsys, monkeypatch) -> 
     assert "is the current directory or one of its parents" in capsys.readouterr().err
     assert main(["reproduce", "--quick", "--out", ".", "--force"]) == 2
     assert _snapshot(campaign.parent) == before
+
+
+def test_identify_keeps_its_parameter_file_and_valve_table(campaign, capsys, monkeypatch) -> None:
+    """A job whose params (and that file's valve table) sit in --out: refused, both files kept."""
+    pdir = campaign / "pdir"
+    pdir.mkdir()
+    shutil.copy(Path(__file__).resolve().parents[1] / "pgnn_casadi" / "data" / "paper_valve.csv", pdir / "v.csv")
+    (pdir / "p.toml").write_text('base = "paper"\n[valve]\ntable = "v.csv"\n', encoding="utf-8")
+    job = (campaign / "job.toml").read_text(encoding="utf-8").replace('params = "paper"', 'params = "pdir/p.toml"')
+    (campaign / "jp.toml").write_text(job, encoding="utf-8")
+    before = _snapshot(pdir)
+    assert main(["identify", "jp.toml", "--out", "pdir", "--force", "--quiet", "--no-plots"]) == 2
+    assert "holds the input p.toml" in capsys.readouterr().err
+    assert _snapshot(pdir) == before
+
+
+def test_simulate_refuses_to_overwrite_its_input(tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--config", "free", "--duration", "0.05", "--out", "in.csv"]) == 0
+    before = (tmp_path / "in.csv").read_bytes()
+    assert main(["simulate", "--config", "free", "--input", "in.csv", "--out", "in.csv", "--force"]) == 2
+    assert "is the --input file" in capsys.readouterr().err
+    assert (tmp_path / "in.csv").read_bytes() == before

@@ -68,6 +68,7 @@ def test_parse_quantity_is_exact_for_decimal_inputs() -> None:
     ("0.5 L/min", "flow_gain", r"the unit needs a %.*\"0.2866 L/min/%\""),
     ("15 L/min/%", "flow", r"a % does not belong in this unit"),
     ("inf bar", "pressure", r"the value is not finite; give a number"),
+    ("0.5 L/min/%/%", "flow_gain", r"more than one % in the unit"),
     ("nan kg", "mass", r"the value is not finite"),
     (["55 bar"], "pressure", r"p_S in f.toml: expected a string with units"),
     (True, "pressure", r"expected a string with units"),

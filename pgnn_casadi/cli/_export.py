@@ -25,8 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--name", default=None, help="base name of files and functions (default from the model kind)")
     p.add_argument("--vectors", type=int, default=256, help="number of test vectors in the manifest (>= 200)")
     p.add_argument("--pL-range", default=None, metavar="LO,HI",
-                   help="admissible load-pressure reference of a recurrent block in bar (default: -p_S,p_S "
-                        "of the parameter set the model was trained for, from artefact.json); write --pL-range=-80,80")
+                   help="admissible load-pressure reference of a recurrent block in bar (default from the "
+                        "parameter set the model was trained for, artefact.json: -p_S up to p_S A_A/A_bar, "
+                        "the F_ref/A_bar of the largest push); write --pL-range=-80,80")
     p.add_argument("--F-range", default=None, metavar="LO,HI",
                    help="benchmark block: admissible force in kN (default: -p_S A_B,p_S A_A of the "
                         "training parameter set); write --F-range=-3,6")

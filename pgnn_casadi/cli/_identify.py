@@ -83,7 +83,9 @@ def run(args: argparse.Namespace) -> int:
         raise OutputExistsError(f"output directory {out} exists; refusing to overwrite it (use "
                                 f"--force, or choose another --out)")
     job = load_job(args.job)
-    check_output_dir(out, inputs=[args.job, *(e.source for e in job.experiments if e.source)])
+    files = [args.job, *(e.source for e in job.experiments if e.source),
+             job.params.source, job.params.valve.source]
+    check_output_dir(out, inputs=[f for f in files if f and Path(f).is_file()])
     opts = job.options
     if args.max_iter is not None:
         if args.max_iter < 1:

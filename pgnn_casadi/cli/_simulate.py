@@ -136,6 +136,13 @@ def _run(args: argparse.Namespace) -> int:
     for path in (out, png):
         if path.exists() and not args.force:
             raise OutputExistsError(f"{path} exists; refusing to overwrite it (use --force)")
+    if args.input and Path(args.input).resolve() in (out.resolve(), png.resolve()):
+        raise ConfigurationError(f"--out {out}: is the --input file; writing the log would replace the "
+                                 f"input profile. Choose another --out")
+    for opt in ("F_ext", "v_ref", "x_mm", "fs", "max_step"):
+        v = getattr(args, opt, None)
+        if v is not None and not math.isfinite(v):
+            raise ConfigurationError(f"--{opt.replace('_', '-')} {v!r}: give a finite number")
     params = load_parameters(args.params)
     spool = SpoolDynamics.first_order(args.spool_tau) if args.spool_tau else None
     cfg = make_configuration(args.config, params, spool=spool)
@@ -179,6 +186,13 @@ def _run(args: argparse.Namespace) -> int:
                 inputs[name] = np.full(n, defaults[name])
     init = _parse_init(args.init, cfg.state_names)
     _check_init(init, params)
+    if "x" in inputs:  # prescribed motion: the imposed position must stay on the stroke
+        x_in = np.asarray(inputs["x"], dtype=float)
+        if np.any(np.abs(x_in) > params.stroke / 2 * (1 + 1e-12)):
+            raise ConfigurationError(
+                f"the prescribed position reaches {np.max(np.abs(x_in)) * 1e3:g} mm from the stroke "
+                f"midpoint, outside the stroke (+-{params.stroke / 2 * 1e3:g} mm of parameter set "
+                f"{params.name}); check --x-mm or the x_mm column of --input")
     x0 = cfg.state(**init)
     sim = Simulator(cfg, settings)
     tr = sim.run(inputs, x0=x0, t0=t0, metadata={

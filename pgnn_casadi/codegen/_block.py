@@ -154,6 +154,8 @@ _RESERVED_NAMES = frozenset("""
 auto break case char const continue default do double else enum extern float for goto if inline int
 long register restrict return short signed sizeof static struct switch typedef union unsigned void
 volatile while main exp tanh fabs sqrt fmin fmax floor ceil pow log sin cos isnan isinf memcpy
+printf sprintf snprintf puts putchar strlen strcpy strcmp memset memmove malloc calloc realloc free
+time clock exit abort assert errno signal raise open close read write remove rename
 and or xor not mod abs function function_block program var end_var real lreal bool dint true false
 """.split())
 
@@ -197,12 +199,16 @@ class ExportOptions:
             if getattr(self, nm) is None:
                 continue
             lo, hi = getattr(self, nm)
-            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-                raise ExportError(f"ExportOptions.{nm} must be a finite (low, high) pair, got {(lo, hi)}")
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi and max(abs(lo), abs(hi)) <= 1e30):
+                raise ExportError(f"input range {nm} = {(lo, hi)}: give LO < HI, both finite and within "
+                                  f"+-1e30 (e.g. --pL-range=-80,80 in bar)")
         if self.n_vectors < 200:
             raise ExportError(f"ExportOptions.n_vectors must be at least 200, got {self.n_vectors}")
         if self.name is not None and not (self.name.isidentifier() and self.name.isascii()):
             raise ExportError(f"ExportOptions.name {self.name!r} must be an ASCII identifier")
+        if self.name is not None and (self.name.startswith("_") or "__" in self.name):
+            raise ExportError(f"ExportOptions.name {self.name!r}: no leading or double underscores (not valid "
+                              f"in IEC 61131-3 identifiers); e.g. {self.name.strip('_').replace('__', '_') or 'ff'}")
         if self.name is not None and self.name.lower() in _RESERVED_NAMES:
             raise ExportError(f"ExportOptions.name {self.name!r} is a C/IEC 61131-3 keyword or a C library "
                               f"function; choose another name (e.g. {self.name}_ff)")

@@ -126,7 +126,9 @@ def recurrent_data(
         if Ts is not None and abs(dt.mean() - Ts) > 1e-6 * Ts:
             raise LogFormatError(
                 f"PGNN data set: segment {s:g} is sampled every {dt.mean() * 1e3:.6g} ms but the models "
-                f"run at Ts = {Ts * 1e3:.6g} ms; give --Ts {dt.mean():.6g} (s) or resample the log to Ts")
+                f"run at Ts = {Ts * 1e3:.6g} ms; give --Ts {dt.mean():.6g} (s) or resample the log to Ts"
+                + (" (a step of a second or more: is the t_s column in ms? t_s is in seconds)"
+                   if dt.mean() >= 0.5 else ""))
         r = regressor_matrix(pL[m], tr["u_pct"][m])
         phis.append(r.phi)
         targets.append(r.target)
@@ -169,7 +171,12 @@ def benchmark_data(table: BenchmarkTable, *, fractions: tuple[float, float] = (0
     X = np.column_stack([table.v[ok], table.F[ok]])
     y = table.u[ok]
     if y.size < 6:
-        raise LogFormatError("benchmark table: fewer than 6 valid grid points")
+        raise LogFormatError(f"benchmark table: {y.size} valid grid points (rows with a finite u_pct); "
+                             f"give at least 6, over at least 2 speeds and 2 forces")
+    for i, col in enumerate(("v_mm_s", "F_N")):
+        if np.unique(X[:, i]).size < 2:
+            raise LogFormatError(f"benchmark table: every valid row has the same {col}; the network maps "
+                                 f"speed and force to the opening, so give at least 2 values of each")
     f_train, f_val = fractions
     if not (0 < f_train < 1 and 0 <= f_val < 1 - f_train):
         raise ConfigurationError(f"fractions must satisfy 0 < train < 1, 0 <= val < 1 - train: {fractions}")
