@@ -464,6 +464,12 @@ def test_cli_closed_loop_refuses_a_model_trained_for_another_cylinder(models, tm
     ok = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "ok", plant=plant_record(paper_parameters()))
     assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(ok), "--out", str(out),
                  "--duration", "0.4"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    hi = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "hi",
+                    plant=plant_record(dataclasses.replace(paper_parameters(), p_S=100e5)))
+    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(hi), "--out", str(out),
+                 "--duration", "0.4", "--force"]) == 0
+    assert "was trained for p_S = 100 bar, the rig has 55 bar" in capsys.readouterr().err
 
 
 def test_plots_are_small_pngs(models, rig, tmp_path) -> None:

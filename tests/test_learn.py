@@ -305,11 +305,15 @@ def test_data_sampled_at_another_rate_than_ts_is_refused(pgnn_log, tmp_path, cap
     fast.write(f)
     assert main(["train", "physical", "--data", str(f), "--out", str(tmp_path / "m"), "--no-progress"]) == 2
     assert "--Ts 0.002" in capsys.readouterr().err and not (tmp_path / "m").exists()
+    assert main(["train", "physical", "--data", str(f), "--Ts", "2 ms", "--out", str(tmp_path / "m2"),
+                 "--no-progress"]) == 0  # --Ts with a unit
+    assert load_model(tmp_path / "m2").spec.Ts == 0.002
 
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["physical", "--Ts", "0"], "--Ts 0.0: the sampling period must be a positive"),
-    (["nn", "--Ts", "nan"], "--Ts nan"),
+    (["nn", "--Ts", "nan"], "--Ts = 'nan': the value is not finite"),
+    (["nn", "--Ts", "4 bar"], "expected a time"),
     (["pgnn", "--epochs", "0"], "--epochs 0: give at least 1"),
     (["benchmark", "--epochs", "-3"], "--epochs -3"),
     (["pgnn", "--eq44", "nan"], "--eq44 nan"),

@@ -154,6 +154,14 @@ def _run(args: argparse.Namespace) -> int:
                 f"but the rig of --params {args.params} has A_bar = {params.A_bar * 1e6:.6g} mm^2; the "
                 f"feedforward would see F_ref / A_bar on the wrong scale. Give --params of the training "
                 f"rig, or retrain on this rig's data")
+        pS = plant.get("p_S_Pa")
+        if isinstance(pS, int | float) and abs(pS - params.p_S) > 1e-9 * params.p_S:
+            print(f"pgnn-fit closed-loop: warning: {mdir} was trained for p_S = {pS / 1e5:g} bar, the rig has "
+                  f"{params.p_S / 1e5:g} bar; its openings are those of the other supply", file=sys.stderr)
+        if not plant:
+            print(f"pgnn-fit closed-loop: warning: {mdir} has no training record (artefact.json 'plant', "
+                  f"models trained before pgnn-casadi recorded it); its A_bar cannot be checked against the rig",
+                  file=sys.stderr)
     rig = VirtualRig(params)
     if args.ideal_rig:
         rig = rig.ideal()

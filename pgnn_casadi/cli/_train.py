@@ -68,8 +68,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of weights and batch order (default 0)")
     p.add_argument("--epochs", type=int, default=None,
                    help="epochs (default: 70 Adam epochs; benchmark: 500 LM epochs)")
-    p.add_argument("--Ts", type=float, default=0.004, metavar="S",
-                   help="sampling period of the physics layer in s (default 0.004)")
+    p.add_argument("--Ts", default="0.004", metavar="TS",
+                   help="sampling period of the data and the physics layer: a number in s, or with a "
+                        "unit ('4 ms'); default 0.004")
     p.add_argument("--scheme", choices=[InverseScheme.CONSISTENT.value, InverseScheme.PAPER.value],
                    default=InverseScheme.CONSISTENT.value,
                    help="discretisation of the physics layer (default consistent; paper = Eq. 47 as printed)")
@@ -184,7 +185,10 @@ def _guard(target: float | None) -> ContractionGuard | None:
 
 
 def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
-    """Refuse option values that would train a broken or mislabelled model."""
+    """Refuse option values that would train a broken or mislabelled model (converts ``--Ts`` to s)."""
+    from ._linearize import _quantity
+
+    args.Ts = _quantity(str(args.Ts), "time", "s", name="--Ts")  # a number in s, or "4 ms"
     if not (math.isfinite(args.Ts) and args.Ts > 0):
         raise ConfigurationError(f"--Ts {args.Ts!r}: the sampling period must be a positive number of seconds")
     if args.epochs is not None and args.epochs < 1:
@@ -207,3 +211,4 @@ def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
         raise ConfigurationError(f"{', '.join(ignored)} {'does' if len(ignored) == 1 else 'do'} not apply to "
                                  f"'train {kind.value}'" + ("" if kind is not FeedforwardKind.PGNN else
                                                             " without --physics rig"))
+
