@@ -81,10 +81,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomForceRamps:
     from ..closed_loop import ExperimentKind, default_experiment
     from ..errors import ConfigurationError
-    from ._linearize import _quantity
+    from ._options import quantity_option
 
     kind = ExperimentKind.parse(args.experiment)
-    speed = None if args.speed is None else _quantity(args.speed, "velocity", "mm/s", name="--speed")
+    speed = None if args.speed is None else quantity_option(args.speed, "velocity", "mm/s", name="--speed")
     exp = default_experiment(kind)
     changes = {}
     if kind is ExperimentKind.FORCE_RAMPS:
@@ -167,10 +167,10 @@ def _run(args: argparse.Namespace) -> int:
         rig = rig.ideal()
     settings = SimulationSettings(fs=250.0, jit=args.jit)
     from ..control import DEFAULT_SPEED_FILTER
-    from ._linearize import _quantity
+    from ._options import quantity_option
 
     tau = DEFAULT_SPEED_FILTER if args.speed_filter is None else \
-        _quantity(args.speed_filter, "time", "ms", name="--speed-filter")
+        quantity_option(args.speed_filter, "time", "ms", name="--speed-filter")
     result = run_experiment(exp, ffs, rig, settings=settings,
                             noise_seed=None if args.ideal_rig else args.noise_seed, speed_filter=tau)
     out.parent.mkdir(parents=True, exist_ok=True)

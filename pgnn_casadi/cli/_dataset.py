@@ -9,10 +9,11 @@ import sys
 from pathlib import Path
 
 from ..datasets import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, pgnn_dataset
-from ..errors import ConfigurationError, OutputExistsError
+from ..errors import OutputExistsError
 from ..params import load_parameters
 from ..simulate import SimulationSettings
 from ..virtual_rig import VirtualRig
+from ._options import number_list
 
 __all__ = ["register", "DatasetKind"]
 
@@ -57,16 +58,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=_run)
 
 
-def _floats(text: str, what: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise ConfigurationError(f"{what}: expected comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise ConfigurationError(f"{what}: no values given")
-    return vals
-
-
 def _run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
@@ -76,11 +67,7 @@ def _run(args: argparse.Namespace) -> int:
         rig = rig.ideal()
     settings = SimulationSettings(jit=True)
     if DatasetKind(args.kind) is DatasetKind.PGNN:
-        rng = _floats(args.force_range, "--force-range")
-        if len(rng) != 2:
-            raise ConfigurationError(f"--force-range: expected two numbers LO,HI in N (e.g. 1000,5000), "
-                                     f"got {args.force_range!r}")
-        lo, hi = rng
+        lo, hi = number_list(args.force_range, "--force-range", count=2)
         proto = PgnnProtocol(speed=args.speed * 1e-3, return_speed=args.speed * 1e-3,
                              strokes=args.strokes, force_range=(lo, hi), seed=args.seed)
         tr = pgnn_dataset(rig, proto, settings=settings)
@@ -89,10 +76,10 @@ def _run(args: argparse.Namespace) -> int:
     else:
         proto = BenchmarkProtocol()
         if args.speeds:
-            speeds = tuple(v * 1e-3 for v in _floats(args.speeds, "--speeds"))
+            speeds = tuple(v * 1e-3 for v in number_list(args.speeds, "--speeds"))
             proto = dataclasses.replace(proto, speeds=speeds)
         if args.forces:
-            proto = dataclasses.replace(proto, forces=_floats(args.forces, "--forces"))
+            proto = dataclasses.replace(proto, forces=number_list(args.forces, "--forces"))
         table = benchmark_dataset(rig, proto, settings=settings, seed=args.seed)
         table.write(out, force=args.force)
         print(f"wrote {out}: {int(table.valid().sum())} of {len(table.u)} grid points reached",

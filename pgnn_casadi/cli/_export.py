@@ -68,15 +68,9 @@ def _handle(args: argparse.Namespace) -> int:
     return 0
 
 
-def _pair(text: str | None, option: str) -> tuple[float, float] | None:
-    """``"LO,HI"`` -> ``(lo, hi)`` (numbers in the option's unit)."""
-    from ..errors import ExportError
 
-    if text is None:
-        return None
-    parts = text.split(",")
-    try:
-        lo, hi = (float(x) for x in parts)
-    except ValueError:
-        raise ExportError(f"{option} {text!r}: give two numbers LO,HI (e.g. {option}=-100,100)") from None
-    return lo, hi
+def _pair(text: str | None, option: str) -> tuple[float, float] | None:
+    """``"LO,HI"`` -> ``(lo, hi)`` (numbers in the option's unit), ``None`` when not given."""
+    from ._options import number_list
+
+    return None if text is None else number_list(text, option, count=2)  # type: ignore[return-value]

@@ -10,19 +10,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 from typing import Any
 
 from ..errors import UnitError
 from ..inverse import DEFAULT_TS, REGRESSOR, THETA_UNITS, DiscreteInverse, InverseScheme
 from ..params import load_parameters
 from ..reduce import COEFFICIENT_NAMES, COEFFICIENT_UNITS, OperatingPoint, ReducedModel
-from ..units import parse_quantity
 from ..valve import BAR, LPM
+from ._options import quantity_option
 
 __all__ = ["JSON_UNITS", "build_report", "register"]
-
-_NUMBER = re.compile(r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$")
 
 #: Units of the JSON output (SI, u in %).
 JSON_UNITS: dict[str, Any] = {
@@ -34,16 +31,6 @@ JSON_UNITS: dict[str, Any] = {
     "regressor": {"pL[k+1]": "Pa", "pL[k]": "Pa", "pL[k-1]": "Pa", "pL[k-2]": "Pa",
                   "u[k-1]": "%", "1": "1"},
 }
-
-
-def _quantity(text: str, kind: str, default_unit: str, *, name: str) -> float:
-    """A bare number in the option's unit, or a string with units (``"20 bar"``, ``"4 ms"``)."""
-    if _NUMBER.match(text):
-        value = float(text)
-        if kind == "percent":
-            return value
-        return parse_quantity(f"{value!r} {default_unit}", kind, name=name)
-    return parse_quantity(text, kind, name=name)
 
 
 def _finite(value: float, name: str) -> float:
@@ -58,10 +45,10 @@ def build_report(
 ) -> tuple[dict[str, Any], OperatingPoint, ReducedModel, DiscreteInverse]:
     """Compute everything ``linearize`` prints; returns the JSON dict and the three values."""
     ps = load_parameters(params)
-    u = None if u_hat is None else _finite(_quantity(u_hat, "percent", "%", name="--u-hat"), "--u-hat")
-    pL = None if pL_hat is None else _finite(_quantity(pL_hat, "pressure", "bar", name="--pL-hat"),
+    u = None if u_hat is None else _finite(quantity_option(u_hat, "percent", "%", name="--u-hat"), "--u-hat")
+    pL = None if pL_hat is None else _finite(quantity_option(pL_hat, "pressure", "bar", name="--pL-hat"),
                                              "--pL-hat")
-    ts = _finite(_quantity(Ts, "time", "s", name="--Ts"), "--Ts")
+    ts = _finite(quantity_option(Ts, "time", "s", name="--Ts"), "--Ts")
     op = OperatingPoint.from_params(ps, u_hat=u, pL_hat=pL, from_valve=from_valve)
     model = ReducedModel.from_parameters(ps, op)
     inv = DiscreteInverse.from_reduced(model, Ts=ts, scheme=scheme)

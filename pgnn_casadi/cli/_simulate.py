@@ -6,14 +6,13 @@ import argparse
 import math
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ..configs import ConfigKind, SpoolDynamics, make_configuration
 from ..errors import ConfigurationError, LogFormatError, OutputExistsError
 from ..logs import channel_for, read_log
-from ..params import load_parameters
+from ..params import ParameterSet, load_parameters
 from ..protocols import hold_input, ramp_profile, step_profile
 from ..simulate import SimulationSettings, Simulator
 
@@ -112,7 +111,7 @@ def _parse_init(text: str, state_names: tuple[str, ...]) -> dict[str, float]:
     return out
 
 
-def _check_init(init: dict[str, float], params: Any) -> None:
+def _check_init(init: dict[str, float], params: ParameterSet) -> None:
     """Initial positions must lie on the stroke (|x| <= stroke/2, x from the stroke midpoint)."""
     half = params.stroke / 2
     for name in ("x", "x2"):

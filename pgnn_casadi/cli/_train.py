@@ -131,9 +131,8 @@ def _run(args: argparse.Namespace) -> int:
                     if InverseScheme(args.scheme) is InverseScheme.PAPER:
                         raise ConfigurationError("--physics rig is first order; Eq. 47 as printed "
                                                  "(--scheme paper) is for the second-order Eq. 35")
-                    speed = parse_quantity(args.speed, "velocity", name="--speed")
                     theta = DiscreteInverse.from_imposed_speed(
-                        ImposedSpeedModel.from_parameters(params, speed=speed), Ts=args.Ts).theta_phy
+                        ImposedSpeedModel.from_parameters(params, speed=args.speed_m_s), Ts=args.Ts).theta_phy
                 else:
                     theta = DiscreteInverse.from_reduced(ReducedModel.from_parameters(params), Ts=args.Ts,
                                                          scheme=InverseScheme(args.scheme)).theta_phy
@@ -153,7 +152,7 @@ def _run(args: argparse.Namespace) -> int:
     elif kind is FeedforwardKind.PGNN:
         source = PhysicsSource(args.physics)
         plant = plant_record(params, physics=source.value, Ts_s=args.Ts, signal=args.signal,
-                             **({"speed_m_s": parse_quantity(args.speed, "velocity", name="--speed")}
+                             **({"speed_m_s": args.speed_m_s}
                                 if source is PhysicsSource.RIG else {}),
                              **({"scheme": args.scheme} if source is not PhysicsSource.IDENTIFIED else {}))
     else:
@@ -186,9 +185,10 @@ def _guard(target: float | None) -> ContractionGuard | None:
 
 def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
     """Refuse option values that would train a broken or mislabelled model (converts ``--Ts`` to s)."""
-    from ._linearize import _quantity
+    from ._options import quantity_option
 
-    args.Ts = _quantity(str(args.Ts), "time", "s", name="--Ts")  # a number in s, or "4 ms"
+    args.Ts = quantity_option(str(args.Ts), "time", "s", name="--Ts")  # a number in s, or "4 ms"
+    args.speed_m_s = parse_quantity(args.speed, "velocity", name="--speed")
     if not (math.isfinite(args.Ts) and args.Ts > 0):
         raise ConfigurationError(f"--Ts {args.Ts!r}: the sampling period must be a positive number of seconds")
     if args.epochs is not None and args.epochs < 1:

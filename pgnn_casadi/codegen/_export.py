@@ -96,8 +96,6 @@ def _ranges_from_plant(options: ExportOptions, model_dir: Path) -> tuple[ExportO
 
 def _check_out_dir(out: Path, force: bool) -> None:
     parent = out.parent if str(out.parent) else Path(".")
-    if out.exists() and not out.is_dir():
-        raise ExportError(f"{out}: exists and is not a directory; choose another --out")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise OutputExistsError(f"{out}: exists and is not empty; use --force to replace it")
     if not parent.is_dir():  # like train and closed-loop: create missing parents (README tour: plc/pgnn)
