@@ -7,14 +7,14 @@ between 1 and 5 kN by the Fig. 8 controller (PI + PGNN feedforward, 4 ms control
 epochs: its accuracy does not matter for timing); training time is not measured.
 
 * Toolkit: the closed loop as one CasADi Function
-  (:meth:`~pgnn_casadi.simulate.Simulator.closed_loop_horizon`: rig RK4 sub-steps, PI, PGNN
+  (:meth:`~pgnn_casadi.sim.Simulator.closed_loop_horizon`: rig RK4 sub-steps, PI, PGNN
   recurrence, ``mapaccum`` over the periods), JIT-compiled with the default RK4 step (0.125 ms,
   32 sub-steps per period); compile time reported separately, real-time factor from the best of 3
   warm runs. Variants with coarser RK4 steps are reported too.
 * scipy: ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-6 of each state's scale) on the same right-hand
   side, evaluated numerically through the configuration's CasADi ``rhs`` Function (buffer call),
   restarted every control period; the PI is computed in Python and the PGNN in torch (float32, as
-  trained, :class:`~pgnn_casadi.export_casadi.TorchFeedforward`) with its history kept in Python.
+  trained, :class:`~pgnn_casadi.learn.TorchFeedforward`) with its history kept in Python.
   With ``--quick`` scipy runs the first 2 s and its time is extrapolated per simulated second.
 
 The two force traces are compared as a sanity check: they agree to a few mN in the median; they
@@ -38,17 +38,18 @@ import numpy as np
 from _common import BufferedFunction
 from scipy.integrate import solve_ivp
 
-from pgnn_casadi.control import ForceController
-from pgnn_casadi.datasets import PgnnProtocol, pgnn_dataset
-from pgnn_casadi.export_casadi import TorchFeedforward
-from pgnn_casadi.inverse import DiscreteInverse
-from pgnn_casadi.learn import TrainingSettings, recurrent_data, train_pgnn
-from pgnn_casadi.params import paper_parameters
-from pgnn_casadi.pi import FORCE_PI_GAINS
-from pgnn_casadi.protocols import random_ramps, stroke_velocity_schedule
-from pgnn_casadi.reduce import ReducedModel
-from pgnn_casadi.simulate import SimulationSettings, Simulator
-from pgnn_casadi.virtual_rig import VirtualRig
+from pgnn_casadi.closed_loop import ForceController
+from pgnn_casadi.learn import PgnnProtocol, TorchFeedforward, TrainingSettings, pgnn_dataset, recurrent_data, train_pgnn
+from pgnn_casadi.plant import paper_parameters
+from pgnn_casadi.reduce import DiscreteInverse, ReducedModel
+from pgnn_casadi.sim import (
+    FORCE_PI_GAINS,
+    SimulationSettings,
+    Simulator,
+    VirtualRig,
+    random_ramps,
+    stroke_velocity_schedule,
+)
 
 __all__ = ["run"]
 

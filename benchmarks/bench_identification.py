@@ -7,7 +7,7 @@ residuals, simulated by the same RK4 discretisation.
 * toolkit: :func:`pgnn_casadi.identify.identify` (exact AD sensitivities, Levenberg-Marquardt,
   compiled Functions from the on-disk cache; the one-time compilation is timed separately);
 * scipy: ``least_squares(method="trf", jac="2-point")`` on a residual function that simulates
-  every experiment with the toolkit's :class:`~pgnn_casadi.simulate.Simulator` (``horizon``,
+  every experiment with the toolkit's :class:`~pgnn_casadi.sim.Simulator` (``horizon``,
   default settings, as a user would call it), tolerances tight enough to reach the same minimum.
 
 Headline problem: ``sigma``, ``F_c0``, ``C_i`` and the initial pressures of every experiment (the
@@ -29,10 +29,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from pgnn_casadi._identify_problem import Problem
-from pgnn_casadi.campaign import make_identification_campaign
-from pgnn_casadi.identify import IdentificationJob, identify, load_job
-from pgnn_casadi.simulate import SimulationSettings, Simulator
+from pgnn_casadi.identify import Problem, make_identification_campaign
+from pgnn_casadi.identify._fit import IdentificationJob, identify, load_job
+from pgnn_casadi.sim import SimulationSettings, Simulator
 
 
 def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:

@@ -1,16 +1,16 @@
 """Simulation speed: the toolkit's simulator against a scipy ``solve_ivp`` implementation of the same.
 
 Two closed-loop scenarios, 60 s each (5 s with ``--quick``), 1 kHz logging, the force PI of
-:func:`pgnn_casadi.pi.force_pi_controller` acting every 4 ms:
+:func:`pgnn_casadi.sim.force_pi_controller` acting every 4 ms:
 
 * ``process``: the cylinder pushing the cast material (Eqs. 11-13). The force set-point repeats a
   4 s cycle: hold 3 kN (the material holds, the piston rests against it), push to 5 kN for 0.2 s (the
   material yields and the piston advances about 6 mm), back to 3 kN.
 * ``rig``: the two-cylinder rig; cylinder 2 follows a 40 mm/s velocity set-point reversing at
-  +-150 mm (:func:`pgnn_casadi.protocols.stroke_velocity_schedule`), cylinder 1's force PI tracks
-  random ramps between 1 and 5 kN (:func:`pgnn_casadi.protocols.random_ramps`, seed 2).
+  +-150 mm (:func:`pgnn_casadi.sim.stroke_velocity_schedule`), cylinder 1's force PI tracks
+  random ramps between 1 and 5 kN (:func:`pgnn_casadi.sim.random_ramps`, seed 2).
 
-Toolkit: :class:`pgnn_casadi.simulate.Simulator` with ``jit=True`` and the default RK4 step
+Toolkit: :class:`pgnn_casadi.sim.Simulator` with ``jit=True`` and the default RK4 step
 (0.125 ms); the compile time is reported separately and the real-time factor is taken on the second
 (warm) run. Scipy: ``solve_ivp`` (RK45, ``rtol = 1e-6``, ``atol`` = 1e-6 of each state's scale)
 on the same right-hand side, evaluated numerically through the configuration's CasADi ``rhs``
@@ -47,12 +47,15 @@ import numpy as np
 from _common import BufferedFunction
 from scipy.integrate import solve_ivp
 
-from pgnn_casadi.configs import Configuration, Process, Rig
-from pgnn_casadi.params import ParameterSet, paper_parameters
-from pgnn_casadi.pi import FORCE_PI_GAINS, force_pi_controller
-from pgnn_casadi.protocols import random_ramps, stroke_velocity_schedule
-from pgnn_casadi.simulate import SimulationSettings, Simulator
-from pgnn_casadi.valve import BAR, LPM, ValveCharacteristic
+from pgnn_casadi.plant import BAR, LPM, Configuration, ParameterSet, Process, Rig, ValveCharacteristic, paper_parameters
+from pgnn_casadi.sim import (
+    FORCE_PI_GAINS,
+    SimulationSettings,
+    Simulator,
+    force_pi_controller,
+    random_ramps,
+    stroke_velocity_schedule,
+)
 
 __all__ = ["run"]
 

@@ -10,19 +10,18 @@ from __future__ import annotations
 import time
 import warnings
 
-from pgnn_casadi.datasets import PgnnProtocol, pgnn_dataset
-from pgnn_casadi.inverse import DiscreteInverse
 from pgnn_casadi.learn import (
     STANDALONE_SETTINGS,
+    PgnnProtocol,
     TrainingSettings,
+    pgnn_dataset,
     recurrent_data,
     train_pgnn,
     train_standalone_nn,
 )
-from pgnn_casadi.params import paper_parameters
-from pgnn_casadi.reduce import ReducedModel
-from pgnn_casadi.simulate import SimulationSettings
-from pgnn_casadi.virtual_rig import VirtualRig
+from pgnn_casadi.plant import paper_parameters
+from pgnn_casadi.reduce import DiscreteInverse, ReducedModel
+from pgnn_casadi.sim import SimulationSettings, VirtualRig
 
 
 def run(quick: bool) -> dict:

@@ -1,7 +1,8 @@
 """Exceptions raised by pgnn-casadi.
 
 Every error names the offending file, column or parameter and says what to change.
-All of them derive from :class:`PgnnError`, so callers can catch the whole family.
+All of them derive from :class:`PgnnError`, so callers can catch the whole family. The warnings are
+here too, one class per concept, so that filtering one class filters it wherever it is raised.
 
 Examples
 --------
@@ -15,10 +16,12 @@ from __future__ import annotations
 __all__ = [
     "ArtefactError",
     "ConfigurationError",
+    "ContractionWarning",
     "ExportError",
     "IdentificationError",
     "InputFileError",
     "LogFormatError",
+    "OnnxAccuracyWarning",
     "OperatingPointError",
     "OutputExistsError",
     "ParameterError",
@@ -79,3 +82,14 @@ class ArtefactError(PgnnError):
 
 class ExportError(PgnnError):
     """Code generation or export of a model failed."""
+
+
+class ContractionWarning(UserWarning):
+    """A recurrent feedforward is not certified contractive: its certified bound is >= 1.
+
+    Raised by training (the trained model's bound) and by export (the exported model's bound).
+    """
+
+
+class OnnxAccuracyWarning(UserWarning):
+    """onnxruntime and torch disagree by more than 1e-6 (relative) in float32."""

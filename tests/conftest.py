@@ -10,10 +10,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pgnn_casadi.configs import FreeCylinder, PrescribedMotion, Process, Rig
-from pgnn_casadi.params import ParameterSet, paper_parameters
-from pgnn_casadi.simulate import Simulator
-from pgnn_casadi.valve import BAR, LPM, ValveCharacteristic
+from pgnn_casadi.plant import (
+    BAR,
+    LPM,
+    FreeCylinder,
+    ParameterSet,
+    PrescribedMotion,
+    Process,
+    Rig,
+    ValveCharacteristic,
+    paper_parameters,
+)
+from pgnn_casadi.sim import Simulator
 
 #: Orifice valve used where the tests need a fully analytic valve law: 40 L/min per edge at 100 %
 #: opening and 35 bar drop (a typical proportional valve size; about 3.6 L/min at 14 %, 20 bar).

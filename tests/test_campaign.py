@@ -1,20 +1,21 @@
-"""Tests of pgnn_casadi.campaign: the virtual-rig identification campaign."""
+"""Tests of pgnn_casadi.identify: the virtual-rig identification campaign."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pgnn_casadi.campaign import (
+from pgnn_casadi.errors import OutputExistsError
+from pgnn_casadi.identify import (
     QUICK_AMPLITUDES,
     CampaignRig,
+    LogKind,
     blocked_piston_log,
+    load_job,
     make_identification_campaign,
     step_log,
 )
-from pgnn_casadi.errors import OutputExistsError
-from pgnn_casadi.identify import ExperimentKind, load_job
-from pgnn_casadi.logs import read_log
+from pgnn_casadi.sim import read_log
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +27,8 @@ def campaign(tmp_path_factory):
 def test_campaign_writes_loadable_jobs(campaign):
     job = load_job(campaign)
     kinds = [e.kind for e in job.experiments]
-    assert kinds.count(ExperimentKind.FREE) == len(QUICK_AMPLITUDES)
-    assert kinds[-1] is ExperimentKind.PRESCRIBED_MOTION
+    assert kinds.count(LogKind.FREE) == len(QUICK_AMPLITUDES)
+    assert kinds[-1] is LogKind.PRESCRIBED_MOTION
     assert job.free == ("sigma", "F_c0", "F_s0", "c_s", "C_i")
     assert job.spool is not None and job.spool == CampaignRig().spool  # known, declared effect
     blocked = job.experiments[-1]
@@ -35,7 +36,7 @@ def test_campaign_writes_loadable_jobs(campaign):
     assert blocked.estimate_x0 == ("pA", "pB")
     assert job.experiments[0].noise == {"v_mm_s": 2e-4, "pA_bar": 5e3, "pB_bar": 5e3}
     steps_only = load_job(campaign.with_name("job_steps.toml"))
-    assert all(e.kind is ExperimentKind.FREE for e in steps_only.experiments)
+    assert all(e.kind is LogKind.FREE for e in steps_only.experiments)
     assert oct(campaign.stat().st_mode & 0o777) == "0o644"
 
 

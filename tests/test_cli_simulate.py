@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 
 from pgnn_casadi.cli import build_parser, main
-from pgnn_casadi.logs import read_log, write_log
-from pgnn_casadi.simulate import Simulator
+from pgnn_casadi.sim import Simulator, read_log, write_log
 
 
 def _subparsers(parser: argparse.ArgumentParser) -> argparse._SubParsersAction:

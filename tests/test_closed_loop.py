@@ -18,10 +18,12 @@ import pytest
 
 from pgnn_casadi.cli import main
 from pgnn_casadi.closed_loop import (
+    DEFAULT_SPEED_FILTER,
     ISE_UNIT,
     PAPER_ISE,
     ConstantForceSpeedSteps,
     ExperimentKind,
+    ForceController,
     Perturbation,
     RandomForceRamps,
     SeedVariation,
@@ -31,27 +33,26 @@ from pgnn_casadi.closed_loop import (
     run_experiment,
     seed_study,
 )
-from pgnn_casadi.control import DEFAULT_SPEED_FILTER, ForceController
-from pgnn_casadi.datasets import BenchmarkTable, PgnnProtocol, pgnn_dataset, steady_opening
 from pgnn_casadi.errors import ConfigurationError
-from pgnn_casadi.export_casadi import TorchFeedforward
 from pgnn_casadi.feedforward import FeedforwardKind
-from pgnn_casadi.inverse import DiscreteInverse
 from pgnn_casadi.learn import (
+    BenchmarkTable,
     LMSettings,
+    PgnnProtocol,
+    TorchFeedforward,
     TrainingSettings,
     benchmark_data,
     fit_physical_model,
+    pgnn_dataset,
     recurrent_data,
     save_model,
+    steady_opening,
     train_benchmark_nn,
     train_pgnn,
 )
-from pgnn_casadi.params import paper_parameters
-from pgnn_casadi.pi import FORCE_PI_GAINS
-from pgnn_casadi.reduce import ReducedModel
-from pgnn_casadi.simulate import SimulationSettings, Simulator
-from pgnn_casadi.virtual_rig import VirtualRig
+from pgnn_casadi.plant import paper_parameters
+from pgnn_casadi.reduce import DiscreteInverse, ReducedModel
+from pgnn_casadi.sim import FORCE_PI_GAINS, SimulationSettings, Simulator, VirtualRig
 
 SHORT = RandomForceRamps(duration=1.0, settle=0.4)
 
@@ -473,7 +474,7 @@ def test_cli_closed_loop_refuses_a_model_trained_for_another_cylinder(models, tm
 
 
 def test_plots_are_small_pngs(models, rig, tmp_path) -> None:
-    from pgnn_casadi.plots._closed_loop import plot_experiment, plot_monte_carlo, plot_ood
+    from pgnn_casadi.plots.closed_loop import plot_experiment, plot_monte_carlo, plot_ood
 
     ffs = {"PI": None, "PI + PGNN": models[FeedforwardKind.PGNN].spec}
     res = run_experiment(dataclasses.replace(SHORT, duration=0.6), ffs, rig)

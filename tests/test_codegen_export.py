@@ -11,7 +11,6 @@ import pytest
 
 from pgnn_casadi.cli import main
 from pgnn_casadi.codegen import (
-    ContractionWarning,
     ExampleKind,
     Format,
     Precision,
@@ -21,7 +20,7 @@ from pgnn_casadi.codegen import (
     replay,
     validate_plcopen,
 )
-from pgnn_casadi.errors import ArtefactError, ExportError, OutputExistsError
+from pgnn_casadi.errors import ArtefactError, ContractionWarning, ExportError, OutputExistsError
 
 
 def _model_dir(tmp_path, spec, name="model"):
@@ -145,7 +144,7 @@ def test_input_ranges_come_from_the_training_parameter_set(tmp_path, capsys):
 
     from pgnn_casadi.feedforward import FeedforwardKind
     from pgnn_casadi.learn import TrainedModel, plant_record, save_model
-    from pgnn_casadi.params import paper_parameters
+    from pgnn_casadi.plant import paper_parameters
 
     ps = dataclasses.replace(paper_parameters(), p_S=100e5, name="p100")
     for kind, example in ((FeedforwardKind.PGNN, ExampleKind.PGNN), (FeedforwardKind.BENCHMARK_NN,

@@ -25,7 +25,7 @@ from pgnn_casadi.codegen import (
     sx_function_pou,
 )
 from pgnn_casadi.feedforward import FeedforwardSpec
-from pgnn_casadi.pi import FORCE_PI_GAINS, DiscretePI, PIGains
+from pgnn_casadi.sim import FORCE_PI_GAINS, DiscretePI, PIGains
 
 LIMIT = 1e30
 
@@ -170,7 +170,7 @@ def test_scl_parses_after_documented_conversion():
 
 
 def _pi_reference(e, u_ff, integ, g: PIGains):
-    """The PI law by hand (docstring of pgnn_casadi.pi)."""
+    """The PI law by hand (docstring of pgnn_casadi.sim)."""
     v = g.kp * e + g.ki * integ + u_ff
     u = np.clip(v, g.u_min, g.u_max)
     hold = ((v >= g.u_max) & (e > 0)) | ((v <= g.u_min) & (e < 0))

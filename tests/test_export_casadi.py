@@ -14,35 +14,34 @@ import numpy as np
 import pytest
 import torch
 
-from pgnn_casadi.datasets import BenchmarkTable
 from pgnn_casadi.errors import ArtefactError, OutputExistsError
-from pgnn_casadi.export_casadi import (
+from pgnn_casadi.feedforward import (
     CASADI_FILES,
-    TorchFeedforward,
+    FeedforwardKind,
     load_casadi_functions,
-    random_inputs,
-    verify_export,
     write_casadi_functions,
 )
-from pgnn_casadi.feedforward import FeedforwardKind
-from pgnn_casadi.inverse import DiscreteInverse
 from pgnn_casadi.learn import (
+    BenchmarkTable,
     LMSettings,
     RegressionData,
     RegressorScaling,
+    TorchFeedforward,
     TrainedModel,
     TrainingSettings,
     benchmark_data,
     fit_physical_model,
     load_model,
+    random_inputs,
     save_model,
     train_benchmark_nn,
     train_pgnn,
     train_standalone_nn,
+    verify_export,
 )
-from pgnn_casadi.params import paper_parameters
-from pgnn_casadi.protocols import random_ramps
-from pgnn_casadi.reduce import ReducedModel
+from pgnn_casadi.plant import paper_parameters
+from pgnn_casadi.reduce import DiscreteInverse, ReducedModel
+from pgnn_casadi.sim import random_ramps
 
 EPS32 = float(np.finfo(np.float32).eps)
 
@@ -179,7 +178,7 @@ def test_ff_update_shifts_history_and_feeds_back_the_saturated_output(models) ->
 def test_casadi_files_round_trip(models, tmp_path) -> None:
     m = models[FeedforwardKind.PGNN]
     mdir = save_model(m, tmp_path / "pgnn")
-    paths = write_casadi_functions(load_model(mdir), mdir)
+    paths = write_casadi_functions(load_model(mdir).spec, mdir)
     assert sorted(p.name for p in paths) == sorted(CASADI_FILES.values())
     fns = load_casadi_functions(mdir)
     f0 = m.spec.step_function()
@@ -193,8 +192,8 @@ def test_casadi_files_round_trip(models, tmp_path) -> None:
     g = ca.Function.load(str(mdir / "ff_update.casadi"))
     assert g.name() == "ff_update"
     with pytest.raises(OutputExistsError):
-        write_casadi_functions(m, mdir)
-    write_casadi_functions(m, mdir, force=True)
+        write_casadi_functions(m.spec, mdir)
+    write_casadi_functions(m.spec, mdir, force=True)
 
 
 def test_benchmark_has_no_ff_update_and_errors_name_the_fix(models, tmp_path) -> None:
@@ -203,6 +202,6 @@ def test_benchmark_has_no_ff_update_and_errors_name_the_fix(models, tmp_path) ->
     assert [p.name for p in paths] == ["ff_step.casadi"]
     assert load_casadi_functions(tmp_path)["ff_step"].name_in() == ["v", "F_ref"]
     with pytest.raises(ArtefactError, match="not a directory"):
-        write_casadi_functions(m, tmp_path / "missing")
+        write_casadi_functions(m.spec, tmp_path / "missing")
     with pytest.raises(ArtefactError, match="export the model first"):
         load_casadi_functions(tmp_path / "empty_dir_that_does_not_exist")

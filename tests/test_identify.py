@@ -14,14 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pgnn_casadi._identify_problem import Problem
 from pgnn_casadi.cli import main
-from pgnn_casadi.configs import FreeCylinder, PrescribedMotion, Process, SpoolDynamics
 from pgnn_casadi.errors import IdentificationError, InputFileError, OutputExistsError, UnitError
 from pgnn_casadi.identify import (
-    ExperimentKind,
     FitOptions,
     IdentificationJob,
+    LogKind,
+    Problem,
     Shooting,
     identify,
     load_job,
@@ -29,10 +28,17 @@ from pgnn_casadi.identify import (
     nrmse_fit,
     write_outputs,
 )
-from pgnn_casadi.logs import Trajectory
-from pgnn_casadi.model import MODEL_PARAMETERS, parameter_vector
-from pgnn_casadi.params import load_parameters, paper_parameters
-from pgnn_casadi.simulate import SimulationSettings, Simulator
+from pgnn_casadi.plant import (
+    MODEL_PARAMETERS,
+    FreeCylinder,
+    PrescribedMotion,
+    Process,
+    SpoolDynamics,
+    load_parameters,
+    paper_parameters,
+    parameter_vector,
+)
+from pgnn_casadi.sim import SimulationSettings, Simulator, Trajectory
 
 PS = paper_parameters()
 TRUTH = dict(zip(MODEL_PARAMETERS, parameter_vector(PS), strict=True))
@@ -73,7 +79,7 @@ def blocked_experiment(*, fs, max_step, seg, spool=None, rng=None):
     tr = sim.run({"u": u, "x": np.zeros(n), "v": np.zeros(n)}, x0=cfg.state(pA=5e5, pB=5e5))
     if rng is not None:
         tr = _add_noise(tr, rng, ("pA_bar", "pB_bar"))
-    return make_experiment(tr, name="blocked", kind=ExperimentKind.PRESCRIBED_MOTION,
+    return make_experiment(tr, name="blocked", kind=LogKind.PRESCRIBED_MOTION,
                            fit=("pA_bar", "pB_bar"), noise=NOISE, inputs={"x": 0.0, "v": 0.0},
                            estimate_x0=("pA", "pB"))
 
@@ -205,7 +211,7 @@ def test_process_fit_of_yield_and_lag():
     u = np.r_[np.zeros(10), np.linspace(0.0, 30.0, 150), np.full(140, 30.0)]
     tr = sim.run({"u": u}, x0=cfg.default_state())
     assert tr["v_mm_s"].max() > 5.0  # it does push through yield
-    exp = make_experiment(tr, name="push", kind=ExperimentKind.PROCESS,
+    exp = make_experiment(tr, name="push", kind=LogKind.PROCESS,
                           fit=("v_mm_s", "pA_bar", "F_ext_N"),
                           noise={"v_mm_s": 2e-4, "pA_bar": 5e3, "F_ext_N": 5.0})
     job = IdentificationJob.build(PS, ("F_yield", "tau_ext"), [exp],
@@ -363,7 +369,7 @@ def test_job_contract_paths_units_and_valve(tmp_path):
     assert job.params.valve.source.endswith("valve.csv")
     assert job.params.operating_point.C_qp is None  # a new valve invalidates Table 3's values
     e = job.experiments[0]
-    assert e.name == "step_14" and e.kind is ExperimentKind.FREE and e.fs == 500.0
+    assert e.name == "step_14" and e.kind is LogKind.FREE and e.fs == 500.0
     assert e.noise == {"v_mm_s": 2e-4, "pA_bar": 5e3, "pB_bar": 5e3}
     assert e.initial_state == {"v": 0.0} and e.estimate_x0 == ()
     assert job.options.max_step == 2.5e-4 and job.options.jit is False
@@ -392,7 +398,7 @@ def test_robust_covariance_follows_correlated_residuals():
     standard error is within 25 % of the Monte-Carlo spread of a least-squares slope."""
     from scipy.signal import lfilter
 
-    from pgnn_casadi._identify_result import robust_covariance
+    from pgnn_casadi.identify import robust_covariance
 
     rng = np.random.default_rng(0)
     n, rho = 2000, 0.9

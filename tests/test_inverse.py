@@ -12,18 +12,18 @@ import pytest
 from scipy import signal
 
 from pgnn_casadi.errors import ConfigurationError, IdentificationError, StabilityError
-from pgnn_casadi.inverse import (
+from pgnn_casadi.plant import paper_parameters
+from pgnn_casadi.reduce import (
     DEFAULT_TS,
     REGRESSOR,
     DiscreteInverse,
     InverseScheme,
+    ReducedModel,
     identify_theta,
     identify_theta_from_trajectory,
     regressor_matrix,
 )
-from pgnn_casadi.logs import Trajectory
-from pgnn_casadi.params import paper_parameters
-from pgnn_casadi.reduce import ReducedModel
+from pgnn_casadi.sim import Trajectory
 
 TS = 0.004
 

@@ -11,19 +11,21 @@ import pytest
 import torch
 
 from pgnn_casadi.cli import main
-from pgnn_casadi.datasets import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, pgnn_dataset
 from pgnn_casadi.errors import ArtefactError
 from pgnn_casadi.feedforward import FeedforwardKind
-from pgnn_casadi.inverse import DiscreteInverse
 from pgnn_casadi.learn import (
+    BenchmarkProtocol,
     ContractionGuard,
     LMSettings,
+    PgnnProtocol,
     RegressorScaling,
     SplitMode,
     TrainingSettings,
     benchmark_data,
+    benchmark_dataset,
     fit_physical_model,
     load_model,
+    pgnn_dataset,
     physics_layer_scaled,
     recurrent_data,
     save_model,
@@ -32,10 +34,9 @@ from pgnn_casadi.learn import (
     train_standalone_nn,
 )
 from pgnn_casadi.learn._train import _PGNN
-from pgnn_casadi.params import paper_parameters
-from pgnn_casadi.reduce import ReducedModel
-from pgnn_casadi.simulate import SimulationSettings
-from pgnn_casadi.virtual_rig import VirtualRig
+from pgnn_casadi.plant import paper_parameters
+from pgnn_casadi.reduce import DiscreteInverse, ReducedModel
+from pgnn_casadi.sim import SimulationSettings, VirtualRig
 
 PARAMS = paper_parameters()
 TS = 0.004
@@ -178,8 +179,9 @@ def test_contraction_guard_keeps_the_bound_below_target(data):
 
 
 def test_unstable_bound_warns(pgnn_model):
+    from pgnn_casadi.errors import ContractionWarning
     from pgnn_casadi.feedforward import DenseLayer, FeedforwardSpec
-    from pgnn_casadi.learn import ContractionWarning, warn_if_not_contracting
+    from pgnn_casadi.learn import warn_if_not_contracting
 
     big = FeedforwardSpec(**{**pgnn_model.spec.__dict__, "layers": tuple(
         DenseLayer(ly.W * 10.0, ly.b, ly.activation) for ly in pgnn_model.spec.layers)})
@@ -337,8 +339,8 @@ def test_cli_train_refuses_options_that_would_mislabel_the_model(pgnn_log, tmp_p
     ("v_mm_s,F_N,u_pct\n10,1000,inf\n", "u_pct holds an infinite value"),
 ])
 def test_benchmark_table_errors_name_file_and_line(tmp_path, text, message):
-    from pgnn_casadi.datasets import read_benchmark_table
     from pgnn_casadi.errors import LogFormatError
+    from pgnn_casadi.learn import read_benchmark_table
 
     p = tmp_path / "bench.csv"
     p.write_text(text, encoding="utf-8")
@@ -363,8 +365,8 @@ def test_a_spec_with_non_finite_numbers_is_refused(pgnn_model, tmp_path):
 
 
 def test_benchmark_data_needs_two_speeds_and_two_forces():
-    from pgnn_casadi.datasets import BenchmarkTable
     from pgnn_casadi.errors import LogFormatError
+    from pgnn_casadi.learn import BenchmarkTable
 
     v = np.full(8, 0.02)
     F = np.linspace(1000.0, 4000.0, 8)

@@ -24,9 +24,9 @@ from pgnn_casadi.errors import (
     UnitError,
     ValveTableError,
 )
-from pgnn_casadi.logs import CHANNELS, Trajectory, atomic_write_text, channel_for, read_log, write_log
-from pgnn_casadi.params import PARAMETER_NAMES, load_parameters
-from pgnn_casadi.simulate import Simulator
+from pgnn_casadi.files import atomic_write_text
+from pgnn_casadi.plant import PARAMETER_NAMES, load_parameters
+from pgnn_casadi.sim import CHANNELS, Simulator, Trajectory, channel_for, read_log, write_log
 
 LOG_HEADER = "t_s,u_pct,x_mm,pA_bar,pB_bar\n"
 GOOD_ROWS = "0.000,0,0,5,5\n0.001,14,0.1,5.2,4.9\n0.002,14,0.2,5.4,4.8\n"

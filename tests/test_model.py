@@ -2,7 +2,7 @@
 
 The reference below is written from the paper's equations (Eqs. 1-9 for the cylinder, Eqs. 11-13 for
 the material) and the documented sign conventions of the valve and the rig; it does not import
-``pgnn_casadi.model`` or ``pgnn_casadi.configs`` equations. States and inputs are drawn at random,
+``pgnn_casadi.plant`` or ``pgnn_casadi.plant`` equations. States and inputs are drawn at random,
 *and so are the parameters* (every entry of the symbolic parameter vector ``p`` is perturbed per
 sample), so a parameter wired to the wrong slot of ``p`` fails too.
 
@@ -27,10 +27,19 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pgnn_casadi import model
-from pgnn_casadi.configs import ConfigKind, FreeCylinder, PrescribedMotion, Process, Rig, RigLayout
-from pgnn_casadi.params import PARAMETER_NAMES, ParameterSet
-from pgnn_casadi.valve import BAR, ValveCharacteristic
+from pgnn_casadi import plant as model
+from pgnn_casadi.plant import (
+    BAR,
+    PARAMETER_NAMES,
+    ConfigKind,
+    FreeCylinder,
+    ParameterSet,
+    PrescribedMotion,
+    Process,
+    Rig,
+    RigLayout,
+    ValveCharacteristic,
+)
 
 N_DRAW = 6000  # drawn samples; those outside the comparison region are dropped
 N_MIN = 1000  # compared samples required per configuration
@@ -238,7 +247,7 @@ def test_parameter_vector_layout(paper: ParameterSet) -> None:
 
 @pytest.mark.parametrize("kind", list(ConfigKind))
 def test_functions_are_named(kind: ConfigKind, orifice_params: ParameterSet) -> None:
-    from pgnn_casadi.configs import make_configuration
+    from pgnn_casadi.plant import make_configuration
 
     cfg = make_configuration(kind, orifice_params)
     for fn, out in ((cfg.rhs, "xdot"), (cfg.output, "y")):

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from pgnn_casadi.cli import main
+from pgnn_casadi.plant import PAPER_VALVE_CSV
 
 CAMPAIGN = Path(__file__).resolve().parents[1] / "identification" / "paper_rig"
 
@@ -53,7 +54,7 @@ def test_identify_keeps_its_parameter_file_and_valve_table(campaign, capsys, mon
     """A job whose params (and that file's valve table) sit in --out: refused, both files kept."""
     pdir = campaign / "pdir"
     pdir.mkdir()
-    shutil.copy(Path(__file__).resolve().parents[1] / "pgnn_casadi" / "data" / "paper_valve.csv", pdir / "v.csv")
+    shutil.copy(PAPER_VALVE_CSV, pdir / "v.csv")
     (pdir / "p.toml").write_text('base = "paper"\n[valve]\ntable = "v.csv"\n', encoding="utf-8")
     job = (campaign / "job.toml").read_text(encoding="utf-8").replace('params = "paper"', 'params = "pdir/p.toml"')
     (campaign / "jp.toml").write_text(job, encoding="utf-8")

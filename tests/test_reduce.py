@@ -17,7 +17,7 @@ import pytest
 
 from pgnn_casadi.cli import main
 from pgnn_casadi.errors import OperatingPointError
-from pgnn_casadi.params import OperatingPointSpec, paper_parameters
+from pgnn_casadi.plant import OperatingPointSpec, ValveCharacteristic, paper_parameters
 from pgnn_casadi.reduce import (
     OperatingPoint,
     OperatingPointSource,
@@ -25,7 +25,6 @@ from pgnn_casadi.reduce import (
     VelocityRelation,
     compare_step_responses,
 )
-from pgnn_casadi.valve import ValveCharacteristic
 
 LPM = 1.0 / 60000.0
 BAR = 1e5
@@ -310,7 +309,7 @@ def test_cli_errors(capsys, argv, message):
 
 # ---- acceptance 5: Fig. 5 analogue ----------------------------------------------------------------
 def test_fig5_analogue(paper, tmp_path):
-    from pgnn_casadi.plots._reduce import PAPER_FORCE_ERRORS, fig5_analogue
+    from pgnn_casadi.plots.reduce import PAPER_FORCE_ERRORS, fig5_analogue
 
     res = fig5_analogue(paper, tmp_path, duration=0.06)
     assert res.path.is_file() and res.path.parent == tmp_path

@@ -17,12 +17,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pgnn_casadi.configs import FreeCylinder, PrescribedMotion, Process
 from pgnn_casadi.errors import ConfigurationError
-from pgnn_casadi.params import ParameterSet
-from pgnn_casadi.pi import FORCE_PI_GAINS, force_pi_controller
-from pgnn_casadi.simulate import SimulationSettings, Simulator
-from pgnn_casadi.valve import BAR
+from pgnn_casadi.plant import BAR, FreeCylinder, ParameterSet, PrescribedMotion, Process
+from pgnn_casadi.sim import FORCE_PI_GAINS, SimulationSettings, Simulator, force_pi_controller
 
 FS = 1000.0
 

@@ -19,16 +19,21 @@ import numpy as np
 import pytest
 
 from pgnn_casadi.errors import InputFileError, ParameterError, PgnnError, UnitError
-from pgnn_casadi.params import (
+from pgnn_casadi.plant import (
+    BAR,
+    DIMENSIONS,
+    LPM,
+    PAPER_VALVE_CSV,
     PARAMETER_NAMES,
     OperatingPointSpec,
     ParameterSet,
+    ValveLaw,
+    format_quantity,
     load_parameters,
     parameter_units,
+    parse_quantity,
     write_parameter_file,
 )
-from pgnn_casadi.units import DIMENSIONS, format_quantity, parse_quantity
-from pgnn_casadi.valve import BAR, LPM, PAPER_VALVE_CSV, ValveLaw
 
 
 # ------------------------------------------------------------------------------ units

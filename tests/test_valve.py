@@ -19,8 +19,7 @@ import pytest
 from scipy.interpolate import RectBivariateSpline
 
 from pgnn_casadi.errors import ValveTableError
-from pgnn_casadi.params import ParameterSet
-from pgnn_casadi.valve import BAR, LPM, PAPER_VALVE_CSV, ValveCharacteristic, ValveLaw, signed_sqrt
+from pgnn_casadi.plant import BAR, LPM, PAPER_VALVE_CSV, ParameterSet, ValveCharacteristic, ValveLaw, signed_sqrt
 
 TABLE3 = {"QL_hat": 3.37, "C_q": 0.286634, "C_qp": 0.019195}  # L/min, L/min/%, L/min/bar
 
@@ -267,7 +266,7 @@ def test_table_files_with_bom_or_another_encoding(tmp_path) -> None:
 
 def test_dp_smooth_must_be_positive(tmp_path) -> None:
     from pgnn_casadi.errors import ParameterError
-    from pgnn_casadi.params import load_parameters
+    from pgnn_casadi.plant import load_parameters
 
     for bad in ("-1 bar", "0 bar"):
         p = tmp_path / "p.toml"

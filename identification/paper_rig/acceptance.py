@@ -15,9 +15,14 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from pgnn_casadi.campaign import CAMPAIGN_NOISE, CampaignRig, SensorNoise, make_identification_campaign
-from pgnn_casadi.identify import FitResult, identify, load_job
-from pgnn_casadi.model import MODEL_PARAMETERS, parameter_vector
+from pgnn_casadi.identify._campaign import (
+    CAMPAIGN_NOISE,
+    CampaignRig,
+    SensorNoise,
+    make_identification_campaign,
+)
+from pgnn_casadi.identify._fit import FitResult, identify, load_job
+from pgnn_casadi.plant import MODEL_PARAMETERS, parameter_vector
 
 HERE = Path(__file__).resolve().parent
 TRUTH = dict(zip(MODEL_PARAMETERS, parameter_vector(CampaignRig().params), strict=True))

@@ -18,10 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pgnn_casadi.campaign import CampaignRig, SpoolChoice, make_identification_campaign
-from pgnn_casadi.configs import SpoolDynamics
-from pgnn_casadi.identify import identify, load_job
-from pgnn_casadi.model import MODEL_PARAMETERS, parameter_vector
+from pgnn_casadi.identify import CampaignRig, SpoolChoice, make_identification_campaign
+from pgnn_casadi.identify._fit import identify, load_job
+from pgnn_casadi.plant import MODEL_PARAMETERS, SpoolDynamics, parameter_vector
 
 SPOOLS = {
     "rig": SpoolChoice.SAME_AS_RIG,                         # the rig's own spool (the committed job)

@@ -13,7 +13,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from .._version import __version__
+from .. import __version__
 from ..errors import PgnnError
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]

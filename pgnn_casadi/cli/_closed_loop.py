@@ -103,14 +103,13 @@ def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomFor
 
 
 def _run(args: argparse.Namespace) -> int:
-    from .._outdir import check_output_dir
     from ..closed_loop import run_experiment, write_experiment
     from ..errors import ConfigurationError, OutputExistsError
+    from ..files import check_output_dir
     from ..learn import load_model
-    from ..params import load_parameters
-    from ..plots._closed_loop import plot_experiment
-    from ..simulate import SimulationSettings
-    from ..virtual_rig import VirtualRig
+    from ..plant import load_parameters
+    from ..plots.closed_loop import plot_experiment
+    from ..sim import SimulationSettings, VirtualRig
 
     check_output_dir(args.out, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])])
     for opt in ("seed", "noise_seed"):
@@ -166,7 +165,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.ideal_rig:
         rig = rig.ideal()
     settings = SimulationSettings(fs=250.0, jit=args.jit)
-    from ..control import DEFAULT_SPEED_FILTER
+    from ..closed_loop import DEFAULT_SPEED_FILTER
     from ._options import quantity_option
 
     tau = DEFAULT_SPEED_FILTER if args.speed_filter is None else \

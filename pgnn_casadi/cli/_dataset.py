@@ -8,11 +8,10 @@ import enum
 import sys
 from pathlib import Path
 
-from ..datasets import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, pgnn_dataset
 from ..errors import OutputExistsError
-from ..params import load_parameters
-from ..simulate import SimulationSettings
-from ..virtual_rig import VirtualRig
+from ..learn import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, pgnn_dataset
+from ..plant import load_parameters
+from ..sim import SimulationSettings, VirtualRig
 from ._options import number_list
 
 __all__ = ["register", "DatasetKind"]

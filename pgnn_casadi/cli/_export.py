@@ -39,11 +39,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _handle(args: argparse.Namespace) -> int:
-    from ..codegen import ContractionWarning, ExportOptions, Format, export, replay
-    from ..codegen._export import _parse_precision
+    from ..codegen import ExportOptions, Format, Precision, export, replay
+    from ..errors import ContractionWarning
 
     formats = Format.parse(args.format)
-    precision = _parse_precision(args.precision)
+    precision = Precision.parse(args.precision)
     options = ExportOptions(name=args.name, n_vectors=args.vectors, pL_range_bar=_pair(args.pL_range, "--pL-range"),
                             F_range_kN=_pair(args.F_range, "--F-range"), v_range_mm_s=_pair(args.v_range, "--v-range"))
     with warnings.catch_warnings(record=True) as caught:

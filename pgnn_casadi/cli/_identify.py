@@ -15,10 +15,9 @@ import math
 import sys
 from pathlib import Path
 
-from .._identify_job import model_parameter_units
-from .._outdir import check_output_dir
 from ..errors import ConfigurationError, OutputExistsError
-from ..identify import FitResult, Iteration, Shooting, identify, load_job, write_outputs
+from ..files import check_output_dir
+from ..identify import FitResult, Iteration, Shooting, identify, load_job, model_parameter_units, write_outputs
 
 __all__ = ["register", "run"]
 
@@ -100,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     result = identify(job, options=opts, progress=_progress(args.quiet))
     figures = None
     if not args.no_plots:
-        from ..plots._identify import plot_fit
+        from ..plots.identify import plot_fit
 
         figures = plot_fit
     write_outputs(result, out, job=job, force=args.force, figures=figures)

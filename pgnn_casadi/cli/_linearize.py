@@ -13,10 +13,18 @@ import math
 from typing import Any
 
 from ..errors import UnitError
-from ..inverse import DEFAULT_TS, REGRESSOR, THETA_UNITS, DiscreteInverse, InverseScheme
-from ..params import load_parameters
-from ..reduce import COEFFICIENT_NAMES, COEFFICIENT_UNITS, OperatingPoint, ReducedModel
-from ..valve import BAR, LPM
+from ..plant import BAR, LPM, load_parameters
+from ..reduce import (
+    COEFFICIENT_NAMES,
+    COEFFICIENT_UNITS,
+    DEFAULT_TS,
+    REGRESSOR,
+    THETA_UNITS,
+    DiscreteInverse,
+    InverseScheme,
+    OperatingPoint,
+    ReducedModel,
+)
 from ._options import quantity_option
 
 __all__ = ["JSON_UNITS", "build_report", "register"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 
 from ..errors import ConfigurationError
-from ..units import parse_quantity
+from ..plant import parse_quantity
 
 __all__ = ["number_list", "quantity_option"]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..reproduce import STAGES, ReproduceSettings, reproduce
+from ..pipeline import STAGES, ReproduceSettings, reproduce
 
 __all__ = ["register"]
 

@@ -9,12 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..configs import ConfigKind, SpoolDynamics, make_configuration
 from ..errors import ConfigurationError, LogFormatError, OutputExistsError
-from ..logs import channel_for, read_log
-from ..params import ParameterSet, load_parameters
-from ..protocols import hold_input, ramp_profile, step_profile
-from ..simulate import SimulationSettings, Simulator
+from ..plant import ConfigKind, ParameterSet, SpoolDynamics, load_parameters, make_configuration
+from ..sim import SimulationSettings, Simulator, channel_for, hold_input, ramp_profile, read_log, step_profile
 
 __all__ = ["register"]
 
@@ -197,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
     tr = sim.run(inputs, x0=x0, t0=t0, metadata={
         "source": "pgnn-fit simulate", "input": args.input or f"{args.profile} to {args.u:g} %"})
     tr.write(out, force=args.force)
-    from ..plots._model import plot_trajectory
+    from ..plots.model import plot_trajectory
 
     plot_trajectory(tr, png, title=f"{cfg.kind.value} configuration, params {params.name}")
     print(f"wrote {out} ({len(tr)} samples at {args.fs:g} Hz) and {png}", file=sys.stderr)

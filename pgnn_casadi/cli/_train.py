@@ -10,30 +10,30 @@ import sys
 import warnings
 from pathlib import Path
 
-from .._outdir import check_output_dir
-from ..datasets import PressureSignal, data_hash, read_benchmark_table
 from ..errors import ConfigurationError, OutputExistsError
 from ..feedforward import FeedforwardKind
-from ..inverse import DiscreteInverse, InverseScheme
+from ..files import check_output_dir
 from ..learn import (
     STANDALONE_SETTINGS,
     ContractionGuard,
     Eq44Regularizer,
     LMSettings,
+    PressureSignal,
     TrainingSettings,
     benchmark_data,
+    data_hash,
     fit_physical_model,
     plant_record,
+    read_benchmark_table,
     recurrent_data,
     save_model,
     train_benchmark_nn,
     train_pgnn,
     train_standalone_nn,
 )
-from ..logs import read_log
-from ..params import load_parameters
-from ..reduce import ImposedSpeedModel, ReducedModel
-from ..units import parse_quantity
+from ..plant import load_parameters, parse_quantity
+from ..reduce import DiscreteInverse, ImposedSpeedModel, InverseScheme, ReducedModel
+from ..sim import read_log
 
 __all__ = ["register", "PhysicsSource"]
 
@@ -159,11 +159,11 @@ def _run(args: argparse.Namespace) -> int:
         plant = plant_record(params, Ts_s=args.Ts, signal=args.signal)
     save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force,
                plant=plant)
-    from ..export_casadi import write_casadi_functions
+    from ..feedforward import write_casadi_functions
 
-    write_casadi_functions(model, out, force=True)
+    write_casadi_functions(model.spec, out, force=True)
     if model.history.get("train_loss"):
-        from ..plots._learn import plot_lm_vs_adam, plot_loss_curves
+        from ..plots.learn import plot_lm_vs_adam, plot_loss_curves
 
         if kind is FeedforwardKind.BENCHMARK_NN:
             plot_lm_vs_adam(model.history, out / "loss.png")

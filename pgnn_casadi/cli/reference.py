@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from . import build_parser
+from ..cli import build_parser
 
 __all__ = ["BEGIN", "END", "cli_reference", "update_readme"]
 

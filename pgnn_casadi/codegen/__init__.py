@@ -7,7 +7,7 @@ model: :func:`replay` re-runs the manifest's test vectors from an export directo
 from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
 from ._c import CReal, compile_shared, generate_c, step_function_eng
 from ._examples import ExampleKind, example_spec
-from ._export import ContractionWarning, ExportResult, export, load_model_dir
+from ._export import ExportResult, export, load_model_dir
 from ._manifest import MANIFEST_FORMAT, ReplayResult, read_manifest, replay
 from ._plcopen import plcopen_to_st, plcopen_xml, validate_plcopen
 from ._scl import render_scl, scl_to_st
@@ -20,7 +20,6 @@ __all__ = [
     "STATUS_CODES",
     "Block",
     "CReal",
-    "ContractionWarning",
     "Dialect",
     "ExampleKind",
     "ExportOptions",

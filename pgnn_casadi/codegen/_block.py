@@ -82,6 +82,22 @@ class Precision(enum.Enum):
     REAL = "real"
     LREAL = "lreal"
 
+    @classmethod
+    def parse(cls, text: str | Precision) -> Precision:
+        """From its name, case-insensitive (``real``, ``LREAL``); a bad name is an :class:`ExportError`.
+
+        Examples
+        --------
+        >>> Precision.parse("LREAL")
+        <Precision.LREAL: 'lreal'>
+        """
+        if isinstance(text, Precision):
+            return text
+        try:
+            return cls(str(text).lower())
+        except ValueError:
+            raise ExportError(f"unknown precision {text!r}; choose real or lreal") from None
+
     @property
     def st_type(self) -> str:
         """IEC 61131-3 type name (``REAL`` or ``LREAL``)."""

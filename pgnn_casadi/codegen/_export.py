@@ -21,10 +21,10 @@ from typing import Any
 
 import casadi as ca
 
-from .._outdir import check_output_dir
-from .._version import __version__
-from ..errors import ArtefactError, ExportError, OutputExistsError
+from .. import __version__
+from ..errors import ArtefactError, ContractionWarning, ExportError, OutputExistsError
 from ..feedforward import FeedforwardSpec
+from ..files import check_output_dir
 from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
 from ._c import CReal, generate_c
 from ._manifest import MANIFEST_FORMAT, sha256_file
@@ -33,11 +33,7 @@ from ._scl import render_scl
 from ._st import feedforward_pou, render_st, test_program_pou
 from ._vectors import make_vectors
 
-__all__ = ["ContractionWarning", "ExportResult", "export", "load_model_dir"]
-
-
-class ContractionWarning(UserWarning):
-    """The exported recurrent model is not certified contractive (``contraction_bound() >= 1``)."""
+__all__ = ["ExportResult", "export", "load_model_dir"]
 
 
 class ExportResult(dict):
@@ -177,7 +173,7 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
         For a recurrent model whose ``contraction_bound()`` is 1 or more.
     """
     fmts = _parse_formats(formats)
-    prec = precision if isinstance(precision, Precision) else _parse_precision(precision)
+    prec = Precision.parse(precision)
     out = Path(out_dir)
     check_output_dir(out, inputs=[] if isinstance(model, FeedforwardSpec) else [model])
     _check_out_dir(out, force)
@@ -304,11 +300,6 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
     return res
 
 
-def _parse_precision(text: str) -> Precision:
-    try:
-        return Precision(str(text).lower())
-    except ValueError:
-        raise ExportError(f"unknown precision {text!r}; choose real or lreal") from None
 
 
 def _port(p: Any) -> dict[str, Any]:

@@ -30,15 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ExportError
+from ..errors import ExportError, OnnxAccuracyWarning
 from ..feedforward import Activation
 from ._block import Block
 
-__all__ = ["FeedforwardModule", "OnnxAccuracyWarning", "OnnxReport", "export_onnx", "float16_error", "run_onnx"]
+__all__ = ["FeedforwardModule", "OnnxReport", "export_onnx", "float16_error", "run_onnx"]
 
-
-class OnnxAccuracyWarning(UserWarning):
-    """onnxruntime and torch disagree by more than 1e-6 (relative) in float32."""
 
 try:  # torch is a dependency, but keep import errors readable
     import torch

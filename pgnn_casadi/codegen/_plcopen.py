@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .._version import __version__
+from .. import __version__
 from ..errors import ExportError
 from ._block import Precision
 from ._st import Dialect, PouSource, VarDecl, _fmt_value, render_body

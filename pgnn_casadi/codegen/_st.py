@@ -12,7 +12,7 @@ ST (CODESYS, TwinCAT, any IEC 61131-3 system), as Siemens SCL external source
   block in one scan and counts mismatches.
 * :func:`sx_function_pou` -- a ``FUNCTION_BLOCK`` transcribing the instruction list of any CasADi
   SX Function (``n_instructions``, ``instruction_id/input/output/constant``), e.g. the PI step of
-  :class:`pgnn_casadi.pi.DiscretePI`.
+  :class:`pgnn_casadi.sim.DiscretePI`.
 
 Examples
 --------

@@ -23,10 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from .._version import __version__
+from .. import __version__
 from ..errors import ArtefactError, OutputExistsError
 from ..feedforward import FeedforwardKind, FeedforwardSpec
-from ..params import ParameterSet
+from ..plant import ParameterSet
 from ._train import TrainedModel
 
 __all__ = ["ARTEFACT_FORMAT", "plant_record", "save_model", "load_model"]
@@ -58,7 +58,7 @@ def plant_record(params: ParameterSet, **physics: Any) -> dict[str, Any]:
 
     Examples
     --------
-    >>> from pgnn_casadi.params import paper_parameters
+    >>> from pgnn_casadi.plant import paper_parameters
     >>> r = plant_record(paper_parameters(), physics="derived")
     >>> r["params"], round(r["A_bar_m2"] * 1e6, 1), r["p_S_Pa"], r["physics"]
     ('paper', 936.5, 5500000.0, 'derived')

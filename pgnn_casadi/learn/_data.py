@@ -6,7 +6,7 @@ honest choice for time series: neighbouring samples at 250 Hz are nearly identic
 split would put near-copies of every validation sample into the training set and report an
 optimistic error. Mini-batches are shuffled *within* the training part.
 
-Rows are built per segment with :func:`pgnn_casadi.inverse.regressor_matrix`, so no regressor
+Rows are built per segment with :func:`pgnn_casadi.reduce.regressor_matrix`, so no regressor
 straddles the gap between two kept strokes.
 """
 
@@ -17,11 +17,11 @@ import enum
 
 import numpy as np
 
-from ..datasets import BenchmarkTable, PressureSignal, load_pressure
 from ..errors import ConfigurationError, LogFormatError
-from ..inverse import regressor_matrix
-from ..logs import Trajectory
-from ..params import ParameterSet
+from ..plant import ParameterSet
+from ..reduce import regressor_matrix
+from ..sim import Trajectory
+from ._datasets import BenchmarkTable, PressureSignal, load_pressure
 
 __all__ = [
     "SplitMode",
@@ -72,7 +72,7 @@ class RegressionData:
 
 
 def regression_rows(pL: np.ndarray, u: np.ndarray, t: np.ndarray) -> RegressionData:
-    """Rows of one contiguous series, all in ``train`` (see :func:`~pgnn_casadi.inverse.regressor_matrix`).
+    """Rows of one contiguous series, all in ``train`` (see :func:`~pgnn_casadi.reduce.regressor_matrix`).
 
     Examples
     --------

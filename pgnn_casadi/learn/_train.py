@@ -31,7 +31,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import torch
 
-from ..errors import ConfigurationError
+from ..errors import ConfigurationError, ContractionWarning
 from ..feedforward import (
     BENCHMARK_INPUTS,
     RECURRENT_INPUTS,
@@ -49,7 +49,6 @@ __all__ = [
     "TrainingSettings",
     "LMSettings",
     "TrainedModel",
-    "ContractionWarning",
     "train_pgnn",
     "train_standalone_nn",
     "train_benchmark_nn",
@@ -59,10 +58,6 @@ __all__ = [
     "STANDALONE_SETTINGS",
     "warn_if_not_contracting",
 ]
-
-
-class ContractionWarning(UserWarning):
-    """A trained recurrent model's certified contraction bound is >= 1."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,0 +1,61 @@
+"""The closed loop (Sec. 3.2): PI + feedforward force controller on the virtual rig, the
+experiments 3.2.1 and 3.2.2, and the studies over seeds, out-of-distribution conditions and perturbed
+plants.
+"""
+
+
+from ._controller import DEFAULT_SPEED_FILTER, LOG_NAMES, REFERENCE_NAMES, FeedforwardFeed, ForceController
+from ._experiments import (
+    ISE_UNIT,
+    PAPER_ISE,
+    ConstantForceSpeedSteps,
+    ControllerRun,
+    ExperimentKind,
+    ExperimentProfile,
+    ExperimentResult,
+    MonteCarloResult,
+    OodCondition,
+    OodResult,
+    Perturbation,
+    RandomForceRamps,
+    SeedStudy,
+    SeedVariation,
+    default_experiment,
+    ise,
+    monte_carlo,
+    ood_study,
+    run_experiment,
+    run_slugs,
+    seed_study,
+    write_experiment,
+)
+
+__all__ = [
+    "DEFAULT_SPEED_FILTER",
+    "ISE_UNIT",
+    "LOG_NAMES",
+    "PAPER_ISE",
+    "REFERENCE_NAMES",
+    "ConstantForceSpeedSteps",
+    "ControllerRun",
+    "ExperimentKind",
+    "ExperimentProfile",
+    "ExperimentResult",
+    "FeedforwardFeed",
+    "ForceController",
+    "MonteCarloResult",
+    "OodCondition",
+    "OodResult",
+    "Perturbation",
+    "RandomForceRamps",
+    "SeedStudy",
+    "SeedVariation",
+    "default_experiment",
+    "ise",
+    "monte_carlo",
+    "ood_study",
+    "run_experiment",
+    "run_slugs",
+    "seed_study",
+    "write_experiment",
+]

@@ -1,0 +1,377 @@
+"""Grey-box identification: least squares on the symbolic model with exact CasADi Jacobians.
+
+Fits any subset of the 17 model parameters (:data:`pgnn_casadi.plant.MODEL_PARAMETERS`) to one
+or more experiment logs, as the paper does for friction and leakage (Sec. 2.1.1, Eqs. 4, 5, 9)
+and for the material (Sec. 2.1.2, Eqs. 11-13):
+
+* residuals of the fitted channels weighted by their noise levels (given or estimated);
+* the model simulated exactly as :class:`~pgnn_casadi.sim.Simulator` does (RK4 sub-steps,
+  ``mapaccum``), with forward sensitivities by CasADi AD, so the Jacobian is exact;
+* single or multiple shooting, scaled unknowns, bounds, fixed parameters, initial states taken
+  from the log or estimated;
+* a projected Levenberg-Marquardt method on the Gauss-Newton model
+  (:mod:`pgnn_casadi.identify`), and the Gauss-Newton covariance for standard errors,
+  95 % intervals, correlations and identifiability warnings (:mod:`pgnn_casadi.identify`).
+
+Typical use::
+
+    job = load_job("identification/paper_rig/job.toml")
+    result = identify(job)
+    write_outputs(result, "out/", job=job)
+
+Examples
+--------
+Recover the viscous friction of the paper's cylinder from a short simulated step response:
+
+>>> import numpy as np
+>>> from pgnn_casadi.plant import paper_parameters
+>>> from pgnn_casadi.plant import FreeCylinder
+>>> from pgnn_casadi.sim import Simulator, SimulationSettings
+>>> ps = paper_parameters()
+>>> cfg = FreeCylinder(ps)
+>>> sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4))
+>>> u = np.r_[np.zeros(5), np.full(95, 14.0)]
+>>> log = sim.run({"u": u}, x0=cfg.state(x=-0.15))
+>>> exp = make_experiment(log, name="step", fit=("v_mm_s", "pA_bar", "pB_bar"),
+...                       noise={"v_mm_s": 2e-4, "pA_bar": 5e3, "pB_bar": 5e3})
+>>> job = IdentificationJob.build(ps, ["sigma"], [exp], initial={"sigma": 1500.0},
+...                               options=FitOptions(jit=False, max_step=2.5e-4))
+>>> res = identify(job)
+>>> res.converged, round(res.estimates["sigma"], 3)
+(True, 2000.0)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import IdentificationError, OutputExistsError
+from ..plant import write_parameter_file
+from ..sim import channel_for
+from ._jit import compiler, is_cached
+from ._job import (
+    FitOptions,
+    IdentificationJob,
+    LoggedExperiment,
+    LogKind,
+    Shooting,
+    load_job,
+    make_experiment,
+    model_parameter_units,
+)
+from ._problem import Problem, _NonFinite, estimate_noise
+from ._result import (
+    ExperimentFit,
+    FitResult,
+    covariance,
+    identifiability_warnings,
+    nrmse_fit,
+    report_markdown,
+    robust_covariance,
+    updated_parameters,
+)
+from ._solver import Iteration, Point, solve
+
+__all__ = [
+    "LoggedExperiment",
+    "ExperimentFit",
+    "LogKind",
+    "FitOptions",
+    "FitResult",
+    "IdentificationJob",
+    "Iteration",
+    "Shooting",
+    "estimate_noise",
+    "identify",
+    "load_job",
+    "make_experiment",
+    "nrmse_fit",
+    "write_outputs",
+]
+
+#: Progress callback: receives a message string or an :class:`Iteration`.
+Progress = Callable[["str | Iteration"], None]
+
+
+def _t_quantile(dof: int) -> float:
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom (1.96 for large dof)."""
+    from scipy.special import stdtrit  # scipy.stats would cost half a second to import
+
+    return float(stdtrit(max(dof, 1), 0.975))
+
+
+def identify(
+    job: IdentificationJob,
+    *,
+    options: FitOptions | None = None,
+    progress: Progress | None = None,
+) -> FitResult:
+    """Fit the job's free parameters; see the module docstring.
+
+    Parameters
+    ----------
+    job
+        A validated job (:func:`load_job` or :meth:`IdentificationJob.build`).
+    options
+        Solver options; default: the job's own (``[solver]`` and ``[simulation]`` sections).
+    progress
+        Called with status messages (``str``) and after every iteration (:class:`Iteration`).
+
+    Returns
+    -------
+    FitResult
+        Also when the iteration limit is reached (then ``converged`` is false and a warning says
+        so).
+
+    Raises
+    ------
+    IdentificationError
+        If the model cannot be simulated at the initial values (e.g. NaN).
+    """
+    opts = options if options is not None else job.options
+    say = progress if progress is not None else (lambda _m: None)
+    t_start = time.perf_counter()
+    jit = opts.jit if opts.jit is not None else compiler() is not None
+    problem = Problem(job, jit=False, max_step=opts.max_step)
+    if jit:
+        problem = _compile(job, problem, opts, say)
+    n_res = problem.n_residuals
+    say(f"{len(job.experiments)} experiment(s), {n_res} residuals, {problem.nz} unknowns "
+        f"({problem.n_theta} parameters), {problem.n_constraints} continuity constraints")
+
+    def evaluate(z: np.ndarray, jacobian: bool) -> Point:
+        try:
+            return problem.evaluate(z, jacobian=jacobian)
+        except _NonFinite as exc:
+            raise FloatingPointError(exc.experiment) from None
+
+    z0 = problem.z0()
+    lo, hi = problem.bounds()
+    try:
+        evaluate(z0, False)
+    except FloatingPointError as exc:
+        raise IdentificationError(
+            f"{job.source or 'job'}: the model cannot be simulated at the initial values "
+            f"(experiment {exc}: NaN or inf); check [initial], the initial states and the inputs"
+        ) from None
+    outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance,
+                    progress=say)
+    say(outcome.message)
+    z = outcome.z
+    pt = outcome.point
+    nt = problem.n_theta
+    n_unknown = problem.nz - problem.n_constraints
+    dof = max(n_res - n_unknown, 1)
+    vf = 2.0 * pt.cost / dof
+    final = pt  # the solver's last point carries the Jacobian and the score series
+    cov_s, bad = covariance(final.H, final.C, nt)
+    factor = max(1.0, vf)
+    scales = problem.scales
+    cov_gn = cov_s * np.outer(scales, scales) * factor
+    se_gn = np.sqrt(np.maximum(np.diag(cov_gn), 0.0))
+    cov_rb = robust_covariance(final.H, final.C, final.scores, nt) * np.outer(scales, scales)
+    se_rb = np.sqrt(np.maximum(np.diag(cov_rb), 0.0))
+    se = np.maximum(se_gn, se_rb)
+    se[bad] = math.inf
+    se_gn[bad] = math.inf
+    se_rb[bad] = math.inf
+    cov = cov_gn
+    theta = problem.theta(z)
+    tq = _t_quantile(dof)
+    names = job.free
+    est = {n: float(v) for n, v in zip(names, theta, strict=True)}
+    std = {n: float(v) for n, v in zip(names, se, strict=True)}
+    std_gn = {n: float(v) for n, v in zip(names, se_gn, strict=True)}
+    std_rb = {n: float(v) for n, v in zip(names, se_rb, strict=True)}
+    ci = {n: (est[n] - tq * std[n], est[n] + tq * std[n]) for n in names}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(se_gn, se_gn)
+    corr[np.ix_(bad, np.ones(nt, bool))] = np.nan
+    corr[np.ix_(np.ones(nt, bool), bad)] = np.nan
+    for i in range(nt):
+        corr[i, i] = 1.0 if not bad[i] else np.nan
+    warnings, flagged = _warnings(job, problem, outcome, est, std, ci, corr, vf, z)
+    experiments, fit_pct = _experiment_fits(problem, z)
+    params = updated_parameters(job.params, est)
+    return FitResult(
+        names=names, estimates=est, initial=dict(job.initial), std_error=std,
+        std_error_gn=std_gn, std_error_robust=std_rb,
+        bounds=dict(job.bounds), ci95=ci, correlation=corr, cost=float(pt.cost),
+        variance_factor=float(vf), n_residuals=n_res, dof=dof, converged=outcome.converged,
+        iterations=outcome.iterations, message=outcome.message,
+        seconds=time.perf_counter() - t_start, warnings=tuple(warnings), fit_percent=fit_pct,
+        experiments=experiments, params=params, history=outcome.history,
+        job_source=job.source, poorly_identifiable=flagged,
+    )
+
+
+def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Progress) -> Problem:
+    missing = set()
+    for d in problem.data:
+        for fn in problem._build(d):  # the uncompiled Functions: their C source is the cache key
+            if not is_cached(fn):
+                missing.add(id(fn))
+    missing = len(missing)
+    if missing:
+        say(f"compiling {missing} model Function(s) with the C compiler (once; cached for later "
+            f"runs, about 10-30 s each)")
+    compiled_problem = Problem(job, jit=True, max_step=opts.max_step)
+    compiled_problem.functions_ready()
+    return compiled_problem
+
+
+def _warnings(job: IdentificationJob, problem: Problem, outcome: object, est: dict, std: dict,
+              ci: dict, corr: np.ndarray, vf: float, z: np.ndarray) -> tuple[list[str], tuple[str, ...]]:
+    units = model_parameter_units()
+    out = []
+    if not outcome.converged:
+        out.append(f"not converged: {outcome.message}; the estimates are the last iterate. Raise "
+                   f"max_iter ([solver] or --max-iter), improve [initial] values or try "
+                   f"shooting = \"multiple\"")
+    ident, flagged = identifiability_warnings(job.free, est, std, ci, corr)
+    out += ident
+    for n in job.free:
+        lo, hi = job.bounds[n]
+        v = est[n]
+        tol = 1e-9 * max(abs(v), 1e-300)
+        if abs(v - lo) <= tol or abs(v - hi) <= tol:
+            side = "lower" if abs(v - lo) <= tol else "upper"
+            out.append(f"{n} ended at its {side} bound {v:.6g} {units[n]}: the best fit lies at or "
+                       f"beyond it and its interval ignores the bound; widen [bounds] if physical")
+    out += _data_warnings(problem)
+    if vf > 2.0:
+        out.append(f"the weighted residuals are {math.sqrt(vf):.2f} times the noise levels "
+                   f"(variance factor {vf:.3g}): the model does not explain the data down to the "
+                   f"noise (unmodelled dynamics, wrong fixed parameters, or noise levels too "
+                   f"small); the confidence intervals were widened by this factor, but "
+                   f"systematic errors are not random and may still bias the estimates")
+    return out, flagged
+
+
+def _data_warnings(problem: Problem) -> list[str]:
+    """Noise estimates at their floor, and fitted positions started from one noisy logged sample."""
+    out = []
+    for d in problem.data:
+        e = d.experiment
+        for k, c in enumerate(e.fit):
+            if d.sigma_at_floor and d.sigma_at_floor[k]:
+                out.append(f"experiment {e.name}: the noise of {c} estimated from the data is at its "
+                           f"floor ({channel_for(c).to_log(d.sigma[k]):.3g}): the channel is quantised or "
+                           f"noiseless, so its residuals dominate the fit and the intervals mean little; "
+                           f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
+                           f"sensor)")
+        if d.multiple:
+            continue  # every interval start is estimated
+        for k, c in enumerate(e.fit):
+            s = channel_for(c).si_name
+            # positions integrate the speed and never forget a start error (pressures and speeds
+            # relax within milliseconds)
+            if s not in ("x", "x2") or s not in d.config.state_names or s in e.initial_state:
+                continue
+            i = d.config.state_names.index(s)
+            if i in d.est_idx or not d.sigma[k] > 0:
+                continue
+            out.append(f"experiment {e.name}: {s} starts from the first logged sample of {c}, which is "
+                       f"also fitted: one noise sample ({channel_for(c).to_log(d.sigma[k]):.3g}) of start "
+                       f"error then biases the estimates; add \"{s}\" to x0 (estimate it) or leave "
+                       f"{c} out of fit")
+    return out
+
+
+def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentFit, ...], dict]:
+    sims = problem.simulate(z)
+    fits = []
+    pct: dict[str, dict[str, float]] = {}
+    for d, Y in zip(problem.data, sims, strict=True):
+        e = d.experiment
+        meas = []
+        simu = []
+        fp = {}
+        noise = {}
+        for k, c in enumerate(e.fit):
+            ch = channel_for(c)
+            ym = ch.to_log(d.Y[k])
+            ys = ch.to_log(Y[k])
+            meas.append(ym)
+            simu.append(ys)
+            fp[c] = nrmse_fit(ym, ys)
+            noise[c] = (float(ch.to_log(d.sigma[k])), bool(d.sigma_given[k]))
+        pct[e.name] = fp
+        x0 = problem.initial_state(d, z)
+        fits.append(ExperimentFit(
+            name=e.name, kind=e.kind, source=e.source, t=e.log.t,
+            u=d.W[d.config.input_index("u")], channels=e.fit, measured=np.array(meas),
+            simulated=np.array(simu), noise=noise, fit_percent=fp,
+            x0={s: float(v) for s, v in zip(d.config.state_names, x0, strict=True)},
+            shooting=e.shooting, intervals=len(d.intervals)))
+    return tuple(fits), pct
+
+
+# ---------------------------------------------------------------------- outputs
+def write_outputs(
+    result: FitResult,
+    out_dir: str | os.PathLike[str],
+    *,
+    job: IdentificationJob | None = None,
+    force: bool = False,
+    figures: Callable[[FitResult, Path], Sequence[Path]] | None = None,
+) -> Path:
+    """Write ``params.json``, ``params.toml`` (+ its valve CSV), ``report.md`` and figures.
+
+    Everything is built in a temporary directory next to ``out_dir`` and renamed into place only
+    when complete, so a failure (or a refusal) leaves an earlier ``out_dir`` untouched.
+
+    Parameters
+    ----------
+    result
+        The fit.
+    out_dir
+        Output directory; must not exist unless ``force``.
+    job
+        The job (adds the model description to the report).
+    force
+        Replace an existing ``out_dir``.
+    figures
+        ``figures(result, directory) -> paths`` writing PNGs (e.g.
+        :func:`pgnn_casadi.plots.identify.plot_fit`); none when ``None``.
+
+    Raises
+    ------
+    OutputExistsError
+        If ``out_dir`` exists and ``force`` is false.
+    """
+    out = Path(out_dir)
+    if out.exists() and not force:
+        raise OutputExistsError(f"output directory {out} exists; refusing to overwrite it (use "
+                                f"--force, or choose another --out)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        (tmp / "params.json").write_text(result.json_text(), encoding="utf-8")
+        header = (f"Identified by pgnn-casadi from {result.job_source or 'a job built in code'}"
+                  f"\nfree: {', '.join(result.names)}; converged: {result.converged}")
+        write_parameter_file(result.params, tmp / "params.toml", header=header)
+        names = [p.name for p in figures(result, tmp)] if figures is not None else []
+        (tmp / "report.md").write_text(report_markdown(result, job=job, figures=names),
+                                       encoding="utf-8")
+        os.chmod(tmp, 0o755)  # mkdtemp makes it private; the result is an ordinary directory
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+            os.replace(out, old / out.name)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+

@@ -1,0 +1,604 @@
+"""The least-squares problem of an identification job, built from CasADi Functions.
+
+For every experiment the fitted model is the job's configuration (free cylinder, prescribed motion
+or process) simulated exactly as :class:`pgnn_casadi.sim.Simulator` does: the sample step
+``Simulator.step`` (fixed-step RK4 sub-steps), repeated with ``mapaccum``. Its exact forward
+sensitivities are propagated along with the state by CasADi AD::
+
+    sens_step(x, S, w, p, D) -> (x_next, S_next, y, dy)
+    S_next = d x_next/d(x, p) [S; D],     dy = d y/d(x, p) [S; D]
+
+with ``D`` mapping the scaled free parameters into the 17-entry model parameter vector and ``S``
+the sensitivity of the state to the unknowns (scaled parameters and scaled initial or node
+states). One call gives the residual and its exact Jacobian; nothing is differenced.
+
+Unknowns ``z`` (all scaled to order one): the free parameters divided by their scales, then for
+each experiment the estimated initial states and, with multiple shooting, the states at the start
+of every further interval (divided by :data:`STATE_SCALES`).
+
+Examples
+--------
+>>> parameter_scale("C_i", 0.0)
+1e-12
+>>> estimate_noise(np.zeros(10))
+0.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+
+from ..errors import IdentificationError
+from ..plant import (
+    MODEL_PARAMETERS,
+    Configuration,
+    FreeCylinder,
+    ModelOptions,
+    ParameterSet,
+    PrescribedMotion,
+    Process,
+    SpoolDynamics,
+    ValveCharacteristic,
+)
+from ..sim import SimulationSettings, Simulator, channel_for
+from ._jit import compiled
+from ._job import IdentificationJob, LoggedExperiment, LogKind, Shooting, model_parameter_kind
+
+__all__ = [
+    "STATE_SCALES",
+    "ExperimentData",
+    "Linearization",
+    "Problem",
+    "build_problem",
+    "estimate_noise",
+    "parameter_scale",
+]
+
+#: Scale of each state in the unknowns (SI): 1 cm, 1 cm/s, 1 bar, 100 N, 1 %, 1000 %/s.
+STATE_SCALES: dict[str, float] = {"x": 1e-2, "v": 1e-2, "pA": 1e5, "pB": 1e5, "pA2": 1e5,
+                                  "pB2": 1e5, "F_lag": 1e2, "u_spool": 1.0, "du_spool": 1e3}
+
+#: Typical magnitude per physical kind, used to scale a parameter whose start value is zero.
+_KIND_SCALES: dict[str, float] = {
+    "mass": 1.0, "area": 1e-3, "pressure": 1e5, "volume": 1e-4, "leakage": 1e-12,
+    "damping": 1e3, "force": 1e2, "velocity": 1e-3, "time": 1e-3, "length": 1e-1,
+    "dimensionless": 1.0,
+}
+
+
+def parameter_scale(name: str, initial: float) -> float:
+    """Scale of a free parameter: ``|initial|``, or a typical magnitude of its kind if zero."""
+    if initial != 0.0 and math.isfinite(initial):
+        return abs(float(initial))
+    return _KIND_SCALES[model_parameter_kind(name)]
+
+
+def estimate_noise(y: np.ndarray) -> float:
+    """Robust noise level (standard deviation) of a sampled signal from its second differences.
+
+    For white noise of standard deviation ``s`` on a smooth signal, the second difference has
+    standard deviation ``sqrt(6) s``; the median absolute deviation makes the estimate
+    insensitive to the (rare) samples where the signal itself bends sharply, e.g. at a step.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> t = np.linspace(0.0, 1.0, 20000)
+    >>> round(estimate_noise(np.sin(3 * t) + rng.normal(0.0, 0.5, t.size)), 2)
+    0.5
+    """
+    y = np.asarray(y, dtype=float)
+    if y.size < 5:
+        return 0.0
+    d2 = np.diff(y, 2)
+    mad = float(np.median(np.abs(d2 - np.median(d2))))
+    return 1.482602218505602 * mad / math.sqrt(6.0)
+
+
+# ---------------------------------------------------------------------- CasADi functions
+def _configuration(kind: LogKind, params: ParameterSet, spool: SpoolDynamics | None) -> Configuration:
+    cls = {LogKind.FREE: FreeCylinder, LogKind.PRESCRIBED_MOTION: PrescribedMotion,
+           LogKind.PROCESS: Process}[kind]
+    return cls(params, options=ModelOptions(), spool=spool)
+
+
+def _sample_functions(
+    kind: LogKind, valve: ValveCharacteristic, stroke: float, spool: SpoolDynamics | None,
+    fs: float, max_step: float, out_idx: tuple[int, ...], nd: int, jit: bool, params: ParameterSet,
+) -> tuple[ca.Function, ca.Function]:
+    """``sample(x, w, p) -> (x_next, y)`` and ``sens_sample(x, S, w, p, D) -> (x_next, S_next, y, dy)``.
+
+    ``params`` only supplies what the configuration bakes into its equations (valve table,
+    stroke), which is also part of the cache key. With ``jit`` both are compiled.
+    """
+    plain, sens = _symbolic_functions(kind, valve, stroke, spool, fs, max_step, out_idx, nd, params)
+    return _compiled_pair(plain, sens, jit)
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_pair(plain: ca.Function, sens: ca.Function, jit: bool) -> tuple[ca.Function, ca.Function]:
+    return compiled(plain, jit=jit), compiled(sens, jit=jit)
+
+
+@functools.lru_cache(maxsize=64)
+def _symbolic_functions(
+    kind: LogKind, valve: ValveCharacteristic, stroke: float, spool: SpoolDynamics | None,
+    fs: float, max_step: float, out_idx: tuple[int, ...], nd: int, params: ParameterSet,
+) -> tuple[ca.Function, ca.Function]:
+    cfg = _configuration(kind, params, spool)
+    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
+    nx, nw, npar = cfg.nx, cfg.nw, len(MODEL_PARAMETERS)
+    x = ca.SX.sym("x", nx)
+    w = ca.SX.sym("w", nw)
+    p = ca.SX.sym("p", npar)
+    S = ca.SX.sym("S", nx, nd)
+    D = ca.SX.sym("D", npar, nd)
+    x_next = sim.step(x, w, p)
+    y_all = cfg.output(x, w, p)
+    y = ca.vertcat(*[y_all[i] for i in out_idx])
+    tag = f"{kind.value}_{nd}"
+    plain = ca.Function(f"id_sample_{tag}", [x, w, p], [x_next, y], ["x", "w", "p"], ["x_next", "y"])
+    xp = ca.vertcat(x, p)
+    seeds = ca.vertcat(S, D)
+    S_next = ca.jtimes(x_next, xp, seeds)
+    dy = ca.jtimes(y, xp, seeds)
+    outs = ca.cse([x_next, S_next, y, dy])
+    sens = ca.Function(f"id_sens_{tag}", [x, S, w, p, D], outs, ["x", "S", "w", "p", "D"],
+                       ["x_next", "S_next", "y", "dy"])
+    return plain, sens
+
+
+@functools.lru_cache(maxsize=64)
+def _simulator(kind: LogKind, valve: ValveCharacteristic, stroke: float,
+               spool: SpoolDynamics | None, fs: float, max_step: float,
+               params: ParameterSet) -> Simulator:
+    """A Simulator of the configuration (for the initial and final simulations), cached."""
+    return Simulator(_configuration(kind, params, spool), SimulationSettings(fs=fs, max_step=max_step))
+
+
+@functools.lru_cache(maxsize=256)
+def _horizons(
+    plain: ca.Function, sens: ca.Function, n: int, k: int
+) -> tuple[ca.Function, ca.Function]:
+    """Simulation and sensitivity over ``k`` intervals of ``n`` samples (mapaccum, then map)."""
+    nx = plain.size1_in(0)
+    nw = plain.size1_in(1)
+    npar = plain.size1_in(2)
+    nd = sens.size2_in(1)
+    x0 = ca.MX.sym("x0", nx)
+    W = ca.MX.sym("W", nw, n)
+    p = ca.MX.sym("p", npar)
+    acc = plain.mapaccum("id_acc", n)
+    X, Y = acc(x0, W, ca.repmat(p, 1, n))
+    sim = ca.Function("id_simulate", [x0, W, p], [Y, X[:, n - 1]], ["x0", "W", "p"], ["Y", "x_end"])
+    S0 = ca.MX.sym("S0", nx, nd)
+    D = ca.MX.sym("D", npar, nd)
+    acc_s = sens.mapaccum("id_acc_sens", n, 2)
+    Xs, Ss, Ys, dYs = acc_s(x0, S0, W, ca.repmat(p, 1, n), ca.repmat(D, 1, n))
+    sen = ca.Function("id_sensitivity", [x0, S0, W, p, D], [Ys, dYs, Xs[:, n - 1], Ss[:, -nd:]],
+                      ["x0", "S0", "W", "p", "D"], ["Y", "dY", "x_end", "S_end"])
+    if k > 1:
+        sim = sim.map(k)
+        sen = sen.map(k)
+    return sim, sen
+
+
+# ---------------------------------------------------------------------- data
+@dataclasses.dataclass(frozen=True, eq=False)
+class ExperimentData:
+    """Numeric arrays of one experiment prepared for the fit (SI).
+
+    Attributes
+    ----------
+    experiment
+        The experiment.
+    config
+        The configuration that simulates it.
+    W
+        Inputs, ``nw x n``.
+    Y
+        Measured fitted channels, ``nc x n``.
+    out_idx
+        Rows of the configuration's outputs that are fitted.
+    sigma
+        Noise level of each fitted channel (SI).
+    sigma_given
+        Whether each noise level came from the job (else estimated from the data).
+    x0
+        Initial state from the log / job (start of the estimation for estimated states).
+    est_idx
+        Indices of estimated initial states.
+    x_scale
+        Scale of every state.
+    intervals
+        ``(start, length)`` of the shooting intervals (one for single shooting).
+    sigma_at_floor
+        Whether each estimated noise level hit its floor (a quantised or noiseless channel).
+    """
+
+    experiment: LoggedExperiment
+    config: Configuration
+    W: np.ndarray
+    Y: np.ndarray
+    out_idx: tuple[int, ...]
+    sigma: np.ndarray
+    sigma_given: tuple[bool, ...]
+    x0: np.ndarray
+    est_idx: tuple[int, ...]
+    x_scale: np.ndarray
+    intervals: tuple[tuple[int, int], ...]
+    sigma_at_floor: tuple[bool, ...] = ()
+
+    @property
+    def multiple(self) -> bool:
+        """True for multiple shooting (more than one interval)."""
+        return len(self.intervals) > 1
+
+    @property
+    def state_dirs(self) -> tuple[int, ...]:
+        """States with a sensitivity direction: estimated ones, or all with multiple shooting."""
+        return tuple(range(self.config.nx)) if self.multiple else self.est_idx
+
+
+def _inputs(exp: LoggedExperiment, cfg: Configuration) -> np.ndarray:
+    log = exp.log
+    n = len(log)
+    W = np.zeros((cfg.nw, n))
+    for i, name in enumerate(cfg.input_names):
+        if name in exp.inputs:
+            W[i] = exp.inputs[name]
+        elif channel_for(name).column in log:
+            W[i] = log.si(name)
+        elif name == "F_ext":
+            W[i] = 0.0
+        else:  # load_job checks this; jobs built in code may not
+            raise IdentificationError(f"experiment {exp.name}: input {name} "
+                                      f"({channel_for(name).column}) is missing from the log")
+    return W
+
+
+def _initial_state(exp: LoggedExperiment, cfg: Configuration, W: np.ndarray) -> np.ndarray:
+    x0 = np.zeros(cfg.nx)
+    log = exp.log
+    for i, s in enumerate(cfg.state_names):
+        if s in exp.initial_state:
+            x0[i] = exp.initial_state[s]
+        elif s == "u_spool":
+            x0[i] = W[cfg.input_index("u"), 0]
+        elif s in ("du_spool", "F_lag"):
+            x0[i] = 0.0
+        elif channel_for(s).column in log:
+            x0[i] = float(log.si(s)[0])
+        else:
+            raise IdentificationError(f"experiment {exp.name}: initial state {s} has no logged "
+                                      f"channel; give it as initial_state.{s}")
+    return x0
+
+
+def _intervals(n: int, exp: LoggedExperiment) -> tuple[tuple[int, int], ...]:
+    if exp.shooting is Shooting.SINGLE:
+        return ((0, n),)
+    m = max(2, int(round(exp.interval * exp.fs)))
+    k = max(1, n // m)
+    starts = [i * m for i in range(k)]
+    lengths = [m] * k
+    lengths[-1] = n - starts[-1]  # the last interval takes the remainder
+    return tuple(zip(starts, lengths, strict=True))
+
+
+def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | None) -> ExperimentData:
+    """Arrays of an experiment (inputs, measurements, noise levels, initial state)."""
+    cfg = _configuration(exp.kind, params, spool)
+    W = _inputs(exp, cfg)
+    out_idx = tuple(cfg.output_index(channel_for(c).si_name) for c in exp.fit)
+    Y = np.vstack([exp.log.si(channel_for(c).si_name) for c in exp.fit])
+    sigma = np.zeros(len(exp.fit))
+    given = []
+    at_floor = []
+    for i, c in enumerate(exp.fit):
+        if c in exp.noise:
+            sigma[i] = exp.noise[c]
+            given.append(True)
+            at_floor.append(False)
+        else:
+            s = estimate_noise(Y[i])
+            floor = 1e-9 * max(float(np.ptp(Y[i])), float(np.abs(Y[i]).max()), 1e-30)
+            sigma[i] = max(s, floor)
+            given.append(False)
+            at_floor.append(bool(s <= floor))
+    x0 = _initial_state(exp, cfg, W)
+    est_idx = tuple(cfg.state_names.index(s) for s in exp.estimate_x0)
+    x_scale = np.array([STATE_SCALES.get(s, 1.0) for s in cfg.state_names])
+    return ExperimentData(exp, cfg, W, Y, out_idx, sigma, tuple(given), x0, est_idx, x_scale,
+                          _intervals(len(exp.log), exp), tuple(at_floor))
+
+
+# ---------------------------------------------------------------------- the problem
+@dataclasses.dataclass(frozen=True, eq=False)
+class Linearization:
+    """Cost and Gauss-Newton model of the problem at a point ``z``.
+
+    ``cost = 0.5 |r|^2``; ``g = J^T r`` and ``H = J^T J`` (dense for single shooting, sparse
+    otherwise; ``None`` when not requested); ``c`` the continuity residuals and ``C`` their
+    Jacobian (sparse; empty without multiple shooting). ``channel_ss`` holds the weighted sum of
+    squares per experiment and fitted channel. ``scores`` (with the Jacobian) holds per experiment
+    ``(global indices, s)`` with ``s[k] = sum_c J[c, k]^T r[c, k]`` the per-sample score series
+    (``n x len(indices)``, in time order) used by the robust covariance.
+    """
+
+    cost: float
+    c: np.ndarray
+    g: np.ndarray | None = None
+    H: object | None = None
+    C: object | None = None
+    channel_ss: tuple[np.ndarray, ...] = ()
+    scores: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+
+
+class Problem:
+    """The scaled least-squares problem of a job (see the module docstring).
+
+    Parameters
+    ----------
+    job
+        The identification job.
+    jit
+        Compile the Functions (see :mod:`pgnn_casadi.identify`).
+    max_step
+        Largest RK4 step (s) of the simulation.
+    """
+
+    def __init__(self, job: IdentificationJob, *, jit: bool, max_step: float) -> None:
+        self.job = job
+        self.free = job.free
+        self.p_base = np.concatenate([job.params.vector(), [1.0]])
+        self.scales = np.array([parameter_scale(n, job.initial[n]) for n in job.free])
+        self.free_idx = tuple(MODEL_PARAMETERS.index(n) for n in job.free)
+        self.data = tuple(prepare(e, job.params, job.spool) for e in job.experiments)
+        self.n_theta = len(job.free)
+        self.jit = jit
+        self.max_step = max_step
+        # layout of the unknowns
+        offsets = []
+        k = self.n_theta
+        for d in self.data:
+            est0 = k
+            k += len(d.est_idx)
+            nodes = k
+            k += d.config.nx * (len(d.intervals) - 1)
+            offsets.append((est0, nodes))
+        self.offsets = tuple(offsets)
+        self.nz = k
+        self.n_constraints = sum(d.config.nx * (len(d.intervals) - 1) for d in self.data)
+        self.n_residuals = sum(d.Y.size for d in self.data)
+        self._functions = tuple(self._build(d) for d in self.data)
+
+    # ------------------------------------------------------------- functions
+    def _build(self, d: ExperimentData) -> tuple[ca.Function, ca.Function]:
+        nd = self.n_theta + len(d.state_dirs)
+        exp = d.experiment
+        return _sample_functions(exp.kind, self.job.params.valve, self.job.params.stroke,
+                                 self.job.spool, float(exp.fs), float(self.max_step), d.out_idx, nd,
+                                 self.jit, self.job.params)
+
+    def _sim(self, d: ExperimentData) -> Simulator:
+        e = d.experiment
+        return _simulator(e.kind, self.job.params.valve, self.job.params.stroke, self.job.spool,
+                          float(e.fs), float(self.max_step), self.job.params)
+
+    def functions_ready(self) -> None:
+        """Build (and compile) every Function now."""
+        for (plain, sens), d in zip(self._functions, self.data, strict=True):
+            for _, k, n in self._groups(d):
+                _horizons(plain, sens, n, k)
+
+    @staticmethod
+    def _groups(d: ExperimentData) -> list[tuple[list[int], int, int]]:
+        """Intervals grouped by length: ``(interval indices, count, length)``."""
+        groups: dict[int, list[int]] = {}
+        for i, (_, length) in enumerate(d.intervals):
+            groups.setdefault(length, []).append(i)
+        return [(idx, len(idx), n) for n, idx in groups.items()]
+
+    # ------------------------------------------------------------- unknowns
+    def z0(self) -> np.ndarray:
+        """Start point: initial parameter values, states from the log / initial simulation."""
+        z = np.zeros(self.nz)
+        z[: self.n_theta] = np.array([self.job.initial[n] for n in self.free]) / self.scales
+        for d, (est0, nodes) in zip(self.data, self.offsets, strict=True):
+            for j, i in enumerate(d.est_idx):
+                z[est0 + j] = d.x0[i] / d.x_scale[i]
+            if d.multiple:
+                X = self._node_guess(d, z)
+                z[nodes: nodes + X.size] = (X / d.x_scale[:, None]).T.ravel()
+        return z
+
+    def _node_guess(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
+        """Node states (nx x K-1): a simulation from x0, with logged states taken from the log."""
+        X, _ = self._sim(d).run_arrays(d.W.T, x0=self.initial_state(d, z), p=self.parameters(z))
+        starts = [s for s, _ in d.intervals[1:]]
+        nodes = X[starts].T.copy()
+        log = d.experiment.log
+        for i, s in enumerate(d.config.state_names):
+            try:
+                col = channel_for(s).column
+            except KeyError:
+                continue
+            if col in log:
+                nodes[i] = log.si(s)[starts]
+        return nodes
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled lower and upper bounds of the unknowns (states unbounded)."""
+        lo = np.full(self.nz, -np.inf)
+        hi = np.full(self.nz, np.inf)
+        for j, n in enumerate(self.free):
+            lo[j], hi[j] = (b / self.scales[j] for b in self.job.bounds[n])
+        return lo, hi
+
+    def parameters(self, z: np.ndarray) -> np.ndarray:
+        """Model parameter vector (17 entries, SI) at ``z``."""
+        p = self.p_base.copy()
+        p[list(self.free_idx)] = z[: self.n_theta] * self.scales
+        return p
+
+    def initial_state(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
+        """Initial state (SI) of an experiment at ``z``."""
+        est0, _ = self.offsets[self.data.index(d)]
+        x0 = d.x0.copy()
+        for j, i in enumerate(d.est_idx):
+            x0[i] = z[est0 + j] * d.x_scale[i]
+        return x0
+
+    def theta(self, z: np.ndarray) -> np.ndarray:
+        """Free parameters (SI) at ``z``."""
+        return z[: self.n_theta] * self.scales
+
+    # ------------------------------------------------------------- evaluation
+    def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
+        """Cost (and with ``jacobian`` the Gauss-Newton model and the score series) at ``z``."""
+        p = self.parameters(z)
+        nt = self.n_theta
+        cost = 0.0
+        cons: list[np.ndarray] = []
+        H = np.zeros((self.nz, self.nz)) if jacobian else None
+        g = np.zeros(self.nz) if jacobian else None
+        C_rows: list[np.ndarray] = []
+        C_cols: list[np.ndarray] = []
+        C_vals: list[np.ndarray] = []
+        row0 = 0
+        channel_ss = []
+        score_list = []
+        for d, (plain, sens), (est0, nodes) in zip(self.data, self._functions, self.offsets,
+                                                   strict=True):
+            nx = d.config.nx
+            K = len(d.intervals)
+            starts = np.empty((nx, K))
+            starts[:, 0] = self.initial_state(d, z)
+            if K > 1:
+                starts[:, 1:] = (z[nodes: nodes + nx * (K - 1)].reshape(K - 1, nx)
+                                 * d.x_scale).T
+            sdirs = d.state_dirs
+            nd = nt + len(sdirs)
+            # global index of every local direction, per interval
+            gidx = np.empty((K, nd), dtype=int)
+            gidx[:, :nt] = np.arange(nt)
+            for j, i in enumerate(sdirs):
+                gidx[0, nt + j] = est0 + d.est_idx.index(i) if i in d.est_idx else -1
+            for k in range(1, K):
+                gidx[k, nt:] = nodes + (k - 1) * nx + np.arange(nx)
+            D = np.zeros((len(MODEL_PARAMETERS), nd))
+            for j, i in enumerate(self.free_idx):
+                D[i, j] = self.scales[j]
+            S0 = np.zeros((nx, nd))
+            for j, i in enumerate(sdirs):
+                S0[i, nt + j] = d.x_scale[i]
+            ends = np.empty((nx, K))
+            S_ends: list[np.ndarray | None] = [None] * K
+            ss = np.zeros(len(d.out_idx))
+            if jacobian:
+                e_idx = np.unique(gidx[gidx >= 0])
+                e_scores = np.zeros((d.Y.shape[1], e_idx.size))
+            for idx, count, n in self._groups(d):
+                sim_f, sen_f = _horizons(plain, sens, n, count)
+                W = np.hstack([d.W[:, d.intervals[i][0]: d.intervals[i][0] + n] for i in idx])
+                x_st = starts[:, idx]
+                if jacobian:
+                    S0k = np.hstack([S0 if i == 0 else _node_seed(S0, nt, d.x_scale) for i in idx])
+                    Y, dY, x_end, S_end = sen_f(x_st, S0k, W, p, D)
+                    dY = np.array(dY)
+                    S_end = np.array(S_end)
+                else:
+                    Y, x_end = sim_f(x_st, W, p)
+                Y = np.array(Y)
+                x_end = np.array(x_end)
+                for a, i in enumerate(idx):
+                    s0 = d.intervals[i][0]
+                    Yi = Y[:, a * n:(a + 1) * n]
+                    r = (Yi - d.Y[:, s0:s0 + n]) / d.sigma[:, None]
+                    if not np.all(np.isfinite(r)):
+                        raise _NonFinite(d.experiment.name)
+                    ss += np.sum(r * r, axis=1)
+                    ends[:, i] = x_end[:, a]
+                    if jacobian:
+                        J = dY[:, a * n * nd:(a + 1) * n * nd].reshape(len(d.out_idx), n, nd)
+                        J = (J / d.sigma[:, None, None]).reshape(-1, nd)
+                        keep = gidx[i] >= 0
+                        gi = gidx[i][keep]
+                        Jk = J[:, keep]
+                        H[np.ix_(gi, gi)] += Jk.T @ Jk
+                        g[gi] += Jk.T @ r.ravel()
+                        # per-sample scores for the robust covariance
+                        sk = np.einsum("ckd,ck->kd", Jk.reshape(r.shape[0], n, -1), r)
+                        e_scores[s0:s0 + n][:, np.searchsorted(e_idx, gi)] += sk
+                        S_ends[i] = S_end[:, a * nd:(a + 1) * nd]
+            cost += 0.5 * float(ss.sum())
+            channel_ss.append(ss)
+            if jacobian:
+                score_list.append((e_idx, e_scores))
+            # continuity: node_{k+1} - x_end_k = 0, scaled
+            for k in range(K - 1):
+                ck = (starts[:, k + 1] - ends[:, k]) / d.x_scale
+                cons.append(ck)
+                if jacobian:
+                    rows = row0 + np.arange(nx)
+                    # d c / d node_{k+1} = I
+                    C_rows.append(rows)
+                    C_cols.append(nodes + k * nx + np.arange(nx))
+                    C_vals.append(np.ones(nx))
+                    Sk = -S_ends[k] / d.x_scale[:, None]
+                    keep = gidx[k] >= 0
+                    rr, cc = np.meshgrid(rows, gidx[k][keep], indexing="ij")
+                    C_rows.append(rr.ravel())
+                    C_cols.append(cc.ravel())
+                    C_vals.append(Sk[:, keep].ravel())
+                row0 += nx
+        c = np.concatenate(cons) if cons else np.zeros(0)
+        if not math.isfinite(cost) or not np.all(np.isfinite(c)):
+            raise _NonFinite("?")
+        if not jacobian:
+            return Linearization(cost, c, channel_ss=tuple(channel_ss))
+        import scipy.sparse as sp
+
+        C = sp.csr_matrix((np.concatenate(C_vals), (np.concatenate(C_rows), np.concatenate(C_cols))),
+                          shape=(self.n_constraints, self.nz)) if C_vals else None
+        return Linearization(cost, c, g, H, C, tuple(channel_ss), tuple(score_list))
+
+    # ------------------------------------------------------------- final simulation
+    def simulate(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Fitted channels (``nc x n``, SI) of every experiment, simulated from its initial state
+        (single shooting, as MATLAB's ``compare``)."""
+        p = self.parameters(z)
+        out = []
+        for d, (plain, sens) in zip(self.data, self._functions, strict=True):
+            sim_f, _ = _horizons(plain, sens, d.Y.shape[1], 1)
+            Y, _ = sim_f(self.initial_state(d, z), d.W, p)
+            out.append(np.array(Y))
+        return tuple(out)
+
+
+def _node_seed(S0: np.ndarray, nt: int, x_scale: np.ndarray) -> np.ndarray:
+    """Seed of an interval starting at a free node: identity (scaled) on every state."""
+    S = np.zeros_like(S0)
+    nx = S0.shape[0]
+    S[:, nt:nt + nx] = np.diag(x_scale)
+    return S
+
+
+class _NonFinite(Exception):
+    """The simulation produced NaN or inf (caught by the solver as a rejected step)."""
+
+    def __init__(self, experiment: str) -> None:
+        super().__init__(experiment)
+        self.experiment = experiment
+
+
+def build_problem(job: IdentificationJob, *, jit: bool, max_step: float) -> Problem:
+    """The :class:`Problem` of ``job``."""
+    return Problem(job, jit=jit, max_step=max_step)
+

@@ -1,0 +1,413 @@
+"""Fixed-step RK4 simulation composed with ``mapaccum`` (the idiom of CasADi's ``sysid.py``).
+
+Each output sample (``1/fs``) holds the inputs constant and takes ``substeps`` RK4 steps; the
+sample step is an ``SX`` Function, repeated with ``mapaccum`` over the whole horizon. Closed-loop
+simulation puts a controller (a CasADi Function) in the loop at a multiple of the sample period.
+With ``jit=True`` the horizon Function is compiled to machine code with the system C compiler
+(CasADi JIT), which pays for long or repeated runs.
+
+Examples
+--------
+>>> import numpy as np
+>>> from pgnn_casadi.plant import paper_parameters
+>>> from pgnn_casadi.plant import FreeCylinder
+>>> sim = Simulator(FreeCylinder(paper_parameters()))
+>>> tr = sim.run(np.tile([14.0, 0.0], (200, 1)))
+>>> round(float(tr["v_mm_s"][-1]), 1) > 0
+True
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from collections.abc import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ConfigurationError
+from ..plant import Configuration
+from ._logs import Trajectory
+
+__all__ = [
+    "Controller",
+    "SimulationSettings",
+    "Simulator",
+    "jit_options",
+    "rk4_step",
+]
+
+
+def jit_options() -> dict:
+    """CasADi options that compile a Function with the system C compiler (``-O2``)."""
+    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False},
+            "jit_cleanup": True}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulationSettings:
+    """How finely and how fast to simulate.
+
+    Attributes
+    ----------
+    fs
+        Output (logging) rate in Hz; inputs are held constant over each output sample.
+    max_step
+        Largest RK4 step (s); each output sample takes ``ceil(1 / (fs max_step))`` equal steps.
+        The default 0.125 ms resolves the paper's cylinder (hydraulic natural frequency about
+        290 Hz at mid-stroke, Stribeck break-away) to 0.2 % of each channel's range on a valve
+        step from rest; 0.25 ms is stable and about twice as fast with roughly 1 % error there.
+    jit
+        Compile the horizon Function to machine code (takes a few seconds once; runs ~10x faster).
+    """
+
+    fs: float = 1000.0
+    max_step: float = 1.25e-4
+    jit: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.fs > 0:
+            raise ConfigurationError(f"sampling rate fs must be positive, got {self.fs!r} Hz")
+        if not self.max_step > 0:
+            raise ConfigurationError(f"max_step must be positive, got {self.max_step!r} s")
+
+    @property
+    def substeps(self) -> int:
+        """RK4 steps per output sample."""
+        return max(1, math.ceil(1.0 / (self.fs * self.max_step) - 1e-9))
+
+    @property
+    def dt(self) -> float:
+        """Output sample period (s)."""
+        return 1.0 / self.fs
+
+
+def rk4_step(f: ca.Function, x: ca.SX, w: ca.SX, p: ca.SX, h: float) -> ca.SX:
+    """One classical Runge-Kutta step of ``xdot = f(x, w, p)`` with ``w`` held."""
+    k1 = f(x, w, p)
+    k2 = f(x + 0.5 * h * k1, w, p)
+    k3 = f(x + 0.5 * h * k2, w, p)
+    k4 = f(x + h * k3, w, p)
+    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Controller:
+    """A discrete controller in the loop.
+
+    Attributes
+    ----------
+    function
+        CasADi Function ``(y, r, c) -> (u, c_next[, log])``: measured outputs, reference, controller
+        state -> plant commands, next state and (optionally) extra signals to log.
+    measured
+        Output channel names (of the configuration) fed to ``y``, sampled at the control instant.
+    commands
+        Plant input names driven by ``u`` (the remaining inputs come from the exogenous signals).
+    period
+        Control period in output samples (4 for 4 ms at 1 kHz).
+    c0
+        Initial controller state.
+    log_names
+        SI channel names of the ``log`` output (e.g. ``("u_ff", "u_fb")``), logged per sample.
+    """
+
+    function: ca.Function
+    measured: tuple[str, ...]
+    commands: tuple[str, ...]
+    period: int
+    c0: np.ndarray
+    log_names: tuple[str, ...] = ()
+
+
+class Simulator:
+    """Simulate a :class:`~pgnn_casadi.plant.Configuration` open- or closed-loop.
+
+    Parameters
+    ----------
+    config
+        The plant configuration.
+    settings
+        Rate, RK4 sub-steps and JIT; see :class:`SimulationSettings`.
+    """
+
+    def __init__(self, config: Configuration, settings: SimulationSettings | None = None) -> None:
+        self.config = config
+        self.settings = settings if settings is not None else SimulationSettings()
+
+    # ------------------------------------------------------------- functions
+    @functools.cached_property
+    def step(self) -> ca.Function:
+        """``sample_step(x, w, p) -> x_next``: one output sample of ``substeps`` RK4 steps (SX)."""
+        cfg = self.config
+        x = ca.SX.sym("x", cfg.nx)
+        w = ca.SX.sym("w", cfg.nw)
+        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
+        h = self.settings.dt / self.settings.substeps
+        xk = x
+        for _ in range(int(self.settings.substeps)):
+            xk = rk4_step(cfg.rhs, xk, w, p, h)
+        xk = ca.cse(xk)  # hoist what depends only on (w, p) out of the sub-steps
+        return ca.Function("sample_step", [x, w, p], [xk], ["x", "w", "p"], ["x_next"])
+
+    @functools.cached_property
+    def rk4(self) -> ca.Function:
+        """``rk4(x, w, p) -> x_next``: one RK4 sub-step (SX)."""
+        cfg = self.config
+        x = ca.SX.sym("x", cfg.nx)
+        w = ca.SX.sym("w", cfg.nw)
+        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
+        h = self.settings.dt / self.settings.substeps
+        return ca.Function("rk4", [x, w, p], [rk4_step(cfg.rhs, x, w, p, h)], ["x", "w", "p"],
+                           ["x_next"])
+
+    @functools.cached_property
+    def _sample_loop(self) -> ca.Function:
+        """Same map as :attr:`step`, as a loop over :attr:`rk4` (MX): compact generated code, so
+        JIT compilation takes about a second instead of tens of seconds for long sub-step counts."""
+        cfg = self.config
+        m = int(self.settings.substeps)
+        x = ca.MX.sym("x", cfg.nx)
+        w = ca.MX.sym("w", cfg.nw)
+        p = ca.MX.sym("p", cfg.rhs.size1_in(2))
+        X = self.rk4.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
+        return ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
+
+    @functools.lru_cache(maxsize=8)  # noqa: B019 - simulators are few and long-lived
+    def horizon(self, n: int) -> ca.Function:
+        """``simulate(x0, W, p) -> (X, Y)`` over ``n`` samples (MX, ``mapaccum``).
+
+        ``W`` is ``nw x n`` (inputs per sample); ``X[:, k]`` is the state at sample ``k`` (so
+        ``X[:, 0] = x0``) and ``Y[:, k]`` the outputs there; ``x_end`` is the state after the last
+        sample.
+        """
+        cfg = self.config
+        x0 = ca.MX.sym("x0", cfg.nx)
+        W = ca.MX.sym("W", cfg.nw, n)
+        p = ca.MX.sym("p", cfg.rhs.size1_in(2))
+        acc = self._sample_loop.mapaccum("steps", n)
+        X_after = acc(x0, W, ca.repmat(p, 1, n))
+        X = ca.horzcat(x0, X_after[:, : n - 1]) if n > 1 else x0
+        Y = cfg.output.map(n)(X, W, ca.repmat(p, 1, n))
+        opts = jit_options() if self.settings.jit else {}
+        return ca.Function("simulate", [x0, W, p], [X, Y, X_after[:, n - 1]],
+                           ["x0", "W", "p"], ["X", "Y", "x_end"], opts)
+
+    # ------------------------------------------------------------- running
+    def _inputs(self, inputs: np.ndarray | Mapping[str, np.ndarray], n: int | None) -> np.ndarray:
+        cfg = self.config
+        if isinstance(inputs, Mapping):
+            unknown = [k for k in inputs if k not in cfg.input_names]
+            if unknown:
+                raise ConfigurationError(
+                    f"unknown input(s) {', '.join(unknown)} for the {cfg.kind.value} "
+                    f"configuration; inputs: {', '.join(cfg.input_names)}"
+                )
+            lengths = {np.size(v) for v in inputs.values() if np.ndim(v) > 0}
+            if n is None:
+                if not lengths:
+                    raise ConfigurationError("give the number of samples n for constant inputs")
+                n = max(lengths)
+            W = np.zeros((n, cfg.nw))
+            for k, v in inputs.items():
+                W[:, cfg.input_index(k)] = np.broadcast_to(np.asarray(v, dtype=float), (n,))
+            return W
+        W = np.atleast_2d(np.asarray(inputs, dtype=float))
+        if W.shape[1] != cfg.nw:
+            raise ConfigurationError(
+                f"inputs must have {cfg.nw} columns ({', '.join(cfg.input_names)}), got {W.shape[1]}"
+            )
+        return W
+
+    def run(
+        self,
+        inputs: np.ndarray | Mapping[str, np.ndarray],
+        *,
+        x0: np.ndarray | None = None,
+        p: np.ndarray | None = None,
+        n: int | None = None,
+        t0: float = 0.0,
+        metadata: Mapping[str, str] | None = None,
+    ) -> Trajectory:
+        """Open-loop simulation.
+
+        Parameters
+        ----------
+        inputs
+            ``(n, nw)`` array, or a dict ``input name -> array (n,) or scalar`` (missing inputs 0).
+        x0
+            Initial state (default: :meth:`Configuration.default_state`).
+        p
+            Model parameter vector (default: the configuration's parameter set).
+        n
+            Number of samples when every input in the dict is a scalar.
+        t0
+            Time of the first sample.
+        metadata
+            Extra metadata for the trajectory.
+        """
+        W = self._inputs(inputs, n)
+        _, Y = self.run_arrays(W, x0=x0, p=p)
+        return self._trajectory(t0 + np.arange(W.shape[0]) * self.settings.dt, Y, metadata)
+
+    def run_arrays(
+        self, W: np.ndarray, *, x0: np.ndarray | None = None, p: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Open loop on raw arrays: ``W`` is ``(n, nw)``; returns ``X (n, nx)``, ``Y (n, ny)``."""
+        cfg = self.config
+        x0 = cfg.default_state() if x0 is None else np.asarray(x0, dtype=float)
+        p = cfg.p_nominal() if p is None else np.asarray(p, dtype=float)
+        if x0.size != cfg.nx:
+            raise ConfigurationError(
+                f"initial state must have {cfg.nx} entries ({', '.join(cfg.state_names)}), "
+                f"got {x0.size}"
+            )
+        n = W.shape[0]
+        X, Y, _ = self.horizon(n)(x0, W.T, p)
+        return np.array(X).T, np.array(Y).T
+
+    def _trajectory(
+        self, t: np.ndarray, Y: np.ndarray, metadata: Mapping[str, str] | None,
+        extra: Mapping[str, np.ndarray] | None = None,
+    ) -> Trajectory:
+        cfg = self.config
+        channels = {name: Y[:, i] for i, name in enumerate(cfg.output_names)}
+        if extra:
+            channels.update(extra)
+        md = {"config": cfg.kind.value, "fs_hz": f"{self.settings.fs:g}",
+              "params": cfg.params.name or cfg.params.source}
+        md.update(metadata or {})
+        return Trajectory.from_si(t, channels, md)
+
+    # ------------------------------------------------------------- closed loop
+    def _sensors(self, y: ca.MX, noise: ca.MX) -> ca.MX:
+        """What the sensors report: ``y + noise``, absolute pressures saturated at 0.
+
+        A pressure transducer cannot read below 0 bar absolute; white noise on a pressure near
+        cavitation would otherwise log negative values (which :func:`~pgnn_casadi.sim.read_log`
+        refuses). The force channels keep ``F_true + noise`` (their noise is that of the
+        unsaturated readings), so ``F - noise`` stays the true force the ISE is computed from;
+        the two differ only where a pressure is within a few noise levels of 0 bar.
+        """
+        names = self.config.output_names
+        rows = [y[i] + noise[i] for i in range(len(names))]
+        for k in ("pA", "pB", "pA2", "pB2"):
+            if k in names:
+                i = names.index(k)
+                rows[i] = ca.fmax(rows[i], 0.0)
+        return ca.vertcat(*rows)
+
+    @functools.lru_cache(maxsize=8)  # noqa: B019
+    def closed_loop_horizon(self, controller: Controller, n_periods: int) -> ca.Function:
+        """``closed_loop(z0, R, W, p, N) -> (Y, L, U, z_end)`` over ``n_periods`` control periods.
+
+        ``z = [x; c]`` (plant and controller state), ``R`` is ``nr x n_periods`` (reference per
+        control period), ``W`` is ``nw x (period * n_periods)`` (exogenous inputs per sample; the
+        command rows are ignored), ``N`` is ``ny x (period * n_periods)`` measurement noise added to
+        the outputs (what the sensors report: the logged ``Y`` and the controller's measurements at
+        the control instants), ``Y`` the outputs per sample, ``L`` the controller's log signals per
+        sample and ``U`` the commands per control period.
+        """
+        cfg = self.config
+        fn = controller.function
+        m = int(controller.period)
+        nr = fn.size1_in(1)
+        nc = fn.size1_in(2)
+        y_idx = [cfg.output_index(k) for k in controller.measured]
+        u_idx = [cfg.input_index(k) for k in controller.commands]
+        nl = fn.size1_out(2) if fn.n_out() > 2 else 0
+
+        x = ca.MX.sym("x", cfg.nx)
+        c = ca.MX.sym("c", nc)
+        r = ca.MX.sym("r", nr)
+        Wp = ca.MX.sym("W", cfg.nw, m)
+        p = ca.MX.sym("p", cfg.rhs.size1_in(2))
+        ny = cfg.output.size1_out(0)
+        Np = ca.MX.sym("N", ny, m)
+        y_now = self._sensors(cfg.output(x, Wp[:, 0], p), Np[:, 0])
+        outs = fn(ca.vertcat(*[y_now[i] for i in y_idx]), r, c)
+        u_cmd, c_next = outs[0], outs[1]
+        log = outs[2] if nl else ca.MX(0, 1)
+        xs, ys = x, []
+        for j in range(m):
+            wj = Wp[:, j]
+            wj = ca.vertcat(*[u_cmd[u_idx.index(i)] if i in u_idx else wj[i] for i in range(cfg.nw)])
+            ys.append(self._sensors(cfg.output(xs, wj, p), Np[:, j]))
+            xs = self._sample_loop(xs, wj, p)
+        period_fn = ca.Function(
+            "control_period", [ca.vertcat(x, c), r, Wp, p, Np],
+            [ca.vertcat(xs, c_next), ca.horzcat(*ys), ca.repmat(log, 1, m), u_cmd],
+            ["z", "r", "W", "p", "N"], ["z_next", "Y", "L", "U"],
+        )
+        acc = period_fn.mapaccum("loop", n_periods)
+        z0 = ca.MX.sym("z0", cfg.nx + nc)
+        R = ca.MX.sym("R", nr, n_periods)
+        W = ca.MX.sym("W", cfg.nw, m * n_periods)
+        P_ = ca.MX.sym("p", cfg.rhs.size1_in(2))
+        N = ca.MX.sym("N", ny, m * n_periods)
+        Z, Y, L, U = acc(z0, R, W, ca.repmat(P_, 1, n_periods), N)
+        opts = jit_options() if self.settings.jit else {}
+        return ca.Function("closed_loop", [z0, R, W, P_, N], [Y, L, U, Z[:, -1]],
+                           ["z0", "R", "W", "p", "N"], ["Y", "L", "U", "z_end"], opts)
+
+    def run_closed_loop(
+        self,
+        controller: Controller,
+        reference: np.ndarray,
+        *,
+        exogenous: Mapping[str, np.ndarray] | None = None,
+        x0: np.ndarray | None = None,
+        p: np.ndarray | None = None,
+        t0: float = 0.0,
+        metadata: Mapping[str, str] | None = None,
+        reference_channels: Mapping[str, np.ndarray] | None = None,
+        measurement_noise: Mapping[str, np.ndarray] | None = None,
+    ) -> Trajectory:
+        """Closed-loop simulation with ``controller`` acting every ``controller.period`` samples.
+
+        Parameters
+        ----------
+        controller
+            The controller (see :class:`Controller`).
+        reference
+            ``(n_periods, nr)`` reference vector per control period.
+        exogenous
+            Input name -> array per output sample (length ``period * n_periods``) or scalar.
+        x0, p
+            Initial plant state and model parameters (defaults as in :meth:`run`).
+        reference_channels
+            SI channels to add to the trajectory (e.g. ``{"F_ref": ...}`` per sample).
+        measurement_noise
+            Output channel -> noise per sample (SI), added to what the sensors report: the logged
+            channel and, at the control instants, the controller's measurement. Give derived
+            channels consistently (e.g. noise of ``F`` from the noise of ``pA`` and ``pB``).
+        """
+        cfg = self.config
+        R = np.atleast_2d(np.asarray(reference, dtype=float))
+        if R.shape[0] == 1 and controller.function.size1_in(1) != 1:
+            R = R.reshape(1, -1)
+        n_periods = R.shape[0]
+        m = int(controller.period)
+        n = n_periods * m
+        W = self._inputs(dict(exogenous or {}), n) if exogenous else np.zeros((n, cfg.nw))
+        x0 = cfg.default_state() if x0 is None else np.asarray(x0, dtype=float)
+        p = cfg.p_nominal() if p is None else np.asarray(p, dtype=float)
+        z0 = np.concatenate([x0, np.asarray(controller.c0, dtype=float).ravel()])
+        Nz = np.zeros((n, cfg.output.size1_out(0)))
+        for k, v in (measurement_noise or {}).items():
+            Nz[:, cfg.output_index(k)] = np.broadcast_to(np.asarray(v, dtype=float), (n,))
+        Y, L, _, _ = self.closed_loop_horizon(controller, n_periods)(z0, R.T, W.T, p, Nz.T)
+        Y = np.array(Y).T
+        extra: dict[str, np.ndarray] = {}
+        L = np.array(L).T
+        for i, name in enumerate(controller.log_names):
+            extra[name] = L[:, i]
+        for k, v in (reference_channels or {}).items():
+            extra[k] = np.broadcast_to(np.asarray(v, dtype=float), (n,))
+        return self._trajectory(t0 + np.arange(n) * self.settings.dt, Y, metadata, extra)
+
+
+def _as_tuple(x: Sequence[str]) -> tuple[str, ...]:  # pragma: no cover - small helper
+    return tuple(x)
