@@ -55,8 +55,19 @@ __all__ = ["run"]
 
 FS = 250.0  #: logging rate = control rate (Hz)
 SCIPY_RTOL = 1e-6
-_STATE_SCALE = {"x": 0.1, "v": 0.1, "pA": 1e6, "pB": 1e6, "pA2": 1e6, "pB2": 1e6, "I_v": 1e-3,
-                "u_spool": 10.0, "du_spool": 1e4, "u_spool2": 10.0, "du_spool2": 1e4}
+_STATE_SCALE = {
+    "x": 0.1,
+    "v": 0.1,
+    "pA": 1e6,
+    "pB": 1e6,
+    "pA2": 1e6,
+    "pB2": 1e6,
+    "I_v": 1e-3,
+    "u_spool": 10.0,
+    "du_spool": 1e4,
+    "u_spool2": 10.0,
+    "du_spool2": 1e4,
+}
 
 
 def _train(rig: VirtualRig, quick: bool) -> Any:
@@ -64,8 +75,12 @@ def _train(rig: VirtualRig, quick: bool) -> Any:
     tr = pgnn_dataset(rig, PgnnProtocol(strokes=1))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return train_pgnn(recurrent_data(tr, rig.params), inv.theta_phy, Ts=inv.Ts,
-                          settings=TrainingSettings(epochs=3 if quick else 10))
+        return train_pgnn(
+            recurrent_data(tr, rig.params),
+            inv.theta_phy,
+            Ts=inv.Ts,
+            settings=TrainingSettings(epochs=3 if quick else 10),
+        )
 
 
 def _scenario(rig: VirtualRig, duration: float) -> dict[str, Any]:
@@ -79,13 +94,14 @@ def _scenario(rig: VirtualRig, duration: float) -> dict[str, Any]:
     return {"n": n, "v_ref": v_ref, "F_ref": F_ref, "x0": x0, "noise": noise}
 
 
-def _toolkit(rig: VirtualRig, fc: ForceController, scn: dict[str, Any], settings: SimulationSettings,
-             repeats: int = 3) -> dict[str, Any]:
+def _toolkit(
+    rig: VirtualRig, fc: ForceController, scn: dict[str, Any], settings: SimulationSettings, repeats: int = 3
+) -> dict[str, Any]:
     cfg = rig.configuration()
     sim = Simulator(cfg, settings)
     ctrl = fc.controller(fs=FS)
     n = scn["n"]
-    R = np.vstack([scn["F_ref"][:n], scn["F_ref"][1:n + 1]])
+    R = np.vstack([scn["F_ref"][:n], scn["F_ref"][1 : n + 1]])
     W = np.zeros((cfg.nw, n))
     W[cfg.input_index("v_ref")] = scn["v_ref"]
     N = np.zeros((cfg.output.size1_out(0), n))
@@ -102,8 +118,13 @@ def _toolkit(rig: VirtualRig, fc: ForceController, scn: dict[str, Any], settings
         Y = fn(z0, R, W, rig.p(), N)[0]
         warm.append(time.perf_counter() - t0)
     duration = n / FS
-    return {"first_s": first, "warm_s": min(warm), "compile_s": max(first - min(warm), 0.0),
-            "realtime_factor": duration / min(warm), "F": np.array(Y)[cfg.output_index("F")]}
+    return {
+        "first_s": first,
+        "warm_s": min(warm),
+        "compile_s": max(first - min(warm), 0.0),
+        "realtime_factor": duration / min(warm),
+        "F": np.array(Y)[cfg.output_index("F")],
+    }
 
 
 def _scipy(rig: VirtualRig, fc: ForceController, model: Any, scn: dict[str, Any], n: int) -> dict[str, Any]:
@@ -145,8 +166,9 @@ def _scipy(rig: VirtualRig, fc: ForceController, model: Any, scn: dict[str, Any]
             integ += g.Ts * e
         w[i_u] = u
         wk = w.copy()
-        sol = solve_ivp(lambda _t, xx, wk=wk: rhs(xx, wk), (k * dt, (k + 1) * dt), x, method="RK45",
-                        rtol=SCIPY_RTOL, atol=atol)
+        sol = solve_ivp(
+            lambda _t, xx, wk=wk: rhs(xx, wk), (k * dt, (k + 1) * dt), x, method="RK45", rtol=SCIPY_RTOL, atol=atol
+        )
         if sol.status != 0:
             raise RuntimeError(f"solve_ivp failed at period {k}: {sol.message}")
         nfev += sol.nfev
@@ -177,29 +199,47 @@ def run(quick: bool) -> dict[str, Any]:
     sp = _scipy(rig, fc, model, scn, n_sp)
     speedup = sp["per_sim_second_s"] / (tk["warm_s"] / duration)
     diff = np.abs(tk["F"][:n_sp] - sp["F"])
-    print(f"closed loop, PI + PGNN, {duration:g} s at {FS:g} Hz control "
-          f"(PGNN trained in {train_s:.1f} s, not timed)")
-    print(f"  toolkit (CasADi JIT, RK4 0.125 ms): compile {tk['compile_s']:.2f} s, warm run "
-          f"{tk['warm_s'] * 1e3:.1f} ms -> {tk['realtime_factor']:.0f}x real time")
+    print(f"closed loop, PI + PGNN, {duration:g} s at {FS:g} Hz control (PGNN trained in {train_s:.1f} s, not timed)")
+    print(
+        f"  toolkit (CasADi JIT, RK4 0.125 ms): compile {tk['compile_s']:.2f} s, warm run "
+        f"{tk['warm_s'] * 1e3:.1f} ms -> {tk['realtime_factor']:.0f}x real time"
+    )
     for k, v in variants.items():
         if not k.endswith("_N"):
-            print(f"  toolkit, {k}: {v:.0f}x real time (max |dF| to the default step "
-                  f"{variants[k + '_max_dF_N']:.2f} N)")
-    print(f"  scipy solve_ivp RK45 + torch PGNN + Python PI over {scipy_duration:g} s: "
-          f"{sp['wall_s']:.2f} s ({sp['per_sim_second_s']:.3f} s per simulated s, {sp['nfev']} rhs evals)")
-    print(f"  speed-up toolkit vs scipy: {speedup:.0f}x; force traces: max |dF| {diff.max():.3g} N "
-          f"(stick-slip: start from rest, stroke reversals), p99 {np.percentile(diff, 99):.3g} N, median "
-          f"{np.median(diff):.3g} N, {np.mean(diff <= 1.0) * 100:.1f} % of samples within 1 N")
+            print(
+                f"  toolkit, {k}: {v:.0f}x real time (max |dF| to the default step {variants[k + '_max_dF_N']:.2f} N)"
+            )
+    print(
+        f"  scipy solve_ivp RK45 + torch PGNN + Python PI over {scipy_duration:g} s: "
+        f"{sp['wall_s']:.2f} s ({sp['per_sim_second_s']:.3f} s per simulated s, {sp['nfev']} rhs evals)"
+    )
+    print(
+        f"  speed-up toolkit vs scipy: {speedup:.0f}x; force traces: max |dF| {diff.max():.3g} N "
+        f"(stick-slip: start from rest, stroke reversals), p99 {np.percentile(diff, 99):.3g} N, median "
+        f"{np.median(diff):.3g} N, {np.mean(diff <= 1.0) * 100:.1f} % of samples within 1 N"
+    )
     print("  goals: >= 1000x real time, >= 100x scipy (reported, not asserted)")
     return {
-        "realtime_factor": tk["realtime_factor"], "speedup_vs_scipy": speedup,
-        "compile_s": tk["compile_s"], "toolkit_warm_s": tk["warm_s"], "scipy_wall_s": sp["wall_s"],
-        "scipy_simulated_s": scipy_duration, "scipy_per_sim_second_s": sp["per_sim_second_s"],
+        "realtime_factor": tk["realtime_factor"],
+        "speedup_vs_scipy": speedup,
+        "compile_s": tk["compile_s"],
+        "toolkit_warm_s": tk["warm_s"],
+        "scipy_wall_s": sp["wall_s"],
+        "scipy_simulated_s": scipy_duration,
+        "scipy_per_sim_second_s": sp["per_sim_second_s"],
         "realtime_factor_variants": variants,
-        "agreement_F": {"max_abs_N": float(diff.max()), "p99_abs_N": float(np.percentile(diff, 99)),
-                        "median_abs_N": float(np.median(diff)),
-                        "fraction_within_1_N": float(np.mean(diff <= 1.0))},
-        "settings": {"duration_s": duration, "control_hz": FS, "rk4_step_s": settings.max_step,
-                     "scipy": f"RK45 rtol {SCIPY_RTOL:g}, restarted every period",
-                     "quick": quick, "goals": {"realtime_factor": 1000, "speedup_vs_scipy": 100}},
+        "agreement_F": {
+            "max_abs_N": float(diff.max()),
+            "p99_abs_N": float(np.percentile(diff, 99)),
+            "median_abs_N": float(np.median(diff)),
+            "fraction_within_1_N": float(np.mean(diff <= 1.0)),
+        },
+        "settings": {
+            "duration_s": duration,
+            "control_hz": FS,
+            "rk4_step_s": settings.max_step,
+            "scipy": f"RK45 rtol {SCIPY_RTOL:g}, restarted every period",
+            "quick": quick,
+            "goals": {"realtime_factor": 1000, "speedup_vs_scipy": 100},
+        },
     }

@@ -53,8 +53,20 @@ def run(quick: bool) -> dict:
                 Path(tmp, fname).write_text(text)
             Path(tmp, f"main_{src.name}.c").write_text(_MAIN.format(name=src.name, T=real.value, n=n))
             exe = Path(tmp, f"bench_{src.name}")
-            subprocess.run(["gcc", "-O2", "-std=c99", "-o", str(exe), str(Path(tmp, f"main_{src.name}.c")),
-                            str(Path(tmp, f"{src.name}.c")), "-lm"], check=True, capture_output=True)
+            subprocess.run(
+                [
+                    "gcc",
+                    "-O2",
+                    "-std=c99",
+                    "-o",
+                    str(exe),
+                    str(Path(tmp, f"main_{src.name}.c")),
+                    str(Path(tmp, f"{src.name}.c")),
+                    "-lm",
+                ],
+                check=True,
+                capture_output=True,
+            )
             out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.split()
             ns[f"c_{real.value}"] = float(out[0])
             print(f"C {real.value:6s}: {float(out[0]):8.1f} ns per step (PGNN 2x16 tanh; NPU: 650000 ns)")

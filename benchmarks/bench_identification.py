@@ -39,8 +39,7 @@ def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
     problem = Problem(job, jit=False, max_step=job.options.max_step)  # layout, data, scaling only
     sims = []
     for d in problem.data:
-        sim = Simulator(d.config, SimulationSettings(fs=float(d.experiment.fs),
-                                                     max_step=job.options.max_step))
+        sim = Simulator(d.config, SimulationSettings(fs=float(d.experiment.fs), max_step=job.options.max_step))
         sims.append(sim.horizon(d.Y.shape[1]))
 
     def residual(z: np.ndarray) -> np.ndarray:
@@ -55,8 +54,9 @@ def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
     z0 = problem.z0()
     lo, hi = problem.bounds()
     t0 = time.perf_counter()
-    sol = least_squares(residual, z0, bounds=(lo, hi), jac="2-point", method="trf",
-                        ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=20000)
+    sol = least_squares(
+        residual, z0, bounds=(lo, hi), jac="2-point", method="trf", ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=20000
+    )
     return float(sol.cost), time.perf_counter() - t0, int(sol.nfev + sol.njev * z0.size)
 
 
@@ -71,15 +71,21 @@ def _toolkit_fit(job: IdentificationJob) -> tuple[float, float, float, int]:
 
 def _compare(job: IdentificationJob, label: str) -> dict:
     cost_t, sec_t, sec_c, iters = _toolkit_fit(job)
-    print(f"[{label}] toolkit: cost {cost_t:.12g} in {sec_t:.2f} s ({iters} iterations; "
-          f"compile or cache load before: {sec_c:.1f} s)", flush=True)
+    print(
+        f"[{label}] toolkit: cost {cost_t:.12g} in {sec_t:.2f} s ({iters} iterations; "
+        f"compile or cache load before: {sec_c:.1f} s)",
+        flush=True,
+    )
     cost_s, sec_s, nsim = _scipy_fit(job)
-    print(f"[{label}] scipy  : cost {cost_s:.12g} in {sec_s:.2f} s (~{nsim} residual "
-          f"evaluations)", flush=True)
+    print(f"[{label}] scipy  : cost {cost_s:.12g} in {sec_s:.2f} s (~{nsim} residual evaluations)", flush=True)
     rel = abs(cost_t - cost_s) / max(abs(cost_s), 1e-300)
-    return {"speedup_vs_scipy": sec_s / sec_t, "cost_rel_diff": rel,
-            "seconds": {"toolkit": sec_t, "scipy": sec_s}, "compile_seconds": sec_c,
-            "toolkit_below_scipy": cost_t <= cost_s}
+    return {
+        "speedup_vs_scipy": sec_s / sec_t,
+        "cost_rel_diff": rel,
+        "seconds": {"toolkit": sec_t, "scipy": sec_s},
+        "compile_seconds": sec_c,
+        "toolkit_below_scipy": cost_t <= cost_s,
+    }
 
 
 def run(quick: bool) -> dict:
@@ -88,15 +94,21 @@ def run(quick: bool) -> dict:
         job_path = make_identification_campaign(Path(tmp) / "campaign", seed=7, quick=quick)
         job = load_job(job_path)
         smooth = IdentificationJob.build(
-            job.params, ("sigma", "F_c0", "C_i"), job.experiments,
-            initial={n: job.initial[n] for n in ("sigma", "F_c0", "C_i")}, spool=job.spool,
-            options=job.options)
+            job.params,
+            ("sigma", "F_c0", "C_i"),
+            job.experiments,
+            initial={n: job.initial[n] for n in ("sigma", "F_c0", "C_i")},
+            spool=job.spool,
+            options=job.options,
+        )
         main = _compare(smooth, "sigma, F_c0, C_i + initial pressures")
         full = _compare(job, "campaign job: + F_s0, c_s")
-    print(f"speedup {main['speedup_vs_scipy']:.1f}x (goal >= 20x), final costs agree to "
-          f"{main['cost_rel_diff']:.2e} relative (goal 1e-6); with the Stribeck pair: "
-          f"{full['speedup_vs_scipy']:.1f}x, costs differ by {full['cost_rel_diff']:.2e} "
-          f"(lower: {'toolkit' if full['toolkit_below_scipy'] else 'scipy'})")
+    print(
+        f"speedup {main['speedup_vs_scipy']:.1f}x (goal >= 20x), final costs agree to "
+        f"{main['cost_rel_diff']:.2e} relative (goal 1e-6); with the Stribeck pair: "
+        f"{full['speedup_vs_scipy']:.1f}x, costs differ by {full['cost_rel_diff']:.2e} "
+        f"(lower: {'toolkit' if full['toolkit_below_scipy'] else 'scipy'})"
+    )
     out = dict(main)
     out["campaign_job"] = full
     return out

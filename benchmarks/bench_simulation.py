@@ -65,8 +65,7 @@ SCIPY_RTOL = 1e-6
 #: simulated seconds of the second scipy variant (plain Function calls), extrapolated
 PLAIN_CALL_S = 2.5
 #: scale of each state; scipy's atol is 1e-6 of it
-_STATE_SCALE = {"x": 0.1, "v": 0.1, "pA": 1e6, "pB": 1e6, "pA2": 1e6, "pB2": 1e6,
-                "F_lag": 1e3, "I_v": 1e-3}
+_STATE_SCALE = {"x": 0.1, "v": 0.1, "pA": 1e6, "pB": 1e6, "pA2": 1e6, "pB2": 1e6, "F_lag": 1e3, "I_v": 1e-3}
 
 
 class Scenario(NamedTuple):
@@ -84,26 +83,34 @@ class Scenario(NamedTuple):
 def _process_scenario(params: ParameterSet, duration: float, period: int) -> Scenario:
     n_periods = round(duration * FS / period)
     t = np.arange(n_periods) * period / FS
-    corners = ((0.0, 3000.0), (1.5, 3000.0), (1.8, 5000.0), (2.0, 5000.0), (2.3, 3000.0),
-               (4.0, 3000.0))
+    corners = ((0.0, 3000.0), (1.5, 3000.0), (1.8, 5000.0), (2.0, 5000.0), (2.3, 3000.0), (4.0, 3000.0))
     ts, fs_ = zip(*corners, strict=True)
     F_ref = np.minimum(np.interp(t % 4.0, ts, fs_), 3000.0 * t / 0.5)  # ramp up from 0 first
     cfg = Process(params)
-    return Scenario("process", cfg, cfg.default_state(), F_ref, {},
-                    "force PI, 4 s cycles 3 kN -> 5 kN (0.2 s) -> 3 kN against the material")
+    return Scenario(
+        "process",
+        cfg,
+        cfg.default_state(),
+        F_ref,
+        {},
+        "force PI, 4 s cycles 3 kN -> 5 kN (0.2 s) -> 3 kN against the material",
+    )
 
 
 def _rig_scenario(params: ParameterSet, duration: float, period: int) -> Scenario:
     n_periods = round(duration * FS / period)
     x_limit = 0.15
     cfg = Rig(params)
-    v_ref = stroke_velocity_schedule(n_periods * period / FS, fs=FS, speed=0.04, x0=-x_limit,
-                                     x_limit=x_limit)
-    F_ref = random_ramps(n_periods * period / FS, fs=FS / period, low=1000.0, high=5000.0,
-                         seed=2, start=1000.0)
-    return Scenario("rig", cfg, cfg.state(x=-x_limit), F_ref, {"v_ref": v_ref},
-                    "cylinder 2 at 40 mm/s reversing at +-150 mm, cylinder 1 force PI on random "
-                    "ramps 1-5 kN")
+    v_ref = stroke_velocity_schedule(n_periods * period / FS, fs=FS, speed=0.04, x0=-x_limit, x_limit=x_limit)
+    F_ref = random_ramps(n_periods * period / FS, fs=FS / period, low=1000.0, high=5000.0, seed=2, start=1000.0)
+    return Scenario(
+        "rig",
+        cfg,
+        cfg.state(x=-x_limit),
+        F_ref,
+        {"v_ref": v_ref},
+        "cylinder 2 at 40 mm/s reversing at +-150 mm, cylinder 1 force PI on random ramps 1-5 kN",
+    )
 
 
 # ---------------------------------------------------------------------------------- toolkit
@@ -120,9 +127,15 @@ def _toolkit(scn: Scenario, settings: SimulationSettings, *, warm_runs: int = 3)
         tr = sim.run_closed_loop(ctrl, scn.F_ref[:, None], **kwargs)
         warm.append(time.perf_counter() - t0)
     duration = len(tr) / FS
-    return {"first_s": first, "warm_s": warm[0], "compile_s": max(first - warm[0], 0.0),
-            "realtime_factor": duration / warm[0], "realtime_factor_best": duration / min(warm),
-            "F": np.asarray(tr["F_N"]), "x_mm": (float(tr["x_mm"].min()), float(tr["x_mm"].max()))}
+    return {
+        "first_s": first,
+        "warm_s": warm[0],
+        "compile_s": max(first - warm[0], 0.0),
+        "realtime_factor": duration / warm[0],
+        "realtime_factor_best": duration / min(warm),
+        "F": np.asarray(tr["F_N"]),
+        "x_mm": (float(tr["x_mm"].min()), float(tr["x_mm"].max())),
+    }
 
 
 # ---------------------------------------------------------------------------------- scipy
@@ -135,6 +148,7 @@ def _scipy(scn: Scenario, n_periods: int, period: int, *, plain_call: bool = Fal
     i_F = cfg.output_index("F")
     force_fn = ca.Function("force", [x_s, w_s], [cfg.output(x_s, w_s, p)[i_F]], ["x", "w"], ["F"])
     if plain_call:  # the ordinary Python call of a CasADi Function (DM in, DM out)
+
         def rhs(x: np.ndarray, w: np.ndarray) -> np.ndarray:
             return np.asarray(rhs_fn(x, w)).ravel()
 
@@ -164,15 +178,22 @@ def _scipy(scn: Scenario, n_periods: int, period: int, *, plain_call: bool = Fal
         u = min(max(v, g.u_min), g.u_max)
         if not ((v >= g.u_max and e > 0) or (v <= g.u_min and e < 0)):
             integ += g.Ts * e
-        Wk = W[j0:j0 + period].copy()
+        Wk = W[j0 : j0 + period].copy()
         Wk[:, i_u] = u
         # runs of samples with identical inputs: one solve_ivp each, outputs at every sample
         starts = [0] + [j for j in range(1, period) if np.any(Wk[j] != Wk[j - 1])] + [period]
         for a, b in itertools.pairwise(starts):
             wk = Wk[a]
             ta, tb = (j0 + a) * dt, (j0 + b) * dt
-            sol = solve_ivp(lambda _t, y, wk=wk: rhs(y, wk), (ta, tb), x, method=SCIPY_METHOD,
-                            rtol=SCIPY_RTOL, atol=atol, t_eval=(j0 + np.arange(a, b + 1)) * dt)
+            sol = solve_ivp(
+                lambda _t, y, wk=wk: rhs(y, wk),
+                (ta, tb),
+                x,
+                method=SCIPY_METHOD,
+                rtol=SCIPY_RTOL,
+                atol=atol,
+                t_eval=(j0 + np.arange(a, b + 1)) * dt,
+            )
             if sol.status != 0:
                 raise RuntimeError(f"solve_ivp failed in the {scn.name} scenario: {sol.message}")
             nfev += sol.nfev
@@ -194,9 +215,15 @@ def run(quick: bool) -> dict[str, Any]:
     coarse = dataclasses.replace(settings, max_step=2.5e-4)
     orifice = params.replace(valve=ValveCharacteristic.orifice(Q_nom=40 * LPM, dp_nom=35 * BAR))
 
-    result: dict[str, Any] = {"realtime_factor": {}, "speedup_vs_scipy": {}, "compile_s": {},
-                              "wall_s": {}, "scipy_per_sim_second_s": {}, "agreement_F": {},
-                              "realtime_factor_variants": {}}
+    result: dict[str, Any] = {
+        "realtime_factor": {},
+        "speedup_vs_scipy": {},
+        "compile_s": {},
+        "wall_s": {},
+        "scipy_per_sim_second_s": {},
+        "agreement_F": {},
+        "realtime_factor_variants": {},
+    }
     rows = []
     for make in (_process_scenario, _rig_scenario):
         scn = make(params, duration, period)
@@ -212,48 +239,85 @@ def run(quick: bool) -> dict[str, Any]:
         result["realtime_factor"][scn.name] = tk["realtime_factor"]
         result["speedup_vs_scipy"][scn.name] = speedup
         result["compile_s"][scn.name] = tk["compile_s"]
-        result["wall_s"][scn.name] = {"toolkit_warm": tk["warm_s"], "toolkit_first": tk["first_s"],
-                                      "scipy": sp["wall_s"]}
+        result["wall_s"][scn.name] = {
+            "toolkit_warm": tk["warm_s"],
+            "toolkit_first": tk["first_s"],
+            "scipy": sp["wall_s"],
+        }
         result["scipy_per_sim_second_s"][scn.name] = sp["per_sim_second_s"]
         result["agreement_F"][scn.name] = {
-            "max_abs_N": float(diff.max()), "max_rel_to_range": float(diff.max() / F_range),
-            "p99_abs_N": p99, "median_abs_N": float(np.median(diff)),
-            "over_s": m / FS}
-        variants = {"best_of_3_warm_runs": tk["realtime_factor_best"],
-                    "coarse_step_2.5e-4_s": _toolkit(scn, coarse)["realtime_factor_best"]}
+            "max_abs_N": float(diff.max()),
+            "max_rel_to_range": float(diff.max() / F_range),
+            "p99_abs_N": p99,
+            "median_abs_N": float(np.median(diff)),
+            "over_s": m / FS,
+        }
+        variants = {
+            "best_of_3_warm_runs": tk["realtime_factor_best"],
+            "coarse_step_2.5e-4_s": _toolkit(scn, coarse)["realtime_factor_best"],
+        }
         if scn.name == "process":
-            variants["orifice_valve"] = _toolkit(
-                scn._replace(config=Process(orifice)), settings)["realtime_factor_best"]
+            variants["orifice_valve"] = _toolkit(scn._replace(config=Process(orifice)), settings)[
+                "realtime_factor_best"
+            ]
         result["realtime_factor_variants"][scn.name] = variants
         n_plain = round(min(duration, PLAIN_CALL_S) * FS / period)
         plain = _scipy(scn, n_plain, period, plain_call=True)
-        result.setdefault("speedup_vs_scipy_plain_call", {})[scn.name] = (
-            plain["per_sim_second_s"] / toolkit_per_second)
-        rows.append((scn.name, tk["compile_s"], tk["warm_s"], tk["realtime_factor"], sp["wall_s"],
-                     scipy_duration, sp["per_sim_second_s"], speedup, diff.max(),
-                     p99, sp["nfev"]))
-        result.setdefault("scenarios", {})[scn.name] = {
-            "description": scn.description, "x_range_mm": tk["x_mm"]}
+        result.setdefault("speedup_vs_scipy_plain_call", {})[scn.name] = plain["per_sim_second_s"] / toolkit_per_second
+        rows.append(
+            (
+                scn.name,
+                tk["compile_s"],
+                tk["warm_s"],
+                tk["realtime_factor"],
+                sp["wall_s"],
+                scipy_duration,
+                sp["per_sim_second_s"],
+                speedup,
+                diff.max(),
+                p99,
+                sp["nfev"],
+            )
+        )
+        result.setdefault("scenarios", {})[scn.name] = {"description": scn.description, "x_range_mm": tk["x_mm"]}
     result["settings"] = {
-        "duration_s": duration, "fs_hz": FS, "control_period_s": period / FS,
-        "max_step_s": settings.max_step, "rk4_substeps": settings.substeps, "jit": True,
+        "duration_s": duration,
+        "fs_hz": FS,
+        "control_period_s": period / FS,
+        "max_step_s": settings.max_step,
+        "rk4_substeps": settings.substeps,
+        "jit": True,
         "valve": params.valve.describe(),
-        "scipy": {"method": SCIPY_METHOD, "rtol": SCIPY_RTOL, "atol": "1e-6 x state scale",
-                  "rhs": "CasADi rhs Function via buffer()", "restart": "every control period",
-                  "plain_call_variant_simulated_s": min(duration, PLAIN_CALL_S),
-                  "simulated_s": scipy_duration,
-                  "extrapolated": scipy_duration < duration},
+        "scipy": {
+            "method": SCIPY_METHOD,
+            "rtol": SCIPY_RTOL,
+            "atol": "1e-6 x state scale",
+            "rhs": "CasADi rhs Function via buffer()",
+            "restart": "every control period",
+            "plain_call_variant_simulated_s": min(duration, PLAIN_CALL_S),
+            "simulated_s": scipy_duration,
+            "extrapolated": scipy_duration < duration,
+        },
         "quick": quick,
     }
-    print(f"simulation benchmark: {duration:g} s simulated, 1 kHz log, PI every {period / FS * 1e3:g} ms"
-          + (f"; scipy on {scipy_duration:g} s, extrapolated per simulated second" if quick else ""))
-    print(f"{'config':8} {'compile':>8} {'toolkit':>9} {'x real':>8} {'scipy':>8} {'over':>6} "
-          f"{'scipy/s':>8} {'speedup':>8} {'|dF|max':>8} {'|dF|p99':>9} {'nfev':>8}")
+    print(
+        f"simulation benchmark: {duration:g} s simulated, 1 kHz log, PI every {period / FS * 1e3:g} ms"
+        + (f"; scipy on {scipy_duration:g} s, extrapolated per simulated second" if quick else "")
+    )
+    print(
+        f"{'config':8} {'compile':>8} {'toolkit':>9} {'x real':>8} {'scipy':>8} {'over':>6} "
+        f"{'scipy/s':>8} {'speedup':>8} {'|dF|max':>8} {'|dF|p99':>9} {'nfev':>8}"
+    )
     for r in rows:
-        print(f"{r[0]:8} {r[1]:7.2f}s {r[2] * 1e3:7.1f}ms {r[3]:8.0f} {r[4]:7.2f}s {r[5]:5.1f}s "
-              f"{r[6]:7.3f}s {r[7]:8.1f} {r[8]:7.2f}N {r[9]:8.3f}N {r[10]:8d}")
+        print(
+            f"{r[0]:8} {r[1]:7.2f}s {r[2] * 1e3:7.1f}ms {r[3]:8.0f} {r[4]:7.2f}s {r[5]:5.1f}s "
+            f"{r[6]:7.3f}s {r[7]:8.1f} {r[8]:7.2f}N {r[9]:8.3f}N {r[10]:8d}"
+        )
     for name, v in result["realtime_factor_variants"].items():
-        print(f"variants {name}: " + ", ".join(f"{k} {x:.0f}x real time" for k, x in v.items())
-              + f"; vs scipy with plain Function calls ({PLAIN_CALL_S:g} s, extrapolated): "
-              f"{result['speedup_vs_scipy_plain_call'][name]:.0f}x")
+        print(
+            f"variants {name}: "
+            + ", ".join(f"{k} {x:.0f}x real time" for k, x in v.items())
+            + f"; vs scipy with plain Function calls ({PLAIN_CALL_S:g} s, extrapolated): "
+            f"{result['speedup_vs_scipy_plain_call'][name]:.0f}x"
+        )
     return result

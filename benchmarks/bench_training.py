@@ -27,8 +27,9 @@ from pgnn_casadi.sim import SimulationSettings, VirtualRig
 def run(quick: bool) -> dict:
     params = paper_parameters()
     t0 = time.perf_counter()
-    tr = pgnn_dataset(VirtualRig(params), PgnnProtocol(strokes=1 if quick else 3),
-                      settings=SimulationSettings(jit=True))
+    tr = pgnn_dataset(
+        VirtualRig(params), PgnnProtocol(strokes=1 if quick else 3), settings=SimulationSettings(jit=True)
+    )
     t_data = time.perf_counter() - t0
     data = recurrent_data(tr, params)
     theta = DiscreteInverse.from_reduced(ReducedModel.from_parameters(params), Ts=0.004).theta_phy
@@ -39,12 +40,18 @@ def run(quick: bool) -> dict:
         pg = train_pgnn(data, theta, Ts=0.004, settings=TrainingSettings(epochs=epochs))
         t_pgnn = time.perf_counter() - t0
         t0 = time.perf_counter()
-        nn = train_standalone_nn(data, Ts=0.004, settings=TrainingSettings(hidden=STANDALONE_SETTINGS.hidden,
-                                                                           epochs=epochs))
+        nn = train_standalone_nn(
+            data, Ts=0.004, settings=TrainingSettings(hidden=STANDALONE_SETTINGS.hidden, epochs=epochs)
+        )
         t_nn = time.perf_counter() - t0
     print(f"data set: {len(tr)} samples ({data.train.size} training rows) in {t_data:.1f} s")
     print(f"PGNN  2x16 tanh, {epochs} epochs: {t_pgnn:6.1f} s   val MSE {pg.metrics['val_mse']:.3e} %^2")
     print(f"NN    2x32 tanh, {epochs} epochs: {t_nn:6.1f} s   val MSE {nn.metrics['val_mse']:.3e} %^2")
-    return {"pgnn_seconds": round(t_pgnn, 2), "standalone_nn_seconds": round(t_nn, 2),
-            "goal_seconds": 30.0, "epochs": epochs, "training_rows": int(data.train.size),
-            "dataset_seconds": round(t_data, 2)}
+    return {
+        "pgnn_seconds": round(t_pgnn, 2),
+        "standalone_nn_seconds": round(t_nn, 2),
+        "goal_seconds": 30.0,
+        "epochs": epochs,
+        "training_rows": int(data.train.size),
+        "dataset_seconds": round(t_data, 2),
+    }

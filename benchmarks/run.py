@@ -18,12 +18,13 @@ HERE = Path(__file__).resolve().parent
 
 def available() -> list[str]:
     """Names of the benchmarks in this directory."""
-    return sorted(p.stem[len("bench_"):] for p in HERE.glob("bench_*.py"))
+    return sorted(p.stem[len("bench_") :] for p in HERE.glob("bench_*.py"))
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="benchmarks/run.py", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="benchmarks/run.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("name", help=f"benchmark to run: {', '.join(available())}")
     parser.add_argument("--quick", action="store_true", help="smaller problem (for CI smoke runs)")
     args = parser.parse_args(argv)

@@ -63,12 +63,33 @@ if TYPE_CHECKING:
 #: Convenience names and the subpackage that owns each, imported on first attribute access.
 _LAZY: dict[str, str] = {
     "PgnnError": "errors",
-    **{name: "plant" for name in (
-        "MODEL_PARAMETERS", "PARAMETER_NAMES", "ConfigKind", "FreeCylinder", "ModelOptions", "OperatingPointSpec",
-        "ParameterSet", "PrescribedMotion", "Process", "Rig", "RigLayout", "SpoolDynamics", "ValveCharacteristic",
-        "ValveLaw", "VelocityLoop", "load_parameters", "make_configuration", "paper_parameters", "parameter_vector",
-    )},
-    **{name: "sim" for name in ("Controller", "SimulationSettings", "Simulator", "Trajectory", "read_log", "write_log")},
+    **{
+        name: "plant"
+        for name in (
+            "MODEL_PARAMETERS",
+            "PARAMETER_NAMES",
+            "ConfigKind",
+            "FreeCylinder",
+            "ModelOptions",
+            "OperatingPointSpec",
+            "ParameterSet",
+            "PrescribedMotion",
+            "Process",
+            "Rig",
+            "RigLayout",
+            "SpoolDynamics",
+            "ValveCharacteristic",
+            "ValveLaw",
+            "VelocityLoop",
+            "load_parameters",
+            "make_configuration",
+            "paper_parameters",
+            "parameter_vector",
+        )
+    },
+    **{
+        name: "sim" for name in ("Controller", "SimulationSettings", "Simulator", "Trajectory", "read_log", "write_log")
+    },
 }
 
 __all__ = [

@@ -44,7 +44,7 @@ def read_user_text(path: Path, what: str, error: type[InputFileError] = InputFil
     except UnicodeDecodeError as exc:
         raise error(
             f"{what} {path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); save it "
-            f"as UTF-8 (e.g. \"CSV UTF-8\" in a spreadsheet) or remove the non-ASCII characters"
+            f'as UTF-8 (e.g. "CSV UTF-8" in a spreadsheet) or remove the non-ASCII characters'
         ) from None
 
 
@@ -80,8 +80,9 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, *, force: bool = 
     return path
 
 
-def check_output_dir(out: str | os.PathLike[str], *, inputs: Iterable[str | os.PathLike[str]] = (),
-                     option: str = "--out") -> None:
+def check_output_dir(
+    out: str | os.PathLike[str], *, inputs: Iterable[str | os.PathLike[str]] = (), option: str = "--out"
+) -> None:
     """Raise :class:`~pgnn_casadi.errors.ConfigurationError` if replacing ``out`` would lose data.
 
     Output directories are replaced as a whole (``--force``), so ``out`` must not be an existing
@@ -101,17 +102,22 @@ def check_output_dir(out: str | os.PathLike[str], *, inputs: Iterable[str | os.P
     """
     o = Path(out)
     if o.exists() and not o.is_dir():
-        raise ConfigurationError(f"{option} {o}: is an existing file, not a directory; the output is a "
-                                 f"directory that replaces what is there. Choose a new directory name")
+        raise ConfigurationError(
+            f"{option} {o}: is an existing file, not a directory; the output is a "
+            f"directory that replaces what is there. Choose a new directory name"
+        )
     ro = o.resolve()
     cwd = Path.cwd().resolve()
     if ro == cwd or ro in cwd.parents:
-        raise ConfigurationError(f"{option} {o}: is the current directory or one of its parents, which "
-                                 f"would be replaced as a whole; choose a new subdirectory (e.g. "
-                                 f"{option} results_new)")
+        raise ConfigurationError(
+            f"{option} {o}: is the current directory or one of its parents, which "
+            f"would be replaced as a whole; choose a new subdirectory (e.g. "
+            f"{option} results_new)"
+        )
     for p in inputs:
         rp = Path(p).resolve()
         if rp == ro or ro in rp.parents:
             rel = rp.relative_to(ro) if rp != ro else rp.name
-            raise ConfigurationError(f"{option} {o}: holds the input {rel}; replacing it would delete "
-                                     f"the input. Choose another {option}")
+            raise ConfigurationError(
+                f"{option} {o}: holds the input {rel}; replacing it would delete the input. Choose another {option}"
+            )

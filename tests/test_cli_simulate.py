@@ -64,26 +64,51 @@ def test_simulate_help_describes_every_option(capsys: pytest.CaptureFixture[str]
         for choice in action.choices or ():
             assert str(choice) in text
     # the options named in the issue, plus the built-in profile
-    assert {a.dest for a in options} >= {"config", "params", "input", "init", "fs", "out", "force",
-                                         "profile", "u", "duration"}
+    assert {a.dest for a in options} >= {
+        "config",
+        "params",
+        "input",
+        "init",
+        "fs",
+        "out",
+        "force",
+        "profile",
+        "u",
+        "duration",
+    }
 
 
 def test_console_script_prints_help() -> None:
     path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
     exe = shutil.which("pgnn-fit", path=path)
     assert exe, "the pgnn-fit console script is not installed next to this Python"
-    res = subprocess.run([exe, "simulate", "--help"], capture_output=True, text=True, timeout=120,
-                         check=False)
+    res = subprocess.run([exe, "simulate", "--help"], capture_output=True, text=True, timeout=120, check=False)
     assert res.returncode == 0, res.stderr
     assert "--config" in res.stdout and "--out" in res.stdout
 
 
 # ------------------------------------------------------------------------------ round trip
-def test_simulate_writes_a_log_that_reproduces_itself(tmp_path: Path, free_sim: Simulator,
-                                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_simulate_writes_a_log_that_reproduces_itself(
+    tmp_path: Path, free_sim: Simulator, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "runs" / "step.csv"
-    rc = main(["simulate", "--config", "free", "--duration", "0.3", "--u", "20", "--t-step", "0.05",
-               "--init", "x_mm=-100,pA_bar=6", "--out", str(out)])
+    rc = main(
+        [
+            "simulate",
+            "--config",
+            "free",
+            "--duration",
+            "0.3",
+            "--u",
+            "20",
+            "--t-step",
+            "0.05",
+            "--init",
+            "x_mm=-100,pA_bar=6",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     assert "wrote" in capsys.readouterr().err
     tr = read_log(out)
@@ -126,22 +151,26 @@ def test_simulate_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFix
     assert read_log(out).metadata["config"] == "free" and png.read_bytes() != b"old png"
 
 
-@pytest.mark.parametrize(("extra", "message"), [
-    (["--params", "nowhere.toml"], "parameter file nowhere.toml: not found"),
-    (["--init", "y_mm=3"], "--init: unknown key 'y_mm'"),
-    (["--init", "F_N=3"], "--init: F_N is not a state of this configuration"),
-    (["--init", "x_mm"], "--init: expected KEY=VALUE"),
-    (["--duration", "0"], "--duration must be positive"),
-    (["--u", "nan"], "--u nan: give a finite number"),
-    (["--u", "inf"], "--u inf: give a finite number"),
-    (["--init", "x_mm=-300"], "x_mm=-300 mm is outside the stroke (+-170 mm"),
-    (["--init", "pA_bar=-1"], "pressures are absolute and cannot be negative"),
-    (["--init", "v_mm_s=nan"], "must be a finite number"),
-    (["--F-ext", "nan"], "--F-ext nan: give a finite number"),
-    (["--config", "prescribed", "--x-mm", "400"], "the prescribed position reaches 400 mm"),
-])
-def test_simulate_errors_write_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                       extra: list[str], message: str) -> None:
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--params", "nowhere.toml"], "parameter file nowhere.toml: not found"),
+        (["--init", "y_mm=3"], "--init: unknown key 'y_mm'"),
+        (["--init", "F_N=3"], "--init: F_N is not a state of this configuration"),
+        (["--init", "x_mm"], "--init: expected KEY=VALUE"),
+        (["--duration", "0"], "--duration must be positive"),
+        (["--u", "nan"], "--u nan: give a finite number"),
+        (["--u", "inf"], "--u inf: give a finite number"),
+        (["--init", "x_mm=-300"], "x_mm=-300 mm is outside the stroke (+-170 mm"),
+        (["--init", "pA_bar=-1"], "pressures are absolute and cannot be negative"),
+        (["--init", "v_mm_s=nan"], "must be a finite number"),
+        (["--F-ext", "nan"], "--F-ext nan: give a finite number"),
+        (["--config", "prescribed", "--x-mm", "400"], "the prescribed position reaches 400 mm"),
+    ],
+)
+def test_simulate_errors_write_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str
+) -> None:
     out = tmp_path / "log.csv"
     assert main(["simulate", "--config", "free", "--duration", "0.05", "--out", str(out), *extra]) == 2
     assert message in capsys.readouterr().err
@@ -160,8 +189,9 @@ def test_simulate_refuses_a_bad_input_profile(tmp_path: Path, capsys: pytest.Cap
 # ------------------------------------------------------------------------------ input profiles
 def test_input_profile_is_held_between_rows(tmp_path: Path) -> None:
     profile = tmp_path / "profile.csv"
-    profile.write_text("# a logged external force\nt_s,u_pct,F_ext_N\n0,0,0\n0.05,20,0\n0.1,20,800\n"
-                       "0.2,10,800\n", encoding="utf-8")
+    profile.write_text(
+        "# a logged external force\nt_s,u_pct,F_ext_N\n0,0,0\n0.05,20,0\n0.1,20,800\n0.2,10,800\n", encoding="utf-8"
+    )
     out = tmp_path / "log.csv"
     assert main(["simulate", "--config", "free", "--input", str(profile), "--out", str(out)]) == 0
     tr = read_log(out)
@@ -175,8 +205,7 @@ def test_rig_and_prescribed_from_the_cli(tmp_path: Path) -> None:
     profile = tmp_path / "rig_in.csv"
     profile.write_text("t_s,u_pct,v_mm_s\n0,5,0\n0.02,5,20\n0.05,5,20\n", encoding="utf-8")
     out = tmp_path / "rig.csv"
-    assert main(["simulate", "--config", "rig", "--input", str(profile), "--init", "x_mm=-50",
-                 "--out", str(out)]) == 0
+    assert main(["simulate", "--config", "rig", "--input", str(profile), "--init", "x_mm=-50", "--out", str(out)]) == 0
     tr = read_log(out)
     assert {"pA2_bar", "pB2_bar", "u2_pct", "F2_N", "v2_mm_s", "F_N"} <= set(tr.columns)
     assert tr["x_mm"][0] == -50.0 and tr["v2_mm_s"][-1] == 20.0
@@ -191,11 +220,17 @@ def test_rig_and_prescribed_from_the_cli(tmp_path: Path) -> None:
     assert np.all(np.diff(tr["pA_bar"]) >= 0) and tr["pA_bar"][-1] > 20.0  # blocked piston fills
 
 
-@pytest.mark.parametrize(("value", "message"), [("1000", "expected two numbers LO,HI"),
-                                                ("1,2,3", "expected two numbers LO,HI"),
-                                                ("a,b", "expected comma-separated numbers")])
-def test_dataset_force_range_needs_two_numbers(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                               value: str, message: str) -> None:
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("1000", "expected two numbers LO,HI"),
+        ("1,2,3", "expected two numbers LO,HI"),
+        ("a,b", "expected comma-separated numbers"),
+    ],
+)
+def test_dataset_force_range_needs_two_numbers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, message: str
+) -> None:
     out = tmp_path / "d.csv"
     assert main(["dataset", "pgnn", "--force-range", value, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err and not out.exists()

@@ -76,8 +76,7 @@ def models(rig):
         return {
             FeedforwardKind.PGNN: train_pgnn(data, theta, Ts=0.004, settings=TrainingSettings(epochs=2)),
             FeedforwardKind.PHYSICAL: fit_physical_model(data, Ts=0.004),
-            FeedforwardKind.BENCHMARK_NN: train_benchmark_nn(benchmark_data(table),
-                                                             settings=LMSettings(epochs=15)),
+            FeedforwardKind.BENCHMARK_NN: train_benchmark_nn(benchmark_data(table), settings=LMSettings(epochs=15)),
         }
 
 
@@ -278,7 +277,7 @@ def test_closed_loop_equals_python_loop_bitwise_through_stick_slip(models, rig) 
 def test_ise_by_hand() -> None:
     F_ref = np.array([1000.0, 2000.0, 3000.0])
     F = np.array([900.0, 2100.0, 3000.0])
-    assert ise(F_ref, F, dt=0.004) == pytest.approx((0.1 ** 2 + 0.1 ** 2) * 0.004, rel=1e-14)
+    assert ise(F_ref, F, dt=0.004) == pytest.approx((0.1**2 + 0.1**2) * 0.004, rel=1e-14)
     assert ISE_UNIT == "kN^2 s"
 
 
@@ -313,8 +312,7 @@ def test_force_ramps_profile_and_travel_check(rig) -> None:
 
 
 def test_experiment_result_ise_window_and_dict(models, rig) -> None:
-    res = run_experiment(SHORT, {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec},
-                         rig)
+    res = run_experiment(SHORT, {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec}, rig)
     windows = {r.window for r in res.runs}
     assert windows == {(0.4, 1.4)}
     for run in res.runs:
@@ -332,8 +330,13 @@ def test_experiment_result_ise_window_and_dict(models, rig) -> None:
 
 def test_ood_study_table(models, rig) -> None:
     ffs = {"PI": None, "PI + PGNN": models[FeedforwardKind.PGNN].spec}
-    o = ood_study(ffs, rig, speeds=(0.02, 0.04), force_ranges=(("forces above", (5000.0, 6000.0)),),
-                  base=RandomForceRamps(duration=0.6, settle=0.2))
+    o = ood_study(
+        ffs,
+        rig,
+        speeds=(0.02, 0.04),
+        force_ranges=(("forces above", (5000.0, 6000.0)),),
+        base=RandomForceRamps(duration=0.6, settle=0.2),
+    )
     assert o.ise.shape == (3, 2) and np.all(o.ise > 0)
     assert [c.in_distribution for c in o.conditions] == [False, True, False]
     np.testing.assert_allclose(o.ratio_to("PI")[:, 0], 1.0)
@@ -370,8 +373,13 @@ def test_monte_carlo_map_equals_individual_perturbed_rigs(models, rig) -> None:
     assert np.all((f["beta"] >= 0.7) & (f["beta"] <= 1.3)) and np.all((f["C_i"] >= 0.5) & (f["C_i"] <= 2))
     for i in range(3):
         ps = rig.params
-        pert = ps.replace(beta=ps.beta * f["beta"][i], sigma=ps.sigma * f["sigma"][i],
-                          F_c0=ps.F_c0 * f["F_c0"][i], F_s0=ps.F_s0 * f["F_s0"][i], C_i=ps.C_i * f["C_i"][i])
+        pert = ps.replace(
+            beta=ps.beta * f["beta"][i],
+            sigma=ps.sigma * f["sigma"][i],
+            F_c0=ps.F_c0 * f["F_c0"][i],
+            F_s0=ps.F_s0 * f["F_s0"][i],
+            C_i=ps.C_i * f["C_i"][i],
+        )
         rig_i = dataclasses.replace(rig, params=pert, valve_gain=f["valve_gain"][i])
         single = run_experiment(exp, ffs, rig_i)
         np.testing.assert_allclose(mc.ise[i], list(single.ise.values()), rtol=1e-9)
@@ -387,15 +395,28 @@ def test_monte_carlo_map_equals_individual_perturbed_rigs(models, rig) -> None:
 def test_cli_closed_loop(models, rig, tmp_path, capsys) -> None:
     mdir = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "phys")
     out = tmp_path / "run"
-    args = ["closed-loop", "force-ramps", "--ff", "none", "--ff", "physical", "--model", str(mdir),
-            "--out", str(out), "--duration", "0.6"]
+    args = [
+        "closed-loop",
+        "force-ramps",
+        "--ff",
+        "none",
+        "--ff",
+        "physical",
+        "--model",
+        str(mdir),
+        "--out",
+        str(out),
+        "--duration",
+        "0.6",
+    ]
     assert main(args) == 0
     names = sorted(p.name for p in out.iterdir())
     assert "ise.json" in names and "pi.csv" in names and "pi_physical_model.csv" in names
     assert "force-ramps_force.png" in names
     d = json.loads((out / "ise.json").read_text())
-    direct = run_experiment(RandomForceRamps(duration=0.6), {"PI": None, "PI + physical model":
-                            models[FeedforwardKind.PHYSICAL].spec}, rig)
+    direct = run_experiment(
+        RandomForceRamps(duration=0.6), {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec}, rig
+    )
     assert d["ise"] == pytest.approx(direct.ise, rel=1e-12)
     assert "ratio to PI" in capsys.readouterr().out
     assert main(args) == 2  # exists: refuses without --force
@@ -410,22 +431,65 @@ def test_cli_closed_loop_two_models_of_one_kind_and_speed_filter(models, rig, tm
     b = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "phys_b")
     bench = save_model(models[FeedforwardKind.BENCHMARK_NN], tmp_path / "bench")
     out = tmp_path / "run"
-    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(a), "--ff", "physical",
-                 "--model", str(b), "--ff", "benchmark", "--model", str(bench), "--speed-filter", "0",
-                 "--out", str(out), "--duration", "0.4"]) == 0
+    assert (
+        main(
+            [
+                "closed-loop",
+                "force-ramps",
+                "--ff",
+                "physical",
+                "--model",
+                str(a),
+                "--ff",
+                "physical",
+                "--model",
+                str(b),
+                "--ff",
+                "benchmark",
+                "--model",
+                str(bench),
+                "--speed-filter",
+                "0",
+                "--out",
+                str(out),
+                "--duration",
+                "0.4",
+            ]
+        )
+        == 0
+    )
     d = json.loads((out / "ise.json").read_text())
     assert list(d["ise"]) == ["PI + physical model", "PI + physical model (phys_b)", "PI + benchmark NN"]
     assert d["ise"]["PI + physical model"] == d["ise"]["PI + physical model (phys_b)"]
     assert d["benchmark_speed_filter_s"] == 0.0
-    direct = run_experiment(RandomForceRamps(duration=0.4), {"b": models[FeedforwardKind.BENCHMARK_NN].spec},
-                            rig, speed_filter=0.0)
+    direct = run_experiment(
+        RandomForceRamps(duration=0.4), {"b": models[FeedforwardKind.BENCHMARK_NN].spec}, rig, speed_filter=0.0
+    )
     assert d["ise"]["PI + benchmark NN"] == pytest.approx(direct.ise["b"], rel=1e-12)
     # --speed and --speed-filter: a bare number in mm/s and ms, or a value with its unit
     runs = {}
-    for tag, extra in (("bare", ["--speed", "30", "--speed-filter", "10"]),
-                       ("units", ["--speed", "0.03 m/s", "--speed-filter", "0.01 s"])):
-        assert main(["closed-loop", "force-ramps", "--ff", "benchmark", "--model", str(bench), *extra,
-                     "--out", str(tmp_path / tag), "--duration", "0.4"]) == 0
+    for tag, extra in (
+        ("bare", ["--speed", "30", "--speed-filter", "10"]),
+        ("units", ["--speed", "0.03 m/s", "--speed-filter", "0.01 s"]),
+    ):
+        assert (
+            main(
+                [
+                    "closed-loop",
+                    "force-ramps",
+                    "--ff",
+                    "benchmark",
+                    "--model",
+                    str(bench),
+                    *extra,
+                    "--out",
+                    str(tmp_path / tag),
+                    "--duration",
+                    "0.4",
+                ]
+            )
+            == 0
+        )
         runs[tag] = json.loads((tmp_path / tag / "ise.json").read_text())
     assert runs["bare"]["ise"] == runs["units"]["ise"] and runs["bare"]["experiment"]["speed"] == 0.03
     assert runs["units"]["benchmark_speed_filter_s"] == pytest.approx(0.01, rel=1e-15)
@@ -437,8 +501,11 @@ def test_rows_whose_names_slug_alike_get_their_own_logs(models, rig, tmp_path) -
     from pgnn_casadi.closed_loop import run_slugs, write_experiment
 
     spec = models[FeedforwardKind.PHYSICAL].spec
-    res = run_experiment(dataclasses.replace(SHORT, duration=0.2), {"PI + m (a b)": spec, "PI + m (a-b)": spec,
-                                                                    "PI + m (a_b)": spec}, rig)
+    res = run_experiment(
+        dataclasses.replace(SHORT, duration=0.2),
+        {"PI + m (a b)": spec, "PI + m (a-b)": spec, "PI + m (a_b)": spec},
+        rig,
+    )
     assert list(run_slugs(res).values()) == ["pi_m_a_b", "pi_m_a_b_2", "pi_m_a_b_3"]
     names = {p.name for p in write_experiment(res, tmp_path)}
     assert {"pi_m_a_b.csv", "pi_m_a_b_2.csv", "pi_m_a_b_3.csv", "ise.json"} <= names
@@ -453,23 +520,71 @@ def test_cli_closed_loop_refuses_negative_seeds(tmp_path, capsys, opt) -> None:
 def test_cli_closed_loop_refuses_a_model_trained_for_another_cylinder(models, tmp_path, capsys) -> None:
     from pgnn_casadi.learn import plant_record
 
-    other = dataclasses.replace(paper_parameters(), A_A=2000e-6, A_B=1000e-6, V_A0=3.4e-4, V_B0=1.7e-4,
-                                name="big")
+    other = dataclasses.replace(paper_parameters(), A_A=2000e-6, A_B=1000e-6, V_A0=3.4e-4, V_B0=1.7e-4, name="big")
     d = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "big", plant=plant_record(other))
     out = tmp_path / "run"
-    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(d), "--out", str(out),
-                 "--duration", "0.4"]) == 2
+    assert (
+        main(
+            [
+                "closed-loop",
+                "force-ramps",
+                "--ff",
+                "physical",
+                "--model",
+                str(d),
+                "--out",
+                str(out),
+                "--duration",
+                "0.4",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "trained for A_bar = 1500 mm^2" in err and "'big'" in err and "936.5 mm^2" in err
     assert not out.exists()
     ok = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "ok", plant=plant_record(paper_parameters()))
-    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(ok), "--out", str(out),
-                 "--duration", "0.4"]) == 0
+    assert (
+        main(
+            [
+                "closed-loop",
+                "force-ramps",
+                "--ff",
+                "physical",
+                "--model",
+                str(ok),
+                "--out",
+                str(out),
+                "--duration",
+                "0.4",
+            ]
+        )
+        == 0
+    )
     assert "warning" not in capsys.readouterr().err
-    hi = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "hi",
-                    plant=plant_record(dataclasses.replace(paper_parameters(), p_S=100e5)))
-    assert main(["closed-loop", "force-ramps", "--ff", "physical", "--model", str(hi), "--out", str(out),
-                 "--duration", "0.4", "--force"]) == 0
+    hi = save_model(
+        models[FeedforwardKind.PHYSICAL],
+        tmp_path / "hi",
+        plant=plant_record(dataclasses.replace(paper_parameters(), p_S=100e5)),
+    )
+    assert (
+        main(
+            [
+                "closed-loop",
+                "force-ramps",
+                "--ff",
+                "physical",
+                "--model",
+                str(hi),
+                "--out",
+                str(out),
+                "--duration",
+                "0.4",
+                "--force",
+            ]
+        )
+        == 0
+    )
     assert "was trained for p_S = 100 bar, the rig has 55 bar" in capsys.readouterr().err
 
 

@@ -24,8 +24,11 @@ def test_c_variants_match_spec(tmp_path, kind):
     else:
         X = np.column_stack([rng.uniform(-60, 60, n), rng.uniform(-1, 7, n)])
         si = X * np.array([1e-3, 1e3])
-    ref = np.array(spec.step_function().map(n)(*(
-        [si[:, :4].T, si[:, 4:].T] if spec.recurrent else [si[:, 0:1].T, si[:, 1:2].T]))[0]).ravel()
+    ref = np.array(
+        spec.step_function().map(n)(*([si[:, :4].T, si[:, 4:].T] if spec.recurrent else [si[:, 0:1].T, si[:, 1:2].T]))[
+            0
+        ]
+    ).ravel()
     for real in CReal:
         src = generate_c(block, real=real)
         for name, text in src.files.items():
@@ -37,8 +40,9 @@ def test_c_variants_match_spec(tmp_path, kind):
         Xr = X.astype(dt)
         got = np.empty(n)
         out = (T * 3)()
-        res = (ctypes.POINTER(T) * 4)(*[ctypes.cast(ctypes.byref(out, i * ctypes.sizeof(T)), ctypes.POINTER(T))
-                                        for i in range(3)], None)
+        res = (ctypes.POINTER(T) * 4)(
+            *[ctypes.cast(ctypes.byref(out, i * ctypes.sizeof(T)), ctypes.POINTER(T)) for i in range(3)], None
+        )
         w = (T * 64)()
         iw = (ctypes.c_longlong * 8)()
         for k in range(n):

@@ -66,8 +66,12 @@ def test_export_all_and_replay_from_directory_alone(tmp_path):
 
 
 def test_lreal_st_export_replays_at_1e_12(tmp_path):
-    res = export(example_spec(ExampleKind.PGNN, seed=2), formats=[Format.ST, Format.SCL],
-                 out_dir=tmp_path / "o", precision="lreal")
+    res = export(
+        example_spec(ExampleKind.PGNN, seed=2),
+        formats=[Format.ST, Format.SCL],
+        out_dir=tmp_path / "o",
+        precision="lreal",
+    )
     (r_st, r_scl) = replay(res["out_dir"])
     assert r_st.max_rel_err <= 1e-12 and r_scl.max_rel_err <= 1e-12
     assert r_st.program_mismatches == 0 and r_scl.program_mismatches == 0
@@ -127,8 +131,10 @@ def test_bad_inputs_leave_directory_untouched(tmp_path, capsys, monkeypatch):
 def test_cli_verify_roundtrip(tmp_path, capsys):
     model = _model_dir(tmp_path, example_spec(ExampleKind.PHYSICAL))
     out = tmp_path / "plc" / "physical"  # missing parents are created (the README tour's plc/pgnn)
-    assert main(["export", str(model), "--format", "st,plcopen", "--precision", "real", "--out",
-                 str(out), "--verify"]) == 0
+    assert (
+        main(["export", str(model), "--format", "st,plcopen", "--precision", "real", "--out", str(out), "--verify"])
+        == 0
+    )
     text = capsys.readouterr().out
     assert "FB_PHYSICAL_FF.st" in text and "mismatches=0" in text
     m = read_manifest(out)
@@ -147,8 +153,10 @@ def test_input_ranges_come_from_the_training_parameter_set(tmp_path, capsys):
     from pgnn_casadi.plant import paper_parameters
 
     ps = dataclasses.replace(paper_parameters(), p_S=100e5, name="p100")
-    for kind, example in ((FeedforwardKind.PGNN, ExampleKind.PGNN), (FeedforwardKind.BENCHMARK_NN,
-                                                                     ExampleKind.BENCHMARK_NN)):
+    for kind, example in (
+        (FeedforwardKind.PGNN, ExampleKind.PGNN),
+        (FeedforwardKind.BENCHMARK_NN, ExampleKind.BENCHMARK_NN),
+    ):
         spec = example_spec(example)
         tm = TrainedModel(kind, spec, {}, {}, {}, {})
         d = save_model(tm, tmp_path / f"m_{kind.value}", plant=plant_record(ps))
@@ -168,8 +176,9 @@ def test_input_ranges_come_from_the_training_parameter_set(tmp_path, capsys):
     assert main(["export", str(d), "--format", "st", "--pL-range", "80", "--out", str(tmp_path / "o2")]) == 2
     assert "LO,HI" in capsys.readouterr().err and not (tmp_path / "o2").exists()
     # a spec without a training record keeps the paper's range
-    res = export(_model_dir(tmp_path, example_spec(ExampleKind.PGNN), name="bare"), formats="st",
-                 out_dir=tmp_path / "bare_st")
+    res = export(
+        _model_dir(tmp_path, example_spec(ExampleKind.PGNN), name="bare"), formats="st", out_dir=tmp_path / "bare_st"
+    )
     assert res["manifest"]["interface"]["limits"]["input_max"] == [55.0]
 
 

@@ -209,11 +209,24 @@ def test_generic_sx_emitter_physics_inverse_and_ops():
     inst = STProgram([render_st(sx_function_pou(f, precision=Precision.LREAL))]).instantiate("FB_FF_STEP", lanes=3)
     pL = np.array([[2.0e6, 2.0e6, 2.0e6, 2.0e6], [2.1e6, 2.0e6, 1.9e6, 1.9e6], [1e6, 2e6, 3e6, 4e6]])
     inst.call(pL_ref=pL, u_prev=np.array([14.0, 10.0, 0.0]))
-    np.testing.assert_allclose(inst["u_ff"], spec.evaluate(np.column_stack([pL, [14.0, 10.0, 0.0]])),
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        inst["u_ff"], spec.evaluate(np.column_stack([pL, [14.0, 10.0, 0.0]])), rtol=1e-12, atol=1e-12
+    )
     x = ca.SX.sym("x", 2)
-    g = ca.Function("g", [x], [ca.vertcat(ca.tanh(x[0]), x[1] ** 3, ca.sqrt(ca.fabs(x[0])) / x[1],
-                                          ca.if_else(x[0] < x[1], ca.exp(x[0]), ca.log(x[1])))], ["x"], ["y"])
+    g = ca.Function(
+        "g",
+        [x],
+        [
+            ca.vertcat(
+                ca.tanh(x[0]),
+                x[1] ** 3,
+                ca.sqrt(ca.fabs(x[0])) / x[1],
+                ca.if_else(x[0] < x[1], ca.exp(x[0]), ca.log(x[1])),
+            )
+        ],
+        ["x"],
+        ["y"],
+    )
     xs = np.array([[0.3, 2.0], [-1.5, 0.7], [25.0, 3.0]])
     ig = STProgram([render_st(sx_function_pou(g, precision=Precision.LREAL))]).instantiate("FB_G", lanes=3)
     ig.call(x=xs)
@@ -226,8 +239,9 @@ def test_interpreter_is_strict():
     bad_type = "FUNCTION_BLOCK F\nVAR a : REAL; b : LREAL; END_VAR\na := a + b;\nEND_FUNCTION_BLOCK\n"
     with pytest.raises(STRuntimeError, match="type mismatch"):
         STProgram([bad_type]).instantiate("F").call()
-    bad_index = ("FUNCTION_BLOCK F\nVAR a : ARRAY[1..3] OF LREAL; i : INT; END_VAR\n"
-                 "i := 4;\na[i] := 1.0;\nEND_FUNCTION_BLOCK\n")
+    bad_index = (
+        "FUNCTION_BLOCK F\nVAR a : ARRAY[1..3] OF LREAL; i : INT; END_VAR\ni := 4;\na[i] := 1.0;\nEND_FUNCTION_BLOCK\n"
+    )
     with pytest.raises(STRuntimeError, match=r"outside 1\.\.3"):
         STProgram([bad_index]).instantiate("F").call()
     with pytest.raises(Exception, match="syntax error"):

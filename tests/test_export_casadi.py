@@ -52,8 +52,13 @@ def _synthetic_rows():
     u = np.empty_like(pL)
     u[:3] = 10.0
     for k in range(2, pL.size - 1):
-        u[k] = (0.6 * u[k - 1] + 2e-6 * (pL[k + 1] - pL[k]) * 50 + 1.0e-6 * pL[k]
-                + 0.3 * np.tanh((pL[k] - 30e5) / 10e5) + 1.5)
+        u[k] = (
+            0.6 * u[k - 1]
+            + 2e-6 * (pL[k + 1] - pL[k]) * 50
+            + 1.0e-6 * pL[k]
+            + 0.3 * np.tanh((pL[k] - 30e5) / 10e5)
+            + 1.5
+        )
     k = np.arange(2, pL.size - 1)
     phi = np.column_stack([pL[k + 1], pL[k], pL[k - 1], pL[k - 2], u[k - 1], np.ones(k.size)])
     return RegressionData(phi, u[k], np.zeros(k.size), k / 250.0, np.arange(k.size), np.arange(0))
@@ -72,8 +77,9 @@ def models() -> dict[FeedforwardKind, TrainedModel]:
         warnings.simplefilter("ignore")  # contraction warnings of the tiny models are irrelevant here
         return {
             FeedforwardKind.PGNN: train_pgnn(data, theta, Ts=0.004, settings=s),
-            FeedforwardKind.STANDALONE_NN: train_standalone_nn(data, Ts=0.004, settings=TrainingSettings(
-                epochs=2, hidden=(32, 32))),
+            FeedforwardKind.STANDALONE_NN: train_standalone_nn(
+                data, Ts=0.004, settings=TrainingSettings(epochs=2, hidden=(32, 32))
+            ),
             FeedforwardKind.PHYSICAL: fit_physical_model(data, Ts=0.004),
             FeedforwardKind.BENCHMARK_NN: train_benchmark_nn(benchmark_data(table), settings=LMSettings(epochs=15)),
         }
@@ -100,8 +106,9 @@ def test_export_against_float32_torch(models, kind) -> None:
     m = models[kind]
     assert TorchFeedforward(m).dtype is torch.float32
     X = random_inputs(m.spec, 10_000, seed=2)
-    u_cas, u_phy, u_nn = (np.array(o).ravel() for o in
-                          m.spec.step_function().map(X.shape[0])(X[:, :4].T, X[:, 4][None, :]))
+    u_cas, u_phy, u_nn = (
+        np.array(o).ravel() for o in m.spec.step_function().map(X.shape[0])(X[:, :4].T, X[:, 4][None, :])
+    )
     u32 = TorchFeedforward(m)(X)
     u64 = TorchFeedforward(m, dtype="float64")(X)
     np.testing.assert_allclose(u_cas - u32, u64 - u32, rtol=0, atol=1e-12)
@@ -126,8 +133,9 @@ def test_torch_reference_is_built_from_the_state_dict(models) -> None:
     W0 = ref.net[0].weight.detach().numpy()
     np.testing.assert_array_equal(W0, m.state["net.0.weight"])
     # a corrupted state dict is visible in the comparison (the check is not vacuous)
-    broken = TrainedModel(m.kind, m.spec, {**m.state, "net.0.bias": m.state["net.0.bias"] + 0.01},
-                          m.history, m.metrics, m.settings)
+    broken = TrainedModel(
+        m.kind, m.spec, {**m.state, "net.0.bias": m.state["net.0.bias"] + 0.01}, m.history, m.metrics, m.settings
+    )
     assert verify_export(broken, n=200).max_abs_float64 > 1e-6
 
 
@@ -148,8 +156,7 @@ def test_benchmark_export_matches_mapminmax_by_hand(models) -> None:
     X = np.array([[0.02, 2500.0], [0.045, 4800.0], [0.005, 1000.0]])
     Xe = np.column_stack([X[:, 0] * 1e3, X[:, 1] * 1e-3])
     data_X = np.column_stack([np.repeat([5.0, 15, 25, 35, 45], 5), np.tile([1.0, 2, 3, 4, 5], 5)])
-    d = benchmark_data(BenchmarkTable(data_X[:, 0] * 1e-3, data_X[:, 1] * 1e3, np.ones(25),
-                                      np.full(25, np.nan)))
+    d = benchmark_data(BenchmarkTable(data_X[:, 0] * 1e-3, data_X[:, 1] * 1e3, np.ones(25), np.full(25, np.nan)))
     lo, hi = data_X[d.train].min(axis=0), data_X[d.train].max(axis=0)
     h = (Xe - 0.5 * (lo + hi)) / (0.5 * (hi - lo))
     for i in (0, 2):

@@ -46,14 +46,18 @@ NOISE = {"v_mm_s": 2e-4, "pA_bar": 5e3, "pB_bar": 5e3}  # SI standard deviations
 SCALE = {"v_mm_s": 1e3, "pA_bar": 1e-5, "pB_bar": 1e-5}
 FREE5 = ("sigma", "F_c0", "F_s0", "c_s", "C_i")
 INIT5 = {"sigma": 1200.0, "F_c0": 250.0, "F_s0": 150.0, "c_s": 3e-3, "C_i": 3e-12}
-BOUNDS5 = {"sigma": (0.0, math.inf), "F_c0": (0.0, math.inf), "F_s0": (0.0, math.inf),
-           "c_s": (1e-4, 0.05), "C_i": (0.0, math.inf)}
+BOUNDS5 = {
+    "sigma": (0.0, math.inf),
+    "F_c0": (0.0, math.inf),
+    "F_s0": (0.0, math.inf),
+    "c_s": (1e-4, 0.05),
+    "C_i": (0.0, math.inf),
+}
 
 
 # ---------------------------------------------------------------------- data helpers
 def _add_noise(tr, rng, channels):
-    return tr.with_columns(**{c: tr[c] + rng.normal(0.0, NOISE[c] * SCALE[c], tr[c].size)
-                              for c in channels})
+    return tr.with_columns(**{c: tr[c] + rng.normal(0.0, NOISE[c] * SCALE[c], tr[c].size) for c in channels})
 
 
 def step_experiments(*, fs, max_step, n, amps=(10.0, -10.0, 20.0), spool=None, rng=None):
@@ -65,9 +69,16 @@ def step_experiments(*, fs, max_step, n, amps=(10.0, -10.0, 20.0), spool=None, r
         tr = sim.run({"u": u}, x0=cfg.state(x=-0.15 if a > 0 else 0.15))
         if rng is not None:
             tr = _add_noise(tr, rng, ("v_mm_s", "pA_bar", "pB_bar"))
-        out.append(make_experiment(tr, name=f"step{a:+.0f}", fit=("v_mm_s", "pA_bar", "pB_bar"),
-                                   noise=NOISE, initial_state={"v": 0.0},
-                                   estimate_x0=("pA", "pB")))
+        out.append(
+            make_experiment(
+                tr,
+                name=f"step{a:+.0f}",
+                fit=("v_mm_s", "pA_bar", "pB_bar"),
+                noise=NOISE,
+                initial_state={"v": 0.0},
+                estimate_x0=("pA", "pB"),
+            )
+        )
     return out
 
 
@@ -79,9 +90,15 @@ def blocked_experiment(*, fs, max_step, seg, spool=None, rng=None):
     tr = sim.run({"u": u, "x": np.zeros(n), "v": np.zeros(n)}, x0=cfg.state(pA=5e5, pB=5e5))
     if rng is not None:
         tr = _add_noise(tr, rng, ("pA_bar", "pB_bar"))
-    return make_experiment(tr, name="blocked", kind=LogKind.PRESCRIBED_MOTION,
-                           fit=("pA_bar", "pB_bar"), noise=NOISE, inputs={"x": 0.0, "v": 0.0},
-                           estimate_x0=("pA", "pB"))
+    return make_experiment(
+        tr,
+        name="blocked",
+        kind=LogKind.PRESCRIBED_MOTION,
+        fit=("pA_bar", "pB_bar"),
+        noise=NOISE,
+        inputs={"x": 0.0, "v": 0.0},
+        estimate_x0=("pA", "pB"),
+    )
 
 
 def _rel(name, value):
@@ -91,14 +108,15 @@ def _rel(name, value):
 # ---------------------------------------------------------------------- check 1
 def test_noiseless_recovery_or_flagged():
     """Check 1: noiseless data from the model itself; each parameter to 1 % or flagged."""
-    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=200) + [
-        blocked_experiment(fs=500.0, max_step=2.5e-4, seg=100)]
-    job = IdentificationJob.build(PS, FREE5, exps, initial=INIT5, bounds=BOUNDS5,
-                                  options=FitOptions(jit=False, max_step=2.5e-4))
+    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=200) + [blocked_experiment(fs=500.0, max_step=2.5e-4, seg=100)]
+    job = IdentificationJob.build(
+        PS, FREE5, exps, initial=INIT5, bounds=BOUNDS5, options=FitOptions(jit=False, max_step=2.5e-4)
+    )
     res = identify(job)
     assert res.converged
-    flagged = [n for n in FREE5 if any(w.startswith(f"{n} is poorly") or w.startswith(f"{n} is not")
-                                       for w in res.warnings)]
+    flagged = [
+        n for n in FREE5 if any(w.startswith(f"{n} is poorly") or w.startswith(f"{n} is not") for w in res.warnings)
+    ]
     for n in FREE5:
         if n in flagged:
             lo, hi = res.ci95[n]
@@ -122,9 +140,11 @@ def test_noisy_virtual_rig_recovery_and_coverage():
     spool = SpoolDynamics.second_order(60.0, 0.8)
     truth_settings = dict(fs=1000.0, max_step=1.25e-4 / 4)  # the rig integrates 4x finer
     exps = step_experiments(n=400, spool=spool, rng=rng, **truth_settings) + [
-        blocked_experiment(seg=150, spool=spool, rng=rng, **truth_settings)]
-    job = IdentificationJob.build(PS, FREE5, exps, initial=INIT5, bounds=BOUNDS5, spool=spool,
-                                  options=FitOptions(jit=False, max_step=1.25e-4))
+        blocked_experiment(seg=150, spool=spool, rng=rng, **truth_settings)
+    ]
+    job = IdentificationJob.build(
+        PS, FREE5, exps, initial=INIT5, bounds=BOUNDS5, spool=spool, options=FitOptions(jit=False, max_step=1.25e-4)
+    )
     res = identify(job)
     assert res.converged
     assert abs(_rel("sigma", res.estimates["sigma"])) < 0.05
@@ -151,10 +171,8 @@ def test_standard_error_matches_monte_carlo():
     reported = {"sigma": [], "F_c0": []}
     for _ in range(60):
         tr = _add_noise(clean, rng, ("v_mm_s", "pA_bar", "pB_bar"))
-        exp = make_experiment(tr, name="mc", fit=("v_mm_s", "pA_bar", "pB_bar"), noise=NOISE,
-                              initial_state=x0_map)
-        job = IdentificationJob.build(PS, ("sigma", "F_c0"), [exp],
-                                      options=FitOptions(jit=False, max_step=2.5e-4))
+        exp = make_experiment(tr, name="mc", fit=("v_mm_s", "pA_bar", "pB_bar"), noise=NOISE, initial_state=x0_map)
+        job = IdentificationJob.build(PS, ("sigma", "F_c0"), [exp], options=FitOptions(jit=False, max_step=2.5e-4))
         res = identify(job)
         assert res.converged
         for n in est:
@@ -171,9 +189,13 @@ def test_jacobian_matches_finite_differences():
     """The AD gradient and Gauss-Newton matrix agree with central differences of the cost."""
     rng = np.random.default_rng(1)
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=60, amps=(14.0,), rng=rng)
-    job = IdentificationJob.build(PS, ("sigma", "F_c0", "C_i"), exps,
-                                  initial={"sigma": 1800.0, "F_c0": 380.0, "C_i": 1.5e-12},
-                                  options=FitOptions(jit=False, max_step=2.5e-4))
+    job = IdentificationJob.build(
+        PS,
+        ("sigma", "F_c0", "C_i"),
+        exps,
+        initial={"sigma": 1800.0, "F_c0": 380.0, "C_i": 1.5e-12},
+        options=FitOptions(jit=False, max_step=2.5e-4),
+    )
     pb = Problem(job, jit=False, max_step=2.5e-4)
     z = pb.z0()
     lin = pb.evaluate(z, jacobian=True)
@@ -189,13 +211,25 @@ def test_multiple_shooting_agrees_with_single_shooting():
     rng = np.random.default_rng(2)
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(14.0, -14.0), rng=rng)
     opts = FitOptions(jit=False, max_step=2.5e-4)
-    single = identify(IdentificationJob.build(PS, ("sigma", "F_c0"), exps,
-                                              initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts))
-    ms = [make_experiment(e.log, name=e.name, fit=e.fit, noise=e.noise, initial_state={"v": 0.0},
-                          estimate_x0=("pA", "pB"), shooting=Shooting.MULTIPLE, interval=0.1)
-          for e in exps]
-    multi = identify(IdentificationJob.build(PS, ("sigma", "F_c0"), ms,
-                                             initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts))
+    single = identify(
+        IdentificationJob.build(PS, ("sigma", "F_c0"), exps, initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts)
+    )
+    ms = [
+        make_experiment(
+            e.log,
+            name=e.name,
+            fit=e.fit,
+            noise=e.noise,
+            initial_state={"v": 0.0},
+            estimate_x0=("pA", "pB"),
+            shooting=Shooting.MULTIPLE,
+            interval=0.1,
+        )
+        for e in exps
+    ]
+    multi = identify(
+        IdentificationJob.build(PS, ("sigma", "F_c0"), ms, initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts)
+    )
     assert multi.converged and single.converged
     assert multi.experiments[0].intervals == 3
     for n in ("sigma", "F_c0"):
@@ -211,12 +245,20 @@ def test_process_fit_of_yield_and_lag():
     u = np.r_[np.zeros(10), np.linspace(0.0, 30.0, 150), np.full(140, 30.0)]
     tr = sim.run({"u": u}, x0=cfg.default_state())
     assert tr["v_mm_s"].max() > 5.0  # it does push through yield
-    exp = make_experiment(tr, name="push", kind=LogKind.PROCESS,
-                          fit=("v_mm_s", "pA_bar", "F_ext_N"),
-                          noise={"v_mm_s": 2e-4, "pA_bar": 5e3, "F_ext_N": 5.0})
-    job = IdentificationJob.build(PS, ("F_yield", "tau_ext"), [exp],
-                                  initial={"F_yield": 3500.0, "tau_ext": 0.004},
-                                  options=FitOptions(jit=False, max_step=1.25e-4))
+    exp = make_experiment(
+        tr,
+        name="push",
+        kind=LogKind.PROCESS,
+        fit=("v_mm_s", "pA_bar", "F_ext_N"),
+        noise={"v_mm_s": 2e-4, "pA_bar": 5e3, "F_ext_N": 5.0},
+    )
+    job = IdentificationJob.build(
+        PS,
+        ("F_yield", "tau_ext"),
+        [exp],
+        initial={"F_yield": 3500.0, "tau_ext": 0.004},
+        options=FitOptions(jit=False, max_step=1.25e-4),
+    )
     res = identify(job)
     assert res.converged
     for n in ("F_yield", "tau_ext"):
@@ -236,8 +278,9 @@ def _write_job(tmp: Path, body: str, *, with_log: bool = True) -> Path:
         cfg = FreeCylinder(PS)
         sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4))
         u = np.r_[np.zeros(5), np.full(75, 14.0)]
-        tr = _add_noise(sim.run({"u": u}, x0=cfg.state(x=-0.15)), np.random.default_rng(5),
-                        ("v_mm_s", "pA_bar", "pB_bar"))
+        tr = _add_noise(
+            sim.run({"u": u}, x0=cfg.state(x=-0.15)), np.random.default_rng(5), ("v_mm_s", "pA_bar", "pB_bar")
+        )
         keep = ("u_pct", "x_mm", "v_mm_s", "pA_bar", "pB_bar")  # what a rig logs
         Trajectory(tr.t, {c: tr[c] for c in keep}).write(tmp / "step_14.csv", force=True)
     job = tmp / "job.toml"
@@ -245,7 +288,7 @@ def _write_job(tmp: Path, body: str, *, with_log: bool = True) -> Path:
     return job
 
 
-GOOD_JOB = '''params = "paper"
+GOOD_JOB = """params = "paper"
 free = ["sigma", "F_c0"]
 [initial]
 sigma = "1500 N*s/m"
@@ -264,7 +307,7 @@ file = "step_14.csv"
 kind = "free"
 fit = ["v_mm_s", "pA_bar", "pB_bar"]
 initial_state = { v = "0 m/s" }
-'''
+"""
 
 
 def test_cli_writes_contract_outputs(tmp_path, capsys):
@@ -274,8 +317,19 @@ def test_cli_writes_contract_outputs(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "iter" in cap.err and "cost" in cap.err  # progress while it runs
     doc = json.loads((out / "params.json").read_text())
-    assert set(doc) == {"estimates", "units", "std_error", "ci95", "correlation", "fit_percent",
-                        "cost", "converged", "iterations", "seconds", "warnings"}
+    assert set(doc) == {
+        "estimates",
+        "units",
+        "std_error",
+        "ci95",
+        "correlation",
+        "fit_percent",
+        "cost",
+        "converged",
+        "iterations",
+        "seconds",
+        "warnings",
+    }
     assert doc["units"] == {"sigma": "N*s/m", "F_c0": "N"}
     assert doc["correlation"]["names"] == ["sigma", "F_c0"]
     assert np.asarray(doc["correlation"]["matrix"]).shape == (2, 2)
@@ -309,15 +363,17 @@ BAD_JOBS = {
     "inverted bounds": (GOOD_JOB.replace('["0 N", "2000 N"]', '["2000 N", "0 N"]'), "inverted"),
     "wrong unit": (GOOD_JOB.replace('"1500 N*s/m"', '"1500 N"'), "expected a damping"),
     "unit missing": (GOOD_JOB.replace('"1500 N*s/m"', "1500"), "a unit is missing"),
-    "unknown key": (GOOD_JOB.replace('kind = "free"', 'kind = "free"\nfitt = ["v_mm_s"]'),
-                    "unknown key(s) fitt"),
+    "unknown key": (GOOD_JOB.replace('kind = "free"', 'kind = "free"\nfitt = ["v_mm_s"]'), "unknown key(s) fitt"),
     "unknown kind": (GOOD_JOB.replace('kind = "free"', 'kind = "blocked"'), "unknown kind 'blocked'"),
-    "initial out of bounds": (GOOD_JOB.replace('["0 N", "2000 N"]', '["500 N", "2000 N"]'),
-                              "outside its bounds"),
-    "spool without zeta": (GOOD_JOB.replace("[solver]", '[spool]\nf_n = "60 Hz"\n[solver]'),
-                           "f_n needs its damping ratio, e.g. zeta = 0.7"),
-    "bad bound pair": (GOOD_JOB.replace('["0 N", "2000 N"]', '["0 N"]'),
-                       'e.g. ["0 N", "2000 N"] ("inf" for no upper bound)'),
+    "initial out of bounds": (GOOD_JOB.replace('["0 N", "2000 N"]', '["500 N", "2000 N"]'), "outside its bounds"),
+    "spool without zeta": (
+        GOOD_JOB.replace("[solver]", '[spool]\nf_n = "60 Hz"\n[solver]'),
+        "f_n needs its damping ratio, e.g. zeta = 0.7",
+    ),
+    "bad bound pair": (
+        GOOD_JOB.replace('["0 N", "2000 N"]', '["0 N"]'),
+        'e.g. ["0 N", "2000 N"] ("inf" for no upper bound)',
+    ),
     "nan bound": (GOOD_JOB.replace('["0 N", "2000 N"]', '["nan N", "2000 N"]'), "not finite"),
 }
 
@@ -377,8 +433,7 @@ def test_job_contract_paths_units_and_valve(tmp_path):
 
 def test_write_outputs_is_atomic_and_refuses(tmp_path):
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=50, amps=(14.0,))
-    res = identify(IdentificationJob.build(PS, ("sigma",), exps,
-                                           options=FitOptions(jit=False, max_step=2.5e-4)))
+    res = identify(IdentificationJob.build(PS, ("sigma",), exps, options=FitOptions(jit=False, max_step=2.5e-4)))
     out = write_outputs(res, tmp_path / "a")
     assert (out / "params.toml").is_file()
     with pytest.raises(OutputExistsError):
@@ -422,8 +477,13 @@ def test_a_start_on_a_kink_is_not_reported_as_converged():
     """F_c0 started at 0 (its lower bound, where the friction model has a kink): the solver's steps
     vanish while Gauss-Newton still predicts a real decrease. That is a stop, not a minimum."""
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=200)
-    job = IdentificationJob.build(PS, ("sigma", "F_c0"), exps, initial={"sigma": 1500.0, "F_c0": 0.0},
-                                  options=FitOptions(jit=False, max_step=2.5e-4))
+    job = IdentificationJob.build(
+        PS,
+        ("sigma", "F_c0"),
+        exps,
+        initial={"sigma": 1500.0, "F_c0": 0.0},
+        options=FitOptions(jit=False, max_step=2.5e-4),
+    )
     res = identify(job)
     assert not res.converged
     assert "not smooth at this point" in res.message and "[initial]" in res.message
@@ -442,7 +502,7 @@ def test_warns_about_a_fitted_state_started_from_one_sample_and_a_noise_floor(tm
     job = _write_job(tmp_path, body)
     main(["identify", str(job), "--out", str(tmp_path / "fit"), "--quiet", "--max-iter", "1", "--no-plots"])
     err = capsys.readouterr().err
-    assert 'x starts from the first logged sample of x_mm, which is also fitted' in err
+    assert "x starts from the first logged sample of x_mm, which is also fitted" in err
     assert 'add "x" to x0' in err
     assert "the noise of x_mm estimated from the data is at its floor" in err  # simulated x has none
     body_x0 = body.replace('initial_state = { v = "0 m/s" }', 'x0 = ["x"]\ninitial_state = { v = "0 m/s" }')

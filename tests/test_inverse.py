@@ -42,8 +42,7 @@ def hand_consistent(A1, A0, B1, B0, C, Ts):
 
 def hand_paper(A1, A0, B1, B0, C, Ts):
     """Eq. 47 exactly as printed."""
-    A = [1 + A1 * Ts + A0 * Ts**2, -1 + A1 * Ts + A0 * Ts**2, -1 - A1 * Ts + A0 * Ts**2,
-         1 - A1 * Ts + A0 * Ts**2]
+    A = [1 + A1 * Ts + A0 * Ts**2, -1 + A1 * Ts + A0 * Ts**2, -1 - A1 * Ts + A0 * Ts**2, 1 - A1 * Ts + A0 * Ts**2]
     B = [2 * Ts * B1 + 2 * Ts**2 * B0, -2 * Ts * B1]
     return np.array(A), np.array(B), 2 * Ts**2 * C
 
@@ -58,8 +57,9 @@ def coeffs(m):
 
 
 # ---- acceptance 3 ---------------------------------------------------------------------------------
-@pytest.mark.parametrize(("scheme", "hand"), [(InverseScheme.CONSISTENT, hand_consistent),
-                                              (InverseScheme.PAPER, hand_paper)])
+@pytest.mark.parametrize(
+    ("scheme", "hand"), [(InverseScheme.CONSISTENT, hand_consistent), (InverseScheme.PAPER, hand_paper)]
+)
 def test_coefficients_and_theta_match_hand_derivation(model, scheme, hand):
     inv = DiscreteInverse.from_reduced(model, Ts=TS, scheme=scheme)
     A, B, D = hand(Ts=TS, **coeffs(model))
@@ -79,8 +79,7 @@ def test_consistent_scheme_is_eq46_with_the_output_shifted(model):
     m = model
 
     def lhs(k):  # Ts^2 (pL'' + A1 pL' + A0 pL) with backward differences at k
-        return (pL[k] - 2 * pL[k - 1] + pL[k - 2] + m.A1 * TS * (pL[k] - pL[k - 1])
-                + m.A0 * TS**2 * pL[k])
+        return pL[k] - 2 * pL[k - 1] + pL[k - 2] + m.A1 * TS * (pL[k] - pL[k - 1]) + m.A0 * TS**2 * pL[k]
 
     def rhs(k):  # Ts^2 (B1 u' + B0 u + C)
         return m.B1 * TS * (u[k] - u[k - 1]) + m.B0 * TS**2 * u[k] + m.C * TS**2
@@ -88,13 +87,11 @@ def test_consistent_scheme_is_eq46_with_the_output_shifted(model):
     inv = DiscreteInverse.from_reduced(m, Ts=TS)
     for k in range(3, 48):
         shifted = 2 * (0.5 * (lhs(k + 1) + lhs(k))) - 2 * rhs(k)  # (z+1)/2 on the output only, x2
-        eq48 = (inv.A_prime @ [pL[k + 1], pL[k], pL[k - 1], pL[k - 2]]
-                - inv.B_prime @ [u[k], u[k - 1]] - inv.D_prime)
+        eq48 = inv.A_prime @ [pL[k + 1], pL[k], pL[k - 1], pL[k - 2]] - inv.B_prime @ [u[k], u[k - 1]] - inv.D_prime
         assert eq48 == pytest.approx(shifted, rel=1e-9, abs=1e-9 * abs(lhs(k)))
     un = DiscreteInverse.from_reduced(m, Ts=TS, scheme=InverseScheme.UNSHIFTED)
     for k in range(3, 48):
-        eq46 = (un.A_prime @ [pL[k + 1], pL[k], pL[k - 1], pL[k - 2]]
-                - un.B_prime @ [u[k], u[k - 1]] - un.D_prime)
+        eq46 = un.A_prime @ [pL[k + 1], pL[k], pL[k - 1], pL[k - 2]] - un.B_prime @ [u[k], u[k - 1]] - un.D_prime
         assert eq46 == pytest.approx(lhs(k) - rhs(k), rel=1e-9, abs=1e-9 * abs(lhs(k)))
     assert un.A_prime[0] == 0.0
 
@@ -167,8 +164,10 @@ def test_reconstruction_with_and_without_shift(model):
         one_step = inv.evaluate(reg.phi) - reg.target
         rec = inv.run(pL, u_init=u[1])[2:-1] - u[2:-1]
         err[scheme.value] = (float(np.sqrt(np.mean(one_step**2))), float(np.sqrt(np.mean(rec**2))))
-    print("\nreconstruction RMS error of u (%), (one-step, recursive):",
-          {k: tuple(round(x, 4) for x in v) for k, v in err.items()})
+    print(
+        "\nreconstruction RMS error of u (%), (one-step, recursive):",
+        {k: tuple(round(x, 4) for x in v) for k, v in err.items()},
+    )
     assert err["consistent"][0] < err["unshifted"][0]
     assert err["consistent"][1] < err["unshifted"][1]
     assert err["consistent"][1] < 0.1 * np.std(u)  # below 10 % of the excitation
@@ -209,9 +208,10 @@ def test_ls_on_simulated_eq35_beats_the_derived_theta(model):
     rng = np.random.default_rng(3)
     n = 750
     t = np.arange(n) * TS
-    u = 14 + sum(a * np.sin(2 * np.pi * f * t + ph)
-                 for a, f, ph in zip(rng.uniform(0.5, 2, 6), rng.uniform(0.3, 12, 6),
-                                     rng.uniform(0, 6, 6), strict=True))
+    u = 14 + sum(
+        a * np.sin(2 * np.pi * f * t + ph)
+        for a, f, ph in zip(rng.uniform(0.5, 2, 6), rng.uniform(0.3, 12, 6), rng.uniform(0, 6, 6), strict=True)
+    )
     pL = simulate_eq35_zoh(model, u, TS)
     pL_noisy = pL + rng.normal(0, 500.0, n)  # 5 mbar sensor noise
     fit = identify_theta(pL_noisy, u, Ts=TS)
@@ -311,7 +311,8 @@ def test_imposed_speed_inverse_recovers_zoh_input_of_the_exact_model() -> None:
     assert inv.steady_state_gain == pytest.approx(m.b / m.a, rel=1e-12)
     pLs = 3.2e6
     assert float(inv.evaluate(np.array([pLs, pLs, pLs, pLs, 0.0, 1.0]))) == pytest.approx(
-        float(m.steady_opening(pLs)), rel=1e-12)
+        float(m.steady_opening(pLs)), rel=1e-12
+    )
 
 
 def test_imposed_speed_refuses_the_printed_eq47_and_wrong_models() -> None:

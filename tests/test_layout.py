@@ -21,8 +21,17 @@ PKG = Path(__file__).resolve().parents[1] / "pgnn_casadi"
 
 #: The stages in the order data flows; a stage may import only from those before it.
 STAGES: tuple[str, ...] = (
-    "plant", "sim", "identify", "reduce", "feedforward", "learn", "closed_loop", "codegen", "plots",
-    "pipeline", "cli",
+    "plant",
+    "sim",
+    "identify",
+    "reduce",
+    "feedforward",
+    "learn",
+    "closed_loop",
+    "codegen",
+    "plots",
+    "pipeline",
+    "cli",
 )
 #: Modules at the top of the package that every stage may use.
 SHARED: tuple[str, ...] = ("errors", "files")
@@ -41,7 +50,7 @@ def _dotted(path: Path) -> list[str]:
 def _imports(path: Path) -> list[tuple[int, list[str], list[str]]]:
     """``(line, absolute module parts, imported names)`` of every import into the package."""
     parts = _dotted(path)
-    package = parts[:-1] if parts[-1] != "__init__" else parts[:-1]
+    package = parts[:-1]
     out = []
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.ImportFrom):

@@ -173,8 +173,12 @@ def test_contraction_bound_is_an_upper_bound(pgnn_model, data):
 
 def test_contraction_guard_keeps_the_bound_below_target(data):
     guarded = train_standalone_nn(
-        data, Ts=TS, settings=TrainingSettings(hidden=(32, 32), epochs=6, seed=2,
-                                               contraction=ContractionGuard(target=0.8, weight=100.0)))
+        data,
+        Ts=TS,
+        settings=TrainingSettings(
+            hidden=(32, 32), epochs=6, seed=2, contraction=ContractionGuard(target=0.8, weight=100.0)
+        ),
+    )
     assert guarded.metrics["contraction"]["bound"] < 1.0
 
 
@@ -183,12 +187,20 @@ def test_unstable_bound_warns(pgnn_model):
     from pgnn_casadi.feedforward import DenseLayer, FeedforwardSpec
     from pgnn_casadi.learn import warn_if_not_contracting
 
-    big = FeedforwardSpec(**{**pgnn_model.spec.__dict__, "layers": tuple(
-        DenseLayer(ly.W * 10.0, ly.b, ly.activation) for ly in pgnn_model.spec.layers)})
+    big = FeedforwardSpec(
+        **{
+            **pgnn_model.spec.__dict__,
+            "layers": tuple(DenseLayer(ly.W * 10.0, ly.b, ly.activation) for ly in pgnn_model.spec.layers),
+        }
+    )
     with pytest.warns(ContractionWarning, match="contraction bound .* >= 1"):
         assert warn_if_not_contracting(big) >= 1.0
-    small = FeedforwardSpec(**{**pgnn_model.spec.__dict__, "layers": tuple(
-        DenseLayer(ly.W * 1e-3, ly.b, ly.activation) for ly in pgnn_model.spec.layers)})
+    small = FeedforwardSpec(
+        **{
+            **pgnn_model.spec.__dict__,
+            "layers": tuple(DenseLayer(ly.W * 1e-3, ly.b, ly.activation) for ly in pgnn_model.spec.layers),
+        }
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert warn_if_not_contracting(small) < 1.0
@@ -209,15 +221,17 @@ def test_eq44_option_trains_theta(data, theta):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        m = train_pgnn(data, theta, Ts=TS,
-                       settings=TrainingSettings(epochs=2, regularizer=Eq44Regularizer(lambda_phy=1e-3)))
+        m = train_pgnn(
+            data, theta, Ts=TS, settings=TrainingSettings(epochs=2, regularizer=Eq44Regularizer(lambda_phy=1e-3))
+        )
     assert not np.array_equal(m.state["theta"], m.state["theta_star"])
 
 
 @pytest.fixture(scope="module")
 def bench_table():
-    proto = BenchmarkProtocol(speeds=(0.01, 0.02, 0.03, 0.04, 0.05), forces=(1000.0, 2000.0, 3000.0, 4000.0),
-                              settle=1.2, average=0.3)
+    proto = BenchmarkProtocol(
+        speeds=(0.01, 0.02, 0.03, 0.04, 0.05), forces=(1000.0, 2000.0, 3000.0, 4000.0), settle=1.2, average=0.3
+    )
     return benchmark_dataset(VirtualRig(PARAMS).ideal(), proto, settings=SimulationSettings(max_step=2.5e-4))
 
 
@@ -274,8 +288,21 @@ def test_cli_train_pgnn_with_rig_physics(pgnn_log, tmp_path, capsys):
     data_file = tmp_path / "d.csv"
     pgnn_log.write(data_file)
     out = tmp_path / "rig"
-    args = ["train", "pgnn", "--data", str(data_file), "--out", str(out), "--no-progress", "--epochs", "2",
-            "--physics", "rig", "--speed", "36 mm/s"]
+    args = [
+        "train",
+        "pgnn",
+        "--data",
+        str(data_file),
+        "--out",
+        str(out),
+        "--no-progress",
+        "--epochs",
+        "2",
+        "--physics",
+        "rig",
+        "--speed",
+        "36 mm/s",
+    ]
     assert main(args) == 0
     tm = load_model(out)
     theta = tm.spec.theta_phy
@@ -286,8 +313,20 @@ def test_cli_train_pgnn_with_rig_physics(pgnn_log, tmp_path, capsys):
     # a bare number is refused (units travel with data), as is the printed Eq. 47; nothing is written
     for bad, msg in ((["--speed", "36"], "unit"), (["--speed", "40 mm/s", "--scheme", "paper"], "Eq. 47")):
         o2 = tmp_path / f"bad{len(bad)}"
-        argv = ["train", "pgnn", "--data", str(data_file), "--out", str(o2), "--no-progress", "--epochs", "1",
-                "--physics", "rig", *bad]
+        argv = [
+            "train",
+            "pgnn",
+            "--data",
+            str(data_file),
+            "--out",
+            str(o2),
+            "--no-progress",
+            "--epochs",
+            "1",
+            "--physics",
+            "rig",
+            *bad,
+        ]
         assert main(argv) == 2
         assert msg in capsys.readouterr().err
         assert not o2.exists() or not any(o2.iterdir())
@@ -307,23 +346,28 @@ def test_data_sampled_at_another_rate_than_ts_is_refused(pgnn_log, tmp_path, cap
     fast.write(f)
     assert main(["train", "physical", "--data", str(f), "--out", str(tmp_path / "m"), "--no-progress"]) == 2
     assert "--Ts 0.002" in capsys.readouterr().err and not (tmp_path / "m").exists()
-    assert main(["train", "physical", "--data", str(f), "--Ts", "2 ms", "--out", str(tmp_path / "m2"),
-                 "--no-progress"]) == 0  # --Ts with a unit
+    assert (
+        main(["train", "physical", "--data", str(f), "--Ts", "2 ms", "--out", str(tmp_path / "m2"), "--no-progress"])
+        == 0
+    )  # --Ts with a unit
     assert load_model(tmp_path / "m2").spec.Ts == 0.002
 
 
-@pytest.mark.parametrize(("argv", "message"), [
-    (["physical", "--Ts", "0"], "--Ts 0.0: the sampling period must be a positive"),
-    (["nn", "--Ts", "nan"], "--Ts = 'nan': the value is not finite"),
-    (["nn", "--Ts", "4 bar"], "expected a time"),
-    (["pgnn", "--epochs", "0"], "--epochs 0: give at least 1"),
-    (["benchmark", "--epochs", "-3"], "--epochs -3"),
-    (["pgnn", "--eq44", "nan"], "--eq44 nan"),
-    (["pgnn", "--eq44", "-1"], "--eq44 -1.0"),
-    (["benchmark", "--seed", "-1"], "--seed -1: give a non-negative integer"),
-    (["nn", "--physics", "rig"], "--physics does not apply to 'train nn'"),
-    (["pgnn", "--speed", "30 mm/s"], "--speed does not apply to 'train pgnn' without --physics rig"),
-])
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["physical", "--Ts", "0"], "--Ts 0.0: the sampling period must be a positive"),
+        (["nn", "--Ts", "nan"], "--Ts = 'nan': the value is not finite"),
+        (["nn", "--Ts", "4 bar"], "expected a time"),
+        (["pgnn", "--epochs", "0"], "--epochs 0: give at least 1"),
+        (["benchmark", "--epochs", "-3"], "--epochs -3"),
+        (["pgnn", "--eq44", "nan"], "--eq44 nan"),
+        (["pgnn", "--eq44", "-1"], "--eq44 -1.0"),
+        (["benchmark", "--seed", "-1"], "--seed -1: give a non-negative integer"),
+        (["nn", "--physics", "rig"], "--physics does not apply to 'train nn'"),
+        (["pgnn", "--speed", "30 mm/s"], "--speed does not apply to 'train pgnn' without --physics rig"),
+    ],
+)
 def test_cli_train_refuses_options_that_would_mislabel_the_model(pgnn_log, tmp_path, capsys, argv, message):
     f = tmp_path / "d.csv"
     pgnn_log.write(f)
@@ -332,12 +376,15 @@ def test_cli_train_refuses_options_that_would_mislabel_the_model(pgnn_log, tmp_p
     assert message in capsys.readouterr().err and not out.exists()
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ("v_mm_s,F_N,u_pct\n10,1000,2.5\n10,2000\n", "line 3: 2 values, the header has 3 columns"),
-    ("v_mm_s,F_N,F_N,u_pct\n10,1000,1000,2.5\n", "duplicate column(s) F_N"),
-    ("v_mm_s,F_N,u_pct\nnan,1000,2.5\n", "v_mm_s must be a finite number in every row"),
-    ("v_mm_s,F_N,u_pct\n10,1000,inf\n", "u_pct holds an infinite value"),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("v_mm_s,F_N,u_pct\n10,1000,2.5\n10,2000\n", "line 3: 2 values, the header has 3 columns"),
+        ("v_mm_s,F_N,F_N,u_pct\n10,1000,1000,2.5\n", "duplicate column(s) F_N"),
+        ("v_mm_s,F_N,u_pct\nnan,1000,2.5\n", "v_mm_s must be a finite number in every row"),
+        ("v_mm_s,F_N,u_pct\n10,1000,inf\n", "u_pct holds an infinite value"),
+    ],
+)
 def test_benchmark_table_errors_name_file_and_line(tmp_path, text, message):
     from pgnn_casadi.errors import LogFormatError
     from pgnn_casadi.learn import read_benchmark_table

@@ -42,72 +42,218 @@ def _params(line: str) -> tuple[str, str]:
 
 # (id, (file name, content), extra files, reader, exception, substrings that must appear)
 BAD_INPUTS: list[tuple[str, tuple[str, str], dict[str, str], str, type[PgnnError], tuple[str, ...]]] = [
-    ("log: missing t_s", _log("time,u_pct\n0,0\n1,14\n"), {}, "log", LogFormatError,
-     ("log.csv", "line 1", "no t_s column", "found time, u_pct")),
-    ("log: unsorted time", _log(LOG_HEADER + "0.000,0,0,5,5\n0.002,14,0,5,5\n0.001,14,0,5,5\n"), {},
-     "log", LogFormatError,
-     ("log.csv", "line 4", "column t_s", "0.001", "does not increase", "line 3",
-      "sort the rows and drop duplicates")),
-    ("log: duplicate time", _log(LOG_HEADER + "0.000,0,0,5,5\n0.000,14,0,5,5\n"), {}, "log",
-     LogFormatError, ("line 3", "column t_s", "strictly increasing")),
-    ("log: NaN", _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,nan,5\n"), {}, "log", LogFormatError,
-     ("log.csv", "line 3", "column pA_bar", "'nan' is not finite", "remove or interpolate")),
-    ("log: not a number", _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,5,5 bar\n"), {}, "log",
-     LogFormatError, ("line 3", "column pB_bar", "'5 bar' is not a number")),
-    ("log: empty file", _log(""), {}, "log", LogFormatError, ("log.csv", "file is empty",
-                                                               "expected a header")),
-    ("log: only comments", _log("# config: free\n\n# fs_hz: 1000\n"), {}, "log", LogFormatError,
-     ("file is empty",)),
-    ("log: one row", _log(LOG_HEADER + "0.000,0,0,5,5\n"), {}, "log", LogFormatError,
-     ("1 data row(s)", "at least 2 samples")),
-    ("log: negative absolute pressure", _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,5,-0.4\n"),
-     {}, "log", LogFormatError,
-     ("log.csv", "line 3", "column pB_bar", "-0.4", "bar is negative", "pressures are absolute")),
-    ("log: ragged row", _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,5\n"), {}, "log",
-     LogFormatError, ("line 3", "4 fields, the header has 5")),
-    ("log: missing u_pct", _log("t_s,x_mm\n0,0\n1,1\n"), {}, "log", LogFormatError,
-     ("line 1", "missing required column(s) u_pct")),
-    ("log: duplicate column", _log("t_s,u_pct,u_pct\n0,0,0\n1,1,1\n"), {}, "log", LogFormatError,
-     ("line 1", "duplicate column 'u_pct'")),
-    ("params: unknown unit", _params('sigma = "1800 N*s/mtr"\n'), {}, "params", UnitError,
-     ("params.toml", "sigma = '1800 N*s/mtr'", "unknown unit", '"2000 N*s/m"')),
-    ("params: wrong dimension", _params('p_S = "55 m"\n'), {}, "params", UnitError,
-     ("params.toml", "p_S = '55 m'", "expected a pressure", "[length]")),
-    ("params: missing unit (string)", _params('sigma = "1800"\n'), {}, "params", UnitError,
-     ("params.toml", "sigma = '1800'", "a unit is missing", 'sigma = "2000 N*s/m"')),
-    ("params: missing unit (number)", _params("F_c0 = 400\n"), {}, "params", UnitError,
-     ("params.toml", "F_c0 = 400", "a unit is missing")),
-    ("params: unknown name", _params('sigmaa = "1800 N*s/m"\n'), {}, "params", ParameterError,
-     ("params.toml", "unknown name(s) 'sigmaa'", "valid names: " + ", ".join(PARAMETER_NAMES))),
-    ("params: negative chamber volume", _params('V_B0 = "0.05 L"\n'), {}, "params", ParameterError,
-     ("V_B0 - A_B*x", "<= 0 at x = +169.9 mm", "V_B0 must exceed")),
-    ("params: non-positive area", _params('A_B = "0 mm^2"\n'), {}, "params", ParameterError,
-     ("A_B = 0.0", "must be positive", "rod-side area")),
-    ("params: not TOML", _params('sigma = "1800 N*s/m\n'), {}, "params", InputFileError,
-     ("params.toml", "not valid TOML")),
-    ("params: missing base file", ("params.toml", 'base = "nowhere.toml"\n'), {}, "params",
-     InputFileError,
-     ("nowhere.toml", "not found", "built-in set (paper)")),
-    ("valve: non-rectangular table", _params('[valve]\ntable = "valve.csv"\n'),
-     {"valve.csv": "u_pct,dp_bar,Q_lpm\n" + "".join(
-         f"{u},{d},{u * d}\n" for u in (0, 10, 20) for d in (0, 1, 2) if (u, d) != (20, 2))},
-     "params", ValveTableError,
-     ("valve.csv", "not rectangular", "3 openings x 3 pressure drops need 9 rows, found 8",
-      "(u_pct=20.0, dp_bar=2.0)")),
-    ("valve: missing table file", _params('[valve]\ntable = "curves.csv"\n'), {}, "params",
-     ValveTableError, ("curves.csv", "file not found")),
-    ("valve: empty table", _params('[valve]\ntable = "valve.csv"\n'), {"valve.csv": "# nothing\n"},
-     "params", ValveTableError, ("valve.csv", "file is empty", "u_pct,dp_bar,Q_lpm")),
+    (
+        "log: missing t_s",
+        _log("time,u_pct\n0,0\n1,14\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("log.csv", "line 1", "no t_s column", "found time, u_pct"),
+    ),
+    (
+        "log: unsorted time",
+        _log(LOG_HEADER + "0.000,0,0,5,5\n0.002,14,0,5,5\n0.001,14,0,5,5\n"),
+        {},
+        "log",
+        LogFormatError,
+        (
+            "log.csv",
+            "line 4",
+            "column t_s",
+            "0.001",
+            "does not increase",
+            "line 3",
+            "sort the rows and drop duplicates",
+        ),
+    ),
+    (
+        "log: duplicate time",
+        _log(LOG_HEADER + "0.000,0,0,5,5\n0.000,14,0,5,5\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("line 3", "column t_s", "strictly increasing"),
+    ),
+    (
+        "log: NaN",
+        _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,nan,5\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("log.csv", "line 3", "column pA_bar", "'nan' is not finite", "remove or interpolate"),
+    ),
+    (
+        "log: not a number",
+        _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,5,5 bar\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("line 3", "column pB_bar", "'5 bar' is not a number"),
+    ),
+    ("log: empty file", _log(""), {}, "log", LogFormatError, ("log.csv", "file is empty", "expected a header")),
+    ("log: only comments", _log("# config: free\n\n# fs_hz: 1000\n"), {}, "log", LogFormatError, ("file is empty",)),
+    (
+        "log: one row",
+        _log(LOG_HEADER + "0.000,0,0,5,5\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("1 data row(s)", "at least 2 samples"),
+    ),
+    (
+        "log: negative absolute pressure",
+        _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,5,-0.4\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("log.csv", "line 3", "column pB_bar", "-0.4", "bar is negative", "pressures are absolute"),
+    ),
+    (
+        "log: ragged row",
+        _log(LOG_HEADER + "0.000,0,0,5,5\n0.001,14,0,5\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("line 3", "4 fields, the header has 5"),
+    ),
+    (
+        "log: missing u_pct",
+        _log("t_s,x_mm\n0,0\n1,1\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("line 1", "missing required column(s) u_pct"),
+    ),
+    (
+        "log: duplicate column",
+        _log("t_s,u_pct,u_pct\n0,0,0\n1,1,1\n"),
+        {},
+        "log",
+        LogFormatError,
+        ("line 1", "duplicate column 'u_pct'"),
+    ),
+    (
+        "params: unknown unit",
+        _params('sigma = "1800 N*s/mtr"\n'),
+        {},
+        "params",
+        UnitError,
+        ("params.toml", "sigma = '1800 N*s/mtr'", "unknown unit", '"2000 N*s/m"'),
+    ),
+    (
+        "params: wrong dimension",
+        _params('p_S = "55 m"\n'),
+        {},
+        "params",
+        UnitError,
+        ("params.toml", "p_S = '55 m'", "expected a pressure", "[length]"),
+    ),
+    (
+        "params: missing unit (string)",
+        _params('sigma = "1800"\n'),
+        {},
+        "params",
+        UnitError,
+        ("params.toml", "sigma = '1800'", "a unit is missing", 'sigma = "2000 N*s/m"'),
+    ),
+    (
+        "params: missing unit (number)",
+        _params("F_c0 = 400\n"),
+        {},
+        "params",
+        UnitError,
+        ("params.toml", "F_c0 = 400", "a unit is missing"),
+    ),
+    (
+        "params: unknown name",
+        _params('sigmaa = "1800 N*s/m"\n'),
+        {},
+        "params",
+        ParameterError,
+        ("params.toml", "unknown name(s) 'sigmaa'", "valid names: " + ", ".join(PARAMETER_NAMES)),
+    ),
+    (
+        "params: negative chamber volume",
+        _params('V_B0 = "0.05 L"\n'),
+        {},
+        "params",
+        ParameterError,
+        ("V_B0 - A_B*x", "<= 0 at x = +169.9 mm", "V_B0 must exceed"),
+    ),
+    (
+        "params: non-positive area",
+        _params('A_B = "0 mm^2"\n'),
+        {},
+        "params",
+        ParameterError,
+        ("A_B = 0.0", "must be positive", "rod-side area"),
+    ),
+    (
+        "params: not TOML",
+        _params('sigma = "1800 N*s/m\n'),
+        {},
+        "params",
+        InputFileError,
+        ("params.toml", "not valid TOML"),
+    ),
+    (
+        "params: missing base file",
+        ("params.toml", 'base = "nowhere.toml"\n'),
+        {},
+        "params",
+        InputFileError,
+        ("nowhere.toml", "not found", "built-in set (paper)"),
+    ),
+    (
+        "valve: non-rectangular table",
+        _params('[valve]\ntable = "valve.csv"\n'),
+        {
+            "valve.csv": "u_pct,dp_bar,Q_lpm\n"
+            + "".join(f"{u},{d},{u * d}\n" for u in (0, 10, 20) for d in (0, 1, 2) if (u, d) != (20, 2))
+        },
+        "params",
+        ValveTableError,
+        (
+            "valve.csv",
+            "not rectangular",
+            "3 openings x 3 pressure drops need 9 rows, found 8",
+            "(u_pct=20.0, dp_bar=2.0)",
+        ),
+    ),
+    (
+        "valve: missing table file",
+        _params('[valve]\ntable = "curves.csv"\n'),
+        {},
+        "params",
+        ValveTableError,
+        ("curves.csv", "file not found"),
+    ),
+    (
+        "valve: empty table",
+        _params('[valve]\ntable = "valve.csv"\n'),
+        {"valve.csv": "# nothing\n"},
+        "params",
+        ValveTableError,
+        ("valve.csv", "file is empty", "u_pct,dp_bar,Q_lpm"),
+    ),
 ]
 
 READERS: dict[str, Callable[[Path], object]] = {"log": read_log, "params": load_parameters}
 
 
-@pytest.mark.parametrize(("main", "extra", "reader", "error", "needles"),
-                         [case[1:] for case in BAD_INPUTS], ids=[case[0] for case in BAD_INPUTS])
-def test_bad_inputs_fail_with_a_clear_message(tmp_path: Path, main: tuple[str, str],
-                                              extra: dict[str, str], reader: str,
-                                              error: type[PgnnError], needles: tuple[str, ...]) -> None:
+@pytest.mark.parametrize(
+    ("main", "extra", "reader", "error", "needles"),
+    [case[1:] for case in BAD_INPUTS],
+    ids=[case[0] for case in BAD_INPUTS],
+)
+def test_bad_inputs_fail_with_a_clear_message(
+    tmp_path: Path,
+    main: tuple[str, str],
+    extra: dict[str, str],
+    reader: str,
+    error: type[PgnnError],
+    needles: tuple[str, ...],
+) -> None:
     name, text = main
     path = tmp_path / name
     path.write_text(text, encoding="utf-8")
@@ -138,8 +284,9 @@ def test_missing_log_file(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------ refused writes
 def _trajectory(n: int = 5) -> Trajectory:
     t = np.arange(n) * 1e-3
-    return Trajectory.from_si(t, {"u": np.full(n, 14.0), "x": np.linspace(0, 1e-3, n),
-                                  "pA": np.full(n, 5e5)}, {"config": "free"})
+    return Trajectory.from_si(
+        t, {"u": np.full(n, 14.0), "x": np.linspace(0, 1e-3, n), "pA": np.full(n, 5e5)}, {"config": "free"}
+    )
 
 
 def test_refused_write_leaves_the_old_file_byte_identical(tmp_path: Path) -> None:
@@ -147,8 +294,11 @@ def test_refused_write_leaves_the_old_file_byte_identical(tmp_path: Path) -> Non
     old = b"# precious: yes\nt_s,u_pct\n0,0\n1,1\n"
     path.write_bytes(old)
     before = sorted(os.listdir(tmp_path))
-    for attempt in (lambda: write_log(_trajectory(), path), lambda: _trajectory().write(path),
-                    lambda: atomic_write_text(path, "new")):
+    for attempt in (
+        lambda: write_log(_trajectory(), path),
+        lambda: _trajectory().write(path),
+        lambda: atomic_write_text(path, "new"),
+    ):
         with pytest.raises(OutputExistsError, match=r"run.csv exists; refusing to overwrite it"):
             attempt()
         assert path.read_bytes() == old
@@ -182,8 +332,7 @@ def test_simulated_log_round_trip_is_exact(tmp_path: Path, free_sim: Simulator) 
     first = tr.write(tmp_path / "a.csv")
     back = read_log(first)
     assert back.equals(tr)
-    assert back.metadata == {"config": "free", "fs_hz": "1000", "params": "paper",
-                             "experiment": "round trip: step"}
+    assert back.metadata == {"config": "free", "fs_hz": "1000", "params": "paper", "experiment": "round trip: step"}
     second = write_log(back, tmp_path / "b.csv")
     assert second.read_bytes() == first.read_bytes()
     # the values are the simulator's floats, bit for bit
@@ -194,8 +343,11 @@ def test_simulated_log_round_trip_is_exact(tmp_path: Path, free_sim: Simulator) 
 def test_round_trip_of_awkward_floats_and_unknown_columns(tmp_path: Path) -> None:
     t = np.array([0.0, 0.1, 0.30000000000000004, 1e-300 + 1.0, 2.5])
     odd = np.array([-0.0, 1e-310, -1.7976931348623157e308, 123456789.12345679, np.pi])
-    tr = Trajectory(t, {"u_pct": odd, "segment": np.array([0.0, 0, 1, 1, -1]),
-                        "x_mm": odd[::-1]}, {"note": "colons: fine, commas, too", "k": ""})
+    tr = Trajectory(
+        t,
+        {"u_pct": odd, "segment": np.array([0.0, 0, 1, 1, -1]), "x_mm": odd[::-1]},
+        {"note": "colons: fine, commas, too", "k": ""},
+    )
     path = tr.write(tmp_path / "odd.csv")
     back = read_log(path)
     assert back.equals(tr)
@@ -205,8 +357,10 @@ def test_round_trip_of_awkward_floats_and_unknown_columns(tmp_path: Path) -> Non
 
 
 def test_reader_accepts_comments_blank_lines_bom_and_spaces(tmp_path: Path) -> None:
-    text = ("\ufeff# config: rig\n# operator: A. N. Other\n#no colon here\n\n"
-            " t_s , u_pct , v2_mm_s , pA2_bar \n0, 1, 40, 5\n# mid-file comment\n\n0.004, 2, 40, 6\n")
+    text = (
+        "\ufeff# config: rig\n# operator: A. N. Other\n#no colon here\n\n"
+        " t_s , u_pct , v2_mm_s , pA2_bar \n0, 1, 40, 5\n# mid-file comment\n\n0.004, 2, 40, 6\n"
+    )
     path = tmp_path / "rig.csv"
     path.write_text(text, encoding="utf-8")
     tr = read_log(path)

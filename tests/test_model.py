@@ -52,8 +52,10 @@ Edge = Callable[[Arr, Arr], Arr]  # (u >= 0 in %, signed dp in Pa) -> flow (m^3/
 # ------------------------------------------------------------------------------ reference
 def orifice_law(Q_nom: float, dp_nom: float) -> Edge:
     """Eq. 15-style orifice per edge: Q = Q_nom u/100 sign(dp) sqrt(|dp|/dp_nom)."""
+
     def edge(u: Arr, dp: Arr) -> Arr:
         return Q_nom * u / 100.0 * np.sign(dp) * np.sqrt(np.abs(dp) / dp_nom)
+
     return edge
 
 
@@ -81,8 +83,9 @@ def chamber_flows(edge: Edge, u: Arr, pA: Arr, pB: Arr, pS: Arr, pT: Arr) -> tup
     return Q_A, Q_B
 
 
-def pressure_rates(x: Arr, v: Arr, pA: Arr, pB: Arr, Q_A: Arr, Q_B: Arr, k: dict[str, Arr]
-                   ) -> tuple[Arr, Arr, Arr, Arr]:
+def pressure_rates(
+    x: Arr, v: Arr, pA: Arr, pB: Arr, Q_A: Arr, Q_B: Arr, k: dict[str, Arr]
+) -> tuple[Arr, Arr, Arr, Arr]:
     """Eqs. 4-7 solved for dp/dt; also returns the term scales beta/V * sum|terms|."""
     V_A = k["V_A0"] + k["A_A"] * x  # Eq. 6
     V_B = k["V_B0"] - k["A_B"] * x  # Eq. 7
@@ -138,8 +141,9 @@ def process_reference(X: Arr, W: Arr, k: dict[str, Arr], edge: Edge) -> tuple[Ar
     return (np.vstack([v, dv, dpA, dpB, dlag]), np.vstack([np.abs(v), s_v, sA, sB, s_lag]), y)
 
 
-def rig_reference(X: Arr, W: Arr, k: dict[str, Arr], edge: Edge, loop: tuple[float, float, float]
-                  ) -> tuple[Arr, Arr, Arr]:
+def rig_reference(
+    X: Arr, W: Arr, k: dict[str, Arr], edge: Edge, loop: tuple[float, float, float]
+) -> tuple[Arr, Arr, Arr]:
     """Two identical cylinders rigidly coupled face to face (opposed layout).
 
     Cylinder 2's position and velocity are -x, -v; its force p_A2 A_A - p_B2 A_B acts against
@@ -164,8 +168,9 @@ def rig_reference(X: Arr, W: Arr, k: dict[str, Arr], edge: Edge, loop: tuple[flo
     F2 = pA2 * k["A_A"] - pB2 * k["A_B"]
     F_int = 2.0 * stribeck(v, k)
     dv = (F1 - F2 - F_int) / (2.0 * k["m"])
-    s_v = (np.abs(pA * k["A_A"]) + np.abs(pB * k["A_B"]) + np.abs(pA2 * k["A_A"])
-           + np.abs(pB2 * k["A_B"]) + np.abs(F_int)) / (2.0 * k["m"])
+    s_v = (
+        np.abs(pA * k["A_A"]) + np.abs(pB * k["A_B"]) + np.abs(pA2 * k["A_A"]) + np.abs(pB2 * k["A_B"]) + np.abs(F_int)
+    ) / (2.0 * k["m"])
     y = np.vstack([x, v, pA, pB, u, F1, pA2, pB2, u2, F2, v_ref])
     xdot = np.vstack([v, dv, dpA, dpB, dpA2, dpB2, dI])
     scale = np.vstack([np.abs(v), s_v, sA, sB, sA2, sB2, np.abs(e)])
@@ -177,8 +182,7 @@ def prescribed_reference(X: Arr, W: Arr, k: dict[str, Arr], edge: Edge) -> tuple
     pA, pB = X
     u, x, v = W
     Q_A, Q_B = chamber_flows(edge, u, pA, pB, k["p_S"], k["p_T"])
-    dpA, dpB, sA, sB = pressure_rates(x, v, pA, pB, k["valve_gain"] * Q_A,
-                                      k["valve_gain"] * Q_B, k)
+    dpA, dpB, sA, sB = pressure_rates(x, v, pA, pB, k["valve_gain"] * Q_A, k["valve_gain"] * Q_B, k)
     y = np.vstack([x, v, pA, pB, u, pA * k["A_A"] - pB * k["A_B"]])
     return np.vstack([dpA, dpB]), np.vstack([sA, sB]), y
 
@@ -229,8 +233,8 @@ def check_close(f: Arr, ref: Arr, scale: Arr, names: tuple[str, ...]) -> dict[st
     for i, n in enumerate(names):
         j = int(np.argmax(rel[i]))
         assert rel[i, j] <= RTOL, (
-            f"{n}: relative error {rel[i, j]:.3g} at sample {j} (model {f[i, j]!r}, "
-            f"reference {ref[i, j]!r})")
+            f"{n}: relative error {rel[i, j]:.3g} at sample {j} (model {f[i, j]!r}, reference {ref[i, j]!r})"
+        )
     return worst
 
 
@@ -239,9 +243,25 @@ def test_parameter_vector_layout(paper: ParameterSet) -> None:
     assert model.MODEL_PARAMETERS == PARAMETER_NAMES + ("valve_gain",)
     assert len(model.MODEL_PARAMETERS) == 17
     p = model.parameter_vector(paper, valve_gain=1.3)
-    expected = [paper.m, paper.A_A, paper.A_B, paper.beta, paper.p_S, paper.p_T, paper.V_A0,
-                paper.V_B0, paper.C_i, paper.C_e, paper.sigma, paper.F_c0, paper.F_s0, paper.c_s,
-                paper.tau_ext, paper.F_yield, 1.3]
+    expected = [
+        paper.m,
+        paper.A_A,
+        paper.A_B,
+        paper.beta,
+        paper.p_S,
+        paper.p_T,
+        paper.V_A0,
+        paper.V_B0,
+        paper.C_i,
+        paper.C_e,
+        paper.sigma,
+        paper.F_c0,
+        paper.F_s0,
+        paper.c_s,
+        paper.tau_ext,
+        paper.F_yield,
+        1.3,
+    ]
     assert p.tolist() == expected
 
 
@@ -260,8 +280,9 @@ def test_functions_are_named(kind: ConfigKind, orifice_params: ParameterSet) -> 
     assert cfg.output.size1_out(0) == len(cfg.output_names)
 
 
-def test_free_cylinder_matches_numpy_reference(free_orifice: FreeCylinder, orifice_params: ParameterSet,
-                                               rng: np.random.Generator, orifice_edge: Edge) -> None:
+def test_free_cylinder_matches_numpy_reference(
+    free_orifice: FreeCylinder, orifice_params: ParameterSet, rng: np.random.Generator, orifice_edge: Edge
+) -> None:
     n = N_DRAW
     k = random_parameters(orifice_params, rng, n)
     x = rng.uniform(-0.15, 0.15, n)
@@ -281,8 +302,9 @@ def test_free_cylinder_matches_numpy_reference(free_orifice: FreeCylinder, orifi
     print(f"free cylinder, {keep.sum()} samples, max plain relative error: {worst}")
 
 
-def test_free_cylinder_with_shipped_table(free_paper: FreeCylinder, paper: ParameterSet,
-                                          rng: np.random.Generator) -> None:
+def test_free_cylinder_with_shipped_table(
+    free_paper: FreeCylinder, paper: ParameterSet, rng: np.random.Generator
+) -> None:
     """Valve from the package's edge-flow function (the table spline); everything else numpy.
 
     No |dp| band is excluded here: the edge function (with its blend) is part of the reference, so
@@ -307,13 +329,13 @@ def test_free_cylinder_with_shipped_table(free_paper: FreeCylinder, paper: Param
     W = np.vstack([u, F_ext])[:, V_ok]
     kk = {name: a[V_ok] for name, a in k.items()}
     ref, scale, _ = free_reference(X, W, kk, table_edge)
-    worst = check_close(evaluate(free_paper.rhs, X, W, p_matrix(kk)), ref, scale,
-                        free_paper.state_names)
+    worst = check_close(evaluate(free_paper.rhs, X, W, p_matrix(kk)), ref, scale, free_paper.state_names)
     print(f"free cylinder with the shipped table, {V_ok.sum()} samples: {worst}")
 
 
-def test_process_matches_numpy_reference(process_orifice: Process, orifice_params: ParameterSet,
-                                         rng: np.random.Generator, orifice_edge: Edge) -> None:
+def test_process_matches_numpy_reference(
+    process_orifice: Process, orifice_params: ParameterSet, rng: np.random.Generator, orifice_edge: Edge
+) -> None:
     n = N_DRAW
     k = random_parameters(orifice_params, rng, n)
     k["F_yield"] = rng.uniform(1500.0, 5000.0, n)
@@ -332,10 +354,8 @@ def test_process_matches_numpy_reference(process_orifice: Process, orifice_param
     kk = {name: a[keep] for name, a in k.items()}
     ref, scale, y_ref = process_reference(X, W, kk, orifice_edge)
     P = p_matrix(kk)
-    worst = check_close(evaluate(process_orifice.rhs, X, W, P), ref, scale,
-                        process_orifice.state_names)
-    np.testing.assert_allclose(evaluate(process_orifice.output, X, W, P), y_ref, rtol=1e-9,
-                               atol=1e-6)
+    worst = check_close(evaluate(process_orifice.rhs, X, W, P), ref, scale, process_orifice.state_names)
+    np.testing.assert_allclose(evaluate(process_orifice.output, X, W, P), y_ref, rtol=1e-9, atol=1e-6)
     print(f"process, {keep.sum()} samples: {worst}")
 
 
@@ -352,8 +372,9 @@ def test_process_lag_below_yield_is_the_documented_continuation(process_orifice:
     assert xdot[1] == pytest.approx(-500.0 / process_orifice.params.m, rel=1e-9)
 
 
-def test_rig_matches_numpy_reference(rig_orifice: Rig, orifice_params: ParameterSet,
-                                     rng: np.random.Generator, orifice_edge: Edge) -> None:
+def test_rig_matches_numpy_reference(
+    rig_orifice: Rig, orifice_params: ParameterSet, rng: np.random.Generator, orifice_edge: Edge
+) -> None:
     assert rig_orifice.layout is RigLayout.OPPOSED
     loop = rig_orifice.velocity_loop
     n = N_DRAW
@@ -378,9 +399,9 @@ def test_rig_matches_numpy_reference(rig_orifice: Rig, orifice_params: Parameter
     print(f"rig, {keep.sum()} samples: {worst}")
 
 
-def test_prescribed_motion_matches_numpy_reference(prescribed_orifice: PrescribedMotion,
-                                                   orifice_params: ParameterSet,
-                                                   rng: np.random.Generator, orifice_edge: Edge) -> None:
+def test_prescribed_motion_matches_numpy_reference(
+    prescribed_orifice: PrescribedMotion, orifice_params: ParameterSet, rng: np.random.Generator, orifice_edge: Edge
+) -> None:
     n = N_DRAW
     k = random_parameters(orifice_params, rng, n)
     x = rng.uniform(-0.15, 0.15, n)
@@ -395,10 +416,8 @@ def test_prescribed_motion_matches_numpy_reference(prescribed_orifice: Prescribe
     kk = {name: a[keep] for name, a in k.items()}
     ref, scale, y_ref = prescribed_reference(X, W, kk, orifice_edge)
     P = p_matrix(kk)
-    worst = check_close(evaluate(prescribed_orifice.rhs, X, W, P), ref, scale,
-                        prescribed_orifice.state_names)
-    np.testing.assert_allclose(evaluate(prescribed_orifice.output, X, W, P), y_ref, rtol=1e-12,
-                               atol=1e-9)
+    worst = check_close(evaluate(prescribed_orifice.rhs, X, W, P), ref, scale, prescribed_orifice.state_names)
+    np.testing.assert_allclose(evaluate(prescribed_orifice.output, X, W, P), y_ref, rtol=1e-12, atol=1e-9)
     print(f"prescribed motion, {keep.sum()} samples: {worst}")
 
 
@@ -415,8 +434,7 @@ def test_parameter_sensitivities_from_ad(free_orifice: FreeCylinder, orifice_edg
     ix = {name: i for i, name in enumerate(model.MODEL_PARAMETERS)}
     ps = free_orifice.params
     V_A = ps.V_A0 + ps.A_A * X[0]
-    Q_A, _ = chamber_flows(orifice_edge, W[:1], X[2:3], X[3:4], np.array([ps.p_S]),
-                           np.array([ps.p_T]))
+    Q_A, _ = chamber_flows(orifice_edge, W[:1], X[2:3], X[3:4], np.array([ps.p_S]), np.array([ps.p_T]))
     v = X[1]
     assert Jn[1, ix["sigma"]] == pytest.approx(-v / ps.m, rel=1e-12)
     assert Jn[1, ix["F_c0"]] == pytest.approx(-1.0 / ps.m, rel=1e-12)
@@ -441,16 +459,17 @@ def test_stick_band_holds_and_breaks_away(free_orifice: FreeCylinder) -> None:
     # above break-away it accelerates with the excess
     F_act = 40e5 * ps.A_A - 5e5 * ps.A_B
     assert _rhs(free_orifice, [0.0, 0.0, 40e5, 5e5], [0.0, 0.0])[1] == pytest.approx(
-        (F_act - F_break) / ps.m, rel=1e-12)
+        (F_act - F_break) / ps.m, rel=1e-12
+    )
     # inside the band, below break-away, the creep decays with tau_stick
     v = 0.5 * opts.v_stick
-    assert _rhs(free_orifice, [0.0, v, 5e5, 5e5], [0.0, 0.0])[1] == pytest.approx(
-        -v / opts.tau_stick, rel=1e-9)
+    assert _rhs(free_orifice, [0.0, v, 5e5, 5e5], [0.0, 0.0])[1] == pytest.approx(-v / opts.tau_stick, rel=1e-9)
     # just outside the band Eq. 9 holds exactly
     v = 1.001 * opts.v_stick
     F_int = ps.sigma * v + ps.F_c0 + ps.F_s0 * np.exp(-v / ps.c_s)
     assert _rhs(free_orifice, [0.0, v, 5e5, 5e5], [0.0, 0.0])[1] == pytest.approx(
-        (5e5 * (ps.A_A - ps.A_B) - F_int) / ps.m, rel=1e-12)
+        (5e5 * (ps.A_A - ps.A_B) - F_int) / ps.m, rel=1e-12
+    )
 
 
 def test_cavitation_fade_keeps_pressure_non_negative(prescribed_orifice: PrescribedMotion) -> None:
@@ -480,10 +499,8 @@ def test_end_stops_and_volume_floor(free_orifice: FreeCylinder) -> None:
     f = model.end_stop_force
     assert float(f(ca.DM(half), 0.3, half, opts)) == 0.0
     assert float(f(ca.DM(-half), -0.3, half, opts)) == 0.0
-    assert float(f(ca.DM(half + 0.005), 0.01, half, opts)) == pytest.approx(
-        -(opts.k_stop * 0.005 + opts.c_stop * 0.01))
-    assert float(f(ca.DM(-half - 0.005), -0.01, half, opts)) == pytest.approx(
-        opts.k_stop * 0.005 + opts.c_stop * 0.01)
+    assert float(f(ca.DM(half + 0.005), 0.01, half, opts)) == pytest.approx(-(opts.k_stop * 0.005 + opts.c_stop * 0.01))
+    assert float(f(ca.DM(-half - 0.005), -0.01, half, opts)) == pytest.approx(opts.k_stop * 0.005 + opts.c_stop * 0.01)
     # a stop only pushes, never pulls (bouncing off with large velocity)
     assert float(f(ca.DM(half + 0.001), -10.0, half, opts)) == 0.0
     ps = free_orifice.params

@@ -14,8 +14,7 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 
 def test_the_four_notebooks_exist():
     names = [p.stem for p in NOTEBOOKS]
-    for stem in ("01_identification", "02_reduced_model_and_inverse", "03_training",
-                 "04_closed_loop_and_plc_export"):
+    for stem in ("01_identification", "02_reduced_model_and_inverse", "03_training", "04_closed_loop_and_plc_export"):
         assert stem in names
 
 
@@ -32,8 +31,7 @@ def test_notebook_executes(path: Path, tmp_path: Path, monkeypatch: pytest.Monke
     nb = nbformat.read(path, as_version=4)
     monkeypatch.setenv("PGNN_QUICK", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    client = NotebookClient(nb, timeout=600, kernel_name="python3",
-                            resources={"metadata": {"path": str(path.parent)}})
+    client = NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}})
     client.execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors

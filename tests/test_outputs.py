@@ -25,11 +25,14 @@ def _snapshot(d: Path) -> dict[str, bytes]:
     return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
-@pytest.mark.parametrize(("out", "message"), [
-    (".", "is the current directory"),
-    ("..", "is the current directory or one of its parents"),
-    ("step_p05.csv", "is an existing file, not a directory"),
-])
+@pytest.mark.parametrize(
+    ("out", "message"),
+    [
+        (".", "is the current directory"),
+        ("..", "is the current directory or one of its parents"),
+        ("step_p05.csv", "is an existing file, not a directory"),
+    ],
+)
 def test_identify_refuses_outputs_that_would_delete_inputs(campaign, capsys, out, message) -> None:
     before = _snapshot(campaign.parent)
     assert main(["identify", "job.toml", "--out", out, "--force"]) == 2

@@ -15,7 +15,8 @@ README = (ROOT / "README.md").read_text(encoding="utf-8")
 def test_cli_reference_matches_the_parser():
     block = README.split(BEGIN, 1)[1].split(END, 1)[0].strip()
     assert block == cli_reference().strip(), (
-        "README's CLI reference is stale: run `python -m pgnn_casadi.cli.reference README.md`")
+        "README's CLI reference is stale: run `python -m pgnn_casadi.cli.reference README.md`"
+    )
 
 
 def test_every_subcommand_and_option_is_in_the_readme():

@@ -43,8 +43,13 @@ def hand_coefficients(*, QL=QL_HAT, Cq=CQ, Cqp=CQP, u_hat=U_HAT, pL_hat=PL_HAT) 
     Vt = VA0 + VB0
     k = 4 * BETA / Vt
     c = {
-        "C1": k * Cqp, "C2": k * Cq, "C3": k * Abar * TAU / M, "C4": 1 / TAU + SIGMA / M,
-        "C5": Abar / TAU, "C6": FC0 / TAU, "C7": k * (QL - Cq * u_hat + Cqp * pL_hat),
+        "C1": k * Cqp,
+        "C2": k * Cq,
+        "C3": k * Abar * TAU / M,
+        "C4": 1 / TAU + SIGMA / M,
+        "C5": Abar / TAU,
+        "C6": FC0 / TAU,
+        "C7": k * (QL - Cq * u_hat + Cqp * pL_hat),
     }
     c["A1"] = c["C1"] + c["C4"]
     c["A0"] = c["C5"] * c["C3"] + c["C4"] * c["C1"]
@@ -114,8 +119,7 @@ def test_coefficients_equal_python_control_linearize(model):
     def upd(t, x, u, params):
         return np.array(eqs_27_28(x, u[0]))
 
-    sys = control.nlsys(upd, lambda t, x, u, params: x[:1], states=2, inputs=1, outputs=1,
-                        name="eqs_27_28")
+    sys = control.nlsys(upd, lambda t, x, u, params: x[:1], states=2, inputs=1, outputs=1, name="eqs_27_28")
     x_eq = np.array([PL_HAT, 1000.0])
     # eps = 1 (Pa, N, %): the default 1e-6 is below the rounding level of states of order 1e6 Pa
     lin = control.linearize(sys, x_eq, [U_HAT], eps=1.0)
@@ -134,8 +138,7 @@ def test_coefficients_equal_ad_jacobians(model):
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u")
     f = ca.vertcat(*eqs_27_28(x, u))
-    jac = ca.Function("eqs_27_28_jacobians", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)],
-                      ["x", "u"], ["A", "B"])
+    jac = ca.Function("eqs_27_28_jacobians", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)], ["x", "u"], ["A", "B"])
     A, B = (np.array(m) for m in jac([PL_HAT, 500.0], U_HAT))
     for name, (Aj, Bj) in {"test": (A, B), "module": model.ad_jacobians()}.items():
         A1, A0, B1, B0 = tf_coefficients(Aj, Bj)
@@ -158,8 +161,7 @@ def test_to_control_objects(model):
     U = np.vstack([np.full_like(t, 14.0), np.ones_like(t)])
     r_aff = control.forced_response(cm.ss_affine, t, U, X0=cm.x_offset)
     r_dev = control.forced_response(cm.ss, t, U[0], X0=[0.0, 0.0])
-    np.testing.assert_allclose(np.ravel(r_aff.outputs), cm.pL_offset + np.ravel(r_dev.outputs),
-                               rtol=1e-8)
+    np.testing.assert_allclose(np.ravel(r_aff.outputs), cm.pL_offset + np.ravel(r_dev.outputs), rtol=1e-8)
     # and the module's exact step response agrees with python-control's
     pL, _ = model.step_response(14.0, t, x0=cm.x_offset)
     np.testing.assert_allclose(pL, np.ravel(r_aff.outputs), rtol=1e-6)
@@ -219,8 +221,7 @@ def test_table3_cqp_corresponds_to_a_dp_power_of_0_2(paper):
     us = [0, 5, 10, 14, 20, 30, 50, 100]
     dps = [0, 0.5, 1, 2, 4, 6, 8, 10, 12, 14, 16, 17, 18, 19, 20, 22, 25, 30, 40, 60]
     K = 3.37 / (14 * 17.5**0.2)
-    valve = ValveCharacteristic.from_table(us, dps, [[K * u * d**0.2 for d in dps] for u in us],
-                                           source="dp^0.2")
+    valve = ValveCharacteristic.from_table(us, dps, [[K * u * d**0.2 for d in dps] for u in us], source="dp^0.2")
     ps = paper.replace(valve=valve, p_T=0.0, operating_point=OperatingPointSpec(14.0, 20e5))
     op = OperatingPoint.from_params(ps)
     assert op.QL_hat == pytest.approx(QL_HAT, rel=1e-6)
@@ -252,8 +253,7 @@ def test_bad_operating_points(paper, kwargs, message):
 
 def test_negative_cqp_is_refused():
     with pytest.raises(OperatingPointError, match="-dQ_L/dp_L"):
-        OperatingPoint(u_hat=14.0, pL_hat=20e5, QL_hat=QL_HAT, C_q=CQ, C_qp=-CQP,
-                       source=OperatingPointSource.GIVEN)
+        OperatingPoint(u_hat=14.0, pL_hat=20e5, QL_hat=QL_HAT, C_q=CQ, C_qp=-CQP, source=OperatingPointSource.GIVEN)
 
 
 # ---- CLI ------------------------------------------------------------------------------------------
@@ -263,8 +263,7 @@ def test_cli_json(capsys):
     assert set(out["operating_point"]) == {"u_hat", "pL_hat", "QL_hat", "C_q", "C_qp", "source"}
     assert out["operating_point"]["source"] == "given"
     assert out["operating_point"]["pL_hat"] == 2e6  # SI: Pa
-    assert list(out["coefficients"]) == ["C1", "C2", "C3", "C4", "C5", "C6", "C7",
-                                         "A1", "A0", "B1", "B0", "C"]
+    assert list(out["coefficients"]) == ["C1", "C2", "C3", "C4", "C5", "C6", "C7", "A1", "A0", "B1", "B0", "C"]
     hand = hand_coefficients()
     for n, v in out["coefficients"].items():
         assert v == pytest.approx(hand[n], rel=1e-9)
@@ -316,8 +315,12 @@ def test_fig5_analogue(paper, tmp_path):
     assert 5_000 < res.path.stat().st_size < 300_000
     assert res.paper_error_pct == PAPER_FORCE_ERRORS == (45.0, 33.0, 20.0)
     e = res.errors
-    print("\nFig. 5 analogue force errors (%, u = 7/14/28 %):",
-          {k: [round(x, 1) for x in v] for k, v in e.items()}, "paper:", PAPER_FORCE_ERRORS)
+    print(
+        "\nFig. 5 analogue force errors (%, u = 7/14/28 %):",
+        {k: [round(x, 1) for x in v] for k, v in e.items()},
+        "paper:",
+        PAPER_FORCE_ERRORS,
+    )
     assert res.force_error_pct == e["assumptions"]
     # the material that matches the reduction's assumptions: within 30 %
     assert all(abs(x) < 30 for x in e["assumptions"])
@@ -340,8 +343,7 @@ def test_fig5_analogue(paper, tmp_path):
     def rhs(t, x):
         return [-m.C1 * x[0] - m.C3 * x[1] + m.C2 * 14.0 + m.C7, m.C5 * x[0] - m.C4 * x[1] - m.C6]
 
-    sol = solve_ivp(rhs, (0, c.t[-1]), [c.pL_reduced[1, 0], 0.0], t_eval=c.t, rtol=1e-10,
-                    atol=1e-6, method="LSODA")
+    sol = solve_ivp(rhs, (0, c.t[-1]), [c.pL_reduced[1, 0], 0.0], t_eval=c.t, rtol=1e-10, atol=1e-6, method="LSODA")
     np.testing.assert_allclose(c.pL_reduced[1], sol.y[0], rtol=1e-5, atol=50.0)
 
 

@@ -46,8 +46,15 @@ def test_summary_has_every_documented_key(summary: dict):
         assert set(row["ise"]) >= {"pi", "standalone_nn", "benchmark_nn", "pgnn"}
     ex = summary["export"]
     assert ex["dir"] and set(ex["max_abs_error"]) == {"c_double", "c_float", "st_lreal", "st_real", "onnx"}
-    assert set(summary["seconds"]) == {"model", "identification", "reduce", "datasets", "training",
-                                       "closed_loop", "export"}
+    assert set(summary["seconds"]) == {
+        "model",
+        "identification",
+        "reduce",
+        "datasets",
+        "training",
+        "closed_loop",
+        "export",
+    }
     assert {"pgnn_casadi", "casadi", "torch", "numpy"} <= set(summary["versions"])
 
 
@@ -60,7 +67,8 @@ def test_orderings_the_stages_establish(summary: dict):
     inv = summary["inverse"]
     assert inv["steady_state_gain_Pa_per_pct"] == pytest.approx(inv["continuous_gain_Pa_per_pct"], rel=1e-9)
     assert inv["paper_scheme_steady_state_gain_Pa_per_pct"] == pytest.approx(
-        inv["continuous_gain_Pa_per_pct"] / 2, rel=1e-9)
+        inv["continuous_gain_Pa_per_pct"] / 2, rel=1e-9
+    )
     # issue 6, experiment 3.2.2: both feedforwards beat the PI
     ise = summary["closed_loop"]["varying_setpoint"]["ise"]
     assert ise["pi"] > ise["benchmark_nn"]
@@ -73,14 +81,36 @@ def test_orderings_the_stages_establish(summary: dict):
 
 def test_report_sets_every_reference_number_beside_ours(run: Path):
     report = (run / "REPORT.md").read_text()
-    for needle in ("Table 1", "Table 2", "Table 3", "Fig. 5", "Table 6", "Sec. 3.2.1", "Sec. 3.2.2",
-                   "Sec. 3.1.1", "Sec. 3.1.2", "Sec. 2.3", "150.44", "20.3985", "2.33e-2", "0.019195"):
+    for needle in (
+        "Table 1",
+        "Table 2",
+        "Table 3",
+        "Fig. 5",
+        "Table 6",
+        "Sec. 3.2.1",
+        "Sec. 3.2.2",
+        "Sec. 3.1.1",
+        "Sec. 3.1.2",
+        "Sec. 2.3",
+        "150.44",
+        "20.3985",
+        "2.33e-2",
+        "0.019195",
+    ):
         assert needle in report
     pngs = list(run.glob("*.png"))
     assert len(pngs) >= 20 and all(p.stat().st_size < 600_000 for p in pngs)
-    for f in ("fig02_free_step_responses.png", "fig04_force_tracking_material.png", "fig5_reduced_vs_full.png",
-              "fig12_pgnn_data_force.png", "fig16_loss_curves.png", "fig17_pgnn_decomposition.png",
-              "fig18_model_comparison.png", "fig_ood_ise.png", "fig_monte_carlo_ise.png"):
+    for f in (
+        "fig02_free_step_responses.png",
+        "fig04_force_tracking_material.png",
+        "fig5_reduced_vs_full.png",
+        "fig12_pgnn_data_force.png",
+        "fig16_loss_curves.png",
+        "fig17_pgnn_decomposition.png",
+        "fig18_model_comparison.png",
+        "fig_ood_ise.png",
+        "fig_monte_carlo_ise.png",
+    ):
         assert (run / f).is_file()
 
 

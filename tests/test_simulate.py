@@ -49,9 +49,16 @@ def test_agrees_with_scipy_radau(free_sim: Simulator) -> None:
     f = cfg.rhs(x, ca.DM([14.0, 0.0]), p)
     F = ca.Function("rhs_and_jac", [x], [f, ca.jacobian(f, x)], ["x"], ["xdot", "J"])
     t_eval = np.arange(n) / FS
-    sol = solve_ivp(lambda _t, y: np.array(F(y)[0]).ravel(), (0.0, t_eval[-1]), x0,
-                    method="Radau", rtol=1e-9, atol=[1e-10, 1e-10, 1e-3, 1e-3],
-                    jac=lambda _t, y: np.array(F(y)[1]), t_eval=t_eval)
+    sol = solve_ivp(
+        lambda _t, y: np.array(F(y)[0]).ravel(),
+        (0.0, t_eval[-1]),
+        x0,
+        method="Radau",
+        rtol=1e-9,
+        atol=[1e-10, 1e-10, 1e-3, 1e-3],
+        jac=lambda _t, y: np.array(F(y)[1]),
+        t_eval=t_eval,
+    )
     assert sol.status == 0, sol.message
     ref = {"x": sol.y[0], "v": sol.y[1], "pA": sol.y[2], "pB": sol.y[3]}
     ref["F"] = ref["pA"] * cfg.params.A_A - ref["pB"] * cfg.params.A_B
@@ -70,8 +77,7 @@ def test_steady_velocity_is_edge_flow_over_area(free_sim: Simulator, u: float) -
     """Without leakage: v = Q_A/A_A = Q_B/A_B at the steady chamber pressures (within 0.5 %)."""
     cfg = free_sim.config
     ps = cfg.params
-    X, _ = free_sim.run_arrays(_free_inputs(800, u), x0=cfg.state(x=-0.15 if u > 0 else 0.15),
-                               p=_no_leakage(cfg))
+    X, _ = free_sim.run_arrays(_free_inputs(800, u), x0=cfg.state(x=-0.15 if u > 0 else 0.15), p=_no_leakage(cfg))
     x, v, pA, pB = X[-1]
     assert abs(x) < 0.15 and abs(X[-50, 1] - v) < 1e-6 * abs(v)  # steady, away from the stops
     edge = ps.valve.edge_flow_function()
@@ -82,8 +88,10 @@ def test_steady_velocity_is_edge_flow_over_area(free_sim: Simulator, u: float) -
     assert v == pytest.approx(Q_A / ps.A_A, rel=5e-3)
     assert v == pytest.approx(Q_B / ps.A_B, rel=5e-3)
     assert np.sign(v) == np.sign(u)
-    print(f"u = {u:g} %: v = {v * 1e3:.3f} mm/s, Q_A/A_A deviates {v / (Q_A / ps.A_A) - 1:.2e}, "
-          f"Q_B/A_B {v / (Q_B / ps.A_B) - 1:.2e}")
+    print(
+        f"u = {u:g} %: v = {v * 1e3:.3f} mm/s, Q_A/A_A deviates {v / (Q_A / ps.A_A) - 1:.2e}, "
+        f"Q_B/A_B {v / (Q_B / ps.A_B) - 1:.2e}"
+    )
 
 
 def test_steady_velocity_with_leakage(free_sim: Simulator) -> None:
@@ -97,8 +105,10 @@ def test_steady_velocity_with_leakage(free_sim: Simulator) -> None:
     Q_i = ps.C_i * (pA - pB)
     assert v == pytest.approx((Q_A - Q_i) / ps.A_A, rel=5e-3)
     assert v == pytest.approx((Q_B - Q_i + ps.C_e * pB) / ps.A_B, rel=5e-3)
-    print(f"with leakage: v = {v * 1e3:.3f} mm/s vs (Q_A - Q_i)/A_A: {v * ps.A_A / (Q_A - Q_i) - 1:.2e}"
-          f" (plain Q_A/A_A would be off by {v * ps.A_A / Q_A - 1:.2%})")
+    print(
+        f"with leakage: v = {v * 1e3:.3f} mm/s vs (Q_A - Q_i)/A_A: {v * ps.A_A / (Q_A - Q_i) - 1:.2e}"
+        f" (plain Q_A/A_A would be off by {v * ps.A_A / Q_A - 1:.2%})"
+    )
 
 
 def _compressibility_run(sim: Simulator) -> tuple[np.ndarray, np.ndarray, float]:
@@ -163,8 +173,7 @@ def test_step_from_rest_moves_monotonically(free_sim: Simulator, u: float) -> No
 
 
 @pytest.mark.parametrize("u", [5.0, -5.0])
-def test_blocked_piston_pressure_build_up_is_monotone(prescribed_sim: Simulator,
-                                                      u: float) -> None:
+def test_blocked_piston_pressure_build_up_is_monotone(prescribed_sim: Simulator, u: float) -> None:
     """Blocked piston (x = 0, v = 0), valve step from 5 bar in both chambers.
 
     The fed chamber rises monotonically towards p_S. Without leakage the drained chamber falls
@@ -209,10 +218,14 @@ def test_end_stop_holds_the_piston_fine_step(free_paper: FreeCylinder) -> None:
     _assert_resting_at_stop(X[-1], free_paper.params)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known bug: with the default 0.125 ms RK4 step the rod chamber's pressure mode at the stroke "
-    "end (V_B ~ 4 cm^3, open B->T edge: time constant ~7 us) is unstable; the simulation settles "
-    "into a limit cycle (v sampled at 6-8 mm/s, p_B ~ 17.6 bar) instead of rest at p_T"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "known bug: with the default 0.125 ms RK4 step the rod chamber's pressure mode at the stroke "
+        "end (V_B ~ 4 cm^3, open B->T edge: time constant ~7 us) is unstable; the simulation settles "
+        "into a limit cycle (v sampled at 6-8 mm/s, p_B ~ 17.6 bar) instead of rest at p_T"
+    ),
+)
 def test_end_stop_holds_the_piston_default_step(free_sim: Simulator) -> None:
     X, _ = free_sim.run_arrays(_free_inputs(300, 30.0), x0=free_sim.config.state(x=0.16))
     _assert_resting_at_stop(X[-1], free_sim.config.params)
@@ -263,16 +276,14 @@ def test_horizon_composes_sample_steps(free_sim: Simulator, rng: np.random.Gener
     xk = x0
     for k in range(n):
         np.testing.assert_allclose(X[:, k], xk, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(Y[:, k], np.array(cfg.output(xk, W[k], p)).ravel(), rtol=1e-12,
-                                   atol=1e-12)
+        np.testing.assert_allclose(Y[:, k], np.array(cfg.output(xk, W[k], p)).ravel(), rtol=1e-12, atol=1e-12)
         xk = np.array(free_sim.step(xk, W[k], p)).ravel()
     np.testing.assert_allclose(x_end.ravel(), xk, rtol=1e-12)
 
 
 def test_run_returns_a_trajectory_in_log_units(free_sim: Simulator) -> None:
     cfg = free_sim.config
-    tr = free_sim.run({"u": np.full(50, 10.0)}, x0=cfg.state(x=-0.1), t0=1.0,
-                      metadata={"experiment": "unit test"})
+    tr = free_sim.run({"u": np.full(50, 10.0)}, x0=cfg.state(x=-0.1), t0=1.0, metadata={"experiment": "unit test"})
     np.testing.assert_allclose(tr.t, 1.0 + np.arange(50) / FS, rtol=0, atol=1e-12)
     assert tr.columns == ("x_mm", "v_mm_s", "pA_bar", "pB_bar", "u_pct", "F_N", "F_ext_N")
     assert tr["x_mm"][0] == pytest.approx(-100.0) and tr["pA_bar"][0] == pytest.approx(5.0)
@@ -304,8 +315,7 @@ def test_closed_loop_equals_python_loop_with_independent_pi(process_orifice: Pro
     n_periods = 60
     F_ref = np.concatenate([np.full(15, 1e5), np.full(45, 3000.0)])  # 100 kN: saturates the valve
     x0 = process_orifice.default_state()
-    tr = sim.run_closed_loop(ctrl, F_ref[:, None], x0=x0,
-                             reference_channels={"F_ref": np.repeat(F_ref, 4)})
+    tr = sim.run_closed_loop(ctrl, F_ref[:, None], x0=x0, reference_channels={"F_ref": np.repeat(F_ref, 4)})
     p = process_orifice.p_nominal()
     iF = process_orifice.output_names.index("F")
     x, integ, F_log, u_log, ufb_log = x0.copy(), 0.0, [], [], []

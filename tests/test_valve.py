@@ -28,8 +28,9 @@ def _load_flow_function(valve: ValveCharacteristic, ps: ParameterSet) -> ca.Func
     u = ca.SX.sym("u")
     pL = ca.SX.sym("pL")
     QL = valve.load_flow(u, pL, ps.p_S, ps.p_T)
-    return ca.Function("load_flow", [u, pL], [QL, ca.jacobian(QL, u), -ca.jacobian(QL, pL)],
-                       ["u", "pL"], ["QL", "C_q", "C_qp"])
+    return ca.Function(
+        "load_flow", [u, pL], [QL, ca.jacobian(QL, u), -ca.jacobian(QL, pL)], ["u", "pL"], ["QL", "C_q", "C_qp"]
+    )
 
 
 def _header_constants() -> tuple[float, float]:
@@ -55,8 +56,10 @@ def test_shipped_table_at_table3_operating_point(paper: ParameterSet) -> None:
     assert -(q(u, pL + h_p) - q(u, pL - h_p)) / (2 * h_p) == pytest.approx(Cqp, rel=1e-6)
     # the recorded C_qp: near 0.0496 L/min/bar, not Table 3's 0.019195
     assert Cqp_lpm == pytest.approx(0.0496, rel=0.01)
-    print(f"paper valve at u = 14 %, p_L = 20 bar: Q_L = {QL_lpm:.5f} L/min (Table 3: 3.37), "
-          f"C_q = {Cq_lpm:.6f} L/min/% (0.286634), C_qp = {Cqp_lpm:.5f} L/min/bar (0.019195)")
+    print(
+        f"paper valve at u = 14 %, p_L = 20 bar: Q_L = {QL_lpm:.5f} L/min (Table 3: 3.37), "
+        f"C_q = {Cq_lpm:.6f} L/min/% (0.286634), C_qp = {Cqp_lpm:.5f} L/min/bar (0.019195)"
+    )
 
 
 def test_operating_point_from_the_table_formula(paper: ParameterSet) -> None:
@@ -140,8 +143,7 @@ def test_shipped_table_layout(paper: ParameterSet) -> None:
     assert np.all(np.diff(Q, axis=0) >= 0) and np.all(np.diff(Q, axis=1) >= 0)  # monotone curves
 
 
-def test_table_spline_reproduces_nodes_and_matches_tensor_spline(paper: ParameterSet,
-                                                                  rng: np.random.Generator) -> None:
+def test_table_spline_reproduces_nodes_and_matches_tensor_spline(paper: ParameterSet, rng: np.random.Generator) -> None:
     """Nodes to 1 ppm of full scale (documented rank tolerance); between nodes the interpolant is
     the tensor not-a-knot cubic spline in (u, sqrt(dp)) -- here against scipy's FITPACK
     interpolating spline (s = 0, which is not-a-knot) -- and the synthesis formula."""
@@ -173,8 +175,10 @@ def test_table_clamps_opening_and_extrapolates_like_an_orifice(paper: ParameterS
     J = ca.Function("J", [s := ca.SX.sym("s", 2)], [ca.jacobian(paper.valve.edge_flow(s[0], s[1]), s)])
     g = np.array(J([14.0, 20 * BAR])).ravel()
     h = [1e-4, 1.0]
-    fd = [(float(f(14.0 + h[0], 20 * BAR)) - float(f(14.0 - h[0], 20 * BAR))) / (2 * h[0]),
-          (float(f(14.0, 20 * BAR + h[1])) - float(f(14.0, 20 * BAR - h[1]))) / (2 * h[1])]
+    fd = [
+        (float(f(14.0 + h[0], 20 * BAR)) - float(f(14.0 - h[0], 20 * BAR))) / (2 * h[0]),
+        (float(f(14.0, 20 * BAR + h[1])) - float(f(14.0, 20 * BAR - h[1]))) / (2 * h[1]),
+    ]
     np.testing.assert_allclose(g, fd, rtol=1e-6)  # AD through the spline
 
 
@@ -198,8 +202,7 @@ def test_chamber_flow_conventions(paper: ParameterSet) -> None:
     assert QA < 0
 
 
-def test_scaled_valve_multiplies_every_flow(paper: ParameterSet, orifice_valve: ValveCharacteristic
-                                            ) -> None:
+def test_scaled_valve_multiplies_every_flow(paper: ParameterSet, orifice_valve: ValveCharacteristic) -> None:
     for v in (paper.valve, orifice_valve):
         f, g = v.edge_flow_function(), v.scaled(1.3).edge_flow_function()
         for u, dp in ((14.0, 20 * BAR), (60.0, 3 * BAR), (5.0, 0.4 * BAR)):
@@ -210,27 +213,41 @@ def test_table_csv_round_trip(paper: ParameterSet, tmp_path) -> None:
     path = tmp_path / "valve.csv"
     path.write_text(paper.valve.to_csv_text(), encoding="utf-8")
     again = ValveCharacteristic.from_csv(path)
-    assert (again.u_pct, again.dp_bar, again.Q_lpm) == (paper.valve.u_pct, paper.valve.dp_bar,
-                                                         paper.valve.Q_lpm)
+    assert (again.u_pct, again.dp_bar, again.Q_lpm) == (paper.valve.u_pct, paper.valve.dp_bar, paper.valve.Q_lpm)
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ("u_pct,Q_lpm\n0,0\n", r"line 1: missing column\(s\) dp_bar"),
-    ("u_pct,dp_bar,Q_lpm\n0,0,0\n0,1,abc\n", r"line 3: expected three numbers"),
-    ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (0, 1, 2) for d in (0, 1, 2))
-     + "1,1,5\n", r"line 11: duplicate grid point u_pct=1.0, dp_bar=1.0"),
-    ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{-u * d}\n" for u in (0, 1, 2) for d in (0, 1, 2)),
-     r"negative flow Q_lpm=-1.0 at u_pct=1.0, dp_bar=1.0"),
-    ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (0, 1, 2) for d in (1, 2, 3)),
-     r"dp_bar grid must start at 0"),
-    ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d + 1}\n" for u in (0, 1, 2) for d in (0, 1, 2)),
-     r"flow at dp_bar = 0 must be 0"),
-    ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (0, 1) for d in (0, 1, 2)),
-     r"column u_pct has 2 distinct values; give at least 3"),
-    ("u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (10, 20, 30) for d in (0, 1, 2)),
-     r"u_pct grid must start at 0 \(the closed valve\); it starts at 10.0"),
-    ("# only a header\nu_pct,dp_bar,Q_lpm\n", r"no data rows"),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("u_pct,Q_lpm\n0,0\n", r"line 1: missing column\(s\) dp_bar"),
+        ("u_pct,dp_bar,Q_lpm\n0,0,0\n0,1,abc\n", r"line 3: expected three numbers"),
+        (
+            "u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (0, 1, 2) for d in (0, 1, 2)) + "1,1,5\n",
+            r"line 11: duplicate grid point u_pct=1.0, dp_bar=1.0",
+        ),
+        (
+            "u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{-u * d}\n" for u in (0, 1, 2) for d in (0, 1, 2)),
+            r"negative flow Q_lpm=-1.0 at u_pct=1.0, dp_bar=1.0",
+        ),
+        (
+            "u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (0, 1, 2) for d in (1, 2, 3)),
+            r"dp_bar grid must start at 0",
+        ),
+        (
+            "u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d + 1}\n" for u in (0, 1, 2) for d in (0, 1, 2)),
+            r"flow at dp_bar = 0 must be 0",
+        ),
+        (
+            "u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (0, 1) for d in (0, 1, 2)),
+            r"column u_pct has 2 distinct values; give at least 3",
+        ),
+        (
+            "u_pct,dp_bar,Q_lpm\n" + "".join(f"{u},{d},{u * d}\n" for u in (10, 20, 30) for d in (0, 1, 2)),
+            r"u_pct grid must start at 0 \(the closed valve\); it starts at 10.0",
+        ),
+        ("# only a header\nu_pct,dp_bar,Q_lpm\n", r"no data rows"),
+    ],
+)
 def test_valve_table_errors(tmp_path, text: str, message: str) -> None:
     path = tmp_path / "bad_valve.csv"
     path.write_text(text, encoding="utf-8")
@@ -245,12 +262,12 @@ def test_three_point_axis_is_the_not_a_knot_spline(tmp_path, axis: str) -> None:
     is their parabola, so a flow exactly linear in u (or in sqrt(dp)) is reproduced between nodes."""
     us = (0.0, 50.0, 100.0) if axis == "u" else tuple(range(0, 101, 10))
     dps = (0.0, 25.0, 100.0) if axis == "dp" else (0.0, 1.0, 4.0, 9.0, 25.0, 49.0, 100.0)
-    rows = "".join(f"{u},{d},{0.08 * u * d ** 0.5!r}\n" for u in us for d in dps)
+    rows = "".join(f"{u},{d},{0.08 * u * d**0.5!r}\n" for u in us for d in dps)
     path = tmp_path / "three.csv"
     path.write_text("u_pct,dp_bar,Q_lpm\n" + rows, encoding="utf-8")
     f = ValveCharacteristic.from_csv(path).edge_flow_function()
     for u, d in ((10.0, 40.0), (73.0, 4.0), (35.0, 81.0)):
-        assert float(f(u, d * BAR)) / LPM == pytest.approx(0.08 * u * d ** 0.5, rel=1e-9)
+        assert float(f(u, d * BAR)) / LPM == pytest.approx(0.08 * u * d**0.5, rel=1e-9)
 
 
 def test_table_files_with_bom_or_another_encoding(tmp_path) -> None:
@@ -270,7 +287,9 @@ def test_dp_smooth_must_be_positive(tmp_path) -> None:
 
     for bad in ("-1 bar", "0 bar"):
         p = tmp_path / "p.toml"
-        p.write_text(f'base = "paper"\n[valve]\nlaw = "orifice"\nQ_nom = "40 L/min"\ndp_nom = "35 bar"\n'
-                     f'dp_smooth = "{bad}"\n', encoding="utf-8")
+        p.write_text(
+            f'base = "paper"\n[valve]\nlaw = "orifice"\nQ_nom = "40 L/min"\ndp_nom = "35 bar"\ndp_smooth = "{bad}"\n',
+            encoding="utf-8",
+        )
         with pytest.raises(ParameterError, match="dp_smooth"):
             load_parameters(p)

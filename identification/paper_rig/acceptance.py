@@ -29,27 +29,30 @@ TRUTH = dict(zip(MODEL_PARAMETERS, parameter_vector(CampaignRig().params), stric
 
 
 def show(title: str, res: FitResult) -> None:
-    print(f"== {title}: converged {res.converged} after {res.iterations} iterations, "
-          f"{res.seconds:.1f} s, variance factor {res.variance_factor:.3g}")
+    print(
+        f"== {title}: converged {res.converged} after {res.iterations} iterations, "
+        f"{res.seconds:.1f} s, variance factor {res.variance_factor:.3g}"
+    )
     for n in res.names:
         lo, hi = res.ci95[n]
         err = res.estimates[n] / TRUTH[n] - 1
         inside = lo <= TRUTH[n] <= hi
         flag = "  FLAGGED poorly identifiable" if n in res.poorly_identifiable else ""
-        print(f"  {n:6s} estimate {res.estimates[n]:.6g}  error {100 * err:+8.3f} %  "
-              f"std. error {100 * res.std_error[n] / max(abs(res.estimates[n]), 1e-300):7.3g} %  "
-              f"truth in 95 % CI: {inside}{flag}")
+        print(
+            f"  {n:6s} estimate {res.estimates[n]:.6g}  error {100 * err:+8.3f} %  "
+            f"std. error {100 * res.std_error[n] / max(abs(res.estimates[n]), 1e-300):7.3g} %  "
+            f"truth in 95 % CI: {inside}{flag}"
+        )
 
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        rig = CampaignRig(noise=SensorNoise(pressure=0.0, velocity=0.0, position=0.0),
-                         max_step=1.25e-4)
-        job = make_identification_campaign(Path(tmp) / "noiseless", seed=1, rig=rig,
-                                           stated_noise=CAMPAIGN_NOISE)  # CIs at the sensor noise
+        rig = CampaignRig(noise=SensorNoise(pressure=0.0, velocity=0.0, position=0.0), max_step=1.25e-4)
+        job = make_identification_campaign(
+            Path(tmp) / "noiseless", seed=1, rig=rig, stated_noise=CAMPAIGN_NOISE
+        )  # CIs at the sensor noise
         show("check 1: noiseless data from the model itself", identify(load_job(job)))
-    show("check 2: noisy virtual rig, steps + blocked piston (job.toml)",
-         identify(load_job(HERE / "job.toml")))
+    show("check 2: noisy virtual rig, steps + blocked piston (job.toml)", identify(load_job(HERE / "job.toml")))
     show("noisy virtual rig, steps only (job_steps.toml)", identify(load_job(HERE / "job_steps.toml")))
 
 

@@ -20,7 +20,14 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
 #: Subcommands in the order of the data flow.
 SUBCOMMANDS: tuple[str, ...] = (
-    "simulate", "identify", "linearize", "dataset", "train", "closed_loop", "export", "reproduce",
+    "simulate",
+    "identify",
+    "linearize",
+    "dataset",
+    "train",
+    "closed_loop",
+    "export",
+    "reproduce",
 )
 
 

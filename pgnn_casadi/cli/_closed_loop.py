@@ -25,8 +25,13 @@ class _FF(enum.Enum):
     PHYSICAL = "physical"
 
 
-_ROW_NAMES = {_FF.NONE: "PI", _FF.BENCHMARK: "PI + benchmark NN", _FF.PGNN: "PI + PGNN",
-              _FF.NN: "PI + standalone NN", _FF.PHYSICAL: "PI + physical model"}
+_ROW_NAMES = {
+    _FF.NONE: "PI",
+    _FF.BENCHMARK: "PI + benchmark NN",
+    _FF.PGNN: "PI + PGNN",
+    _FF.NN: "PI + standalone NN",
+    _FF.PHYSICAL: "PI + physical model",
+}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,38 +48,70 @@ def register(sub: argparse._SubParsersAction) -> None:
             "force-ramps (Sec. 3.2.2: random ramps 1-5 kN at 40 mm/s); 3.2.1 / 3.2.2 also work."
         ),
     )
-    p.add_argument("experiment", metavar="EXPERIMENT",
-                   help="constant-force | force-ramps (or 3.2.1 | 3.2.2)")
-    p.add_argument("--ff", action="append", choices=[f.value for f in _FF], metavar="KIND",
-                   help="feedforward of one controller row: none (PI alone), benchmark, pgnn, nn "
-                        "(standalone NN), physical; repeat for several rows (default: none)")
-    p.add_argument("--model", action="append", default=[], metavar="DIR",
-                   help="model directory (from 'pgnn-fit train') for each --ff other than none, in "
-                        "the same order")
-    p.add_argument("--out", required=True, metavar="DIR",
-                   help="output directory (built in a temporary sibling and renamed into place)")
+    p.add_argument("experiment", metavar="EXPERIMENT", help="constant-force | force-ramps (or 3.2.1 | 3.2.2)")
+    p.add_argument(
+        "--ff",
+        action="append",
+        choices=[f.value for f in _FF],
+        metavar="KIND",
+        help="feedforward of one controller row: none (PI alone), benchmark, pgnn, nn "
+        "(standalone NN), physical; repeat for several rows (default: none)",
+    )
+    p.add_argument(
+        "--model",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="model directory (from 'pgnn-fit train') for each --ff other than none, in the same order",
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output directory (built in a temporary sibling and renamed into place)",
+    )
     p.add_argument("--force", action="store_true", help="replace --out if it exists and is not empty")
-    p.add_argument("--params", default="paper", metavar="FILE",
-                   help="parameter TOML of the rig or built-in set name (default: paper)")
-    p.add_argument("--ideal-rig", action="store_true",
-                   help="rig without spool dynamics and sensor noise (default: the virtual rig with "
-                        "its 40 Hz spool and noise)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="force-ramps: length of the ISE window in s (default 6)")
-    p.add_argument("--speed", default=None, metavar="SPEED",
-                   help="force-ramps: cylinder 2 speed (default 40 mm/s); constant-force: final "
-                        "speed of the stair (default 20 mm/s); a bare number is in mm/s, or give a "
-                        "unit ('0.04 m/s')")
-    p.add_argument("--seed", type=int, default=None,
-                   help="force-ramps: seed of the random ramps (default 11)")
-    p.add_argument("--noise-seed", type=int, default=5,
-                   help="seed of the sensor noise, the same for every controller (default 5)")
-    p.add_argument("--speed-filter", default=None, metavar="TAU",
-                   help="time constant of the first-order low-pass on the measured speed fed to the "
-                        "benchmark NN (default 20 ms; 0 = the raw speed sample); a bare number is in "
-                        "ms, or give a unit ('0.02 s')")
-    p.add_argument("--jit", action="store_true",
-                   help="compile the closed loop with the C compiler (faster for long runs)")
+    p.add_argument(
+        "--params",
+        default="paper",
+        metavar="FILE",
+        help="parameter TOML of the rig or built-in set name (default: paper)",
+    )
+    p.add_argument(
+        "--ideal-rig",
+        action="store_true",
+        help="rig without spool dynamics and sensor noise (default: the virtual rig with its 40 Hz spool and noise)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="force-ramps: length of the ISE window in s (default 6)",
+    )
+    p.add_argument(
+        "--speed",
+        default=None,
+        metavar="SPEED",
+        help="force-ramps: cylinder 2 speed (default 40 mm/s); constant-force: final "
+        "speed of the stair (default 20 mm/s); a bare number is in mm/s, or give a "
+        "unit ('0.04 m/s')",
+    )
+    p.add_argument("--seed", type=int, default=None, help="force-ramps: seed of the random ramps (default 11)")
+    p.add_argument(
+        "--noise-seed", type=int, default=5, help="seed of the sensor noise, the same for every controller (default 5)"
+    )
+    p.add_argument(
+        "--speed-filter",
+        default=None,
+        metavar="TAU",
+        help="time constant of the first-order low-pass on the measured speed fed to the "
+        "benchmark NN (default 20 ms; 0 = the raw speed sample); a bare number is in "
+        "ms, or give a unit ('0.02 s')",
+    )
+    p.add_argument(
+        "--jit", action="store_true", help="compile the closed loop with the C compiler (faster for long runs)"
+    )
     p.set_defaults(handler=_run)
 
 
@@ -121,7 +158,8 @@ def _run(args: argparse.Namespace) -> int:
     if len(need) != len(args.model):
         raise ConfigurationError(
             f"{len(need)} --ff option(s) need a model ({', '.join(k.value for k in need) or 'none'}) but "
-            f"{len(args.model)} --model DIR given; give one --model per --ff other than none, in order")
+            f"{len(args.model)} --model DIR given; give one --model per --ff other than none, in order"
+        )
     models = iter(args.model)
     ffs = {}
     trained_for: list[tuple[str, dict]] = []
@@ -136,8 +174,9 @@ def _run(args: argparse.Namespace) -> int:
         if name in ffs:  # two models of one kind (e.g. PGNNs with different physics): name by directory
             name = f"{name} ({Path(mdir).name})"
         if name in ffs:
-            raise ConfigurationError(f"two --model directories named {Path(mdir).name!r} for --ff {k.value}; "
-                                     f"rename one")
+            raise ConfigurationError(
+                f"two --model directories named {Path(mdir).name!r} for --ff {k.value}; rename one"
+            )
         tm = load_model(mdir, kind=FeedforwardKind(k.value))
         trained_for.append((mdir, tm.plant))
         ffs[name] = tm.spec
@@ -152,15 +191,21 @@ def _run(args: argparse.Namespace) -> int:
                 f"{mdir}: trained for A_bar = {A * 1e6:.6g} mm^2 (parameter set {plant.get('params')!r}), "
                 f"but the rig of --params {args.params} has A_bar = {params.A_bar * 1e6:.6g} mm^2; the "
                 f"feedforward would see F_ref / A_bar on the wrong scale. Give --params of the training "
-                f"rig, or retrain on this rig's data")
+                f"rig, or retrain on this rig's data"
+            )
         pS = plant.get("p_S_Pa")
         if isinstance(pS, int | float) and abs(pS - params.p_S) > 1e-9 * params.p_S:
-            print(f"pgnn-fit closed-loop: warning: {mdir} was trained for p_S = {pS / 1e5:g} bar, the rig has "
-                  f"{params.p_S / 1e5:g} bar; its openings are those of the other supply", file=sys.stderr)
+            print(
+                f"pgnn-fit closed-loop: warning: {mdir} was trained for p_S = {pS / 1e5:g} bar, the rig has "
+                f"{params.p_S / 1e5:g} bar; its openings are those of the other supply",
+                file=sys.stderr,
+            )
         if not plant:
-            print(f"pgnn-fit closed-loop: warning: {mdir} has no training record (artefact.json 'plant', "
-                  f"models trained before pgnn-casadi recorded it); its A_bar cannot be checked against the rig",
-                  file=sys.stderr)
+            print(
+                f"pgnn-fit closed-loop: warning: {mdir} has no training record (artefact.json 'plant', "
+                f"models trained before pgnn-casadi recorded it); its A_bar cannot be checked against the rig",
+                file=sys.stderr,
+            )
     rig = VirtualRig(params)
     if args.ideal_rig:
         rig = rig.ideal()
@@ -168,10 +213,14 @@ def _run(args: argparse.Namespace) -> int:
     from ..closed_loop import DEFAULT_SPEED_FILTER
     from ._options import quantity_option
 
-    tau = DEFAULT_SPEED_FILTER if args.speed_filter is None else \
-        quantity_option(args.speed_filter, "time", "ms", name="--speed-filter")
-    result = run_experiment(exp, ffs, rig, settings=settings,
-                            noise_seed=None if args.ideal_rig else args.noise_seed, speed_filter=tau)
+    tau = (
+        DEFAULT_SPEED_FILTER
+        if args.speed_filter is None
+        else quantity_option(args.speed_filter, "time", "ms", name="--speed-filter")
+    )
+    result = run_experiment(
+        exp, ffs, rig, settings=settings, noise_seed=None if args.ideal_rig else args.noise_seed, speed_filter=tau
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     tmp.chmod(0o755)
@@ -185,8 +234,10 @@ def _run(args: argparse.Namespace) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     d = result.to_dict()
-    print(f"experiment {exp.section} ({exp.kind.value}); ISE [kN^2 s] over "
-          f"{result.runs[0].window[0]:g}..{result.runs[0].window[1]:g} s:")
+    print(
+        f"experiment {exp.section} ({exp.kind.value}); ISE [kN^2 s] over "
+        f"{result.runs[0].window[0]:g}..{result.runs[0].window[1]:g} s:"
+    )
     paper = d.get("paper_ise", {})
     for name, value in result.ise.items():
         ratio = d.get("ise_ratio_to_pi", {}).get(name)

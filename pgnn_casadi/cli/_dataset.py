@@ -39,20 +39,34 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("kind", choices=[k.value for k in DatasetKind], help="which protocol")
     p.add_argument("--out", required=True, metavar="FILE.csv", help="output CSV")
-    p.add_argument("--params", default="paper", metavar="FILE",
-                   help="parameter TOML or built-in set of the rig's cylinders (default: paper)")
+    p.add_argument(
+        "--params",
+        default="paper",
+        metavar="FILE",
+        help="parameter TOML or built-in set of the rig's cylinders (default: paper)",
+    )
     p.add_argument("--seed", type=int, default=1, help="seed of the force ramps and the noise (default 1)")
     p.add_argument("--strokes", type=int, default=3, help="pgnn: positive strokes kept (default 3)")
-    p.add_argument("--speed", type=float, default=40.0, metavar="MM_S",
-                   help="pgnn: stroke speed in mm/s (default 40)")
-    p.add_argument("--force-range", default="1000,5000", metavar="LO,HI",
-                   help="pgnn: range of the force ramps in N (default 1000,5000)")
-    p.add_argument("--speeds", default="", metavar="MM_S,...",
-                   help="benchmark: comma-separated speeds in mm/s (default 5,10,...,50)")
-    p.add_argument("--forces", default="", metavar="N,...",
-                   help="benchmark: comma-separated forces in N (default 500,1000,...,6000)")
-    p.add_argument("--ideal-rig", action="store_true",
-                   help="no spool dynamics and no sensor noise (the nominal model)")
+    p.add_argument("--speed", type=float, default=40.0, metavar="MM_S", help="pgnn: stroke speed in mm/s (default 40)")
+    p.add_argument(
+        "--force-range",
+        default="1000,5000",
+        metavar="LO,HI",
+        help="pgnn: range of the force ramps in N (default 1000,5000)",
+    )
+    p.add_argument(
+        "--speeds",
+        default="",
+        metavar="MM_S,...",
+        help="benchmark: comma-separated speeds in mm/s (default 5,10,...,50)",
+    )
+    p.add_argument(
+        "--forces",
+        default="",
+        metavar="N,...",
+        help="benchmark: comma-separated forces in N (default 500,1000,...,6000)",
+    )
+    p.add_argument("--ideal-rig", action="store_true", help="no spool dynamics and no sensor noise (the nominal model)")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(handler=_run)
 
@@ -67,8 +81,13 @@ def _run(args: argparse.Namespace) -> int:
     settings = SimulationSettings(jit=True)
     if DatasetKind(args.kind) is DatasetKind.PGNN:
         lo, hi = number_list(args.force_range, "--force-range", count=2)
-        proto = PgnnProtocol(speed=args.speed * 1e-3, return_speed=args.speed * 1e-3,
-                             strokes=args.strokes, force_range=(lo, hi), seed=args.seed)
+        proto = PgnnProtocol(
+            speed=args.speed * 1e-3,
+            return_speed=args.speed * 1e-3,
+            strokes=args.strokes,
+            force_range=(lo, hi),
+            seed=args.seed,
+        )
         tr = pgnn_dataset(rig, proto, settings=settings)
         tr.write(out, force=args.force)
         print(f"wrote {out}: {len(tr)} samples in {args.strokes} positive strokes", file=sys.stderr)
@@ -81,6 +100,5 @@ def _run(args: argparse.Namespace) -> int:
             proto = dataclasses.replace(proto, forces=number_list(args.forces, "--forces"))
         table = benchmark_dataset(rig, proto, settings=settings, seed=args.seed)
         table.write(out, force=args.force)
-        print(f"wrote {out}: {int(table.valid().sum())} of {len(table.u)} grid points reached",
-              file=sys.stderr)
+        print(f"wrote {out}: {int(table.valid().sum())} of {len(table.u)} grid points reached", file=sys.stderr)
     return 0

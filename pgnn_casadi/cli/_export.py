@@ -12,29 +12,54 @@ __all__ = ["register"]
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``export`` subcommand."""
     p = subparsers.add_parser(
-        "export", help="generate PLC code (C, IEC 61131-3 ST, Siemens SCL, PLCopen XML, ONNX) for a model",
+        "export",
+        help="generate PLC code (C, IEC 61131-3 ST, Siemens SCL, PLCopen XML, ONNX) for a model",
         description="Generate controller code from MODEL_DIR/feedforward.json and write DIR/manifest.json "
-                    "with file hashes, the interface (bar, %, mm/s, kN) and test vectors.")
+        "with file hashes, the interface (bar, %, mm/s, kN) and test vectors.",
+    )
     p.add_argument("model_dir", metavar="MODEL_DIR", help="directory with feedforward.json (and metrics.json)")
-    p.add_argument("--format", default="all", metavar="FMT",
-                   help="c, st, scl, plcopen, onnx, or all (comma-separated for several; default all)")
-    p.add_argument("--precision", default="lreal", choices=["real", "lreal"],
-                   help="floating-point type of the ST/SCL/PLCopen code (default lreal; C gets both)")
+    p.add_argument(
+        "--format",
+        default="all",
+        metavar="FMT",
+        help="c, st, scl, plcopen, onnx, or all (comma-separated for several; default all)",
+    )
+    p.add_argument(
+        "--precision",
+        default="lreal",
+        choices=["real", "lreal"],
+        help="floating-point type of the ST/SCL/PLCopen code (default lreal; C gets both)",
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created atomically)")
     p.add_argument("--force", action="store_true", help="replace DIR if it exists and is not empty")
     p.add_argument("--name", default=None, help="base name of files and functions (default from the model kind)")
     p.add_argument("--vectors", type=int, default=256, help="number of test vectors in the manifest (>= 200)")
-    p.add_argument("--pL-range", default=None, metavar="LO,HI",
-                   help="admissible load-pressure reference of a recurrent block in bar (default from the "
-                        "parameter set the model was trained for, artefact.json: -p_S up to p_S A_A/A_bar, "
-                        "the F_ref/A_bar of the largest push); write --pL-range=-80,80")
-    p.add_argument("--F-range", default=None, metavar="LO,HI",
-                   help="benchmark block: admissible force in kN (default: -p_S A_B,p_S A_A of the "
-                        "training parameter set); write --F-range=-3,6")
-    p.add_argument("--v-range", default=None, metavar="LO,HI",
-                   help="benchmark block: admissible speed in mm/s (default -500,500); write --v-range=-300,300")
-    p.add_argument("--verify", action="store_true",
-                   help="replay the test vectors through every written artefact (compiles the C with gcc)")
+    p.add_argument(
+        "--pL-range",
+        default=None,
+        metavar="LO,HI",
+        help="admissible load-pressure reference of a recurrent block in bar (default from the "
+        "parameter set the model was trained for, artefact.json: -p_S up to p_S A_A/A_bar, "
+        "the F_ref/A_bar of the largest push); write --pL-range=-80,80",
+    )
+    p.add_argument(
+        "--F-range",
+        default=None,
+        metavar="LO,HI",
+        help="benchmark block: admissible force in kN (default: -p_S A_B,p_S A_A of the "
+        "training parameter set); write --F-range=-3,6",
+    )
+    p.add_argument(
+        "--v-range",
+        default=None,
+        metavar="LO,HI",
+        help="benchmark block: admissible speed in mm/s (default -500,500); write --v-range=-300,300",
+    )
+    p.add_argument(
+        "--verify",
+        action="store_true",
+        help="replay the test vectors through every written artefact (compiles the C with gcc)",
+    )
     p.set_defaults(handler=_handle)
 
 
@@ -44,12 +69,18 @@ def _handle(args: argparse.Namespace) -> int:
 
     formats = Format.parse(args.format)
     precision = Precision.parse(args.precision)
-    options = ExportOptions(name=args.name, n_vectors=args.vectors, pL_range_bar=_pair(args.pL_range, "--pL-range"),
-                            F_range_kN=_pair(args.F_range, "--F-range"), v_range_mm_s=_pair(args.v_range, "--v-range"))
+    options = ExportOptions(
+        name=args.name,
+        n_vectors=args.vectors,
+        pL_range_bar=_pair(args.pL_range, "--pL-range"),
+        F_range_kN=_pair(args.F_range, "--F-range"),
+        v_range_mm_s=_pair(args.v_range, "--v-range"),
+    )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ContractionWarning)
-        res = export(args.model_dir, formats=formats, out_dir=args.out, precision=precision, options=options,
-                     force=args.force)
+        res = export(
+            args.model_dir, formats=formats, out_dir=args.out, precision=precision, options=options, force=args.force
+        )
     for w in caught:
         if issubclass(w.category, ContractionWarning):
             print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
@@ -66,7 +97,6 @@ def _handle(args: argparse.Namespace) -> int:
             print("pgnn-fit: error: generated code does not reproduce the test vectors", file=sys.stderr)
             return 1
     return 0
-
 
 
 def _pair(text: str | None, option: str) -> tuple[float, float] | None:

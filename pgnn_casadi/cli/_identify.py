@@ -30,20 +30,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("job", metavar="JOB.toml", type=Path,
-                   help="identification job file (paths inside are relative to it)")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR",
-                   help="output directory (must not exist unless --force)")
+    p.add_argument(
+        "job", metavar="JOB.toml", type=Path, help="identification job file (paths inside are relative to it)"
+    )
+    p.add_argument(
+        "--out", required=True, type=Path, metavar="DIR", help="output directory (must not exist unless --force)"
+    )
     p.add_argument("--force", action="store_true", help="replace an existing output directory")
-    p.add_argument("--max-iter", type=int, default=None, metavar="N",
-                   help="iteration limit (overrides [solver] max_iter of the job)")
-    p.add_argument("--shooting", choices=[s.value for s in Shooting], default=None,
-                   help="shooting method for every experiment (overrides the job)")
-    p.add_argument("--no-jit", action="store_true",
-                   help="do not compile the model with the C compiler (slower, no compile wait)")
+    p.add_argument(
+        "--max-iter",
+        type=int,
+        default=None,
+        metavar="N",
+        help="iteration limit (overrides [solver] max_iter of the job)",
+    )
+    p.add_argument(
+        "--shooting",
+        choices=[s.value for s in Shooting],
+        default=None,
+        help="shooting method for every experiment (overrides the job)",
+    )
+    p.add_argument(
+        "--no-jit", action="store_true", help="do not compile the model with the C compiler (slower, no compile wait)"
+    )
     p.add_argument("--no-plots", action="store_true", help="write no figures")
-    p.add_argument("--quiet", action="store_true",
-                   help="no progress lines on stderr (warnings are still printed)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr (warnings are still printed)")
     p.set_defaults(handler=run)
 
 
@@ -54,10 +65,15 @@ def _progress(quiet: bool):
         if isinstance(msg, Iteration):
             mark = " " if msg.accepted else "x"
             extra = f"  |c| {msg.constraint:.2e}" if msg.constraint else ""
-            print(f"  iter {msg.iteration:3d}{mark} cost {msg.cost:.10g}  step {msg.step:.2e}  "
-                  f"lambda {msg.lam:.1e}{extra}", file=sys.stderr, flush=True)
+            print(
+                f"  iter {msg.iteration:3d}{mark} cost {msg.cost:.10g}  step {msg.step:.2e}  "
+                f"lambda {msg.lam:.1e}{extra}",
+                file=sys.stderr,
+                flush=True,
+            )
         else:
             print(f"pgnn-fit identify: {msg}", file=sys.stderr, flush=True)
+
     return show
 
 
@@ -69,9 +85,11 @@ def _summary(result: FitResult) -> str:
         lo, hi = result.ci95[n]
         se = f"{s:11.4g}" if math.isfinite(s) else f"{'inf':>11s}"
         lines.append(f"{n:10s} {e:13.6g} {se}   [{lo:.5g}, {hi:.5g}] {units[n]}")
-    lines.append(f"cost {result.cost:.8g}, variance factor {result.variance_factor:.3g}, "
-                 f"{result.iterations} iterations, {result.seconds:.1f} s, converged: "
-                 f"{str(result.converged).lower()}")
+    lines.append(
+        f"cost {result.cost:.8g}, variance factor {result.variance_factor:.3g}, "
+        f"{result.iterations} iterations, {result.seconds:.1f} s, converged: "
+        f"{str(result.converged).lower()}"
+    )
     return "\n".join(lines)
 
 
@@ -79,11 +97,11 @@ def run(args: argparse.Namespace) -> int:
     """Handler of ``pgnn-fit identify``; returns the exit status."""
     out: Path = args.out
     if out.exists() and not args.force:
-        raise OutputExistsError(f"output directory {out} exists; refusing to overwrite it (use "
-                                f"--force, or choose another --out)")
+        raise OutputExistsError(
+            f"output directory {out} exists; refusing to overwrite it (use --force, or choose another --out)"
+        )
     job = load_job(args.job)
-    files = [args.job, *(e.source for e in job.experiments if e.source),
-             job.params.source, job.params.valve.source]
+    files = [args.job, *(e.source for e in job.experiments if e.source), job.params.source, job.params.valve.source]
     check_output_dir(out, inputs=[f for f in files if f and Path(f).is_file()])
     opts = job.options
     if args.max_iter is not None:
@@ -94,8 +112,9 @@ def run(args: argparse.Namespace) -> int:
         opts = dataclasses.replace(opts, jit=False)
     if args.shooting is not None:
         shoot = Shooting(args.shooting)
-        job = dataclasses.replace(job, experiments=tuple(
-            dataclasses.replace(e, shooting=shoot) for e in job.experiments))
+        job = dataclasses.replace(
+            job, experiments=tuple(dataclasses.replace(e, shooting=shoot) for e in job.experiments)
+        )
     result = identify(job, options=opts, progress=_progress(args.quiet))
     figures = None
     if not args.no_plots:
@@ -104,13 +123,13 @@ def run(args: argparse.Namespace) -> int:
         figures = plot_fit
     write_outputs(result, out, job=job, force=args.force, figures=figures)
     print(_summary(result))
-    print(f"wrote {out}/params.json, params.toml, report.md" + ("" if args.no_plots else
-                                                               " and figures"))
+    print(f"wrote {out}/params.json, params.toml, report.md" + ("" if args.no_plots else " and figures"))
     for w in result.warnings:
         print(f"pgnn-fit identify: warning: {w}", file=sys.stderr)
     if not result.converged:
-        print(f"pgnn-fit identify: the fit did NOT converge ({result.message}); results written "
-              f"with converged: false", file=sys.stderr)
+        print(
+            f"pgnn-fit identify: the fit did NOT converge ({result.message}); results written with converged: false",
+            file=sys.stderr,
+        )
         return 1
     return 0
-

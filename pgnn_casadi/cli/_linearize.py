@@ -31,13 +31,21 @@ __all__ = ["JSON_UNITS", "build_report", "register"]
 
 #: Units of the JSON output (SI, u in %).
 JSON_UNITS: dict[str, Any] = {
-    "u_hat": "%", "pL_hat": "Pa", "QL_hat": "m^3/s", "C_q": "m^3/(s*%)", "C_qp": "m^3/(s*Pa)",
+    "u_hat": "%",
+    "pL_hat": "Pa",
+    "QL_hat": "m^3/s",
+    "C_q": "m^3/(s*%)",
+    "C_qp": "m^3/(s*Pa)",
     **COEFFICIENT_UNITS,
-    "Ts": "s", "A_prime": "1", "B_prime": "Pa/%", "D_prime": "Pa",
-    "theta_phy": dict(zip(REGRESSOR, THETA_UNITS, strict=True)), "u_pole": "1",
-    "steady_state_gain": "Pa/%", "steady_state_offset": "Pa",
-    "regressor": {"pL[k+1]": "Pa", "pL[k]": "Pa", "pL[k-1]": "Pa", "pL[k-2]": "Pa",
-                  "u[k-1]": "%", "1": "1"},
+    "Ts": "s",
+    "A_prime": "1",
+    "B_prime": "Pa/%",
+    "D_prime": "Pa",
+    "theta_phy": dict(zip(REGRESSOR, THETA_UNITS, strict=True)),
+    "u_pole": "1",
+    "steady_state_gain": "Pa/%",
+    "steady_state_offset": "Pa",
+    "regressor": {"pL[k+1]": "Pa", "pL[k]": "Pa", "pL[k-1]": "Pa", "pL[k-2]": "Pa", "u[k-1]": "%", "1": "1"},
 }
 
 
@@ -48,14 +56,18 @@ def _finite(value: float, name: str) -> float:
 
 
 def build_report(
-    *, params: str, u_hat: str | None, pL_hat: str | None, from_valve: bool, Ts: str,
+    *,
+    params: str,
+    u_hat: str | None,
+    pL_hat: str | None,
+    from_valve: bool,
+    Ts: str,
     scheme: InverseScheme,
 ) -> tuple[dict[str, Any], OperatingPoint, ReducedModel, DiscreteInverse]:
     """Compute everything ``linearize`` prints; returns the JSON dict and the three values."""
     ps = load_parameters(params)
     u = None if u_hat is None else _finite(quantity_option(u_hat, "percent", "%", name="--u-hat"), "--u-hat")
-    pL = None if pL_hat is None else _finite(quantity_option(pL_hat, "pressure", "bar", name="--pL-hat"),
-                                             "--pL-hat")
+    pL = None if pL_hat is None else _finite(quantity_option(pL_hat, "pressure", "bar", name="--pL-hat"), "--pL-hat")
     ts = _finite(quantity_option(Ts, "time", "s", name="--Ts"), "--Ts")
     op = OperatingPoint.from_params(ps, u_hat=u, pL_hat=pL, from_valve=from_valve)
     model = ReducedModel.from_parameters(ps, op)
@@ -64,20 +76,28 @@ def build_report(
         "params": ps.name or ps.source,
         "operating_point": op.as_dict(),
         "coefficients": model.coefficients(),
-        "continuous": {"dc_gain": model.dc_gain, "pL_offset": model.pL_offset,
-                       "natural_frequency": model.natural_frequency,
-                       "damping_ratio": model.damping_ratio},
+        "continuous": {
+            "dc_gain": model.dc_gain,
+            "pL_offset": model.pL_offset,
+            "natural_frequency": model.natural_frequency,
+            "damping_ratio": model.damping_ratio,
+        },
         "discrete": inv.as_dict(),
-        "units": {**JSON_UNITS, "dc_gain": "Pa/%", "pL_offset": "Pa", "natural_frequency": "rad/s",
-                  "damping_ratio": "1"},
+        "units": {
+            **JSON_UNITS,
+            "dc_gain": "Pa/%",
+            "pL_offset": "Pa",
+            "natural_frequency": "rad/s",
+            "damping_ratio": "1",
+        },
     }
     return report, op, model, inv
 
 
-def _table(report: dict[str, Any], op: OperatingPoint, model: ReducedModel,
-           inv: DiscreteInverse) -> str:
+def _table(report: dict[str, Any], op: OperatingPoint, model: ReducedModel, inv: DiscreteInverse) -> str:
     src = f"source: {op.source.value}" + (
-        f"; {', '.join(op.computed)} computed from the valve, {op.valve}" if op.computed else "")
+        f"; {', '.join(op.computed)} computed from the valve, {op.valve}" if op.computed else ""
+    )
     lines = [
         f"Reduced model of parameter set {report['params']!r}",
         "",
@@ -115,8 +135,12 @@ def _table(report: dict[str, Any], op: OperatingPoint, model: ReducedModel,
 
 def _handler(args: argparse.Namespace) -> int:
     report, op, model, inv = build_report(
-        params=args.params, u_hat=args.u_hat, pL_hat=args.pL_hat, from_valve=args.from_valve,
-        Ts=args.Ts, scheme=InverseScheme(args.scheme),
+        params=args.params,
+        u_hat=args.u_hat,
+        pL_hat=args.pL_hat,
+        from_valve=args.from_valve,
+        Ts=args.Ts,
+        scheme=InverseScheme(args.scheme),
     )
     if args.json:
         print(json.dumps(report, indent=2))
@@ -136,24 +160,47 @@ def register(subparsers: Any) -> None:
             "phi[k] = [pL[k+1], pL[k], pL[k-1], pL[k-2], u[k-1], 1]."
         ),
     )
-    p.add_argument("--params", default="paper", metavar="FILE",
-                   help="parameter TOML file or built-in set name (default: paper)")
-    p.add_argument("--u-hat", dest="u_hat", default=None, metavar="PCT",
-                   help="operating-point valve opening in %% (default: the set's, 14 %% for paper)")
-    p.add_argument("--pL-hat", dest="pL_hat", default=None, metavar="BAR",
-                   help="operating-point load pressure in bar, or with a unit ('2 MPa') "
-                        "(default: the set's, 20 bar for paper)")
-    p.add_argument("--from-valve", dest="from_valve", action="store_true",
-                   help="compute QL_hat, C_q, C_qp from the valve characteristic (exact AD) even "
-                        "when the parameter set gives them")
-    p.add_argument("--Ts", dest="Ts", default=repr(DEFAULT_TS), metavar="S",
-                   help=f"sampling period of the discrete inverse in s, or with a unit ('4 ms') "
-                        f"(default: {DEFAULT_TS:g} s = 250 Hz)")
-    p.add_argument("--scheme", choices=[s.value for s in InverseScheme if s is not InverseScheme.IDENTIFIED],
-                   default=InverseScheme.CONSISTENT.value,
-                   help="consistent: backward differences + half-sample shift, derived (default); "
-                        "paper: Eq. 47 as printed (steady-state gain half of Eq. 35's); "
-                        "unshifted: Eq. 46 without the shift")
-    p.add_argument("--json", action="store_true",
-                   help="print one JSON object (SI: pL in Pa, u in %%) instead of the table")
+    p.add_argument(
+        "--params", default="paper", metavar="FILE", help="parameter TOML file or built-in set name (default: paper)"
+    )
+    p.add_argument(
+        "--u-hat",
+        dest="u_hat",
+        default=None,
+        metavar="PCT",
+        help="operating-point valve opening in %% (default: the set's, 14 %% for paper)",
+    )
+    p.add_argument(
+        "--pL-hat",
+        dest="pL_hat",
+        default=None,
+        metavar="BAR",
+        help="operating-point load pressure in bar, or with a unit ('2 MPa') (default: the set's, 20 bar for paper)",
+    )
+    p.add_argument(
+        "--from-valve",
+        dest="from_valve",
+        action="store_true",
+        help="compute QL_hat, C_q, C_qp from the valve characteristic (exact AD) even "
+        "when the parameter set gives them",
+    )
+    p.add_argument(
+        "--Ts",
+        dest="Ts",
+        default=repr(DEFAULT_TS),
+        metavar="S",
+        help=f"sampling period of the discrete inverse in s, or with a unit ('4 ms') "
+        f"(default: {DEFAULT_TS:g} s = 250 Hz)",
+    )
+    p.add_argument(
+        "--scheme",
+        choices=[s.value for s in InverseScheme if s is not InverseScheme.IDENTIFIED],
+        default=InverseScheme.CONSISTENT.value,
+        help="consistent: backward differences + half-sample shift, derived (default); "
+        "paper: Eq. 47 as printed (steady-state gain half of Eq. 35's); "
+        "unshifted: Eq. 46 without the shift",
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print one JSON object (SI: pL in Pa, u in %%) instead of the table"
+    )
     p.set_defaults(handler=_handler)

@@ -35,44 +35,88 @@ def register(sub: argparse._SubParsersAction) -> None:
             "v_mm_s or x_mm; sample-and-hold between rows) or from a built-in --profile."
         ),
     )
-    p.add_argument("--config", required=True, choices=[k.value for k in ConfigKind],
-                   help="free: free cylinder (F_ext input, 0 by default); process: cylinder pushing "
-                        "the material (Eqs. 11-13); rig: two coupled cylinders, cylinder 2 holds "
-                        "--v-ref; prescribed: x(t), v(t) given, only pressures simulated")
-    p.add_argument("--params", default="paper", metavar="FILE",
-                   help="parameter TOML file or built-in set name (default: paper)")
-    p.add_argument("--input", metavar="CSV",
-                   help="input profile CSV with t_s,u_pct (+ F_ext_N | v_mm_s | x_mm); overrides "
-                        "--profile; the simulation covers t_s[0]..t_s[-1]")
-    p.add_argument("--profile", choices=("step", "ramp"), default="step",
-                   help="built-in valve profile when no --input: step (0 %% until --t-step, then "
-                        "--u) or ramp (0 %% at --t-step to --u at the end); default step")
-    p.add_argument("--u", type=float, default=14.0, metavar="PCT",
-                   help="valve opening of the built-in profile in %% (default 14)")
-    p.add_argument("--t-step", type=float, default=0.1, metavar="S",
-                   help="time of the step / start of the ramp in s (default 0.1)")
-    p.add_argument("--duration", type=float, default=2.0, metavar="S",
-                   help="length of the built-in profile in s (default 2)")
-    p.add_argument("--F-ext", type=float, default=0.0, metavar="N",
-                   help="constant external force for --config free without an F_ext_N column (N)")
-    p.add_argument("--v-ref", type=float, default=40.0, metavar="MM_S",
-                   help="constant velocity set-point of the rig's cylinder 2 without a v_mm_s "
-                        "column (mm/s, default 40)")
-    p.add_argument("--x-mm", type=float, default=0.0, metavar="MM",
-                   help="constant piston position for --config prescribed without an x_mm column")
-    p.add_argument("--init", default="", metavar="KEY=VAL,...",
-                   help="initial state in log units, e.g. x_mm=-150,v_mm_s=0,pA_bar=5,pB_bar=5 "
-                        "(rig also pA2_bar, pB2_bar); default: at rest at mid-stroke, 5 bar")
-    p.add_argument("--fs", type=float, default=1000.0, metavar="HZ",
-                   help="logging rate in Hz (default 1000); inputs are held over each sample")
-    p.add_argument("--max-step", type=float, default=1.25e-4, metavar="S",
-                   help="largest RK4 step in s (default 1.25e-4)")
-    p.add_argument("--spool-tau", type=float, default=None, metavar="S",
-                   help="add first-order valve spool dynamics with this time constant (s)")
-    p.add_argument("--out", required=True, metavar="LOG.csv",
-                   help="output log; a PNG with the same stem is written beside it")
-    p.add_argument("--force", action="store_true",
-                   help="overwrite an existing log and PNG")
+    p.add_argument(
+        "--config",
+        required=True,
+        choices=[k.value for k in ConfigKind],
+        help="free: free cylinder (F_ext input, 0 by default); process: cylinder pushing "
+        "the material (Eqs. 11-13); rig: two coupled cylinders, cylinder 2 holds "
+        "--v-ref; prescribed: x(t), v(t) given, only pressures simulated",
+    )
+    p.add_argument(
+        "--params", default="paper", metavar="FILE", help="parameter TOML file or built-in set name (default: paper)"
+    )
+    p.add_argument(
+        "--input",
+        metavar="CSV",
+        help="input profile CSV with t_s,u_pct (+ F_ext_N | v_mm_s | x_mm); overrides "
+        "--profile; the simulation covers t_s[0]..t_s[-1]",
+    )
+    p.add_argument(
+        "--profile",
+        choices=("step", "ramp"),
+        default="step",
+        help="built-in valve profile when no --input: step (0 %% until --t-step, then "
+        "--u) or ramp (0 %% at --t-step to --u at the end); default step",
+    )
+    p.add_argument(
+        "--u", type=float, default=14.0, metavar="PCT", help="valve opening of the built-in profile in %% (default 14)"
+    )
+    p.add_argument(
+        "--t-step", type=float, default=0.1, metavar="S", help="time of the step / start of the ramp in s (default 0.1)"
+    )
+    p.add_argument(
+        "--duration", type=float, default=2.0, metavar="S", help="length of the built-in profile in s (default 2)"
+    )
+    p.add_argument(
+        "--F-ext",
+        type=float,
+        default=0.0,
+        metavar="N",
+        help="constant external force for --config free without an F_ext_N column (N)",
+    )
+    p.add_argument(
+        "--v-ref",
+        type=float,
+        default=40.0,
+        metavar="MM_S",
+        help="constant velocity set-point of the rig's cylinder 2 without a v_mm_s column (mm/s, default 40)",
+    )
+    p.add_argument(
+        "--x-mm",
+        type=float,
+        default=0.0,
+        metavar="MM",
+        help="constant piston position for --config prescribed without an x_mm column",
+    )
+    p.add_argument(
+        "--init",
+        default="",
+        metavar="KEY=VAL,...",
+        help="initial state in log units, e.g. x_mm=-150,v_mm_s=0,pA_bar=5,pB_bar=5 "
+        "(rig also pA2_bar, pB2_bar); default: at rest at mid-stroke, 5 bar",
+    )
+    p.add_argument(
+        "--fs",
+        type=float,
+        default=1000.0,
+        metavar="HZ",
+        help="logging rate in Hz (default 1000); inputs are held over each sample",
+    )
+    p.add_argument(
+        "--max-step", type=float, default=1.25e-4, metavar="S", help="largest RK4 step in s (default 1.25e-4)"
+    )
+    p.add_argument(
+        "--spool-tau",
+        type=float,
+        default=None,
+        metavar="S",
+        help="add first-order valve spool dynamics with this time constant (s)",
+    )
+    p.add_argument(
+        "--out", required=True, metavar="LOG.csv", help="output log; a PNG with the same stem is written beside it"
+    )
+    p.add_argument("--force", action="store_true", help="overwrite an existing log and PNG")
     p.set_defaults(handler=_run)
 
 
@@ -102,8 +146,10 @@ def _parse_init(text: str, state_names: tuple[str, ...]) -> dict[str, float]:
         if not math.isfinite(v):
             raise ConfigurationError(f"--init: {key}={val!r} must be a finite number")
         if key.endswith("_bar") and v < 0:
-            raise ConfigurationError(f"--init: {key}={val} bar: pressures are absolute and cannot be "
-                                     f"negative (add the ambient ~1.013 bar to a gauge reading)")
+            raise ConfigurationError(
+                f"--init: {key}={val} bar: pressures are absolute and cannot be "
+                f"negative (add the ambient ~1.013 bar to a gauge reading)"
+            )
         out[ch.si_name] = float(ch.to_si(v))
     return out
 
@@ -115,7 +161,8 @@ def _check_init(init: dict[str, float], params: ParameterSet) -> None:
         if name in init and abs(init[name]) > half * (1 + 1e-12):
             raise ConfigurationError(
                 f"--init: {channel_for(name).column}={init[name] * 1e3:g} mm is outside the stroke "
-                f"(+-{half * 1e3:g} mm from the stroke midpoint of parameter set {params.name})")
+                f"(+-{half * 1e3:g} mm from the stroke midpoint of parameter set {params.name})"
+            )
 
 
 def _known(name: str) -> bool:
@@ -133,8 +180,9 @@ def _run(args: argparse.Namespace) -> int:
         if path.exists() and not args.force:
             raise OutputExistsError(f"{path} exists; refusing to overwrite it (use --force)")
     if args.input and Path(args.input).resolve() in (out.resolve(), png.resolve()):
-        raise ConfigurationError(f"--out {out}: is the --input file; writing the log would replace the "
-                                 f"input profile. Choose another --out")
+        raise ConfigurationError(
+            f"--out {out}: is the --input file; writing the log would replace the input profile. Choose another --out"
+        )
     for opt in ("F_ext", "v_ref", "x_mm", "fs", "max_step"):
         v = getattr(args, opt, None)
         if v is not None and not math.isfinite(v):
@@ -188,11 +236,16 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigurationError(
                 f"the prescribed position reaches {np.max(np.abs(x_in)) * 1e3:g} mm from the stroke "
                 f"midpoint, outside the stroke (+-{params.stroke / 2 * 1e3:g} mm of parameter set "
-                f"{params.name}); check --x-mm or the x_mm column of --input")
+                f"{params.name}); check --x-mm or the x_mm column of --input"
+            )
     x0 = cfg.state(**init)
     sim = Simulator(cfg, settings)
-    tr = sim.run(inputs, x0=x0, t0=t0, metadata={
-        "source": "pgnn-fit simulate", "input": args.input or f"{args.profile} to {args.u:g} %"})
+    tr = sim.run(
+        inputs,
+        x0=x0,
+        t0=t0,
+        metadata={"source": "pgnn-fit simulate", "input": args.input or f"{args.profile} to {args.u:g} %"},
+    )
     tr.write(out, force=args.force)
     from ..plots.model import plot_trajectory
 

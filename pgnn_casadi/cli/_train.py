@@ -63,34 +63,70 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("kind", choices=[k.value for k in FeedforwardKind], help="which model")
     p.add_argument("--data", required=True, metavar="FILE", help="data set CSV")
     p.add_argument("--out", required=True, metavar="DIR", help="model directory to write")
-    p.add_argument("--params", default="paper", metavar="FILE",
-                   help="parameter set for A_bar and the physics layer (default: paper)")
+    p.add_argument(
+        "--params",
+        default="paper",
+        metavar="FILE",
+        help="parameter set for A_bar and the physics layer (default: paper)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of weights and batch order (default 0)")
-    p.add_argument("--epochs", type=int, default=None,
-                   help="epochs (default: 70 Adam epochs; benchmark: 500 LM epochs)")
-    p.add_argument("--Ts", default="0.004", metavar="TS",
-                   help="sampling period of the data and the physics layer: a number in s, or with a "
-                        "unit ('4 ms'); default 0.004")
-    p.add_argument("--scheme", choices=[InverseScheme.CONSISTENT.value, InverseScheme.PAPER.value],
-                   default=InverseScheme.CONSISTENT.value,
-                   help="discretisation of the physics layer (default consistent; paper = Eq. 47 as printed)")
-    p.add_argument("--signal", choices=[s.value for s in PressureSignal],
-                   default=PressureSignal.FORCE_EQUIVALENT.value,
-                   help="load pressure seen by the recurrent models: F/A_bar (default) or p_A - p_B")
-    p.add_argument("--physics", choices=[ps.value for ps in PhysicsSource], default=PhysicsSource.DERIVED.value,
-                   help="pgnn: physics layer from the reduced model of --params (derived: the paper's "
-                        "Eq. 48, the cylinder pushing the material), from the first-order model of the "
-                        "rig whose speed cylinder 2 imposes (rig: see --speed), or theta identified by "
-                        "linear least squares on the training rows (identified)")
-    p.add_argument("--speed", default="40 mm/s", metavar="SPEED",
-                   help="pgnn --physics rig: the speed cylinder 2 imposes, with unit (default '40 mm/s', "
-                        "the data set's stroke speed)")
-    p.add_argument("--eq44", type=float, default=None, metavar="LAMBDA_PHY",
-                   help="pgnn: full Eq. 44 regulariser, theta_phy trainable with this weight")
-    p.add_argument("--contraction-target", type=float, default=None, metavar="X",
-                   help="pgnn/nn: penalise the certified contraction bound above X (e.g. 0.9)")
-    p.add_argument("--adam-epochs", type=int, default=0,
-                   help="benchmark: also train the same net with Adam for this many epochs (comparison)")
+    p.add_argument(
+        "--epochs", type=int, default=None, help="epochs (default: 70 Adam epochs; benchmark: 500 LM epochs)"
+    )
+    p.add_argument(
+        "--Ts",
+        default="0.004",
+        metavar="TS",
+        help="sampling period of the data and the physics layer: a number in s, or with a unit ('4 ms'); default 0.004",
+    )
+    p.add_argument(
+        "--scheme",
+        choices=[InverseScheme.CONSISTENT.value, InverseScheme.PAPER.value],
+        default=InverseScheme.CONSISTENT.value,
+        help="discretisation of the physics layer (default consistent; paper = Eq. 47 as printed)",
+    )
+    p.add_argument(
+        "--signal",
+        choices=[s.value for s in PressureSignal],
+        default=PressureSignal.FORCE_EQUIVALENT.value,
+        help="load pressure seen by the recurrent models: F/A_bar (default) or p_A - p_B",
+    )
+    p.add_argument(
+        "--physics",
+        choices=[ps.value for ps in PhysicsSource],
+        default=PhysicsSource.DERIVED.value,
+        help="pgnn: physics layer from the reduced model of --params (derived: the paper's "
+        "Eq. 48, the cylinder pushing the material), from the first-order model of the "
+        "rig whose speed cylinder 2 imposes (rig: see --speed), or theta identified by "
+        "linear least squares on the training rows (identified)",
+    )
+    p.add_argument(
+        "--speed",
+        default="40 mm/s",
+        metavar="SPEED",
+        help="pgnn --physics rig: the speed cylinder 2 imposes, with unit (default '40 mm/s', "
+        "the data set's stroke speed)",
+    )
+    p.add_argument(
+        "--eq44",
+        type=float,
+        default=None,
+        metavar="LAMBDA_PHY",
+        help="pgnn: full Eq. 44 regulariser, theta_phy trainable with this weight",
+    )
+    p.add_argument(
+        "--contraction-target",
+        type=float,
+        default=None,
+        metavar="X",
+        help="pgnn/nn: penalise the certified contraction bound above X (e.g. 0.9)",
+    )
+    p.add_argument(
+        "--adam-epochs",
+        type=int,
+        default=0,
+        help="benchmark: also train the same net with Adam for this many epochs (comparison)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true", help="replace an existing model directory")
     p.set_defaults(handler=_run)
@@ -116,8 +152,9 @@ def _run(args: argparse.Namespace) -> int:
         if kind is FeedforwardKind.BENCHMARK_NN:
             table = read_benchmark_table(args.data)
             lm = LMSettings(seed=args.seed, epochs=args.epochs or 500)
-            model = train_benchmark_nn(benchmark_data(table, seed=args.seed), settings=lm,
-                                       adam_epochs=args.adam_epochs, progress=progress)
+            model = train_benchmark_nn(
+                benchmark_data(table, seed=args.seed), settings=lm, adam_epochs=args.adam_epochs, progress=progress
+            )
         else:
             tr = read_log(args.data)
             data = recurrent_data(tr, params, signal=PressureSignal(args.signal), Ts=args.Ts)
@@ -129,21 +166,31 @@ def _run(args: argparse.Namespace) -> int:
                     theta = fit_physical_model(data, Ts=args.Ts).spec.theta_phy
                 elif source is PhysicsSource.RIG:
                     if InverseScheme(args.scheme) is InverseScheme.PAPER:
-                        raise ConfigurationError("--physics rig is first order; Eq. 47 as printed "
-                                                 "(--scheme paper) is for the second-order Eq. 35")
+                        raise ConfigurationError(
+                            "--physics rig is first order; Eq. 47 as printed "
+                            "(--scheme paper) is for the second-order Eq. 35"
+                        )
                     theta = DiscreteInverse.from_imposed_speed(
-                        ImposedSpeedModel.from_parameters(params, speed=args.speed_m_s), Ts=args.Ts).theta_phy
+                        ImposedSpeedModel.from_parameters(params, speed=args.speed_m_s), Ts=args.Ts
+                    ).theta_phy
                 else:
-                    theta = DiscreteInverse.from_reduced(ReducedModel.from_parameters(params), Ts=args.Ts,
-                                                         scheme=InverseScheme(args.scheme)).theta_phy
+                    theta = DiscreteInverse.from_reduced(
+                        ReducedModel.from_parameters(params), Ts=args.Ts, scheme=InverseScheme(args.scheme)
+                    ).theta_phy
                 settings = TrainingSettings(
-                    epochs=args.epochs or 70, seed=args.seed,
+                    epochs=args.epochs or 70,
+                    seed=args.seed,
                     regularizer=Eq44Regularizer(lambda_phy=args.eq44) if args.eq44 is not None else None,
-                    contraction=_guard(args.contraction_target))
+                    contraction=_guard(args.contraction_target),
+                )
                 model = train_pgnn(data, theta, Ts=args.Ts, settings=settings, progress=progress)
             else:
-                settings = TrainingSettings(hidden=STANDALONE_SETTINGS.hidden, epochs=args.epochs or 70,
-                                            seed=args.seed, contraction=_guard(args.contraction_target))
+                settings = TrainingSettings(
+                    hidden=STANDALONE_SETTINGS.hidden,
+                    epochs=args.epochs or 70,
+                    seed=args.seed,
+                    contraction=_guard(args.contraction_target),
+                )
                 model = train_standalone_nn(data, Ts=args.Ts, settings=settings, progress=progress)
     for w in caught:
         print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
@@ -151,14 +198,17 @@ def _run(args: argparse.Namespace) -> int:
         plant = plant_record(params)
     elif kind is FeedforwardKind.PGNN:
         source = PhysicsSource(args.physics)
-        plant = plant_record(params, physics=source.value, Ts_s=args.Ts, signal=args.signal,
-                             **({"speed_m_s": args.speed_m_s}
-                                if source is PhysicsSource.RIG else {}),
-                             **({"scheme": args.scheme} if source is not PhysicsSource.IDENTIFIED else {}))
+        plant = plant_record(
+            params,
+            physics=source.value,
+            Ts_s=args.Ts,
+            signal=args.signal,
+            **({"speed_m_s": args.speed_m_s} if source is PhysicsSource.RIG else {}),
+            **({"scheme": args.scheme} if source is not PhysicsSource.IDENTIFIED else {}),
+        )
     else:
         plant = plant_record(params, Ts_s=args.Ts, signal=args.signal)
-    save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force,
-               plant=plant)
+    save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force, plant=plant)
     from ..feedforward import write_casadi_functions
 
     write_casadi_functions(model.spec, out, force=True)
@@ -169,9 +219,17 @@ def _run(args: argparse.Namespace) -> int:
             plot_lm_vs_adam(model.history, out / "loss.png")
         else:
             plot_loss_curves({kind.value: model.history}, out / "loss.png")
-    print(json.dumps({"kind": kind.value, "val_mse": model.metrics.get("val_mse"),
-                      "mse_unit": model.metrics.get("mse_unit"),
-                      "contraction": model.metrics.get("contraction")}, indent=1))
+    print(
+        json.dumps(
+            {
+                "kind": kind.value,
+                "val_mse": model.metrics.get("val_mse"),
+                "mse_unit": model.metrics.get("mse_unit"),
+                "contraction": model.metrics.get("contraction"),
+            },
+            indent=1,
+        )
+    )
     return 0
 
 
@@ -208,7 +266,7 @@ def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
     if args.speed != "40 mm/s" and not (kind is FeedforwardKind.PGNN and args.physics == PhysicsSource.RIG.value):
         ignored.append("--speed")
     if ignored:
-        raise ConfigurationError(f"{', '.join(ignored)} {'does' if len(ignored) == 1 else 'do'} not apply to "
-                                 f"'train {kind.value}'" + ("" if kind is not FeedforwardKind.PGNN else
-                                                            " without --physics rig"))
-
+        raise ConfigurationError(
+            f"{', '.join(ignored)} {'does' if len(ignored) == 1 else 'do'} not apply to "
+            f"'train {kind.value}'" + ("" if kind is not FeedforwardKind.PGNN else " without --physics rig")
+        )

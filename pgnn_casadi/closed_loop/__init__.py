@@ -3,7 +3,6 @@ experiments 3.2.1 and 3.2.2, and the studies over seeds, out-of-distribution con
 plants.
 """
 
-
 from ._controller import DEFAULT_SPEED_FILTER, LOG_NAMES, REFERENCE_NAMES, FeedforwardFeed, ForceController
 from ._experiments import (
     ISE_UNIT,

@@ -95,13 +95,16 @@ class ForceController:
         if not self.A_bar > 0:
             raise ConfigurationError(f"A_bar must be a positive area in m^2, got {self.A_bar!r}")
         if not (math.isfinite(self.speed_filter) and self.speed_filter >= 0):
-            raise ConfigurationError(f"speed_filter = {self.speed_filter!r} s: give a time constant >= 0 "
-                                     f"(0 = raw speed; default {DEFAULT_SPEED_FILTER} s)")
+            raise ConfigurationError(
+                f"speed_filter = {self.speed_filter!r} s: give a time constant >= 0 "
+                f"(0 = raw speed; default {DEFAULT_SPEED_FILTER} s)"
+            )
         ff = self.feedforward
         if ff is not None and abs(ff.Ts - self.gains.Ts) > 1e-12:
             raise ConfigurationError(
                 f"the {ff.kind.value} feedforward was trained at Ts = {ff.Ts} s but the PI runs at "
-                f"Ts = {self.gains.Ts} s; use PIGains(Ts={ff.Ts}) or retrain at the PI's rate")
+                f"Ts = {self.gains.Ts} s; use PIGains(Ts={ff.Ts}) or retrain at the PI's rate"
+            )
 
     # ------------------------------------------------------------- structure
     @property
@@ -163,8 +166,9 @@ class ForceController:
             u_ff = ca.fmin(ca.fmax(u_ff, lo), hi)
         u, I_next, u_fb = DiscretePI(self.gains).expressions(e, u_ff, c[0])
         log = ca.vertcat(u_ff, u_fb, pL_ref, u_phy, u_nn)
-        return ca.Function("force_controller", [y, r, c], [u, ca.vertcat(I_next, s_next), log],
-                           ["y", "r", "c"], ["u", "c_next", "log"])
+        return ca.Function(
+            "force_controller", [y, r, c], [u, ca.vertcat(I_next, s_next), log], ["y", "r", "c"], ["u", "c_next", "log"]
+        )
 
     # ------------------------------------------------------------- initial state
     def feedforward_fixed_point(self, F_ref: float, *, iterations: int = 500) -> float:
@@ -192,8 +196,7 @@ class ForceController:
         """Controller state for a reference that has been at ``F_ref0`` (integrator 0)."""
         if self.feed is FeedforwardFeed.RECURRENT:
             pL = F_ref0 / self.A_bar
-            return np.concatenate([[0.0], self.feedforward.initial_state(
-                pL, self.feedforward_fixed_point(F_ref0))])
+            return np.concatenate([[0.0], self.feedforward.initial_state(pL, self.feedforward_fixed_point(F_ref0))])
         return np.zeros(len(self.state_names))
 
     def controller(self, *, fs: float, F_ref0: float = 0.0) -> Controller:
@@ -206,7 +209,14 @@ class ForceController:
         """
         period = round(self.gains.Ts * fs)
         if period < 1 or abs(period - self.gains.Ts * fs) > 1e-9:
-            raise ConfigurationError(f"the PI period Ts = {self.gains.Ts} s must be a whole number "
-                                     f"of samples at fs = {fs} Hz")
-        return Controller(function=self.function(), measured=self.measured, commands=("u",),
-                          period=period, c0=self.initial_state(F_ref0), log_names=LOG_NAMES[:3])
+            raise ConfigurationError(
+                f"the PI period Ts = {self.gains.Ts} s must be a whole number of samples at fs = {fs} Hz"
+            )
+        return Controller(
+            function=self.function(),
+            measured=self.measured,
+            commands=("u",),
+            period=period,
+            c0=self.initial_state(F_ref0),
+            log_names=LOG_NAMES[:3],
+        )

@@ -187,7 +187,8 @@ def _check_travel(params_stroke: float, margin: float, v_ref: np.ndarray, fs: fl
     if travel > 2 * x_limit:
         raise ConfigurationError(
             f"{what}: cylinder 2 would travel {travel * 1e3:.0f} mm, more than the {2 * x_limit * 1e3:.0f} "
-            f"mm available between the stroke margins; shorten the duration or lower the speed")
+            f"mm available between the stroke margins; shorten the duration or lower the speed"
+        )
     return -x_limit
 
 
@@ -302,14 +303,21 @@ class RandomForceRamps:
         n_settle = _periods(self.settle, fs, period)
         n_win = _periods(self.duration, fs, period)
         lo, hi = self.force_range
-        ramps = random_ramps((n_win + 1) / fc, fs=fc, low=lo, high=hi, seed=self.seed,
-                             start=0.5 * (lo + hi), ramp_time=self.ramp_time, hold_time=self.hold_time)
+        ramps = random_ramps(
+            (n_win + 1) / fc,
+            fs=fc,
+            low=lo,
+            high=hi,
+            seed=self.seed,
+            start=0.5 * (lo + hi),
+            ramp_time=self.ramp_time,
+            hold_time=self.hold_time,
+        )
         F_ref = np.concatenate([np.full(n_settle, ramps[0]), ramps])
         n = (n_settle + n_win) * period
         v_ref = np.minimum(np.arange(n) / fs * _ACCEL, self.speed)
         x0 = _check_travel(stroke, self.stroke_margin, v_ref, fs, "force-ramps experiment")
-        return ExperimentProfile(fs, period, F_ref[: n_settle + n_win + 1], v_ref, x0,
-                                 (n_settle * period, n))
+        return ExperimentProfile(fs, period, F_ref[: n_settle + n_win + 1], v_ref, x0, (n_settle * period, n))
 
     def describe(self) -> dict[str, Any]:
         """Parameters as a JSON-ready dict."""
@@ -368,11 +376,17 @@ class ControllerRun:
 
     def to_dict(self) -> dict[str, Any]:
         """Scalars as a JSON-ready dict (no trajectory)."""
-        return {"name": self.name, "feedforward": self.feedforward, "ise": self.ise,
-                "ise_unit": ISE_UNIT, "window_s": list(self.window),
-                "max_abs_error_N": self.max_abs_error, "rms_error_N": self.rms_error,
-                "u_ff_max_pct": self.u_ff_max,
-                "recursion_slope": None if math.isnan(self.recursion_slope) else self.recursion_slope}
+        return {
+            "name": self.name,
+            "feedforward": self.feedforward,
+            "ise": self.ise,
+            "ise_unit": ISE_UNIT,
+            "window_s": list(self.window),
+            "max_abs_error_N": self.max_abs_error,
+            "rms_error_N": self.rms_error,
+            "u_ff_max_pct": self.u_ff_max,
+            "recursion_slope": None if math.isnan(self.recursion_slope) else self.recursion_slope,
+        }
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -414,9 +428,12 @@ class ExperimentResult:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (ISE per controller, ratios to the PI, the paper's values)."""
         d: dict[str, Any] = {
-            "experiment": self.experiment, "rig": self.rig, "ise_unit": ISE_UNIT,
+            "experiment": self.experiment,
+            "rig": self.rig,
+            "ise_unit": ISE_UNIT,
             "ise_definition": "integral over the window of (F_ref - F)^2 dt, F = true actuator force",
-            "pi_gains": dataclasses.asdict(self.gains), "benchmark_speed_filter_s": self.speed_filter,
+            "pi_gains": dataclasses.asdict(self.gains),
+            "benchmark_speed_filter_s": self.speed_filter,
             "ise": self.ise,
             "runs": [r.to_dict() for r in self.runs],
         }
@@ -440,8 +457,9 @@ def _initial_state(rig: VirtualRig, x0: float, F0: float) -> np.ndarray:
 class _Runner:
     """Builds the simulator once and runs controllers on profiles (internal)."""
 
-    def __init__(self, rig: VirtualRig, settings: SimulationSettings, gains: PIGains,
-                 speed_filter: float = DEFAULT_SPEED_FILTER) -> None:
+    def __init__(
+        self, rig: VirtualRig, settings: SimulationSettings, gains: PIGains, speed_filter: float = DEFAULT_SPEED_FILTER
+    ) -> None:
         self.rig = rig
         self.speed_filter = speed_filter
         self.cfg = rig.configuration()
@@ -455,8 +473,9 @@ class _Runner:
         """The controller of a feedforward (cached per spec, so its closed-loop Function is reused)."""
         key = id(ff)
         if key not in self._controllers:
-            fc = ForceController(A_bar=self.rig.params.A_bar, feedforward=ff, gains=self.gains,
-                                 speed_filter=self.speed_filter)
+            fc = ForceController(
+                A_bar=self.rig.params.A_bar, feedforward=ff, gains=self.gains, speed_filter=self.speed_filter
+            )
             self._controllers[key] = (ff, fc, fc.controller(fs=self.fs))
         _, fc, ctrl = self._controllers[key]
         return fc, ctrl
@@ -478,9 +497,15 @@ class _Runner:
                     Nz[cfg.output_index(k)] = v
         return prof.reference().T, W, Nz
 
-    def run(self, name: str, ff: FeedforwardSpec | None, prof: ExperimentProfile,
-            noise_seed: int | None, p: np.ndarray | None = None,
-            metadata: Mapping[str, str] | None = None) -> ControllerRun:
+    def run(
+        self,
+        name: str,
+        ff: FeedforwardSpec | None,
+        prof: ExperimentProfile,
+        noise_seed: int | None,
+        p: np.ndarray | None = None,
+        metadata: Mapping[str, str] | None = None,
+    ) -> ControllerRun:
         _, ctrl = self.controller(ff)
         R, W, Nz = self.arrays(prof, noise_seed)
         z0 = self.z0(ff, prof)
@@ -491,8 +516,16 @@ class _Runner:
         return _make_run(name, ff, self.cfg, prof, Y, L, Nz, metadata or {})
 
 
-def _make_run(name: str, ff: FeedforwardSpec | None, cfg: Any, prof: ExperimentProfile, Y: np.ndarray,
-              L: np.ndarray, Nz: np.ndarray, metadata: Mapping[str, str]) -> ControllerRun:
+def _make_run(
+    name: str,
+    ff: FeedforwardSpec | None,
+    cfg: Any,
+    prof: ExperimentProfile,
+    Y: np.ndarray,
+    L: np.ndarray,
+    Nz: np.ndarray,
+    metadata: Mapping[str, str],
+) -> ControllerRun:
     t = np.arange(prof.n) / prof.fs
     chans = {nm: Y[i] for i, nm in enumerate(cfg.output_names)}
     F_true = Y[cfg.output_index("F")] - Nz[cfg.output_index("F")]
@@ -515,10 +548,15 @@ def _make_run(name: str, ff: FeedforwardSpec | None, cfg: Any, prof: ExperimentP
             X = np.column_stack([pL[k + 1], pL[k], pL[k - 1], pL[k - 2], u_ff[k - 1]])
             slope = ff.contraction_sampled(X)
     return ControllerRun(
-        name=name, feedforward="none" if ff is None else ff.kind.value, trajectory=tr,
-        ise=ise(F_ref[a:b], F_true[a:b], dt=1.0 / prof.fs), window=(a / prof.fs, b / prof.fs),
-        max_abs_error=float(np.max(np.abs(err))), rms_error=float(np.sqrt(np.mean(err ** 2))),
-        u_ff_max=float(np.max(np.abs(L[0, a:b]))), recursion_slope=slope,
+        name=name,
+        feedforward="none" if ff is None else ff.kind.value,
+        trajectory=tr,
+        ise=ise(F_ref[a:b], F_true[a:b], dt=1.0 / prof.fs),
+        window=(a / prof.fs, b / prof.fs),
+        max_abs_error=float(np.max(np.abs(err))),
+        rms_error=float(np.sqrt(np.mean(err**2))),
+        u_ff_max=float(np.max(np.abs(L[0, a:b]))),
+        recursion_slope=slope,
     )
 
 
@@ -528,9 +566,14 @@ def _settings(settings: SimulationSettings | None, gains: PIGains) -> Simulation
 
 
 def run_experiment(
-    experiment: Experiment, feedforwards: Mapping[str, FeedforwardSpec | None], rig: VirtualRig, *,
-    gains: PIGains = FORCE_PI_GAINS, settings: SimulationSettings | None = None,
-    noise_seed: int | None = 5, speed_filter: float = DEFAULT_SPEED_FILTER,
+    experiment: Experiment,
+    feedforwards: Mapping[str, FeedforwardSpec | None],
+    rig: VirtualRig,
+    *,
+    gains: PIGains = FORCE_PI_GAINS,
+    settings: SimulationSettings | None = None,
+    noise_seed: int | None = 5,
+    speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> ExperimentResult:
     """Run every controller (``name -> feedforward spec``, ``None`` = PI alone) on one experiment.
 
@@ -608,22 +651,31 @@ class SeedStudy:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: per-seed ISE, ratios per seed, pooled ratios, means."""
         d: dict[str, Any] = {
-            "ise_unit": ISE_UNIT, "variation": self.variation.value, "seeds": list(self.seeds),
-            "experiment": self.experiment, "controllers": list(self.controllers),
+            "ise_unit": ISE_UNIT,
+            "variation": self.variation.value,
+            "seeds": list(self.seeds),
+            "experiment": self.experiment,
+            "controllers": list(self.controllers),
             "ise": {c: self.ise[:, i].tolist() for i, c in enumerate(self.controllers)},
-            "mean_ise": {c: float(self.ise[:, i].mean()) for i, c in enumerate(self.controllers)}}
+            "mean_ise": {c: float(self.ise[:, i].mean()) for i, c in enumerate(self.controllers)},
+        }
         if "PI" in self.controllers:
             j = self.controllers.index("PI")
-            d["ratio_to_pi"] = {c: (self.ise[:, i] / self.ise[:, j]).tolist()
-                                for i, c in enumerate(self.controllers)}
+            d["ratio_to_pi"] = {c: (self.ise[:, i] / self.ise[:, j]).tolist() for i, c in enumerate(self.controllers)}
             d["pooled_ratio_to_pi"] = self.pooled_ratio_to("PI")
         return d
 
 
 def seed_study(
-    experiment: Experiment, feedforwards: Mapping[str, FeedforwardSpec | None], rig: VirtualRig, *,
-    seeds: tuple[int, ...] = (11, 12, 13, 14, 15), variation: SeedVariation = SeedVariation.RAMPS,
-    gains: PIGains = FORCE_PI_GAINS, settings: SimulationSettings | None = None, noise_seed: int = 5,
+    experiment: Experiment,
+    feedforwards: Mapping[str, FeedforwardSpec | None],
+    rig: VirtualRig,
+    *,
+    seeds: tuple[int, ...] = (11, 12, 13, 14, 15),
+    variation: SeedVariation = SeedVariation.RAMPS,
+    gains: PIGains = FORCE_PI_GAINS,
+    settings: SimulationSettings | None = None,
+    noise_seed: int = 5,
     speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> SeedStudy:
     """Repeat one experiment for several seeds (of the ramps, or of the sensor noise).
@@ -638,8 +690,11 @@ def seed_study(
     names = tuple(feedforwards)
     table = np.zeros((len(seeds), len(names)))
     for i, sd in enumerate(seeds):
-        exp, ns = (dataclasses.replace(experiment, seed=sd), noise_seed) \
-            if variation is SeedVariation.RAMPS else (experiment, sd)
+        exp, ns = (
+            (dataclasses.replace(experiment, seed=sd), noise_seed)
+            if variation is SeedVariation.RAMPS
+            else (experiment, sd)
+        )
         prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
         for j, (name, ff) in enumerate(feedforwards.items()):
             table[i, j] = runner.run(name, ff, prof, ns).ise
@@ -689,21 +744,30 @@ class OodResult:
     def ratio_to(self, reference: str = "PI") -> np.ndarray:
         """ISE divided by the reference controller's ISE in the same condition."""
         j = self.controllers.index(reference)
-        return self.ise / self.ise[:, j:j + 1]
+        return self.ise / self.ise[:, j : j + 1]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         rows = []
         ratio = self.ratio_to("PI") if "PI" in self.controllers else None
         for i, c in enumerate(self.conditions):
-            row = {"label": c.label, "speed_mm_s": c.speed * 1e3, "force_range_N": list(c.force_range),
-                   "in_distribution": c.in_distribution,
-                   "ise": dict(zip(self.controllers, map(float, self.ise[i]), strict=True))}
+            row = {
+                "label": c.label,
+                "speed_mm_s": c.speed * 1e3,
+                "force_range_N": list(c.force_range),
+                "in_distribution": c.in_distribution,
+                "ise": dict(zip(self.controllers, map(float, self.ise[i]), strict=True)),
+            }
             if ratio is not None:
                 row["ise_ratio_to_pi"] = dict(zip(self.controllers, map(float, ratio[i]), strict=True))
             rows.append(row)
-        return {"ise_unit": ISE_UNIT, "training": self.training, "base_experiment": self.base,
-                "controllers": list(self.controllers), "conditions": rows}
+        return {
+            "ise_unit": ISE_UNIT,
+            "training": self.training,
+            "base_experiment": self.base,
+            "controllers": list(self.controllers),
+            "conditions": rows,
+        }
 
     def markdown(self) -> str:
         """The table as Markdown (ISE in kN^2 s, ratio to the PI in brackets)."""
@@ -716,24 +780,33 @@ class OodResult:
                 v = self.ise[i, j]
                 cells.append(f"{v:.3g}" + (f" ({ratio[i, j]:.2f})" if ratio is not None else ""))
             mark = "" if not c.in_distribution else " (training)"
-            lines.append(f"| {c.label}{mark} | {c.speed * 1e3:g} | {c.force_range[0]:g}-{c.force_range[1]:g}"
-                         f" | " + " | ".join(cells) + " |")
+            lines.append(
+                f"| {c.label}{mark} | {c.speed * 1e3:g} | {c.force_range[0]:g}-{c.force_range[1]:g}"
+                f" | " + " | ".join(cells) + " |"
+            )
         return "\n".join(lines)
 
 
 #: Default OOD conditions: speeds at the training force range, force ranges at 40 mm/s.
 OOD_SPEEDS: tuple[float, ...] = (0.010, 0.020, 0.030, 0.040, 0.050)
 OOD_FORCE_RANGES: tuple[tuple[str, tuple[float, float]], ...] = (
-    ("forces below", (300.0, 1000.0)), ("forces above", (5000.0, 6500.0)))
+    ("forces below", (300.0, 1000.0)),
+    ("forces above", (5000.0, 6500.0)),
+)
 
 
 def ood_study(
-    feedforwards: Mapping[str, FeedforwardSpec | None], rig: VirtualRig, *,
+    feedforwards: Mapping[str, FeedforwardSpec | None],
+    rig: VirtualRig,
+    *,
     speeds: tuple[float, ...] = OOD_SPEEDS,
     force_ranges: tuple[tuple[str, tuple[float, float]], ...] = OOD_FORCE_RANGES,
-    training_speed: float = 0.040, training_forces: tuple[float, float] = (1000.0, 5000.0),
-    base: RandomForceRamps | None = None, gains: PIGains = FORCE_PI_GAINS,
-    settings: SimulationSettings | None = None, noise_seed: int | None = 5,
+    training_speed: float = 0.040,
+    training_forces: tuple[float, float] = (1000.0, 5000.0),
+    base: RandomForceRamps | None = None,
+    gains: PIGains = FORCE_PI_GAINS,
+    settings: SimulationSettings | None = None,
+    noise_seed: int | None = 5,
     speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> OodResult:
     """Closed-loop ISE of every controller at other speeds and force ranges than the training data.
@@ -745,8 +818,7 @@ def ood_study(
     """
     base = base or RandomForceRamps(duration=5.0)
     runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
-    conds = [OodCondition(f"{s * 1e3:g} mm/s", s, training_forces,
-                          abs(s - training_speed) < 1e-12) for s in speeds]
+    conds = [OodCondition(f"{s * 1e3:g} mm/s", s, training_forces, abs(s - training_speed) < 1e-12) for s in speeds]
     conds += [OodCondition(label, training_speed, fr, False) for label, fr in force_ranges]
     names = tuple(feedforwards)
     table = np.zeros((len(conds), len(names)))
@@ -755,8 +827,10 @@ def ood_study(
         prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
         for j, (name, ff) in enumerate(feedforwards.items()):
             table[i, j] = runner.run(name, ff, prof, noise_seed).ise
-    training = (f"recurrent models: {training_speed * 1e3:g} mm/s, forces {training_forces[0]:g}.."
-                f"{training_forces[1]:g} N; benchmark NN: its full speed x force grid")
+    training = (
+        f"recurrent models: {training_speed * 1e3:g} mm/s, forces {training_forces[0]:g}.."
+        f"{training_forces[1]:g} N; benchmark NN: its full speed x force grid"
+    )
     return OodResult(tuple(conds), names, table, training, base.describe())
 
 
@@ -830,27 +904,46 @@ class MonteCarloResult:
             v = self.ise[:, j]
             v = v[np.isfinite(v)]
             q = np.quantile(v, [0.05, 0.25, 0.5, 0.75, 0.95]) if v.size else [math.nan] * 5
-            out[c] = {"median": float(q[2]), "mean": float(v.mean()) if v.size else math.nan,
-                      "q05": float(q[0]), "q25": float(q[1]), "q75": float(q[3]), "q95": float(q[4]),
-                      "max": float(v.max()) if v.size else math.nan,
-                      "n_failed": int(self.ise.shape[0] - v.size)}
+            out[c] = {
+                "median": float(q[2]),
+                "mean": float(v.mean()) if v.size else math.nan,
+                "q05": float(q[0]),
+                "q25": float(q[1]),
+                "q75": float(q[3]),
+                "q95": float(q[4]),
+                "max": float(v.max()) if v.size else math.nan,
+                "n_failed": int(self.ise.shape[0] - v.size),
+            }
         return out
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (statistics, per-member values and factors)."""
-        return {"ise_unit": ISE_UNIT, "experiment": self.experiment,
-                "perturbation": dataclasses.asdict(self.perturbation), "n_members": int(self.ise.shape[0]),
-                "controllers": list(self.controllers), "nominal_ise": self.nominal_ise,
-                "stats": self.stats(),
-                "ise": {c: self.ise[:, j].tolist() for j, c in enumerate(self.controllers)},
-                "factors": {k: v.tolist() for k, v in self.factors.items()}}
+        return {
+            "ise_unit": ISE_UNIT,
+            "experiment": self.experiment,
+            "perturbation": dataclasses.asdict(self.perturbation),
+            "n_members": int(self.ise.shape[0]),
+            "controllers": list(self.controllers),
+            "nominal_ise": self.nominal_ise,
+            "stats": self.stats(),
+            "ise": {c: self.ise[:, j].tolist() for j, c in enumerate(self.controllers)},
+            "factors": {k: v.tolist() for k, v in self.factors.items()},
+        }
 
 
 def monte_carlo(
-    feedforwards: Mapping[str, FeedforwardSpec | None], rig: VirtualRig, *, n: int = 32,
-    experiment: RandomForceRamps | None = None, perturbation: Perturbation | None = None,
-    seed: int = 0, gains: PIGains = FORCE_PI_GAINS, settings: SimulationSettings | None = None,
-    noise_seed: int | None = 5, parallelization: str = "thread", workers: int = 2,
+    feedforwards: Mapping[str, FeedforwardSpec | None],
+    rig: VirtualRig,
+    *,
+    n: int = 32,
+    experiment: RandomForceRamps | None = None,
+    perturbation: Perturbation | None = None,
+    seed: int = 0,
+    gains: PIGains = FORCE_PI_GAINS,
+    settings: SimulationSettings | None = None,
+    noise_seed: int | None = 5,
+    parallelization: str = "thread",
+    workers: int = 2,
     speed_filter: float = DEFAULT_SPEED_FILTER,
 ) -> MonteCarloResult:
     """ISE of every controller on ``n`` randomly perturbed rigs (the controllers stay nominal).
@@ -887,7 +980,7 @@ def monte_carlo(
         mapped = fn.map(n, parallelization, workers)
         Y = np.array(mapped(z0, R, W, P, Nz)[0])  # ny x (n * samples)
         for i in range(n):
-            F_true = Y[iF, i * prof.n:(i + 1) * prof.n] - Nz[iF]
+            F_true = Y[iF, i * prof.n : (i + 1) * prof.n] - Nz[iF]
             if np.all(np.isfinite(F_true)):
                 table[i, j] = ise(F_ref[a:b], F_true[a:b], dt=1.0 / prof.fs)
     return MonteCarloResult(names, table, factors, nominal, perturbation, experiment.describe())
@@ -919,8 +1012,7 @@ def run_slugs(result: ExperimentResult) -> dict[str, str]:
     return out
 
 
-def write_experiment(result: ExperimentResult, out: str | os.PathLike[str], *,
-                     prefix: str = "") -> tuple[Path, ...]:
+def write_experiment(result: ExperimentResult, out: str | os.PathLike[str], *, prefix: str = "") -> tuple[Path, ...]:
     """Write one log per controller (``<prefix><controller>.csv``) and ``<prefix>ise.json`` into ``out``.
 
     ``out`` must exist; files are written atomically and replace earlier ones of the same name
@@ -931,7 +1023,5 @@ def write_experiment(result: ExperimentResult, out: str | os.PathLike[str], *,
         raise ConfigurationError(f"{out}: output directory does not exist")
     slugs = run_slugs(result)
     paths = [run.trajectory.write(out / f"{prefix}{slugs[run.name]}.csv", force=True) for run in result.runs]
-    paths.append(atomic_write_text(out / f"{prefix}ise.json", json.dumps(result.to_dict(), indent=1),
-                                   force=True))
+    paths.append(atomic_write_text(out / f"{prefix}ise.json", json.dumps(result.to_dict(), indent=1), force=True))
     return tuple(paths)
-

@@ -161,19 +161,24 @@ class Port:
 
 #: Input ranges of a block whose model carries no training record (the paper's rig: p_S = 55 bar).
 DEFAULT_RANGES: dict[str, tuple[float, float]] = {
-    "pL_range_bar": (-55.0, 55.0), "v_range_mm_s": (-500.0, 500.0), "F_range_kN": (-7.0, 7.0)}
+    "pL_range_bar": (-55.0, 55.0),
+    "v_range_mm_s": (-500.0, 500.0),
+    "F_range_kN": (-7.0, 7.0),
+}
 
 
 #: Names the generated functions must not take: C keywords, libm functions the code calls, and
 #: IEC 61131-3 keywords (case-insensitive there).
-_RESERVED_NAMES = frozenset("""
+_RESERVED_NAMES = frozenset(
+    """
 auto break case char const continue default do double else enum extern float for goto if inline int
 long register restrict return short signed sizeof static struct switch typedef union unsigned void
 volatile while main exp tanh fabs sqrt fmin fmax floor ceil pow log sin cos isnan isinf memcpy
 printf sprintf snprintf puts putchar strlen strcpy strcmp memset memmove malloc calloc realloc free
 time clock exit abort assert errno signal raise open close read write remove rename
 and or xor not mod abs function function_block program var end_var real lreal bool dint true false
-""".split())
+""".split()
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,18 +221,24 @@ class ExportOptions:
                 continue
             lo, hi = getattr(self, nm)
             if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi and max(abs(lo), abs(hi)) <= 1e30):
-                raise ExportError(f"input range {nm} = {(lo, hi)}: give LO < HI, both finite and within "
-                                  f"+-1e30 (e.g. --pL-range=-80,80 in bar)")
+                raise ExportError(
+                    f"input range {nm} = {(lo, hi)}: give LO < HI, both finite and within "
+                    f"+-1e30 (e.g. --pL-range=-80,80 in bar)"
+                )
         if self.n_vectors < 200:
             raise ExportError(f"ExportOptions.n_vectors must be at least 200, got {self.n_vectors}")
         if self.name is not None and not (self.name.isidentifier() and self.name.isascii()):
             raise ExportError(f"ExportOptions.name {self.name!r} must be an ASCII identifier")
         if self.name is not None and (self.name.startswith("_") or "__" in self.name):
-            raise ExportError(f"ExportOptions.name {self.name!r}: no leading or double underscores (not valid "
-                              f"in IEC 61131-3 identifiers); e.g. {self.name.strip('_').replace('__', '_') or 'ff'}")
+            raise ExportError(
+                f"ExportOptions.name {self.name!r}: no leading or double underscores (not valid "
+                f"in IEC 61131-3 identifiers); e.g. {self.name.strip('_').replace('__', '_') or 'ff'}"
+            )
         if self.name is not None and self.name.lower() in _RESERVED_NAMES:
-            raise ExportError(f"ExportOptions.name {self.name!r} is a C/IEC 61131-3 keyword or a C library "
-                              f"function; choose another name (e.g. {self.name}_ff)")
+            raise ExportError(
+                f"ExportOptions.name {self.name!r} is a C/IEC 61131-3 keyword or a C library "
+                f"function; choose another name (e.g. {self.name}_ff)"
+            )
         if self.nn_limit_pct is not None and not self.nn_limit_pct > 0:
             raise ExportError("ExportOptions.nn_limit_pct must be positive")
 
@@ -313,8 +324,10 @@ class Block:
         if not isinstance(spec, FeedforwardSpec):
             raise ExportError(f"expected a FeedforwardSpec, got {type(spec).__name__}")
         if not spec.recurrent and spec.input_names != ("v", "F_ref"):
-            raise ExportError(f"cannot generate a block for inputs {spec.input_names}; "
-                              "supported are the recurrent regressor and the benchmark (v, F_ref)")
+            raise ExportError(
+                f"cannot generate a block for inputs {spec.input_names}; "
+                "supported are the recurrent regressor and the benchmark (v, F_ref)"
+            )
         for layer in spec.layers:
             if not (np.all(np.isfinite(layer.W)) and np.all(np.isfinite(layer.b))):
                 raise ExportError("the spec has non-finite weights; re-train or re-export the model")
@@ -336,11 +349,14 @@ class Block:
                 Port("u[k-1]", "%", 1.0, "previous (saturated) output"),
             )
             inputs = (
-                Port("pL_next_bar", "bar", 1e5,
-                     "load-pressure reference pL_ref[k+1] = F_ref[k+1] / A_bar, one sample ahead"),
+                Port(
+                    "pL_next_bar",
+                    "bar",
+                    1e5,
+                    "load-pressure reference pL_ref[k+1] = F_ref[k+1] / A_bar, one sample ahead",
+                ),
                 Port("u0_pct", "%", 1.0, "output assumed before the first call / at reset"),
-                Port("reset", "1", 1.0, "TRUE: restart the history at pL_next_bar and u0_pct",
-                     kind="bool"),
+                Port("reset", "1", 1.0, "TRUE: restart the history at pL_next_bar and u0_pct", kind="bool"),
             )
             lo, hi = options.pL_range_bar or DEFAULT_RANGES["pL_range_bar"]
             in_min, in_max = np.array([lo]), np.array([hi])
@@ -377,10 +393,23 @@ class Block:
             a.setflags(write=False)
         if phy_gain is not None:
             phy_gain.setflags(write=False)
-        return cls(spec=spec, options=options, base_name=base, fb_name=f"FB_{base.upper()}",
-                   recurrent=spec.recurrent, inputs=inputs, outputs=outputs, regressor=regressor,
-                   u_min=float(spec.u_min), u_max=float(spec.u_max), nn_limit=float(nn_limit),
-                   phy_gain=phy_gain, phy_u=phy_u, phy_c=phy_c, **arrays)
+        return cls(
+            spec=spec,
+            options=options,
+            base_name=base,
+            fb_name=f"FB_{base.upper()}",
+            recurrent=spec.recurrent,
+            inputs=inputs,
+            outputs=outputs,
+            regressor=regressor,
+            u_min=float(spec.u_min),
+            u_max=float(spec.u_max),
+            nn_limit=float(nn_limit),
+            phy_gain=phy_gain,
+            phy_u=phy_u,
+            phy_c=phy_c,
+            **arrays,
+        )
 
     # ------------------------------------------------------------- properties
     @property
@@ -413,8 +442,9 @@ class Block:
         factor = np.array([p.si_factor for p in self.regressor])
         return self.spec.evaluate_parts(np.atleast_2d(phi) * factor)
 
-    def reference_run(self, inputs: Mapping[str, np.ndarray], *,
-                      state: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    def reference_run(
+        self, inputs: Mapping[str, np.ndarray], *, state: Mapping[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
         """Run ``n_lanes`` independent instances of the block over ``n_steps`` calls (float64).
 
         Parameters
@@ -434,8 +464,7 @@ class Block:
         """
         first = np.asarray(next(iter(inputs.values())))
         L, N = first.shape
-        st = self.initial_state(L) if state is None else {k: np.array(v, copy=True) for k, v in
-                                                          state.items()}
+        st = self.initial_state(L) if state is None else {k: np.array(v, copy=True) for k, v in state.items()}
         out = {p.name: np.zeros((L, N), dtype=int if p.kind == "int" else float) for p in self.outputs}
         out["u_pre"] = np.zeros((L, N))
         out["phi"] = np.zeros((L, N, self.n_regressor))
@@ -496,5 +525,4 @@ class Block:
         if self.recurrent:
             st["hist"] = np.column_stack([p, st["hist"][:, 0], st["hist"][:, 1]])
             st["u_prev"] = u_ff
-        return {"u_ff_pct": u_ff, "u_phy_pct": u_phy, "u_nn_pct": u_nn, "status": status,
-                "u_pre": u_pre, "phi": phi}
+        return {"u_ff_pct": u_ff, "u_phy_pct": u_phy, "u_nn_pct": u_nn, "status": status, "u_pre": u_pre, "phi": phi}

@@ -55,8 +55,15 @@ def _layers(rng: np.random.Generator, sizes: list[int], act: Activation, gain: f
     return tuple(layers)
 
 
-def example_spec(kind: ExampleKind, *, seed: int = 0, nn_gain: float = 0.5, Ts: float = 0.004,
-                 u_min: float = 0.0, u_max: float = 30.0) -> FeedforwardSpec:
+def example_spec(
+    kind: ExampleKind,
+    *,
+    seed: int = 0,
+    nn_gain: float = 0.5,
+    Ts: float = 0.004,
+    u_min: float = 0.0,
+    u_max: float = 30.0,
+) -> FeedforwardSpec:
     """A seeded random spec shaped like one of the paper's models.
 
     Parameters
@@ -82,21 +89,37 @@ def example_spec(kind: ExampleKind, *, seed: int = 0, nn_gain: float = 0.5, Ts: 
         return FeedforwardSpec.physical(EXAMPLE_THETA_PHY, Ts=Ts, u_min=u_min, u_max=u_max)
     if kind is ExampleKind.PGNN:
         return FeedforwardSpec(
-            kind=FeedforwardKind.PGNN, input_names=RECURRENT_INPUTS, input_units=("Pa",) * 4 + ("%",),
-            theta_phy=EXAMPLE_THETA_PHY, layers=_layers(rng, [5, 16, 16, 1], Activation.TANH, nn_gain),
-            output_offset=0.0, output_scale=0.1 * (u_max - u_min), **p_scaling, **common,
+            kind=FeedforwardKind.PGNN,
+            input_names=RECURRENT_INPUTS,
+            input_units=("Pa",) * 4 + ("%",),
+            theta_phy=EXAMPLE_THETA_PHY,
+            layers=_layers(rng, [5, 16, 16, 1], Activation.TANH, nn_gain),
+            output_offset=0.0,
+            output_scale=0.1 * (u_max - u_min),
+            **p_scaling,
+            **common,
         )
     if kind is ExampleKind.STANDALONE_NN:
         return FeedforwardSpec(
-            kind=FeedforwardKind.STANDALONE_NN, input_names=RECURRENT_INPUTS,
-            input_units=("Pa",) * 4 + ("%",), theta_phy=None,
+            kind=FeedforwardKind.STANDALONE_NN,
+            input_names=RECURRENT_INPUTS,
+            input_units=("Pa",) * 4 + ("%",),
+            theta_phy=None,
             layers=_layers(rng, [5, 32, 32, 1], Activation.TANH, nn_gain),
-            output_offset=u_min + 0.4 * (u_max - u_min), output_scale=0.3 * (u_max - u_min),
-            **p_scaling, **common,
+            output_offset=u_min + 0.4 * (u_max - u_min),
+            output_scale=0.3 * (u_max - u_min),
+            **p_scaling,
+            **common,
         )
     return FeedforwardSpec(
-        kind=FeedforwardKind.BENCHMARK_NN, input_names=BENCHMARK_INPUTS, input_units=("m/s", "N"),
-        input_offset=np.array([0.02, 3000.0]), input_scale=np.array([0.02, 2000.0]), theta_phy=None,
+        kind=FeedforwardKind.BENCHMARK_NN,
+        input_names=BENCHMARK_INPUTS,
+        input_units=("m/s", "N"),
+        input_offset=np.array([0.02, 3000.0]),
+        input_scale=np.array([0.02, 2000.0]),
+        theta_phy=None,
         layers=_layers(rng, [2, 32, 32, 1], Activation.RELU, 2.0 * nn_gain),
-        output_offset=14.0, output_scale=8.0, **common,
+        output_offset=14.0,
+        output_scale=8.0,
+        **common,
     )

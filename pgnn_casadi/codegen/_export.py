@@ -85,8 +85,10 @@ def _ranges_from_plant(options: ExportOptions, model_dir: Path) -> tuple[ExportO
         changes["F_range_kN"] = (-p_S * A_B / 1e3, p_S * A_A / 1e3)
     if not changes:
         return options, ""
-    note = (f"input ranges from the training parameter set {plant.get('params', '')!r} (p_S = "
-            f"{p_S / 1e5:g} bar): " + ", ".join(f"{k} = [{lo:.6g}, {hi:.6g}]" for k, (lo, hi) in changes.items()))
+    note = (
+        f"input ranges from the training parameter set {plant.get('params', '')!r} (p_S = "
+        f"{p_S / 1e5:g} bar): " + ", ".join(f"{k} = [{lo:.6g}, {hi:.6g}]" for k, (lo, hi) in changes.items())
+    )
     return dataclasses.replace(options, **changes), note
 
 
@@ -98,8 +100,9 @@ def _check_out_dir(out: Path, force: bool) -> None:
         try:
             parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise ExportError(f"{parent}: cannot create the parent of the output directory ({exc}); "
-                              f"choose another --out") from None
+            raise ExportError(
+                f"{parent}: cannot create the parent of the output directory ({exc}); choose another --out"
+            ) from None
     if not os.access(parent, os.W_OK | os.X_OK) or (out.is_dir() and not os.access(out, os.W_OK)):
         raise ExportError(f"{out}: directory is not writable; choose another --out")
 
@@ -119,24 +122,33 @@ def _parse_formats(formats: Format | str | Sequence[Format | str]) -> tuple[Form
 
 def _c_convention(block: Block, name: str, T: str) -> dict[str, str]:
     if block.recurrent:
-        return {"state": f"{name}_state",
-                "init": f"void {name}_init({name}_state* s, {T} pL0_bar, {T} u0_pct)",
-                "step": f"int {name}_step({name}_state* s, {T} pL_next_bar, {T}* u_ff_pct, "
-                        f"{T}* u_phy_pct, {T}* u_nn_pct)  /* returns status */",
-                "stateless": f"int {name}(const {T}** arg, {T}** res, casadi_int* iw, {T}* w, int mem) "
-                             "/* CasADi C API: arg = {pL_ref_bar[4], &u_prev_pct}, res = {&u_ff, &u_phy, &u_nn} */"}
-    args = ", ".join(f"{T} {p.name}" for p in block.regressor)
-    return {"state": f"{name}_state", "init": f"void {name}_init({name}_state* s)",
-            "step": f"int {name}_step({name}_state* s, {args}, {T}* u_ff_pct, {T}* u_phy_pct, "
-                    f"{T}* u_nn_pct)  /* returns status */",
+        return {
+            "state": f"{name}_state",
+            "init": f"void {name}_init({name}_state* s, {T} pL0_bar, {T} u0_pct)",
+            "step": f"int {name}_step({name}_state* s, {T} pL_next_bar, {T}* u_ff_pct, "
+            f"{T}* u_phy_pct, {T}* u_nn_pct)  /* returns status */",
             "stateless": f"int {name}(const {T}** arg, {T}** res, casadi_int* iw, {T}* w, int mem) "
-                         "/* CasADi C API */"}
+            "/* CasADi C API: arg = {pL_ref_bar[4], &u_prev_pct}, res = {&u_ff, &u_phy, &u_nn} */",
+        }
+    args = ", ".join(f"{T} {p.name}" for p in block.regressor)
+    return {
+        "state": f"{name}_state",
+        "init": f"void {name}_init({name}_state* s)",
+        "step": f"int {name}_step({name}_state* s, {args}, {T}* u_ff_pct, {T}* u_phy_pct, "
+        f"{T}* u_nn_pct)  /* returns status */",
+        "stateless": f"int {name}(const {T}** arg, {T}** res, casadi_int* iw, {T}* w, int mem) /* CasADi C API */",
+    }
 
 
-def export(model: FeedforwardSpec | str | os.PathLike[str], *,
-           formats: Format | str | Sequence[Format | str], out_dir: str | os.PathLike[str],
-           precision: Precision | str = Precision.LREAL, options: ExportOptions | None = None,
-           force: bool = False) -> ExportResult:
+def export(
+    model: FeedforwardSpec | str | os.PathLike[str],
+    *,
+    formats: Format | str | Sequence[Format | str],
+    out_dir: str | os.PathLike[str],
+    precision: Precision | str = Precision.LREAL,
+    options: ExportOptions | None = None,
+    force: bool = False,
+) -> ExportResult:
     """Generate PLC code for a feedforward model and write ``out_dir/manifest.json``.
 
     Parameters
@@ -194,9 +206,11 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
     bound = spec.contraction_bound() if spec.recurrent else None
     unstable = bound is not None and bound >= 1.0
     if unstable:
-        msg = (f"contraction_bound() = {bound:.4g} >= 1: the recursion in u[k-1] of this "
-               f"{spec.kind.value} model is not certified stable; an error in u[k-1] may not die "
-               "out on the PLC. Check the model (regularise the network) before using it.")
+        msg = (
+            f"contraction_bound() = {bound:.4g} >= 1: the recursion in u[k-1] of this "
+            f"{spec.kind.value} model is not certified stable; an error in u[k-1] may not die "
+            "out on the PLC. Check the model (regularise the network) before using it."
+        )
         warnings.warn(msg, ContractionWarning, stacklevel=2)
         notes.append(msg)
     vectors = make_vectors(block, precision=prec, n=options.n_vectors, seed=options.seed)
@@ -204,8 +218,9 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
     try:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent if str(out.parent) else "."))
     except OSError as exc:
-        raise ExportError(f"{out}: cannot create a working directory next to it ({exc}); choose another "
-                          "--out") from None
+        raise ExportError(
+            f"{out}: cannot create a working directory next to it ({exc}); choose another --out"
+        ) from None
     try:
         files: list[dict[str, str]] = []
         c_entries: list[dict[str, str]] = []
@@ -226,8 +241,15 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
                 src = generate_c(block, real=real)
                 for fname, text in src.files.items():
                     put(f"c_{real.value}_{'source' if fname.endswith('.c') else 'header'}", Format.C, fname, text)
-                c_entries.append({"real": real.value, "function": src.name, "source": f"{src.name}.c",
-                                  "header": f"{src.name}.h", **_c_convention(block, src.name, real.value)})
+                c_entries.append(
+                    {
+                        "real": real.value,
+                        "function": src.name,
+                        "source": f"{src.name}.c",
+                        "header": f"{src.name}.h",
+                        **_c_convention(block, src.name, real.value),
+                    }
+                )
         if Format.ST in fmts:
             put("st_block", Format.ST, f"{block.fb_name}.st", render_st(fb))
             put("st_test", Format.ST, f"{tp.name}.st", render_st(tp))
@@ -243,15 +265,21 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
 
             rep = export_onnx(block, tmp / f"{block.base_name}.onnx", check_inputs=vectors.step_inputs)
             files.append({"role": "onnx", "format": Format.ONNX.value, "path": f"{block.base_name}.onnx"})
-            onnx_info = {"opset": rep.opset, "input": "phi", "input_shape": ["batch", block.n_regressor],
-                         "outputs": ["u_ff_pct", "u_phy_pct", "u_nn_pct"], "dtype": "float32",
-                         "checked_inputs": rep.n_checked, "ort_vs_torch_rel": rep.ort_vs_torch,
-                         "ort_vs_torch_within_1e-6": bool(rep.ort_vs_torch <= 1e-6),
-                         "float32_vs_model_abs_pct": rep.float32_vs_model,
-                         "float16_vs_model_abs_pct": rep.float16_vs_model,
-                         "tolerance_rel": 1e-4,
-                         "note": "stateless step only (no history, guard or saturation); float16 error is a "
-                                 "hint of NPU accuracy"}
+            onnx_info = {
+                "opset": rep.opset,
+                "input": "phi",
+                "input_shape": ["batch", block.n_regressor],
+                "outputs": ["u_ff_pct", "u_phy_pct", "u_nn_pct"],
+                "dtype": "float32",
+                "checked_inputs": rep.n_checked,
+                "ort_vs_torch_rel": rep.ort_vs_torch,
+                "ort_vs_torch_within_1e-6": bool(rep.ort_vs_torch <= 1e-6),
+                "float32_vs_model_abs_pct": rep.float32_vs_model,
+                "float16_vs_model_abs_pct": rep.float16_vs_model,
+                "tolerance_rel": 1e-4,
+                "note": "stateless step only (no history, guard or saturation); float16 error is a "
+                "hint of NPU accuracy",
+            }
         for f in files:
             f["sha256"] = sha256_file(tmp / f["path"])
         manifest = {
@@ -262,26 +290,40 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
             "source": source,
             "formats": [f.value for f in fmts],
             "precision": prec.value,
-            "model": {"kind": spec.kind.value, "recurrent": spec.recurrent, "Ts_s": spec.Ts,
-                      "spec_sha256": _spec_hash(spec), "contraction_bound": bound,
-                      "contraction_warning": unstable, "metadata": dict(spec.metadata),
-                      "training_metrics": metrics},
+            "model": {
+                "kind": spec.kind.value,
+                "recurrent": spec.recurrent,
+                "Ts_s": spec.Ts,
+                "spec_sha256": _spec_hash(spec),
+                "contraction_bound": bound,
+                "contraction_warning": unstable,
+                "metadata": dict(spec.metadata),
+                "training_metrics": metrics,
+            },
             "interface": {
-                "block": block.fb_name, "test_program": tp.name,
+                "block": block.fb_name,
+                "test_program": tp.name,
                 "scl_test_block": f"FB_TEST_{block.base_name.upper()}",
-                "calling_convention": ("call the block once per sampling period Ts; recurrent models: pass the "
-                                       "reference one sample ahead (pL_next_bar = F_ref[k+1] / A_bar in bar), "
-                                       "use u_ff_pct as the valve feedforward; the history and u[k-1] live "
-                                       "inside the block"),
+                "calling_convention": (
+                    "call the block once per sampling period Ts; recurrent models: pass the "
+                    "reference one sample ahead (pL_next_bar = F_ref[k+1] / A_bar in bar), "
+                    "use u_ff_pct as the valve feedforward; the history and u[k-1] live "
+                    "inside the block"
+                ),
                 "inputs": [_port(p) for p in block.inputs],
                 "outputs": [_port(p) for p in block.outputs],
                 "regressor": [_port(p) for p in block.regressor],
                 "units_note": "SI value = value * si_factor (the generated code converts to the spec's SI "
-                              "scaling internally)",
-                "limits": {"input_min": block.in_min.tolist(), "input_max": block.in_max.tolist(),
-                           "u_min_pct": block.u_min, "u_max_pct": block.u_max,
-                           "nn_limit_pct": block.nn_limit, "finite_max": 1e30,
-                           "input_range_source": limits_source},
+                "scaling internally)",
+                "limits": {
+                    "input_min": block.in_min.tolist(),
+                    "input_max": block.in_max.tolist(),
+                    "u_min_pct": block.u_min,
+                    "u_max_pct": block.u_max,
+                    "nn_limit_pct": block.nn_limit,
+                    "finite_max": 1e30,
+                    "input_range_source": limits_source,
+                },
                 "status_codes": {str(k): v for k, v in STATUS_CODES.items()},
             },
             "c": c_entries,
@@ -295,16 +337,14 @@ def export(model: FeedforwardSpec | str | os.PathLike[str], *,
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    res = ExportResult(out_dir=out, files=[f["path"] for f in files] + ["manifest.json"], manifest=manifest,
-                       warnings=notes)
+    res = ExportResult(
+        out_dir=out, files=[f["path"] for f in files] + ["manifest.json"], manifest=manifest, warnings=notes
+    )
     return res
 
 
-
-
 def _port(p: Any) -> dict[str, Any]:
-    return {"name": p.name, "unit": p.unit, "si_factor": p.si_factor, "type": p.kind,
-            "description": p.description}
+    return {"name": p.name, "unit": p.unit, "si_factor": p.si_factor, "type": p.kind, "description": p.description}
 
 
 def _spec_hash(spec: FeedforwardSpec) -> str:

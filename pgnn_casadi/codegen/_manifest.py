@@ -72,8 +72,9 @@ class ReplayResult:
     program_mismatches: int | None = None
 
 
-def _compare(name: str, tv: TestVectors, got: dict[str, np.ndarray], tol: tuple[float, float],
-             program: int | None = None) -> ReplayResult:
+def _compare(
+    name: str, tv: TestVectors, got: dict[str, np.ndarray], tol: tuple[float, float], program: int | None = None
+) -> ReplayResult:
     bad = np.zeros(tv.n, dtype=bool)
     abs_err = rel_err = 0.0
     for o in ("u_ff_pct", "u_phy_pct"):
@@ -135,12 +136,15 @@ def _c_replay(m: dict, tv: TestVectors, d: Path, entry: dict) -> list[ReplayResu
             if recurrent:
                 res = f.map(X.shape[0])(X[:, :4].T, X[:, 4:5].T)
             else:
-                res = f.map(X.shape[0])(*[X[:, i:i + 1].T for i in range(X.shape[1])])
+                res = f.map(X.shape[0])(*[X[:, i : i + 1].T for i in range(X.shape[1])])
             val = np.array(res[0]).ravel()
             e = np.abs(val - tv.step_expected[:, 0])
             rel = e / np.maximum(1.0, np.abs(tv.step_expected[:, 0]))
-            results.append(ReplayResult(f"casadi.external:{fn}", X.shape[0], float(e.max()), float(rel.max()),
-                                        int(np.sum(rel > 1e-12))))
+            results.append(
+                ReplayResult(
+                    f"casadi.external:{fn}", X.shape[0], float(e.max()), float(rel.max()), int(np.sum(rel > 1e-12))
+                )
+            )
     return results
 
 
@@ -155,14 +159,24 @@ def replay(out_dir: str | Path) -> list[ReplayResult]:
     files = {f["role"]: f for f in m["files"]}
     results: list[ReplayResult] = []
     if "st_block" in files:
-        results.append(_st_replay(m, tv, [(d / files[r]["path"]).read_text(encoding="utf-8")
-                                          for r in ("st_block", "st_test")], "st"))
+        results.append(
+            _st_replay(
+                m, tv, [(d / files[r]["path"]).read_text(encoding="utf-8") for r in ("st_block", "st_test")], "st"
+            )
+        )
     if "scl_block" in files:
-        results.append(_st_replay(m, tv, [scl_to_st((d / files[r]["path"]).read_text(encoding="utf-8"))
-                                          for r in ("scl_block", "scl_test")], "scl"))
+        results.append(
+            _st_replay(
+                m,
+                tv,
+                [scl_to_st((d / files[r]["path"]).read_text(encoding="utf-8")) for r in ("scl_block", "scl_test")],
+                "scl",
+            )
+        )
     if "plcopen" in files:
-        results.append(_st_replay(m, tv, [plcopen_to_st((d / files["plcopen"]["path"]).read_text(
-            encoding="utf-8"))], "plcopen"))
+        results.append(
+            _st_replay(m, tv, [plcopen_to_st((d / files["plcopen"]["path"]).read_text(encoding="utf-8"))], "plcopen")
+        )
     for entry in m.get("c", []):
         results += _c_replay(m, tv, d, entry)
     if "onnx" in files:
@@ -172,6 +186,9 @@ def replay(out_dir: str | Path) -> list[ReplayResult]:
         e = np.abs(out - tv.step_expected)
         rel = e / np.maximum(1.0, np.abs(tv.step_expected))
         tol = m["onnx"]["tolerance_rel"]
-        results.append(ReplayResult("onnx", tv.step_inputs.shape[0], float(e.max()), float(rel.max()),
-                                    int(np.sum(rel.max(axis=1) > tol))))
+        results.append(
+            ReplayResult(
+                "onnx", tv.step_inputs.shape[0], float(e.max()), float(rel.max()), int(np.sum(rel.max(axis=1) > tol))
+            )
+        )
     return results

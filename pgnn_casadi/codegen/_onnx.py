@@ -76,8 +76,12 @@ class FeedforwardModule(torch.nn.Module):
             u_phy = phi[:, :1] * 0.0
         elif self.recurrent:
             d = phi[:, 1:4] - phi[:, 0:3]  # exact for nearby float32 values
-            u_phy = (self.phy_gain[0] * phi[:, :1] + self.phy_u * phi[:, 4:5] + self.phy_c
-                     + (d * self.phy_gain[1:4]).sum(dim=1, keepdim=True))
+            u_phy = (
+                self.phy_gain[0] * phi[:, :1]
+                + self.phy_u * phi[:, 4:5]
+                + self.phy_c
+                + (d * self.phy_gain[1:4]).sum(dim=1, keepdim=True)
+            )
         else:
             u_phy = (phi * self.phy_gain).sum(dim=1, keepdim=True) + self.phy_c
         if len(self.linears):
@@ -141,16 +145,29 @@ def export_onnx(block: Block, path: str | os.PathLike[str], *, check_inputs: np.
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            torch.onnx.export(m32, (dummy,), buf, dynamo=False, opset_version=17, input_names=["phi"],
-                              output_names=["u_ff_pct", "u_phy_pct", "u_nn_pct"],
-                              dynamic_axes={"phi": {0: "batch"}, "u_ff_pct": {0: "batch"},
-                                            "u_phy_pct": {0: "batch"}, "u_nn_pct": {0: "batch"}})
+            torch.onnx.export(
+                m32,
+                (dummy,),
+                buf,
+                dynamo=False,
+                opset_version=17,
+                input_names=["phi"],
+                output_names=["u_ff_pct", "u_phy_pct", "u_nn_pct"],
+                dynamic_axes={
+                    "phi": {0: "batch"},
+                    "u_ff_pct": {0: "batch"},
+                    "u_phy_pct": {0: "batch"},
+                    "u_nn_pct": {0: "batch"},
+                },
+            )
     except Exception as exc:  # torch raises many types here
         raise ExportError(f"torch.onnx.export failed: {exc}") from None
     model = onnx.load_from_string(buf.getvalue())
-    model.doc_string = (f"{block.base_name}: {block.spec.kind.value} feedforward step by pgnn-casadi; "
-                        f"input phi = [{', '.join(f'{p.name} [{p.unit}]' for p in block.regressor)}]; "
-                        "outputs in %; no guard or saturation")
+    model.doc_string = (
+        f"{block.base_name}: {block.spec.kind.value} feedforward step by pgnn-casadi; "
+        f"input phi = [{', '.join(f'{p.name} [{p.unit}]' for p in block.regressor)}]; "
+        "outputs in %; no guard or saturation"
+    )
     try:
         onnx.checker.check_model(model, full_check=True)
     except onnx.checker.ValidationError as exc:
@@ -167,8 +184,14 @@ def export_onnx(block: Block, path: str | os.PathLike[str], *, check_inputs: np.
             f"onnxruntime and torch (both float32) differ by {ort_vs_torch:.3g} relative to max(1, |u|) on the "
             "test inputs, more than 1e-6: the model's terms cancel (e.g. a large physics part undone by the "
             "network), so float32 rounding shows; the C/ST code in double/LREAL is not affected",
-            OnnxAccuracyWarning, stacklevel=2)
+            OnnxAccuracyWarning,
+            stacklevel=2,
+        )
     ref = np.column_stack(block.model_parts(phi))
-    return OnnxReport(opset=17, n_checked=int(phi.shape[0]), ort_vs_torch=ort_vs_torch,
-                      float32_vs_model=float(np.max(np.abs(ort_out[:, 0] - ref[:, 0]))),
-                      float16_vs_model=float16_error(block, phi))
+    return OnnxReport(
+        opset=17,
+        n_checked=int(phi.shape[0]),
+        ort_vs_torch=ort_vs_torch,
+        float32_vs_model=float(np.max(np.abs(ort_out[:, 0] - ref[:, 0]))),
+        float16_vs_model=float16_error(block, phi),
+    )

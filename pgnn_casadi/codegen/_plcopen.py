@@ -41,8 +41,13 @@ __all__ = ["PLCOPEN_NS", "plcopen_to_st", "plcopen_xml", "validate_plcopen"]
 PLCOPEN_NS = "http://www.plcopen.org/xml/tc6_0201"
 XHTML_NS = "http://www.w3.org/1999/xhtml"
 _ELEMENTARY = ("REAL", "LREAL", "INT", "DINT", "BOOL")
-_SECTION_TAG = {"input": "inputVars", "output": "outputVars", "static": "localVars",
-                "constant": "localVars", "temp": "tempVars"}
+_SECTION_TAG = {
+    "input": "inputVars",
+    "output": "outputVars",
+    "static": "localVars",
+    "constant": "localVars",
+    "temp": "tempVars",
+}
 
 
 def _q(tag: str) -> str:
@@ -85,15 +90,22 @@ def _variable(parent: ET.Element, d: VarDecl, precision: Precision) -> None:
         _doc(v, d.comment)
 
 
-def plcopen_xml(pous: Sequence[PouSource], *, project_name: str,
-                created: datetime.datetime | None = None) -> str:
+def plcopen_xml(pous: Sequence[PouSource], *, project_name: str, created: datetime.datetime | None = None) -> str:
     """A PLCopen TC6 0201 project with ``pous`` (function blocks and programs) as XML text."""
     ET.register_namespace("", PLCOPEN_NS)
     ET.register_namespace("xhtml", XHTML_NS)
     stamp = (created or datetime.datetime(2000, 1, 1)).replace(microsecond=0).isoformat()
     root = ET.Element(_q("project"))
-    ET.SubElement(root, _q("fileHeader"), {"companyName": "pgnn-casadi", "productName": "pgnn-casadi",
-                                          "productVersion": __version__, "creationDateTime": stamp})
+    ET.SubElement(
+        root,
+        _q("fileHeader"),
+        {
+            "companyName": "pgnn-casadi",
+            "productName": "pgnn-casadi",
+            "productVersion": __version__,
+            "creationDateTime": stamp,
+        },
+    )
     ch = ET.SubElement(root, _q("contentHeader"), {"name": project_name, "modificationDateTime": stamp})
     ci = ET.SubElement(ch, _q("coordinateInfo"))
     for tag in ("fbd", "ld", "sfc"):
@@ -128,12 +140,14 @@ def _check_required(obj: object, path: str, problems: list[str]) -> None:
     for f in dataclasses.fields(obj):
         val = getattr(obj, f.name)
         if f.metadata.get("required") and val is None:
-            problems.append(f"{path}: missing required {f.metadata.get('type', 'item').lower()} "
-                            f"{f.metadata.get('name', f.name)!r}")
+            problems.append(
+                f"{path}: missing required {f.metadata.get('type', 'item').lower()} {f.metadata.get('name', f.name)!r}"
+            )
         items = val if isinstance(val, list) else [val]
         if f.metadata.get("min_occurs", 0) and isinstance(val, list) and len(val) < f.metadata["min_occurs"]:
-            problems.append(f"{path}: {f.metadata.get('name', f.name)!r} needs at least "
-                            f"{f.metadata['min_occurs']} occurrence(s)")
+            problems.append(
+                f"{path}: {f.metadata.get('name', f.name)!r} needs at least {f.metadata['min_occurs']} occurrence(s)"
+            )
         for i, it in enumerate(items):
             if dataclasses.is_dataclass(it):
                 _check_required(it, f"{path}/{f.metadata.get('name', f.name)}[{i}]", problems)
@@ -154,8 +168,9 @@ def validate_plcopen(xml_text: str) -> None:
     from xsdata.formats.dataclass.parsers import XmlParser
     from xsdata.formats.dataclass.parsers.config import ParserConfig
 
-    cfg = ParserConfig(fail_on_unknown_properties=True, fail_on_unknown_attributes=True,
-                       fail_on_converter_warnings=True)
+    cfg = ParserConfig(
+        fail_on_unknown_properties=True, fail_on_unknown_attributes=True, fail_on_converter_warnings=True
+    )
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
@@ -207,8 +222,7 @@ def plcopen_to_st(xml_text: str) -> str:
             out.append(head)
             for v in vl.findall(_q("variable")):
                 d = _decl_from_xml(v)
-                typ = d.type if not d.dims else (
-                    f"ARRAY[{', '.join(f'{a}..{b}' for a, b in d.dims)}] OF {d.type}")
+                typ = d.type if not d.dims else (f"ARRAY[{', '.join(f'{a}..{b}' for a, b in d.dims)}] OF {d.type}")
                 if d.init is None:
                     out.append(f"    {d.name} : {typ};")
                 elif isinstance(d.init, list):

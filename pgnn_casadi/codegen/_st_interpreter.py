@@ -153,8 +153,7 @@ class _Pou:
             if field == "body":
                 self.body_nodes.append(c)
             elif c.type in ("var_input", "var_output", "var_block", "var_temp"):
-                section = {"var_input": "input", "var_output": "output", "var_temp": "temp"}.get(c.type,
-                                                                                                "static")
+                section = {"var_input": "input", "var_output": "output", "var_temp": "temp"}.get(c.type, "static")
                 if c.type == "var_block":
                     quals = [_text(q).upper() for q in c.named_children if q.type == "var_qualifier_list"]
                     if any("CONSTANT" in q for q in quals):
@@ -217,8 +216,9 @@ class _Pou:
             return value
         if kind not in ("real", "int") or (kind == "int"):
             if kind != "real":
-                raise STRuntimeError(f"{self.source}: {name}: {t.base} initialised with {_text(node)} "
-                                     "(write a real literal such as 0.0)")
+                raise STRuntimeError(
+                    f"{self.source}: {name}: {t.base} initialised with {_text(node)} (write a real literal such as 0.0)"
+                )
         return value
 
     def _init(self, t: _Type, inits: list[Any], name: str) -> np.ndarray:
@@ -243,7 +243,7 @@ class _Pou:
         if len(vals) > arr.size:
             raise STRuntimeError(f"{self.source}: {name}: {len(vals)} initial values for {arr.size} elements")
         flat = arr.reshape(-1)
-        flat[:len(vals)] = np.array(vals, dtype=t.dtype) if vals else flat[:0]
+        flat[: len(vals)] = np.array(vals, dtype=t.dtype) if vals else flat[:0]
         return arr
 
     def compiled(self) -> Callable[[Instance, np.ndarray | None], None]:
@@ -338,8 +338,9 @@ class Instance:
         if arr.shape == shape:
             arr = arr[None, ...]
         if arr.shape[1:] != shape or arr.shape[0] not in (1, self.lanes):
-            raise STRuntimeError(f"{self.pou.name}.{key}: value of shape {np.shape(value)} does not fit "
-                                 f"{v.type} over {self.lanes} lanes")
+            raise STRuntimeError(
+                f"{self.pou.name}.{key}: value of shape {np.shape(value)} does not fit {v.type} over {self.lanes} lanes"
+            )
         self.vars[key] = np.array(arr, copy=True)
 
     def call(self, **inputs: Any) -> None:
@@ -419,8 +420,9 @@ class _Compiler:
         self.src = pou.source
 
     def err(self, node: Any, msg: str) -> STRuntimeError:
-        return STRuntimeError(f"{self.src} line {node.start_point[0] + 1} ({self.pou.name}): {msg}: "
-                              f"{_text(node)[:80]!r}")
+        return STRuntimeError(
+            f"{self.src} line {node.start_point[0] + 1} ({self.pou.name}): {msg}: {_text(node)[:80]!r}"
+        )
 
     def var(self, node: Any) -> _Var:
         name = _text(node)
@@ -571,8 +573,7 @@ class _Compiler:
             if a[1].base != "BOOL" or b[1].base != "BOOL":
                 raise self.err(node, f"{op} needs BOOL operands")
             fa, fb = a[0], b[0]
-            fn = {"AND": np.logical_and, "&": np.logical_and, "OR": np.logical_or,
-                  "XOR": np.logical_xor}[op]
+            fn = {"AND": np.logical_and, "&": np.logical_and, "OR": np.logical_or, "XOR": np.logical_xor}[op]
             return (lambda inst: fn(fa(inst), fb(inst))), _BOOL
         fa, fb, t = self.unify(node, a, b)
         if t.base == "BOOL" and op not in ("=", "<>"):
@@ -580,8 +581,14 @@ class _Compiler:
         real = t.base in _REALS
         if t.base in ("ANY_REAL", "ANY_INT"):
             raise self.err(node, "operations on two untyped literals are not generated (fold them)")
-        cmp = {"=": np.equal, "<>": np.not_equal, "<": np.less, "<=": np.less_equal, ">": np.greater,
-               ">=": np.greater_equal}
+        cmp = {
+            "=": np.equal,
+            "<>": np.not_equal,
+            "<": np.less,
+            "<=": np.less_equal,
+            ">": np.greater,
+            ">=": np.greater_equal,
+        }
         if op in cmp:
             fn = cmp[op]
             return (lambda inst: fn(fa(inst), fb(inst))), _BOOL
@@ -591,6 +598,7 @@ class _Compiler:
             if real:
                 fn = np.divide
             else:
+
                 def fn(x: Any, y: Any) -> Any:
                     if np.any(np.asarray(y) == 0):
                         raise self.err(node, "integer division by zero")
@@ -608,9 +616,11 @@ class _Compiler:
         else:
             raise self.err(node, f"unsupported operator {op}")
         if real:
+
             def ev(inst: Instance) -> Any:
                 inst._counter[0] += 1
                 return fn(fa(inst), fb(inst))
+
             return ev, t
         return (lambda inst: fn(fa(inst), fb(inst))), t
 
@@ -621,8 +631,18 @@ class _Compiler:
         if any(a.type == "named_argument" for a in args):
             raise self.err(node, "named arguments are only supported in function-block calls")
         comp = [self.expr(a) for a in args]
-        one = {"EXP": np.exp, "LN": np.log, "SQRT": np.sqrt, "SIN": np.sin, "COS": np.cos, "TAN": np.tan,
-               "ASIN": np.arcsin, "ACOS": np.arccos, "ATAN": np.arctan, "ABS": np.abs}
+        one = {
+            "EXP": np.exp,
+            "LN": np.log,
+            "SQRT": np.sqrt,
+            "SIN": np.sin,
+            "COS": np.cos,
+            "TAN": np.tan,
+            "ASIN": np.arcsin,
+            "ACOS": np.arccos,
+            "ATAN": np.arctan,
+            "ABS": np.abs,
+        }
         if fname in one:
             if len(comp) != 1:
                 raise self.err(node, f"{fname} takes one argument")
@@ -681,8 +701,11 @@ class _Compiler:
             if src not in _DTYPES or dst not in _DTYPES or len(comp) != 1:
                 raise self.err(node, f"unsupported conversion {fname}")
             f, t = comp[0]
-            if t.base != src and not (t.base == "ANY_REAL" and src in _REALS) and not (
-                    t.base == "ANY_INT" and src in _INTS):
+            if (
+                t.base != src
+                and not (t.base == "ANY_REAL" and src in _REALS)
+                and not (t.base == "ANY_INT" and src in _INTS)
+            ):
                 raise self.err(node, f"{fname} applied to {t}")
             dt = _DTYPES[dst]
             if src in _REALS and dst in _INTS:
@@ -783,12 +806,13 @@ class _Compiler:
 
     def if_(self, node: Any) -> Stmt:
         branches: list[tuple[Expr | None, Stmt]] = [
-            (self.cond(node.child_by_field_name("condition")),
-             self.block(node.children_by_field_name("consequence")))]
+            (self.cond(node.child_by_field_name("condition")), self.block(node.children_by_field_name("consequence")))
+        ]
         for c in node.named_children:
             if c.type == "elsif_clause":
-                branches.append((self.cond(c.child_by_field_name("condition")),
-                                 self.block(c.children_by_field_name("body"))))
+                branches.append(
+                    (self.cond(c.child_by_field_name("condition")), self.block(c.children_by_field_name("body")))
+                )
             elif c.type == "else_clause":
                 branches.append((None, self.block(c.children_by_field_name("body"))))
 
@@ -857,7 +881,7 @@ class _Compiler:
         target = self.pou.program.pous[v.type.base]
         sets = []
         args_node = call.child_by_field_name("arguments")
-        for a in (_named(args_node) if args_node is not None else []):
+        for a in _named(args_node) if args_node is not None else []:
             if a.type != "named_argument":
                 raise self.err(a, "function-block calls need named arguments (x := value)")
             pname = _text(a.child_by_field_name("name"))
@@ -867,7 +891,8 @@ class _Compiler:
             f, t = self.expr(a.child_by_field_name("value"))
             if t.base != tv.type.base:
                 ok = (t.base == "ANY_REAL" and tv.type.base in _REALS) or (
-                    t.base == "ANY_INT" and tv.type.base in _INTS)
+                    t.base == "ANY_INT" and tv.type.base in _INTS
+                )
                 if not ok:
                     raise self.err(a, f"cannot pass {t} to {pname} : {tv.type}")
                 c = _cast_literal(f(None), tv.type)
@@ -885,9 +910,14 @@ class _Compiler:
         return run
 
 
-def run_block(program: STProgram, name: str, inputs: Mapping[str, np.ndarray], *,
-              state: Mapping[str, np.ndarray] | None = None,
-              outputs: Sequence[str] = ()) -> dict[str, np.ndarray]:
+def run_block(
+    program: STProgram,
+    name: str,
+    inputs: Mapping[str, np.ndarray],
+    *,
+    state: Mapping[str, np.ndarray] | None = None,
+    outputs: Sequence[str] = (),
+) -> dict[str, np.ndarray]:
     """Run ``inputs`` (name -> ``(lanes, steps)``) through a fresh instance of ``name``.
 
     ``state`` overwrites variables before the first call; returns ``outputs`` as ``(lanes,

@@ -83,16 +83,24 @@ class TestVectors:
             for nm in in_names:
                 v = self.inputs[nm][k]
                 row.append(bool(v) if self.inputs[nm].dtype == bool else encode_float(v))
-            rows.append(row + [int(self.expected[o][k]) if o == "status" else float(self.expected[o][k])
-                               for o in out_names])
+            rows.append(
+                row + [int(self.expected[o][k]) if o == "status" else float(self.expected[o][k]) for o in out_names]
+            )
         return {
             "precision": self.precision.value,
-            "tolerance": {"abs": self.tolerance[0], "rel": self.tolerance[1],
-                          "rule": "|actual - expected| <= abs + rel * |expected| for u_ff_pct and "
-                                  "u_phy_pct (u_nn_pct too unless status has bit 4); status equal"},
+            "tolerance": {
+                "abs": self.tolerance[0],
+                "rel": self.tolerance[1],
+                "rule": "|actual - expected| <= abs + rel * |expected| for u_ff_pct and "
+                "u_phy_pct (u_nn_pct too unless status has bit 4); status equal",
+            },
             "sequence": {"inputs": in_names, "outputs": out_names, "rows": rows},
-            "step": {"rows": [[float(v) for v in r] + [float(v) for v in e]
-                              for r, e in zip(self.step_inputs, self.step_expected, strict=True)]},
+            "step": {
+                "rows": [
+                    [float(v) for v in r] + [float(v) for v in e]
+                    for r, e in zip(self.step_inputs, self.step_expected, strict=True)
+                ]
+            },
         }
 
     @classmethod
@@ -105,17 +113,24 @@ class TestVectors:
             inputs = {}
             for i, nm in enumerate(in_names):
                 col = [r[i] for r in rows]
-                inputs[nm] = (np.array(col, dtype=bool) if all(isinstance(v, bool) for v in col)
-                              else np.array([decode_float(v) for v in col]))
+                inputs[nm] = (
+                    np.array(col, dtype=bool)
+                    if all(isinstance(v, bool) for v in col)
+                    else np.array([decode_float(v) for v in col])
+                )
             expected = {}
             for j, nm in enumerate(out_names):
                 col = [r[len(in_names) + j] for r in rows]
                 expected[nm] = np.array(col, dtype=int if nm == "status" else float)
             step = np.array(d["step"]["rows"], dtype=float).reshape(-1, n_regressor + 3)
-            return cls(precision=Precision(d["precision"]),
-                       tolerance=(float(d["tolerance"]["abs"]), float(d["tolerance"]["rel"])),
-                       inputs=inputs, expected=expected, step_inputs=step[:, :n_regressor],
-                       step_expected=step[:, n_regressor:])
+            return cls(
+                precision=Precision(d["precision"]),
+                tolerance=(float(d["tolerance"]["abs"]), float(d["tolerance"]["rel"])),
+                inputs=inputs,
+                expected=expected,
+                step_inputs=step[:, :n_regressor],
+                step_expected=step[:, n_regressor:],
+            )
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             raise ArtefactError(f"manifest: malformed test vectors ({exc!r}); re-export the model") from None
 
@@ -185,8 +200,7 @@ def _episode_benchmark(block: Block, rng: np.random.Generator, n: int, precision
     return cols
 
 
-def make_vectors(block: Block, *, precision: Precision, n: int = 256, seed: int = 0,
-                 episode: int = 32) -> TestVectors:
+def make_vectors(block: Block, *, precision: Precision, n: int = 256, seed: int = 0, episode: int = 32) -> TestVectors:
     """Generate ``n`` sequence rows (episodes of ``episode`` calls) and the matching step rows."""
     rng = np.random.default_rng(seed)
     parts: list[tuple[dict, dict]] = []
@@ -196,8 +210,7 @@ def make_vectors(block: Block, *, precision: Precision, n: int = 256, seed: int 
         for _attempt in range(200):
             ep = (_episode_recurrent if block.recurrent else _episode_benchmark)(block, rng, m, precision)
             ref = block.reference_run({k: v[None, :] for k, v in ep.items()})
-            raw = (ep["pL_next_bar"][:, None] if block.recurrent
-                   else np.column_stack([ep[p.name] for p in block.inputs]))
+            raw = ep["pL_next_bar"][:, None] if block.recurrent else np.column_stack([ep[p.name] for p in block.inputs])
             if _margins_ok(block, ref, raw):
                 break
         else:  # pragma: no cover - only with pathological limits
@@ -205,9 +218,16 @@ def make_vectors(block: Block, *, precision: Precision, n: int = 256, seed: int 
         parts.append((ep, ref))
         total += m
     inputs = {k: np.concatenate([ep[k] for ep, _ in parts]) for k in parts[0][0]}
-    expected = {o: np.concatenate([ref[o][0] for _, ref in parts]) for o in
-                ("u_ff_pct", "u_phy_pct", "u_nn_pct", "status")}
+    expected = {
+        o: np.concatenate([ref[o][0] for _, ref in parts]) for o in ("u_ff_pct", "u_phy_pct", "u_nn_pct", "status")
+    }
     phi = np.concatenate([ref["phi"][0] for _, ref in parts])
     u_ff, u_phy, u_nn = block.model_parts(phi)
-    return TestVectors(precision=precision, tolerance=precision.tolerance, inputs=inputs, expected=expected,
-                       step_inputs=phi, step_expected=np.column_stack([u_ff, u_phy, u_nn]))
+    return TestVectors(
+        precision=precision,
+        tolerance=precision.tolerance,
+        inputs=inputs,
+        expected=expected,
+        step_inputs=phi,
+        step_expected=np.column_stack([u_ff, u_phy, u_nn]),
+    )

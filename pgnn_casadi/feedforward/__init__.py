@@ -6,7 +6,6 @@ it is what learning produces and what the closed loop and every code-generation 
 :func:`write_casadi_functions` serialises them.
 """
 
-
 from ._casadi import CASADI_FILES, exported_functions, load_casadi_functions, write_casadi_functions
 from ._spec import (
     BENCHMARK_INPUTS,

@@ -57,7 +57,10 @@ def exported_functions(spec: FeedforwardSpec) -> dict[str, ca.Function]:
 
 
 def write_casadi_functions(
-    spec: FeedforwardSpec, directory: str | os.PathLike[str], *, force: bool = False,
+    spec: FeedforwardSpec,
+    directory: str | os.PathLike[str],
+    *,
+    force: bool = False,
 ) -> tuple[Path, ...]:
     """Serialise the step Functions into ``directory`` (normally the model artefact's directory).
 
@@ -73,8 +76,9 @@ def write_casadi_functions(
     """
     directory = Path(directory)
     if not directory.is_dir():
-        raise ArtefactError(f"{directory}: not a directory; give the model directory written by "
-                            f"'pgnn-fit train' (or create it first)")
+        raise ArtefactError(
+            f"{directory}: not a directory; give the model directory written by 'pgnn-fit train' (or create it first)"
+        )
     fns = exported_functions(spec)
     targets = {name: directory / CASADI_FILES[name] for name in fns}
     existing = [str(p) for p in targets.values() if p.exists()]
@@ -109,6 +113,8 @@ def load_casadi_functions(directory: str | os.PathLike[str]) -> dict[str, ca.Fun
         if path.is_file():
             out[name] = ca.Function.load(str(path))
     if "ff_step" not in out:
-        raise ArtefactError(f"{directory}: no {CASADI_FILES['ff_step']}; export the model first "
-                            f"(pgnn_casadi.feedforward.write_casadi_functions)")
+        raise ArtefactError(
+            f"{directory}: no {CASADI_FILES['ff_step']}; export the model first "
+            f"(pgnn_casadi.feedforward.write_casadi_functions)"
+        )
     return out

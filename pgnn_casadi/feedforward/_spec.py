@@ -63,8 +63,7 @@ __all__ = [
 SPEC_FORMAT = "pgnn-casadi/feedforward/1"
 
 #: Input names of the recurrent feedforwards (regressor of Eq. 50 without the constant).
-RECURRENT_INPUTS: tuple[str, ...] = ("pL_ref[k+1]", "pL_ref[k]", "pL_ref[k-1]", "pL_ref[k-2]",
-                                     "u[k-1]")
+RECURRENT_INPUTS: tuple[str, ...] = ("pL_ref[k+1]", "pL_ref[k]", "pL_ref[k-1]", "pL_ref[k-2]", "u[k-1]")
 #: Input names of the benchmark NN (Sec. 3.1.1): piston speed and desired force.
 BENCHMARK_INPUTS: tuple[str, ...] = ("v", "F_ref")
 
@@ -192,22 +191,36 @@ class FeedforwardSpec:
             raise ExportError("u_min must be below u_max")
         if not (math.isfinite(self.Ts) and self.Ts > 0):
             raise ExportError(f"Ts = {self.Ts!r}: the sampling period must be a positive number of seconds")
-        finite = [np.all(np.isfinite(self.input_offset)), math.isfinite(self.output_offset),
-                  math.isfinite(self.output_scale), math.isfinite(self.u_min), math.isfinite(self.u_max),
-                  self.theta_phy is None or np.all(np.isfinite(self.theta_phy))]
+        finite = [
+            np.all(np.isfinite(self.input_offset)),
+            math.isfinite(self.output_offset),
+            math.isfinite(self.output_scale),
+            math.isfinite(self.u_min),
+            math.isfinite(self.u_max),
+            self.theta_phy is None or np.all(np.isfinite(self.theta_phy)),
+        ]
         if not all(finite):
             raise ExportError("scaling, theta_phy or the output range holds NaN or inf; re-train the model")
 
     # ------------------------------------------------------------- constructors
     @classmethod
-    def physical(cls, theta_phy: np.ndarray, *, Ts: float, u_min: float = -100.0,
-                 u_max: float = 100.0) -> FeedforwardSpec:
+    def physical(
+        cls, theta_phy: np.ndarray, *, Ts: float, u_min: float = -100.0, u_max: float = 100.0
+    ) -> FeedforwardSpec:
         """The physics-only inverse ``u[k] = theta_phy . phi[k]`` (Eq. 49)."""
         return cls(
-            kind=FeedforwardKind.PHYSICAL, input_names=RECURRENT_INPUTS,
-            input_units=("Pa", "Pa", "Pa", "Pa", "%"), input_offset=np.zeros(5),
-            input_scale=np.ones(5), theta_phy=np.asarray(theta_phy, dtype=float), layers=(),
-            output_offset=0.0, output_scale=0.0, Ts=Ts, u_min=u_min, u_max=u_max,
+            kind=FeedforwardKind.PHYSICAL,
+            input_names=RECURRENT_INPUTS,
+            input_units=("Pa", "Pa", "Pa", "Pa", "%"),
+            input_offset=np.zeros(5),
+            input_scale=np.ones(5),
+            theta_phy=np.asarray(theta_phy, dtype=float),
+            layers=(),
+            output_offset=0.0,
+            output_scale=0.0,
+            Ts=Ts,
+            u_min=u_min,
+            u_max=u_max,
         )
 
     # ------------------------------------------------------------- properties
@@ -277,12 +290,10 @@ class FeedforwardSpec:
             pL = ca.SX.sym("pL_ref", 4)
             u_prev = ca.SX.sym("u_prev")
             outs = self.expressions(ca.vertcat(pL, u_prev))
-            return ca.Function("ff_step", [pL, u_prev], list(outs), ["pL_ref", "u_prev"],
-                               ["u_ff", "u_phy", "u_nn"])
+            return ca.Function("ff_step", [pL, u_prev], list(outs), ["pL_ref", "u_prev"], ["u_ff", "u_phy", "u_nn"])
         ins = [ca.SX.sym(n) for n in self.input_names]
         outs = self.expressions(ca.vertcat(*ins))
-        return ca.Function("ff_step", ins, list(outs), list(self.input_names),
-                           ["u_ff", "u_phy", "u_nn"])
+        return ca.Function("ff_step", ins, list(outs), list(self.input_names), ["u_ff", "u_phy", "u_nn"])
 
     def recurrent_step_function(self) -> ca.Function:
         """Stateful form for simulation: ``ff_update(s, pL_next) -> (u_ff, s_next, u_phy, u_nn)``.
@@ -300,8 +311,9 @@ class FeedforwardSpec:
         u_ff, u_phy, u_nn = self.expressions(x)
         u_sat = ca.fmin(ca.fmax(u_ff, self.u_min), self.u_max)
         s_next = ca.vertcat(nxt, s[0], s[1], u_sat)
-        return ca.Function("ff_update", [s, nxt], [u_sat, s_next, u_phy, u_nn],
-                           ["s", "pL_next"], ["u_ff", "s_next", "u_phy", "u_nn"])
+        return ca.Function(
+            "ff_update", [s, nxt], [u_sat, s_next, u_phy, u_nn], ["s", "pL_next"], ["u_ff", "s_next", "u_phy", "u_nn"]
+        )
 
     def initial_state(self, pL0: float, u0: float) -> np.ndarray:
         """Wrapper state for a reference that has been at ``pL0`` with output ``u0``."""
@@ -350,8 +362,9 @@ class FeedforwardSpec:
             "input_offset": self.input_offset.tolist(),
             "input_scale": self.input_scale.tolist(),
             "theta_phy": None if self.theta_phy is None else self.theta_phy.tolist(),
-            "layers": [{"W": ly.W.tolist(), "b": ly.b.tolist(), "activation": ly.activation.value}
-                       for ly in self.layers],
+            "layers": [
+                {"W": ly.W.tolist(), "b": ly.b.tolist(), "activation": ly.activation.value} for ly in self.layers
+            ],
             "output_offset": self.output_offset,
             "output_scale": self.output_scale,
             "Ts": self.Ts,
@@ -377,8 +390,12 @@ class FeedforwardSpec:
                 input_offset=np.asarray(d["input_offset"], dtype=float),
                 input_scale=np.asarray(d["input_scale"], dtype=float),
                 theta_phy=None if d["theta_phy"] is None else np.asarray(d["theta_phy"], dtype=float),
-                layers=tuple(DenseLayer(np.asarray(ly["W"], dtype=float), np.asarray(ly["b"], dtype=float),
-                                        Activation(ly["activation"])) for ly in d["layers"]),
+                layers=tuple(
+                    DenseLayer(
+                        np.asarray(ly["W"], dtype=float), np.asarray(ly["b"], dtype=float), Activation(ly["activation"])
+                    )
+                    for ly in d["layers"]
+                ),
                 output_offset=float(d["output_offset"]),
                 output_scale=float(d["output_scale"]),
                 Ts=float(d["Ts"]),

@@ -7,7 +7,6 @@ JIT compilation are private modules; the virtual-rig campaign (:func:`make_ident
 is here too.
 """
 
-
 from ._campaign import (
     BLOCKED_POSITION,
     CAMPAIGN_NOISE,

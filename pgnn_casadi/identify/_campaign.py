@@ -70,10 +70,14 @@ START_POSITION = -0.15
 BLOCKED_POSITION = 0.0
 
 #: Start values of the fit written into the job (far enough from the truth to be a real test).
-JOB_INITIAL: dict[str, str] = {"sigma": "1200 N*s/m", "F_c0": "250 N", "F_s0": "150 N",
-                               "c_s": "0.003 m/s", "C_i": "0.003 L/min/bar"}
-JOB_BOUNDS: dict[str, tuple[str, str]] = {"c_s": ("1e-4 m/s", "0.05 m/s"),
-                                          "F_s0": ("0 N", "3000 N")}
+JOB_INITIAL: dict[str, str] = {
+    "sigma": "1200 N*s/m",
+    "F_c0": "250 N",
+    "F_s0": "150 N",
+    "c_s": "0.003 m/s",
+    "C_i": "0.003 L/min/bar",
+}
+JOB_BOUNDS: dict[str, tuple[str, str]] = {"c_s": ("1e-4 m/s", "0.05 m/s"), "F_s0": ("0 N", "3000 N")}
 
 
 class SpoolChoice(enum.Enum):
@@ -127,10 +131,16 @@ class CampaignRig:
         return SimulationSettings(fs=self.fs, max_step=self.max_step)
 
 
-def _measure(rng: np.random.Generator, t: np.ndarray, Y: np.ndarray, names: Sequence[str],
-             rig: CampaignRig, channels: Sequence[str], metadata: dict[str, str]) -> Trajectory:
-    sd = {"x": rig.noise.position, "v": rig.noise.velocity, "pA": rig.noise.pressure,
-          "pB": rig.noise.pressure}
+def _measure(
+    rng: np.random.Generator,
+    t: np.ndarray,
+    Y: np.ndarray,
+    names: Sequence[str],
+    rig: CampaignRig,
+    channels: Sequence[str],
+    metadata: dict[str, str],
+) -> Trajectory:
+    sd = {"x": rig.noise.position, "v": rig.noise.velocity, "pA": rig.noise.pressure, "pB": rig.noise.pressure}
     data: dict[str, np.ndarray] = {}
     for c in channels:
         y = Y[:, names.index(c)]
@@ -138,8 +148,9 @@ def _measure(rng: np.random.Generator, t: np.ndarray, Y: np.ndarray, names: Sequ
     return Trajectory.from_si(t, data, metadata)
 
 
-def step_log(rig: CampaignRig, amplitude: float, *, rng: np.random.Generator, duration: float = 1.0,
-             rest: float = 0.05) -> Trajectory:
+def step_log(
+    rig: CampaignRig, amplitude: float, *, rng: np.random.Generator, duration: float = 1.0, rest: float = 0.05
+) -> Trajectory:
     """A valve step from rest on the true rig, with sensor noise (``F_ext = 0``).
 
     Parameters
@@ -165,14 +176,19 @@ def step_log(rig: CampaignRig, amplitude: float, *, rng: np.random.Generator, du
     x_start = START_POSITION if amplitude > 0 else -START_POSITION
     _, Y = sim.run_arrays(np.column_stack([u, np.zeros(n)]), x0=cfg.state(x=x_start))
     t = np.arange(n) / rig.fs
-    md = {"config": "free", "fs_hz": f"{rig.fs:g}", "experiment": f"valve step to {amplitude:g} %",
-          "rig": "virtual rig: paper set, second-order spool, sensor noise"}
+    md = {
+        "config": "free",
+        "fs_hz": f"{rig.fs:g}",
+        "experiment": f"valve step to {amplitude:g} %",
+        "rig": "virtual rig: paper set, second-order spool, sensor noise",
+    }
     log = _measure(rng, t, Y, cfg.output_names, rig, ("x", "v", "pA", "pB"), md)
     return log.with_columns(u_pct=u)
 
 
-def blocked_piston_log(rig: CampaignRig, *, rng: np.random.Generator, opening: float = 2.0,
-                       phase: float = 0.35) -> Trajectory:
+def blocked_piston_log(
+    rig: CampaignRig, *, rng: np.random.Generator, opening: float = 2.0, phase: float = 0.35
+) -> Trajectory:
     """A blocked-piston pressure test on the true rig (piston clamped, ``v = 0``).
 
     The valve command is 0, ``+opening``, 0, ``-opening``, 0 (each ``phase`` long, the first
@@ -182,23 +198,37 @@ def blocked_piston_log(rig: CampaignRig, *, rng: np.random.Generator, opening: f
     cfg = PrescribedMotion(rig.params, spool=rig.spool)
     sim = Simulator(cfg, rig.settings())
     seg = int(round(phase * rig.fs))
-    u = np.concatenate([np.zeros(int(round(0.05 * rig.fs))), np.full(seg, opening), np.zeros(seg),
-                        np.full(seg, -opening), np.zeros(seg)])
+    u = np.concatenate(
+        [
+            np.zeros(int(round(0.05 * rig.fs))),
+            np.full(seg, opening),
+            np.zeros(seg),
+            np.full(seg, -opening),
+            np.zeros(seg),
+        ]
+    )
     n = u.size
     W = np.column_stack([u, np.full(n, BLOCKED_POSITION), np.zeros(n)])
     _, Y = sim.run_arrays(W, x0=cfg.state(pA=5e5, pB=5e5))
     t = np.arange(n) / rig.fs
-    md = {"config": "prescribed", "fs_hz": f"{rig.fs:g}",
-          "experiment": f"blocked piston at x = {BLOCKED_POSITION * 1e3:g} mm, +-{opening:g} % "
-                        f"pressurisation and relaxation",
-          "rig": "virtual rig: paper set, second-order spool, sensor noise"}
+    md = {
+        "config": "prescribed",
+        "fs_hz": f"{rig.fs:g}",
+        "experiment": f"blocked piston at x = {BLOCKED_POSITION * 1e3:g} mm, +-{opening:g} % "
+        f"pressurisation and relaxation",
+        "rig": "virtual rig: paper set, second-order spool, sensor noise",
+    }
     log = _measure(rng, t, Y, cfg.output_names, rig, ("x", "v", "pA", "pB"), md)
     return log.with_columns(u_pct=u)
 
 
 def campaign_job_text(
-    step_files: Sequence[str], blocked_file: str | None, *, rig: CampaignRig,
-    free: Sequence[str] = ("sigma", "F_c0", "F_s0", "c_s", "C_i"), title: str = "",
+    step_files: Sequence[str],
+    blocked_file: str | None,
+    *,
+    rig: CampaignRig,
+    free: Sequence[str] = ("sigma", "F_c0", "F_s0", "c_s", "C_i"),
+    title: str = "",
     declared_spool: SpoolDynamics | SpoolChoice | None = SpoolChoice.SAME_AS_RIG,
     stated_noise: SensorNoise | None = None,
 ) -> str:
@@ -211,37 +241,56 @@ def campaign_job_text(
     spool = rig.spool if isinstance(declared_spool, SpoolChoice) else declared_spool
     noise = stated_noise if stated_noise is not None else rig.noise
     mm = 1e3
-    lines = [f"# {title}" if title else "# Identification job of the virtual-rig campaign",
-             "# written by pgnn_casadi.identify.make_identification_campaign",
-             'params = "paper"',
-             "free = [" + ", ".join(f'"{f}"' for f in free) + "]",
-             "", "[initial]  # deliberately off the rig's true values (Table 2)"]
+    lines = [
+        f"# {title}" if title else "# Identification job of the virtual-rig campaign",
+        "# written by pgnn_casadi.identify.make_identification_campaign",
+        'params = "paper"',
+        "free = [" + ", ".join(f'"{f}"' for f in free) + "]",
+        "",
+        "[initial]  # deliberately off the rig's true values (Table 2)",
+    ]
     lines += [f'{k} = "{v}"' for k, v in JOB_INITIAL.items() if k in free]
     lines += ["", "[bounds]"]
     lines += [f'{k} = ["{a}", "{b}"]' for k, (a, b) in JOB_BOUNDS.items() if k in free]
-    lines += ["", "[noise]  # sensor datasheet noise (standard deviations)",
-              f'pA_bar = "{noise.pressure / 1e5:g} bar"',
-              f'pB_bar = "{noise.pressure / 1e5:g} bar"',
-              f'v_mm_s = "{noise.velocity * mm:g} mm/s"',
-              f'x_mm = "{noise.position * mm:g} mm"',
-              ""]
+    lines += [
+        "",
+        "[noise]  # sensor datasheet noise (standard deviations)",
+        f'pA_bar = "{noise.pressure / 1e5:g} bar"',
+        f'pB_bar = "{noise.pressure / 1e5:g} bar"',
+        f'v_mm_s = "{noise.velocity * mm:g} mm/s"',
+        f'x_mm = "{noise.position * mm:g} mm"',
+        "",
+    ]
     if spool is not None and spool.n_states == 1:
-        lines += ["[spool]  # known valve dynamics, first order (not fitted)",
-                  f'tau = "{spool.tau * 1e3:.6g} ms"', ""]
+        lines += ["[spool]  # known valve dynamics, first order (not fitted)", f'tau = "{spool.tau * 1e3:.6g} ms"', ""]
     elif spool is not None:
-        lines += ["[spool]  # known valve dynamics, measured on a valve test bench (not fitted)",
-                  f'f_n = "{spool.f_n:g} Hz"', f"zeta = {spool.zeta:g}", ""]
+        lines += [
+            "[spool]  # known valve dynamics, measured on a valve test bench (not fitted)",
+            f'f_n = "{spool.f_n:g} Hz"',
+            f"zeta = {spool.zeta:g}",
+            "",
+        ]
     lines += ["[solver]", "max_iter = 100", "", "[simulation]", 'max_step = "0.125 ms"']
     for f in step_files:
-        lines += ["", "[[experiment]]", f'file = "{f}"', 'kind = "free"',
-                  'fit = ["v_mm_s", "pA_bar", "pB_bar"]',
-                  'x0 = ["pA", "pB"]                  # rest pressures estimated',
-                  'initial_state = { v = "0 m/s" }   # the piston starts from rest']
+        lines += [
+            "",
+            "[[experiment]]",
+            f'file = "{f}"',
+            'kind = "free"',
+            'fit = ["v_mm_s", "pA_bar", "pB_bar"]',
+            'x0 = ["pA", "pB"]                  # rest pressures estimated',
+            'initial_state = { v = "0 m/s" }   # the piston starts from rest',
+        ]
     if blocked_file is not None:
-        lines += ["", "[[experiment]]", f'file = "{blocked_file}"', 'kind = "prescribed_motion"',
-                  'fit = ["pA_bar", "pB_bar"]',
-                  f'inputs = {{ x = "{BLOCKED_POSITION * mm:g} mm", v = "0 m/s" }}  # clamped piston',
-                  'x0 = "estimate"']
+        lines += [
+            "",
+            "[[experiment]]",
+            f'file = "{blocked_file}"',
+            'kind = "prescribed_motion"',
+            'fit = ["pA_bar", "pB_bar"]',
+            f'inputs = {{ x = "{BLOCKED_POSITION * mm:g} mm", v = "0 m/s" }}  # clamped piston',
+            'x0 = "estimate"',
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -292,8 +341,7 @@ def make_identification_campaign(
     """
     out = Path(out_dir)
     if out.exists() and not force:
-        raise OutputExistsError(f"campaign directory {out} exists; refusing to overwrite it "
-                                f"(use force=True)")
+        raise OutputExistsError(f"campaign directory {out} exists; refusing to overwrite it (use force=True)")
     rig = rig if rig is not None else CampaignRig()
     rng = np.random.default_rng(seed)
     amps = QUICK_AMPLITUDES if quick else STEP_AMPLITUDES
@@ -307,12 +355,28 @@ def make_identification_campaign(
             step_log(rig, a, rng=rng, duration=duration).write(tmp / name)
             files.append(name)
         blocked_piston_log(rig, rng=rng, phase=0.25 if quick else 0.35).write(tmp / "blocked.csv")
-        atomic_write_text(tmp / "job.toml", campaign_job_text(
-            files, "blocked.csv", rig=rig, declared_spool=declared_spool, stated_noise=stated_noise,
-            title="Virtual-rig campaign: valve steps from rest and a blocked-piston test"))
-        atomic_write_text(tmp / "job_steps.toml", campaign_job_text(
-            files, None, rig=rig, declared_spool=declared_spool, stated_noise=stated_noise,
-            title="Virtual-rig campaign, step responses only (no blocked-piston test)"))
+        atomic_write_text(
+            tmp / "job.toml",
+            campaign_job_text(
+                files,
+                "blocked.csv",
+                rig=rig,
+                declared_spool=declared_spool,
+                stated_noise=stated_noise,
+                title="Virtual-rig campaign: valve steps from rest and a blocked-piston test",
+            ),
+        )
+        atomic_write_text(
+            tmp / "job_steps.toml",
+            campaign_job_text(
+                files,
+                None,
+                rig=rig,
+                declared_spool=declared_spool,
+                stated_noise=stated_noise,
+                title="Virtual-rig campaign, step responses only (no blocked-piston test)",
+            ),
+        )
         _publish_permissions(tmp)
         if out.exists():  # replace the campaign's own files only (keep a README, scripts, ...)
             for f in tmp.iterdir():

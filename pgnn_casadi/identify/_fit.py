@@ -144,8 +144,10 @@ def identify(
     if jit:
         problem = _compile(job, problem, opts, say)
     n_res = problem.n_residuals
-    say(f"{len(job.experiments)} experiment(s), {n_res} residuals, {problem.nz} unknowns "
-        f"({problem.n_theta} parameters), {problem.n_constraints} continuity constraints")
+    say(
+        f"{len(job.experiments)} experiment(s), {n_res} residuals, {problem.nz} unknowns "
+        f"({problem.n_theta} parameters), {problem.n_constraints} continuity constraints"
+    )
 
     def evaluate(z: np.ndarray, jacobian: bool) -> Point:
         try:
@@ -162,8 +164,7 @@ def identify(
             f"{job.source or 'job'}: the model cannot be simulated at the initial values "
             f"(experiment {exc}: NaN or inf); check [initial], the initial states and the inputs"
         ) from None
-    outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance,
-                    progress=say)
+    outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance, progress=say)
     say(outcome.message)
     z = outcome.z
     pt = outcome.point
@@ -202,14 +203,30 @@ def identify(
     experiments, fit_pct = _experiment_fits(problem, z)
     params = updated_parameters(job.params, est)
     return FitResult(
-        names=names, estimates=est, initial=dict(job.initial), std_error=std,
-        std_error_gn=std_gn, std_error_robust=std_rb,
-        bounds=dict(job.bounds), ci95=ci, correlation=corr, cost=float(pt.cost),
-        variance_factor=float(vf), n_residuals=n_res, dof=dof, converged=outcome.converged,
-        iterations=outcome.iterations, message=outcome.message,
-        seconds=time.perf_counter() - t_start, warnings=tuple(warnings), fit_percent=fit_pct,
-        experiments=experiments, params=params, history=outcome.history,
-        job_source=job.source, poorly_identifiable=flagged,
+        names=names,
+        estimates=est,
+        initial=dict(job.initial),
+        std_error=std,
+        std_error_gn=std_gn,
+        std_error_robust=std_rb,
+        bounds=dict(job.bounds),
+        ci95=ci,
+        correlation=corr,
+        cost=float(pt.cost),
+        variance_factor=float(vf),
+        n_residuals=n_res,
+        dof=dof,
+        converged=outcome.converged,
+        iterations=outcome.iterations,
+        message=outcome.message,
+        seconds=time.perf_counter() - t_start,
+        warnings=tuple(warnings),
+        fit_percent=fit_pct,
+        experiments=experiments,
+        params=params,
+        history=outcome.history,
+        job_source=job.source,
+        poorly_identifiable=flagged,
     )
 
 
@@ -221,21 +238,34 @@ def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Pr
                 missing.add(id(fn))
     missing = len(missing)
     if missing:
-        say(f"compiling {missing} model Function(s) with the C compiler (once; cached for later "
-            f"runs, about 10-30 s each)")
+        say(
+            f"compiling {missing} model Function(s) with the C compiler (once; cached for later "
+            f"runs, about 10-30 s each)"
+        )
     compiled_problem = Problem(job, jit=True, max_step=opts.max_step)
     compiled_problem.functions_ready()
     return compiled_problem
 
 
-def _warnings(job: IdentificationJob, problem: Problem, outcome: object, est: dict, std: dict,
-              ci: dict, corr: np.ndarray, vf: float, z: np.ndarray) -> tuple[list[str], tuple[str, ...]]:
+def _warnings(
+    job: IdentificationJob,
+    problem: Problem,
+    outcome: object,
+    est: dict,
+    std: dict,
+    ci: dict,
+    corr: np.ndarray,
+    vf: float,
+    z: np.ndarray,
+) -> tuple[list[str], tuple[str, ...]]:
     units = model_parameter_units()
     out = []
     if not outcome.converged:
-        out.append(f"not converged: {outcome.message}; the estimates are the last iterate. Raise "
-                   f"max_iter ([solver] or --max-iter), improve [initial] values or try "
-                   f"shooting = \"multiple\"")
+        out.append(
+            f"not converged: {outcome.message}; the estimates are the last iterate. Raise "
+            f"max_iter ([solver] or --max-iter), improve [initial] values or try "
+            f'shooting = "multiple"'
+        )
     ident, flagged = identifiability_warnings(job.free, est, std, ci, corr)
     out += ident
     for n in job.free:
@@ -244,15 +274,19 @@ def _warnings(job: IdentificationJob, problem: Problem, outcome: object, est: di
         tol = 1e-9 * max(abs(v), 1e-300)
         if abs(v - lo) <= tol or abs(v - hi) <= tol:
             side = "lower" if abs(v - lo) <= tol else "upper"
-            out.append(f"{n} ended at its {side} bound {v:.6g} {units[n]}: the best fit lies at or "
-                       f"beyond it and its interval ignores the bound; widen [bounds] if physical")
+            out.append(
+                f"{n} ended at its {side} bound {v:.6g} {units[n]}: the best fit lies at or "
+                f"beyond it and its interval ignores the bound; widen [bounds] if physical"
+            )
     out += _data_warnings(problem)
     if vf > 2.0:
-        out.append(f"the weighted residuals are {math.sqrt(vf):.2f} times the noise levels "
-                   f"(variance factor {vf:.3g}): the model does not explain the data down to the "
-                   f"noise (unmodelled dynamics, wrong fixed parameters, or noise levels too "
-                   f"small); the confidence intervals were widened by this factor, but "
-                   f"systematic errors are not random and may still bias the estimates")
+        out.append(
+            f"the weighted residuals are {math.sqrt(vf):.2f} times the noise levels "
+            f"(variance factor {vf:.3g}): the model does not explain the data down to the "
+            f"noise (unmodelled dynamics, wrong fixed parameters, or noise levels too "
+            f"small); the confidence intervals were widened by this factor, but "
+            f"systematic errors are not random and may still bias the estimates"
+        )
     return out, flagged
 
 
@@ -263,11 +297,13 @@ def _data_warnings(problem: Problem) -> list[str]:
         e = d.experiment
         for k, c in enumerate(e.fit):
             if d.sigma_at_floor and d.sigma_at_floor[k]:
-                out.append(f"experiment {e.name}: the noise of {c} estimated from the data is at its "
-                           f"floor ({channel_for(c).to_log(d.sigma[k]):.3g}): the channel is quantised or "
-                           f"noiseless, so its residuals dominate the fit and the intervals mean little; "
-                           f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
-                           f"sensor)")
+                out.append(
+                    f"experiment {e.name}: the noise of {c} estimated from the data is at its "
+                    f"floor ({channel_for(c).to_log(d.sigma[k]):.3g}): the channel is quantised or "
+                    f"noiseless, so its residuals dominate the fit and the intervals mean little; "
+                    f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
+                    f"sensor)"
+                )
         if d.multiple:
             continue  # every interval start is estimated
         for k, c in enumerate(e.fit):
@@ -279,10 +315,12 @@ def _data_warnings(problem: Problem) -> list[str]:
             i = d.config.state_names.index(s)
             if i in d.est_idx or not d.sigma[k] > 0:
                 continue
-            out.append(f"experiment {e.name}: {s} starts from the first logged sample of {c}, which is "
-                       f"also fitted: one noise sample ({channel_for(c).to_log(d.sigma[k]):.3g}) of start "
-                       f"error then biases the estimates; add \"{s}\" to x0 (estimate it) or leave "
-                       f"{c} out of fit")
+            out.append(
+                f"experiment {e.name}: {s} starts from the first logged sample of {c}, which is "
+                f"also fitted: one noise sample ({channel_for(c).to_log(d.sigma[k]):.3g}) of start "
+                f'error then biases the estimates; add "{s}" to x0 (estimate it) or leave '
+                f"{c} out of fit"
+            )
     return out
 
 
@@ -306,12 +344,23 @@ def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentF
             noise[c] = (float(ch.to_log(d.sigma[k])), bool(d.sigma_given[k]))
         pct[e.name] = fp
         x0 = problem.initial_state(d, z)
-        fits.append(ExperimentFit(
-            name=e.name, kind=e.kind, source=e.source, t=e.log.t,
-            u=d.W[d.config.input_index("u")], channels=e.fit, measured=np.array(meas),
-            simulated=np.array(simu), noise=noise, fit_percent=fp,
-            x0={s: float(v) for s, v in zip(d.config.state_names, x0, strict=True)},
-            shooting=e.shooting, intervals=len(d.intervals)))
+        fits.append(
+            ExperimentFit(
+                name=e.name,
+                kind=e.kind,
+                source=e.source,
+                t=e.log.t,
+                u=d.W[d.config.input_index("u")],
+                channels=e.fit,
+                measured=np.array(meas),
+                simulated=np.array(simu),
+                noise=noise,
+                fit_percent=fp,
+                x0={s: float(v) for s, v in zip(d.config.state_names, x0, strict=True)},
+                shooting=e.shooting,
+                intervals=len(d.intervals),
+            )
+        )
     return tuple(fits), pct
 
 
@@ -350,18 +399,20 @@ def write_outputs(
     """
     out = Path(out_dir)
     if out.exists() and not force:
-        raise OutputExistsError(f"output directory {out} exists; refusing to overwrite it (use "
-                                f"--force, or choose another --out)")
+        raise OutputExistsError(
+            f"output directory {out} exists; refusing to overwrite it (use --force, or choose another --out)"
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         (tmp / "params.json").write_text(result.json_text(), encoding="utf-8")
-        header = (f"Identified by pgnn-casadi from {result.job_source or 'a job built in code'}"
-                  f"\nfree: {', '.join(result.names)}; converged: {result.converged}")
+        header = (
+            f"Identified by pgnn-casadi from {result.job_source or 'a job built in code'}"
+            f"\nfree: {', '.join(result.names)}; converged: {result.converged}"
+        )
         write_parameter_file(result.params, tmp / "params.toml", header=header)
         names = [p.name for p in figures(result, tmp)] if figures is not None else []
-        (tmp / "report.md").write_text(report_markdown(result, job=job, figures=names),
-                                       encoding="utf-8")
+        (tmp / "report.md").write_text(report_markdown(result, job=job, figures=names), encoding="utf-8")
         os.chmod(tmp, 0o755)  # mkdtemp makes it private; the result is an ordinary directory
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
@@ -374,4 +425,3 @@ def write_outputs(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
-

@@ -93,15 +93,16 @@ def compiled(f: ca.Function, *, jit: bool) -> ca.Function:
     if not lib.is_file():
         cc = compiler()
         if cc is None:
-            raise ConfigurationError("jit requested but no C compiler (gcc, cc, clang or $CC) was "
-                                     "found; install one or set jit = false in [solver]")
+            raise ConfigurationError(
+                "jit requested but no C compiler (gcc, cc, clang or $CC) was "
+                "found; install one or set jit = false in [solver]"
+            )
         lib.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix="pgnn_jit_") as tmp:
             c_file = Path(tmp) / f"{f.name()}.c"
             c_file.write_text(src, encoding="utf-8")
             out = Path(tmp) / "lib.so"
-            proc = subprocess.run([cc, *FLAGS, str(c_file), "-o", str(out), "-lm"],
-                                  capture_output=True, text=True)
+            proc = subprocess.run([cc, *FLAGS, str(c_file), "-o", str(out), "-lm"], capture_output=True, text=True)
             if proc.returncode != 0:
                 raise ConfigurationError(
                     f"compiling {f.name()} with {cc} failed (set jit = false in [solver] to run "

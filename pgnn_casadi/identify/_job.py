@@ -85,13 +85,23 @@ class Shooting(enum.Enum):
 
 #: Physical kind of every channel that can be fitted or given as a noise level.
 _CHANNEL_KINDS: dict[str, str] = {
-    "x": "length", "v": "velocity", "pA": "pressure", "pB": "pressure", "F": "force",
-    "F_ext": "force", "F_p": "force", "u": "percent",
+    "x": "length",
+    "v": "velocity",
+    "pA": "pressure",
+    "pB": "pressure",
+    "F": "force",
+    "F_ext": "force",
+    "F_p": "force",
+    "u": "percent",
 }
 
 #: Physical kind of the states that ``initial_state`` may set.
 _STATE_KINDS: dict[str, str] = {
-    "x": "length", "v": "velocity", "pA": "pressure", "pB": "pressure", "F_lag": "force",
+    "x": "length",
+    "v": "velocity",
+    "pA": "pressure",
+    "pB": "pressure",
+    "F_lag": "force",
     "u_spool": "percent",
 }
 
@@ -122,10 +132,8 @@ _STATES: dict[LogKind, tuple[str, ...]] = {
     LogKind.PROCESS: ("x", "v", "pA", "pB", "F_lag"),
 }
 
-_TOP_KEYS = ("params", "valve", "free", "initial", "bounds", "noise", "spool", "solver",
-             "simulation", "experiment")
-_EXPERIMENT_KEYS = ("file", "name", "kind", "fit", "noise", "inputs", "initial_state", "x0",
-                    "shooting", "interval")
+_TOP_KEYS = ("params", "valve", "free", "initial", "bounds", "noise", "spool", "solver", "simulation", "experiment")
+_EXPERIMENT_KEYS = ("file", "name", "kind", "fit", "noise", "inputs", "initial_state", "x0", "shooting", "interval")
 _SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit")
 _SIMULATION_KEYS = ("max_step",)
 
@@ -325,15 +333,18 @@ class IdentificationJob:
     def __post_init__(self) -> None:
         object.__setattr__(self, "initial", _frozen_map(self.initial))
         object.__setattr__(self, "bounds", _frozen_map(self.bounds))
-        _validate_free(self.free, self.initial, self.bounds, self.params,
-                       f"job {self.source}" if self.source else "job")
+        _validate_free(
+            self.free, self.initial, self.bounds, self.params, f"job {self.source}" if self.source else "job"
+        )
         if not self.experiments:
-            raise IdentificationError(f"{self.source or 'job'}: no experiments; add at least one "
-                                      f"[[experiment]] with file = \"log.csv\"")
+            raise IdentificationError(
+                f'{self.source or "job"}: no experiments; add at least one [[experiment]] with file = "log.csv"'
+            )
         names = [e.name for e in self.experiments]
         if len(set(names)) != len(names):
-            raise IdentificationError(f"{self.source or 'job'}: experiment names must be unique, "
-                                      f"got {names}; give each a name = \"...\"")
+            raise IdentificationError(
+                f'{self.source or "job"}: experiment names must be unique, got {names}; give each a name = "..."'
+            )
 
     @classmethod
     def build(
@@ -370,12 +381,16 @@ def _check_names(names: Sequence[str], src: str) -> None:
     if len(set(names)) != len(names):
         raise IdentificationError(f"{src}: free lists a parameter twice: {list(names)}")
     if not names:
-        raise IdentificationError(f"{src}: free is empty; list the parameters to fit, e.g. "
-                                  f"free = [\"sigma\", \"F_c0\"]")
+        raise IdentificationError(f'{src}: free is empty; list the parameters to fit, e.g. free = ["sigma", "F_c0"]')
 
 
-def _validate_free(free: tuple[str, ...], initial: Mapping[str, float],
-                   bounds: Mapping[str, tuple[float, float]], params: ParameterSet, src: str) -> None:
+def _validate_free(
+    free: tuple[str, ...],
+    initial: Mapping[str, float],
+    bounds: Mapping[str, tuple[float, float]],
+    params: ParameterSet,
+    src: str,
+) -> None:
     _check_names(free, src)
     units = model_parameter_units()
     for n in free:
@@ -400,9 +415,7 @@ def _validate_free(free: tuple[str, ...], initial: Mapping[str, float],
                 f"[{lo!r}, {hi!r}]; change [initial] or [bounds]"
             )
         if n in _POSITIVE and x0 <= 0:
-            raise IdentificationError(
-                f"{src}: initial value of {n} must be positive, got {x0!r} {units[n]}"
-            )
+            raise IdentificationError(f"{src}: initial value of {n} must be positive, got {x0!r} {units[n]}")
 
 
 # ---------------------------------------------------------------------- loading
@@ -428,19 +441,18 @@ def _parse_solver(data: Mapping[str, Any], src: str) -> FitOptions:
     solver = _expect_table(data.get("solver", {}), src, "[solver]")
     unknown = [k for k in solver if k not in _SOLVER_KEYS]
     if unknown:
-        raise IdentificationError(f"{_where(src, '[solver]')}: unknown key(s) {', '.join(unknown)}; "
-                                  f"valid: {', '.join(_SOLVER_KEYS)}")
+        raise IdentificationError(
+            f"{_where(src, '[solver]')}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(_SOLVER_KEYS)}"
+        )
     if "max_iter" in solver:
         v = solver["max_iter"]
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise IdentificationError(f"{_where(src, 'solver.max_iter')}: expected a positive "
-                                      f"integer, got {v!r}")
+            raise IdentificationError(f"{_where(src, 'solver.max_iter')}: expected a positive integer, got {v!r}")
         kw["max_iter"] = v
     if "tolerance" in solver:
         v = solver["tolerance"]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1:
-            raise IdentificationError(f"{_where(src, 'solver.tolerance')}: expected a number in "
-                                      f"(0, 1), got {v!r}")
+            raise IdentificationError(f"{_where(src, 'solver.tolerance')}: expected a number in (0, 1), got {v!r}")
         kw["tolerance"] = float(v)
     if "shooting" in solver:
         kw["shooting"] = _parse_shooting(solver["shooting"], src, "solver.shooting")
@@ -453,8 +465,9 @@ def _parse_solver(data: Mapping[str, Any], src: str) -> FitOptions:
     sim = _expect_table(data.get("simulation", {}), src, "[simulation]")
     unknown = [k for k in sim if k not in _SIMULATION_KEYS]
     if unknown:
-        raise IdentificationError(f"{_where(src, '[simulation]')}: unknown key(s) "
-                                  f"{', '.join(unknown)}; valid: {', '.join(_SIMULATION_KEYS)}")
+        raise IdentificationError(
+            f"{_where(src, '[simulation]')}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(_SIMULATION_KEYS)}"
+        )
     if "max_step" in sim:
         kw["max_step"] = _parse_time(sim["max_step"], src, "simulation.max_step")
     return FitOptions(**kw)
@@ -465,8 +478,7 @@ def _parse_shooting(value: Any, src: str, key: str) -> Shooting:
         return Shooting(value)
     except ValueError:
         raise IdentificationError(
-            f"{_where(src, key)}: unknown shooting {value!r}; choose "
-            f"{' or '.join(repr(s.value) for s in Shooting)}"
+            f"{_where(src, key)}: unknown shooting {value!r}; choose {' or '.join(repr(s.value) for s in Shooting)}"
         ) from None
 
 
@@ -474,39 +486,48 @@ def _parse_spool(value: Any, src: str) -> SpoolDynamics:
     tbl = _expect_table(value, src, "[spool]")
     unknown = [k for k in tbl if k not in ("tau", "f_n", "zeta")]
     if unknown:
-        raise IdentificationError(f"{_where(src, '[spool]')}: unknown key(s) {', '.join(unknown)}; "
-                                  f"give tau = \"4 ms\" (first order) or f_n = \"60 Hz\" and zeta")
+        raise IdentificationError(
+            f"{_where(src, '[spool]')}: unknown key(s) {', '.join(unknown)}; "
+            f'give tau = "4 ms" (first order) or f_n = "60 Hz" and zeta'
+        )
     try:
         if "tau" in tbl:
             if "f_n" in tbl or "zeta" in tbl:
-                raise IdentificationError(f"{_where(src, '[spool]')}: give either tau (first order) "
-                                          f"or f_n and zeta (second order), not both")
+                raise IdentificationError(
+                    f"{_where(src, '[spool]')}: give either tau (first order) or f_n and zeta (second order), not both"
+                )
             return SpoolDynamics.first_order(_parse_time(tbl["tau"], src, "spool.tau"))
         if "f_n" in tbl:
             f_n = parse_quantity(tbl["f_n"], "frequency", name="spool.f_n", source=f"job {src}")
             if "zeta" not in tbl:
-                raise IdentificationError(f"{_where(src, '[spool]')}: f_n needs its damping ratio, e.g. "
-                                          f"zeta = 0.7 (from the valve data sheet's phase at f_n); the "
-                                          f"spool model is declared, not fitted, so nothing is assumed")
+                raise IdentificationError(
+                    f"{_where(src, '[spool]')}: f_n needs its damping ratio, e.g. "
+                    f"zeta = 0.7 (from the valve data sheet's phase at f_n); the "
+                    f"spool model is declared, not fitted, so nothing is assumed"
+                )
             zeta = parse_quantity(tbl["zeta"], "dimensionless", name="spool.zeta", source=f"job {src}")
             return SpoolDynamics.second_order(f_n, zeta)
     except ConfigurationError as exc:
         raise IdentificationError(f"{_where(src, '[spool]')}: {exc}") from None
-    raise IdentificationError(f"{_where(src, '[spool]')}: give tau = \"4 ms\" (first order) or "
-                              f"f_n = \"60 Hz\" with zeta = 0.7 (second order)")
+    raise IdentificationError(
+        f'{_where(src, "[spool]")}: give tau = "4 ms" (first order) or f_n = "60 Hz" with zeta = 0.7 (second order)'
+    )
 
 
 #: An example pair of bounds per parameter kind, for error messages.
 _EXAMPLE_BOUNDS: dict[str, str] = {
-    "damping": '"0 N*s/m", "5000 N*s/m"', "force": '"0 N", "2000 N"', "velocity": '"0.1 mm/s", "10 mm/s"',
-    "leakage": '"0 L/(min*bar)", "0.1 L/(min*bar)"', "pressure": '"1e8 Pa", "2e9 Pa"',
-    "mass": '"1 kg", "100 kg"', "dimensionless": '"0.5", "1.5"',
+    "damping": '"0 N*s/m", "5000 N*s/m"',
+    "force": '"0 N", "2000 N"',
+    "velocity": '"0.1 mm/s", "10 mm/s"',
+    "leakage": '"0 L/(min*bar)", "0.1 L/(min*bar)"',
+    "pressure": '"1e8 Pa", "2e9 Pa"',
+    "mass": '"1 kg", "100 kg"',
+    "dimensionless": '"0.5", "1.5"',
 }
 
 
 def _parse_param_value(name: str, value: Any, src: str, key: str) -> float:
-    return parse_quantity(value, model_parameter_kind(name), name=f"{key}.{name}",
-                          source=f"job {src}")
+    return parse_quantity(value, model_parameter_kind(name), name=f"{key}.{name}", source=f"job {src}")
 
 
 def _parse_noise(tbl: Any, src: str, key: str) -> dict[str, float]:
@@ -516,15 +537,14 @@ def _parse_noise(tbl: Any, src: str, key: str) -> dict[str, float]:
         try:
             ch = channel_for(col)
         except KeyError:
-            raise IdentificationError(f"{_where(src, key)}: unknown channel {col!r}; use log column "
-                                      f"names such as pA_bar, v_mm_s") from None
+            raise IdentificationError(
+                f"{_where(src, key)}: unknown channel {col!r}; use log column names such as pA_bar, v_mm_s"
+            ) from None
         if ch.si_name not in _CHANNEL_KINDS:
             raise IdentificationError(f"{_where(src, key)}: channel {col!r} cannot be fitted")
-        sigma = parse_quantity(val, _CHANNEL_KINDS[ch.si_name], name=f"{key}.{col}",
-                               source=f"job {src}")
+        sigma = parse_quantity(val, _CHANNEL_KINDS[ch.si_name], name=f"{key}.{col}", source=f"job {src}")
         if not sigma > 0:
-            raise IdentificationError(f"{_where(src, key)}: noise level of {col} must be positive, "
-                                      f"got {val!r}")
+            raise IdentificationError(f"{_where(src, key)}: noise level of {col} must be positive, got {val!r}")
         out[ch.column] = sigma
     return out
 
@@ -576,11 +596,13 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
     base_dir = path.parent
     unknown = [k for k in data if k not in _TOP_KEYS]
     if unknown:
-        raise IdentificationError(f"job {src}: unknown key(s) {', '.join(map(repr, unknown))}; "
-                                  f"valid: {', '.join(_TOP_KEYS)}")
+        raise IdentificationError(
+            f"job {src}: unknown key(s) {', '.join(map(repr, unknown))}; valid: {', '.join(_TOP_KEYS)}"
+        )
     if "params" not in data:
-        raise IdentificationError(f"job {src}: missing params; add params = \"paper\" or the path "
-                                  f"of a parameter TOML file")
+        raise IdentificationError(
+            f'job {src}: missing params; add params = "paper" or the path of a parameter TOML file'
+        )
     pval = data["params"]
     if not isinstance(pval, str):
         raise IdentificationError(f"{_where(src, 'params')}: expected a string, got {pval!r}")
@@ -592,13 +614,13 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
         valve = ValveCharacteristic.from_csv(_resolve(base_dir, vv))
         valve = dataclasses.replace(valve, dp_smooth=params.valve.dp_smooth)
         op = params.operating_point
-        params = params.replace(valve=valve, operating_point=dataclasses.replace(
-            op, QL_hat=None, C_q=None, C_qp=None))
+        params = params.replace(valve=valve, operating_point=dataclasses.replace(op, QL_hat=None, C_q=None, C_qp=None))
 
     free = data.get("free")
     if not isinstance(free, list) or not all(isinstance(f, str) for f in free):
-        raise IdentificationError(f"{_where(src, 'free')}: expected a list of parameter names, e.g. "
-                                  f"free = [\"sigma\", \"F_c0\"], got {free!r}")
+        raise IdentificationError(
+            f'{_where(src, "free")}: expected a list of parameter names, e.g. free = ["sigma", "F_c0"], got {free!r}'
+        )
     free_t = tuple(free)
     _check_names(free_t, f"job {src}")
 
@@ -606,27 +628,37 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
     initial: dict[str, float] = {n: base[n] for n in free_t}
     for n, v in _expect_table(data.get("initial", {}), src, "[initial]").items():
         if n not in MODEL_PARAMETERS:
-            raise IdentificationError(f"{_where(src, '[initial]')}: unknown parameter {n!r}; valid "
-                                      f"names: {', '.join(MODEL_PARAMETERS)}")
+            raise IdentificationError(
+                f"{_where(src, '[initial]')}: unknown parameter {n!r}; valid names: {', '.join(MODEL_PARAMETERS)}"
+            )
         if n not in free_t:
-            raise IdentificationError(f"{_where(src, '[initial]')}: {n} is not in free; add it to "
-                                      f"free, or set its fixed value in the parameter file")
+            raise IdentificationError(
+                f"{_where(src, '[initial]')}: {n} is not in free; add it to "
+                f"free, or set its fixed value in the parameter file"
+            )
         initial[n] = _parse_param_value(n, v, src, "initial")
     bounds: dict[str, tuple[float, float]] = {n: physical_bounds(n) for n in free_t}
     for n, v in _expect_table(data.get("bounds", {}), src, "[bounds]").items():
         if n not in MODEL_PARAMETERS:
-            raise IdentificationError(f"{_where(src, '[bounds]')}: unknown parameter {n!r}; valid "
-                                      f"names: {', '.join(MODEL_PARAMETERS)}")
+            raise IdentificationError(
+                f"{_where(src, '[bounds]')}: unknown parameter {n!r}; valid names: {', '.join(MODEL_PARAMETERS)}"
+            )
         if n not in free_t:
-            raise IdentificationError(f"{_where(src, '[bounds]')}: {n} is not in free; bounds "
-                                      f"apply to fitted parameters only")
+            raise IdentificationError(
+                f"{_where(src, '[bounds]')}: {n} is not in free; bounds apply to fitted parameters only"
+            )
         ex = _EXAMPLE_BOUNDS.get(model_parameter_kind(n), '"0 N", "2000 N"')
         if not isinstance(v, list) or len(v) != 2:
-            raise IdentificationError(f"{_where(src, f'bounds.{n}')}: expected [lower, upper] with "
-                                      f"units, e.g. [{ex}] (\"inf\" for no upper bound), got {v!r}")
+            raise IdentificationError(
+                f"{_where(src, f'bounds.{n}')}: expected [lower, upper] with "
+                f'units, e.g. [{ex}] ("inf" for no upper bound), got {v!r}'
+            )
         lo = _parse_param_value(n, v[0], src, "bounds")
-        hi = math.inf if isinstance(v[1], str) and v[1].strip().lower() in ("inf", "+inf") \
+        hi = (
+            math.inf
+            if isinstance(v[1], str) and v[1].strip().lower() in ("inf", "+inf")
             else _parse_param_value(n, v[1], src, "bounds")
+        )
         bounds[n] = (lo, hi)
 
     options = _parse_solver(data, src)
@@ -635,18 +667,19 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
 
     exps = data.get("experiment")
     if exps is None:
-        raise IdentificationError(f"job {src}: no experiments; add [[experiment]] tables with "
-                                  f"file = \"log.csv\" and kind = \"free\"")
+        raise IdentificationError(
+            f'job {src}: no experiments; add [[experiment]] tables with file = "log.csv" and kind = "free"'
+        )
     if not isinstance(exps, list):
-        raise IdentificationError(f"job {src}: experiment must be an array of tables "
-                                  f"([[experiment]]), got {type(exps).__name__}")
+        raise IdentificationError(
+            f"job {src}: experiment must be an array of tables ([[experiment]]), got {type(exps).__name__}"
+        )
     experiments = []
     used: dict[str, int] = {}
     for i, e in enumerate(exps):
         experiments.append(_parse_experiment(e, i, src, base_dir, noise, options, used))
     try:
-        return IdentificationJob(params, free_t, initial, bounds, tuple(experiments), spool,
-                                 options, src)
+        return IdentificationJob(params, free_t, initial, bounds, tuple(experiments), spool, options, src)
     except PgnnError:
         raise
     except Exception as exc:  # pragma: no cover - defensive
@@ -659,21 +692,26 @@ def _resolve(base: Path, p: str) -> Path:
 
 
 def _parse_experiment(
-    e: Any, i: int, src: str, base_dir: Path, noise: Mapping[str, float], options: FitOptions,
+    e: Any,
+    i: int,
+    src: str,
+    base_dir: Path,
+    noise: Mapping[str, float],
+    options: FitOptions,
     used: dict[str, int],
 ) -> LoggedExperiment:
     key = f"experiment {i + 1}"
     tbl = _expect_table(e, src, key)
     unknown = [k for k in tbl if k not in _EXPERIMENT_KEYS]
     if unknown:
-        raise IdentificationError(f"{_where(src, key)}: unknown key(s) {', '.join(unknown)}; valid: "
-                                  f"{', '.join(_EXPERIMENT_KEYS)}")
+        raise IdentificationError(
+            f"{_where(src, key)}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(_EXPERIMENT_KEYS)}"
+        )
     if "file" not in tbl or not isinstance(tbl["file"], str):
-        raise IdentificationError(f"{_where(src, key)}: give the log as file = \"name.csv\"")
+        raise IdentificationError(f'{_where(src, key)}: give the log as file = "name.csv"')
     file = _resolve(base_dir, tbl["file"])
     if not file.is_file():
-        raise InputFileError(f"{_where(src, key)}: log file {file} not found (paths are relative "
-                             f"to the job file)")
+        raise InputFileError(f"{_where(src, key)}: log file {file} not found (paths are relative to the job file)")
     kind_v = tbl.get("kind", "free")
     try:
         kind = LogKind(kind_v)
@@ -717,7 +755,7 @@ def _parse_experiment(
                 raise IdentificationError(
                     f"{where}: a prescribed_motion experiment needs the motion: column {col} is "
                     f"missing; log it or give it as a constant, e.g. inputs = {{ {n} = "
-                    f"\"0 {'mm' if n == 'x' else 'm/s'}\" }}"
+                    f'"0 {"mm" if n == "x" else "m/s"}" }}'
                 )
 
     # fitted channels
@@ -725,18 +763,22 @@ def _parse_experiment(
     if "fit" in tbl:
         fit = tbl["fit"]
         if not isinstance(fit, list) or not fit or not all(isinstance(c, str) for c in fit):
-            raise IdentificationError(f"{where}: fit must be a non-empty list of log columns, e.g. "
-                                      f"fit = [\"v_mm_s\", \"pA_bar\"]")
+            raise IdentificationError(
+                f'{where}: fit must be a non-empty list of log columns, e.g. fit = ["v_mm_s", "pA_bar"]'
+            )
         for c in fit:
             try:
                 si = channel_for(c).si_name
             except KeyError:
-                raise IdentificationError(f"{where}: fit channel {c!r} is not a known log column; "
-                                          f"fittable here: {_cols(fittable)}") from None
+                raise IdentificationError(
+                    f"{where}: fit channel {c!r} is not a known log column; fittable here: {_cols(fittable)}"
+                ) from None
             if si not in fittable:
-                raise IdentificationError(f"{where}: channel {c} cannot be fitted in a {kind.value} "
-                                          f"experiment (it is an input or not simulated); fittable: "
-                                          f"{_cols(fittable)}")
+                raise IdentificationError(
+                    f"{where}: channel {c} cannot be fitted in a {kind.value} "
+                    f"experiment (it is an input or not simulated); fittable: "
+                    f"{_cols(fittable)}"
+                )
             if c not in log:
                 raise IdentificationError(
                     f"{where}: fit channel {c} is missing from the log (columns: "
@@ -746,12 +788,13 @@ def _parse_experiment(
             raise IdentificationError(f"{where}: fit lists a channel twice: {fit}")
         fit_t = tuple(fit)
     else:
-        fit_t = tuple(channel_for(s).column for s in _DEFAULT_FIT[kind]
-                      if channel_for(s).column in log)
+        fit_t = tuple(channel_for(s).column for s in _DEFAULT_FIT[kind] if channel_for(s).column in log)
         if not fit_t:
-            raise IdentificationError(f"{where}: the log has none of the state channels "
-                                      f"{_cols(_DEFAULT_FIT[kind])}; name the channels to fit with "
-                                      f"fit = [...]")
+            raise IdentificationError(
+                f"{where}: the log has none of the state channels "
+                f"{_cols(_DEFAULT_FIT[kind])}; name the channels to fit with "
+                f"fit = [...]"
+            )
 
     # noise levels
     exp_noise = dict(noise)
@@ -763,8 +806,9 @@ def _parse_experiment(
     init: dict[str, float] = {}
     for n, v in _expect_table(tbl.get("initial_state", {}), src, f"{key}.initial_state").items():
         if n not in states:
-            raise IdentificationError(f"{where}: initial_state.{n} is not a state of a {kind.value} "
-                                      f"experiment; states: {', '.join(states)}")
+            raise IdentificationError(
+                f"{where}: initial_state.{n} is not a state of a {kind.value} experiment; states: {', '.join(states)}"
+            )
         init[n] = parse_quantity(v, _STATE_KINDS[n], name=f"initial_state.{n}", source=f"job {src}")
     x0 = tbl.get("x0", "log")
     if x0 == "log":
@@ -774,29 +818,41 @@ def _parse_experiment(
     elif isinstance(x0, list) and all(isinstance(s, str) for s in x0):
         for s in x0:
             if s not in states:
-                raise IdentificationError(f"{where}: x0 names {s!r}, not a state of a {kind.value} "
-                                          f"experiment; states: {', '.join(states)}")
+                raise IdentificationError(
+                    f"{where}: x0 names {s!r}, not a state of a {kind.value} experiment; states: {', '.join(states)}"
+                )
             if s in init:
-                raise IdentificationError(f"{where}: state {s} is both given in initial_state and "
-                                          f"listed for estimation in x0; keep one")
+                raise IdentificationError(
+                    f"{where}: state {s} is both given in initial_state and listed for estimation in x0; keep one"
+                )
         est = tuple(x0)
     else:
-        raise IdentificationError(f"{where}: x0 must be \"log\", \"estimate\" or a list of state "
-                                  f"names, got {x0!r}")
+        raise IdentificationError(f'{where}: x0 must be "log", "estimate" or a list of state names, got {x0!r}')
     for s in states:
         if s in init or s == "F_lag":
             continue
         col = channel_for(s).column
         if col not in log:
-            raise IdentificationError(f"{where}: initial state {s} cannot be taken from the log (no "
-                                      f"column {col}); give initial_state.{s} with units")
+            raise IdentificationError(
+                f"{where}: initial state {s} cannot be taken from the log (no "
+                f"column {col}); give initial_state.{s} with units"
+            )
 
-    shooting = (_parse_shooting(tbl["shooting"], src, f"{key}.shooting") if "shooting" in tbl
-                else options.shooting)
-    interval = (_parse_time(tbl["interval"], src, f"{key}.interval") if "interval" in tbl
-                else options.interval)
-    return LoggedExperiment(name, kind, log, str(file), fit_t, _frozen_map(exp_noise),
-                      _frozen_map(inputs), _frozen_map(init), est, shooting, interval)
+    shooting = _parse_shooting(tbl["shooting"], src, f"{key}.shooting") if "shooting" in tbl else options.shooting
+    interval = _parse_time(tbl["interval"], src, f"{key}.interval") if "interval" in tbl else options.interval
+    return LoggedExperiment(
+        name,
+        kind,
+        log,
+        str(file),
+        fit_t,
+        _frozen_map(exp_noise),
+        _frozen_map(inputs),
+        _frozen_map(init),
+        est,
+        shooting,
+        interval,
+    )
 
 
 def _cols(si_names: Sequence[str]) -> str:
@@ -826,18 +882,29 @@ def make_experiment(
     >>> make_experiment(tr, name="rest").fit
     ('x_mm', 'v_mm_s', 'pA_bar', 'pB_bar')
     """
-    fit_t = tuple(fit) if fit is not None else tuple(
-        channel_for(s).column for s in _DEFAULT_FIT[kind] if channel_for(s).column in log)
+    fit_t = (
+        tuple(fit)
+        if fit is not None
+        else tuple(channel_for(s).column for s in _DEFAULT_FIT[kind] if channel_for(s).column in log)
+    )
     for c in fit_t:
         if c not in log:
             raise IdentificationError(f"experiment {name}: fit channel {c} is missing from the log")
         if channel_for(c).si_name not in FITTABLE[kind]:
-            raise IdentificationError(f"experiment {name}: channel {c} cannot be fitted in a "
-                                      f"{kind.value} experiment")
-    return LoggedExperiment(name, kind, log, "", fit_t, _frozen_map({k: float(v) for k, v in
-                                                               (noise or {}).items()}),
-                      _frozen_map(dict(inputs or {})), _frozen_map(dict(initial_state or {})),
-                      tuple(estimate_x0), shooting, float(interval))
+            raise IdentificationError(f"experiment {name}: channel {c} cannot be fitted in a {kind.value} experiment")
+    return LoggedExperiment(
+        name,
+        kind,
+        log,
+        "",
+        fit_t,
+        _frozen_map({k: float(v) for k, v in (noise or {}).items()}),
+        _frozen_map(dict(inputs or {})),
+        _frozen_map(dict(initial_state or {})),
+        tuple(estimate_x0),
+        shooting,
+        float(interval),
+    )
 
 
 __all__ += ["FITTABLE", "make_experiment"]

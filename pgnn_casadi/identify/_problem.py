@@ -60,13 +60,30 @@ __all__ = [
 ]
 
 #: Scale of each state in the unknowns (SI): 1 cm, 1 cm/s, 1 bar, 100 N, 1 %, 1000 %/s.
-STATE_SCALES: dict[str, float] = {"x": 1e-2, "v": 1e-2, "pA": 1e5, "pB": 1e5, "pA2": 1e5,
-                                  "pB2": 1e5, "F_lag": 1e2, "u_spool": 1.0, "du_spool": 1e3}
+STATE_SCALES: dict[str, float] = {
+    "x": 1e-2,
+    "v": 1e-2,
+    "pA": 1e5,
+    "pB": 1e5,
+    "pA2": 1e5,
+    "pB2": 1e5,
+    "F_lag": 1e2,
+    "u_spool": 1.0,
+    "du_spool": 1e3,
+}
 
 #: Typical magnitude per physical kind, used to scale a parameter whose start value is zero.
 _KIND_SCALES: dict[str, float] = {
-    "mass": 1.0, "area": 1e-3, "pressure": 1e5, "volume": 1e-4, "leakage": 1e-12,
-    "damping": 1e3, "force": 1e2, "velocity": 1e-3, "time": 1e-3, "length": 1e-1,
+    "mass": 1.0,
+    "area": 1e-3,
+    "pressure": 1e5,
+    "volume": 1e-4,
+    "leakage": 1e-12,
+    "damping": 1e3,
+    "force": 1e2,
+    "velocity": 1e-3,
+    "time": 1e-3,
+    "length": 1e-1,
     "dimensionless": 1.0,
 }
 
@@ -102,14 +119,21 @@ def estimate_noise(y: np.ndarray) -> float:
 
 # ---------------------------------------------------------------------- CasADi functions
 def _configuration(kind: LogKind, params: ParameterSet, spool: SpoolDynamics | None) -> Configuration:
-    cls = {LogKind.FREE: FreeCylinder, LogKind.PRESCRIBED_MOTION: PrescribedMotion,
-           LogKind.PROCESS: Process}[kind]
+    cls = {LogKind.FREE: FreeCylinder, LogKind.PRESCRIBED_MOTION: PrescribedMotion, LogKind.PROCESS: Process}[kind]
     return cls(params, options=ModelOptions(), spool=spool)
 
 
 def _sample_functions(
-    kind: LogKind, valve: ValveCharacteristic, stroke: float, spool: SpoolDynamics | None,
-    fs: float, max_step: float, out_idx: tuple[int, ...], nd: int, jit: bool, params: ParameterSet,
+    kind: LogKind,
+    valve: ValveCharacteristic,
+    stroke: float,
+    spool: SpoolDynamics | None,
+    fs: float,
+    max_step: float,
+    out_idx: tuple[int, ...],
+    nd: int,
+    jit: bool,
+    params: ParameterSet,
 ) -> tuple[ca.Function, ca.Function]:
     """``sample(x, w, p) -> (x_next, y)`` and ``sens_sample(x, S, w, p, D) -> (x_next, S_next, y, dy)``.
 
@@ -127,8 +151,15 @@ def _compiled_pair(plain: ca.Function, sens: ca.Function, jit: bool) -> tuple[ca
 
 @functools.lru_cache(maxsize=64)
 def _symbolic_functions(
-    kind: LogKind, valve: ValveCharacteristic, stroke: float, spool: SpoolDynamics | None,
-    fs: float, max_step: float, out_idx: tuple[int, ...], nd: int, params: ParameterSet,
+    kind: LogKind,
+    valve: ValveCharacteristic,
+    stroke: float,
+    spool: SpoolDynamics | None,
+    fs: float,
+    max_step: float,
+    out_idx: tuple[int, ...],
+    nd: int,
+    params: ParameterSet,
 ) -> tuple[ca.Function, ca.Function]:
     cfg = _configuration(kind, params, spool)
     sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
@@ -148,23 +179,28 @@ def _symbolic_functions(
     S_next = ca.jtimes(x_next, xp, seeds)
     dy = ca.jtimes(y, xp, seeds)
     outs = ca.cse([x_next, S_next, y, dy])
-    sens = ca.Function(f"id_sens_{tag}", [x, S, w, p, D], outs, ["x", "S", "w", "p", "D"],
-                       ["x_next", "S_next", "y", "dy"])
+    sens = ca.Function(
+        f"id_sens_{tag}", [x, S, w, p, D], outs, ["x", "S", "w", "p", "D"], ["x_next", "S_next", "y", "dy"]
+    )
     return plain, sens
 
 
 @functools.lru_cache(maxsize=64)
-def _simulator(kind: LogKind, valve: ValveCharacteristic, stroke: float,
-               spool: SpoolDynamics | None, fs: float, max_step: float,
-               params: ParameterSet) -> Simulator:
+def _simulator(
+    kind: LogKind,
+    valve: ValveCharacteristic,
+    stroke: float,
+    spool: SpoolDynamics | None,
+    fs: float,
+    max_step: float,
+    params: ParameterSet,
+) -> Simulator:
     """A Simulator of the configuration (for the initial and final simulations), cached."""
     return Simulator(_configuration(kind, params, spool), SimulationSettings(fs=fs, max_step=max_step))
 
 
 @functools.lru_cache(maxsize=256)
-def _horizons(
-    plain: ca.Function, sens: ca.Function, n: int, k: int
-) -> tuple[ca.Function, ca.Function]:
+def _horizons(plain: ca.Function, sens: ca.Function, n: int, k: int) -> tuple[ca.Function, ca.Function]:
     """Simulation and sensitivity over ``k`` intervals of ``n`` samples (mapaccum, then map)."""
     nx = plain.size1_in(0)
     nw = plain.size1_in(1)
@@ -180,8 +216,13 @@ def _horizons(
     D = ca.MX.sym("D", npar, nd)
     acc_s = sens.mapaccum("id_acc_sens", n, 2)
     Xs, Ss, Ys, dYs = acc_s(x0, S0, W, ca.repmat(p, 1, n), ca.repmat(D, 1, n))
-    sen = ca.Function("id_sensitivity", [x0, S0, W, p, D], [Ys, dYs, Xs[:, n - 1], Ss[:, -nd:]],
-                      ["x0", "S0", "W", "p", "D"], ["Y", "dY", "x_end", "S_end"])
+    sen = ca.Function(
+        "id_sensitivity",
+        [x0, S0, W, p, D],
+        [Ys, dYs, Xs[:, n - 1], Ss[:, -nd:]],
+        ["x0", "S0", "W", "p", "D"],
+        ["Y", "dY", "x_end", "S_end"],
+    )
     if k > 1:
         sim = sim.map(k)
         sen = sen.map(k)
@@ -257,8 +298,9 @@ def _inputs(exp: LoggedExperiment, cfg: Configuration) -> np.ndarray:
         elif name == "F_ext":
             W[i] = 0.0
         else:  # load_job checks this; jobs built in code may not
-            raise IdentificationError(f"experiment {exp.name}: input {name} "
-                                      f"({channel_for(name).column}) is missing from the log")
+            raise IdentificationError(
+                f"experiment {exp.name}: input {name} ({channel_for(name).column}) is missing from the log"
+            )
     return W
 
 
@@ -275,8 +317,9 @@ def _initial_state(exp: LoggedExperiment, cfg: Configuration, W: np.ndarray) -> 
         elif channel_for(s).column in log:
             x0[i] = float(log.si(s)[0])
         else:
-            raise IdentificationError(f"experiment {exp.name}: initial state {s} has no logged "
-                                      f"channel; give it as initial_state.{s}")
+            raise IdentificationError(
+                f"experiment {exp.name}: initial state {s} has no logged channel; give it as initial_state.{s}"
+            )
     return x0
 
 
@@ -314,8 +357,20 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
     x0 = _initial_state(exp, cfg, W)
     est_idx = tuple(cfg.state_names.index(s) for s in exp.estimate_x0)
     x_scale = np.array([STATE_SCALES.get(s, 1.0) for s in cfg.state_names])
-    return ExperimentData(exp, cfg, W, Y, out_idx, sigma, tuple(given), x0, est_idx, x_scale,
-                          _intervals(len(exp.log), exp), tuple(at_floor))
+    return ExperimentData(
+        exp,
+        cfg,
+        W,
+        Y,
+        out_idx,
+        sigma,
+        tuple(given),
+        x0,
+        est_idx,
+        x_scale,
+        _intervals(len(exp.log), exp),
+        tuple(at_floor),
+    )
 
 
 # ---------------------------------------------------------------------- the problem
@@ -382,14 +437,30 @@ class Problem:
     def _build(self, d: ExperimentData) -> tuple[ca.Function, ca.Function]:
         nd = self.n_theta + len(d.state_dirs)
         exp = d.experiment
-        return _sample_functions(exp.kind, self.job.params.valve, self.job.params.stroke,
-                                 self.job.spool, float(exp.fs), float(self.max_step), d.out_idx, nd,
-                                 self.jit, self.job.params)
+        return _sample_functions(
+            exp.kind,
+            self.job.params.valve,
+            self.job.params.stroke,
+            self.job.spool,
+            float(exp.fs),
+            float(self.max_step),
+            d.out_idx,
+            nd,
+            self.jit,
+            self.job.params,
+        )
 
     def _sim(self, d: ExperimentData) -> Simulator:
         e = d.experiment
-        return _simulator(e.kind, self.job.params.valve, self.job.params.stroke, self.job.spool,
-                          float(e.fs), float(self.max_step), self.job.params)
+        return _simulator(
+            e.kind,
+            self.job.params.valve,
+            self.job.params.stroke,
+            self.job.spool,
+            float(e.fs),
+            float(self.max_step),
+            self.job.params,
+        )
 
     def functions_ready(self) -> None:
         """Build (and compile) every Function now."""
@@ -415,7 +486,7 @@ class Problem:
                 z[est0 + j] = d.x0[i] / d.x_scale[i]
             if d.multiple:
                 X = self._node_guess(d, z)
-                z[nodes: nodes + X.size] = (X / d.x_scale[:, None]).T.ravel()
+                z[nodes : nodes + X.size] = (X / d.x_scale[:, None]).T.ravel()
         return z
 
     def _node_guess(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
@@ -474,15 +545,13 @@ class Problem:
         row0 = 0
         channel_ss = []
         score_list = []
-        for d, (plain, sens), (est0, nodes) in zip(self.data, self._functions, self.offsets,
-                                                   strict=True):
+        for d, (plain, sens), (est0, nodes) in zip(self.data, self._functions, self.offsets, strict=True):
             nx = d.config.nx
             K = len(d.intervals)
             starts = np.empty((nx, K))
             starts[:, 0] = self.initial_state(d, z)
             if K > 1:
-                starts[:, 1:] = (z[nodes: nodes + nx * (K - 1)].reshape(K - 1, nx)
-                                 * d.x_scale).T
+                starts[:, 1:] = (z[nodes : nodes + nx * (K - 1)].reshape(K - 1, nx) * d.x_scale).T
             sdirs = d.state_dirs
             nd = nt + len(sdirs)
             # global index of every local direction, per interval
@@ -506,7 +575,7 @@ class Problem:
                 e_scores = np.zeros((d.Y.shape[1], e_idx.size))
             for idx, count, n in self._groups(d):
                 sim_f, sen_f = _horizons(plain, sens, n, count)
-                W = np.hstack([d.W[:, d.intervals[i][0]: d.intervals[i][0] + n] for i in idx])
+                W = np.hstack([d.W[:, d.intervals[i][0] : d.intervals[i][0] + n] for i in idx])
                 x_st = starts[:, idx]
                 if jacobian:
                     S0k = np.hstack([S0 if i == 0 else _node_seed(S0, nt, d.x_scale) for i in idx])
@@ -519,14 +588,14 @@ class Problem:
                 x_end = np.array(x_end)
                 for a, i in enumerate(idx):
                     s0 = d.intervals[i][0]
-                    Yi = Y[:, a * n:(a + 1) * n]
-                    r = (Yi - d.Y[:, s0:s0 + n]) / d.sigma[:, None]
+                    Yi = Y[:, a * n : (a + 1) * n]
+                    r = (Yi - d.Y[:, s0 : s0 + n]) / d.sigma[:, None]
                     if not np.all(np.isfinite(r)):
                         raise _NonFinite(d.experiment.name)
                     ss += np.sum(r * r, axis=1)
                     ends[:, i] = x_end[:, a]
                     if jacobian:
-                        J = dY[:, a * n * nd:(a + 1) * n * nd].reshape(len(d.out_idx), n, nd)
+                        J = dY[:, a * n * nd : (a + 1) * n * nd].reshape(len(d.out_idx), n, nd)
                         J = (J / d.sigma[:, None, None]).reshape(-1, nd)
                         keep = gidx[i] >= 0
                         gi = gidx[i][keep]
@@ -535,8 +604,8 @@ class Problem:
                         g[gi] += Jk.T @ r.ravel()
                         # per-sample scores for the robust covariance
                         sk = np.einsum("ckd,ck->kd", Jk.reshape(r.shape[0], n, -1), r)
-                        e_scores[s0:s0 + n][:, np.searchsorted(e_idx, gi)] += sk
-                        S_ends[i] = S_end[:, a * nd:(a + 1) * nd]
+                        e_scores[s0 : s0 + n][:, np.searchsorted(e_idx, gi)] += sk
+                        S_ends[i] = S_end[:, a * nd : (a + 1) * nd]
             cost += 0.5 * float(ss.sum())
             channel_ss.append(ss)
             if jacobian:
@@ -565,8 +634,14 @@ class Problem:
             return Linearization(cost, c, channel_ss=tuple(channel_ss))
         import scipy.sparse as sp
 
-        C = sp.csr_matrix((np.concatenate(C_vals), (np.concatenate(C_rows), np.concatenate(C_cols))),
-                          shape=(self.n_constraints, self.nz)) if C_vals else None
+        C = (
+            sp.csr_matrix(
+                (np.concatenate(C_vals), (np.concatenate(C_rows), np.concatenate(C_cols))),
+                shape=(self.n_constraints, self.nz),
+            )
+            if C_vals
+            else None
+        )
         return Linearization(cost, c, g, H, C, tuple(channel_ss), tuple(score_list))
 
     # ------------------------------------------------------------- final simulation
@@ -586,7 +661,7 @@ def _node_seed(S0: np.ndarray, nt: int, x_scale: np.ndarray) -> np.ndarray:
     """Seed of an interval starting at a free node: identity (scaled) on every state."""
     S = np.zeros_like(S0)
     nx = S0.shape[0]
-    S[:, nt:nt + nx] = np.diag(x_scale)
+    S[:, nt : nt + nx] = np.diag(x_scale)
     return S
 
 
@@ -601,4 +676,3 @@ class _NonFinite(Exception):
 def build_problem(job: IdentificationJob, *, jit: bool, max_step: float) -> Problem:
     """The :class:`Problem` of ``job``."""
     return Problem(job, jit=jit, max_step=max_step)
-

@@ -48,32 +48,30 @@ __all__ = [
 #: Which experiment identifies each parameter (used in the identifiability warnings).
 EXPERIMENT_ADVICE: dict[str, str] = {
     "sigma": "valve steps of several amplitudes (different steady velocities; the viscous "
-             "coefficient is the slope of friction force over velocity)",
+    "coefficient is the slope of friction force over velocity)",
     "F_c0": "valve steps in both directions at several amplitudes (the Coulomb force is the "
-            "friction offset at zero velocity)",
+    "friction offset at zero velocity)",
     "F_s0": "slow-speed ramps of the valve opening through break-away (|v| below a few c_s) or "
-            "break-away tests from rest; above about 5 c_s the Stribeck term has vanished, so step "
-            "responses barely see it",
+    "break-away tests from rest; above about 5 c_s the Stribeck term has vanished, so step "
+    "responses barely see it",
     "c_s": "slow-speed ramps of the valve opening through break-away (|v| below a few c_s) or "
-           "break-away tests from rest; above about 5 c_s the Stribeck term has vanished, so step "
-           "responses barely see it",
-    "C_i": "a blocked-piston pressure test (kind = \"prescribed_motion\", inputs = { v = \"0 m/s\" }):"
-           " pressurise one chamber with a small opening, close the valve and let the pressures "
-           "relax through C_i",
-    "C_e": "a blocked-piston test with chamber B pressurised and the valve closed (chamber B "
-           "drains through C_e only)",
-    "beta": "fast pressure transients at a blocked piston (valve steps; dp/dt = beta/V times the "
-            "valve flow)",
+    "break-away tests from rest; above about 5 c_s the Stribeck term has vanished, so step "
+    "responses barely see it",
+    "C_i": 'a blocked-piston pressure test (kind = "prescribed_motion", inputs = { v = "0 m/s" }):'
+    " pressurise one chamber with a small opening, close the valve and let the pressures "
+    "relax through C_i",
+    "C_e": "a blocked-piston test with chamber B pressurised and the valve closed (chamber B drains through C_e only)",
+    "beta": "fast pressure transients at a blocked piston (valve steps; dp/dt = beta/V times the valve flow)",
     "m": "large, fast valve steps with velocity logged at a high rate (the acceleration phase)",
     "tau_ext": "process logs that push through the yield force with a rising force (kind = "
-               "\"process\"), with the pushing or external force logged",
-    "F_yield": "process logs that push through the yield force (kind = \"process\"), with the "
-               "pushing or external force logged",
-    "valve_gain": "steps at several openings with the velocity logged (steady velocity = valve "
-                  "flow / piston area)",
+    '"process"), with the pushing or external force logged',
+    "F_yield": 'process logs that push through the yield force (kind = "process"), with the '
+    "pushing or external force logged",
+    "valve_gain": "steps at several openings with the velocity logged (steady velocity = valve flow / piston area)",
 }
-_MEASURE = ("measure it directly (datasheet or geometry): step responses see it only in "
-            "combination with other parameters")
+_MEASURE = (
+    "measure it directly (datasheet or geometry): step responses see it only in combination with other parameters"
+)
 
 
 def nrmse_fit(measured: Sequence[float] | np.ndarray, simulated: Sequence[float] | np.ndarray) -> float:
@@ -218,11 +216,9 @@ class FitResult:
     poorly_identifiable: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        for f in ("estimates", "initial", "std_error", "std_error_gn", "std_error_robust", "bounds",
-                  "ci95"):
+        for f in ("estimates", "initial", "std_error", "std_error_gn", "std_error_robust", "bounds", "ci95"):
             object.__setattr__(self, f, _fm(getattr(self, f)))
-        object.__setattr__(self, "fit_percent",
-                           _fm({k: _fm(v) for k, v in self.fit_percent.items()}))
+        object.__setattr__(self, "fit_percent", _fm({k: _fm(v) for k, v in self.fit_percent.items()}))
         object.__setattr__(self, "correlation", _ro(self.correlation))
 
     def identifiable(self, name: str) -> bool:
@@ -249,10 +245,8 @@ class FitResult:
             "units": {n: units[n] for n in self.names},
             "std_error": {n: _num(self.std_error[n]) for n in self.names},
             "ci95": {n: [_num(self.ci95[n][0]), _num(self.ci95[n][1])] for n in self.names},
-            "correlation": {"names": list(self.names),
-                            "matrix": [[_num(v) for v in row] for row in self.correlation]},
-            "fit_percent": {e: {c: _num(v) for c, v in ch.items()}
-                            for e, ch in self.fit_percent.items()},
+            "correlation": {"names": list(self.names), "matrix": [[_num(v) for v in row] for row in self.correlation]},
+            "fit_percent": {e: {c: _num(v) for c, v in ch.items()} for e, ch in self.fit_percent.items()},
             "cost": _num(self.cost),
             "converged": bool(self.converged),
             "iterations": int(self.iterations),
@@ -345,8 +339,9 @@ def bandwidth(scores: np.ndarray) -> int:
     return int(min(n // 2, math.floor(1.1447 * (num / den * n) ** (1.0 / 3.0))))
 
 
-def robust_covariance(H: np.ndarray, C: object | None,
-                      scores: Sequence[tuple[np.ndarray, np.ndarray]], n_theta: int) -> np.ndarray:
+def robust_covariance(
+    H: np.ndarray, C: object | None, scores: Sequence[tuple[np.ndarray, np.ndarray]], n_theta: int
+) -> np.ndarray:
     """Sandwich covariance ``H^-1 Q H^-1`` of the first ``n_theta`` unknowns, robust to
     correlated residuals (model mismatch; Ljung, *System Identification*, Sec. 9.3).
 
@@ -379,8 +374,11 @@ def robust_covariance(H: np.ndarray, C: object | None,
 
 
 def identifiability_warnings(
-    names: Sequence[str], estimates: Mapping[str, float], std_error: Mapping[str, float],
-    ci95: Mapping[str, tuple[float, float]], correlation: np.ndarray,
+    names: Sequence[str],
+    estimates: Mapping[str, float],
+    std_error: Mapping[str, float],
+    ci95: Mapping[str, tuple[float, float]],
+    correlation: np.ndarray,
 ) -> tuple[list[str], tuple[str, ...]]:
     """Warnings naming the poorly identifiable parameters, with the experiment that would help,
     and the names of those parameters.
@@ -404,14 +402,18 @@ def identifiability_warnings(
         if not math.isfinite(std_error[n]) or hi - lo > abs(est):
             flagged.append(n)
         if not math.isfinite(std_error[n]):
-            out.append(f"{n} is not identifiable from these experiments (the data do not determine "
-                       f"it; its confidence interval is unbounded). To identify it, add "
-                       f"{EXPERIMENT_ADVICE.get(n, _MEASURE)}; or fix it (remove it from free).")
+            out.append(
+                f"{n} is not identifiable from these experiments (the data do not determine "
+                f"it; its confidence interval is unbounded). To identify it, add "
+                f"{EXPERIMENT_ADVICE.get(n, _MEASURE)}; or fix it (remove it from free)."
+            )
         elif hi - lo > abs(est):
-            out.append(f"{n} is poorly identifiable from these experiments: its 95 % CI "
-                       f"[{lo:.4g}, {hi:.4g}] {units[n]} is wider than the estimate {est:.4g} "
-                       f"{units[n]}. To identify it, add {EXPERIMENT_ADVICE.get(n, _MEASURE)}; "
-                       f"or fix it at a datasheet value (remove it from free).")
+            out.append(
+                f"{n} is poorly identifiable from these experiments: its 95 % CI "
+                f"[{lo:.4g}, {hi:.4g}] {units[n]} is wider than the estimate {est:.4g} "
+                f"{units[n]}. To identify it, add {EXPERIMENT_ADVICE.get(n, _MEASURE)}; "
+                f"or fix it at a datasheet value (remove it from free)."
+            )
     k = len(names)
     for i in range(k):
         for j in range(i + 1, k):
@@ -422,9 +424,11 @@ def identifiability_warnings(
                 adv = EXPERIMENT_ADVICE.get(a, _MEASURE)
                 adv_b = EXPERIMENT_ADVICE.get(b, _MEASURE)
                 more = adv if adv == adv_b else f"{adv}; for {b}: {adv_b}"
-                out.append(f"{a} and {b} are strongly correlated (r = {r:+.3f}): the data determine "
-                           f"mainly a combination of them, so both are poorly identifiable "
-                           f"separately. To separate them, add for {a}: {more}.")
+                out.append(
+                    f"{a} and {b} are strongly correlated (r = {r:+.3f}): the data determine "
+                    f"mainly a combination of them, so both are poorly identifiable "
+                    f"separately. To separate them, add for {a}: {more}."
+                )
     return out, tuple(n for n in names if n in flagged)
 
 
@@ -439,8 +443,10 @@ def updated_parameters(params: ParameterSet, estimates: Mapping[str, float]) -> 
     out = params.replace(**changes)
     if "valve_gain" in estimates:
         op = out.operating_point
-        out = out.replace(valve=out.valve.scaled(float(estimates["valve_gain"])),
-                          operating_point=dataclasses.replace(op, QL_hat=None, C_q=None, C_qp=None))
+        out = out.replace(
+            valve=out.valve.scaled(float(estimates["valve_gain"])),
+            operating_point=dataclasses.replace(op, QL_hat=None, C_q=None, C_qp=None),
+        )
     return out
 
 
@@ -451,8 +457,7 @@ def _fmt_si(name: str, v: float) -> str:
     return f"{v:.5g}"
 
 
-def report_markdown(result: FitResult, *, job: IdentificationJob | None = None,
-                    figures: Sequence[str] = ()) -> str:
+def report_markdown(result: FitResult, *, job: IdentificationJob | None = None, figures: Sequence[str] = ()) -> str:
     """The ``report.md`` of an identification (Markdown)."""
     units = model_parameter_units()
     L = ["# Identification report", ""]
@@ -460,42 +465,59 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None,
         L.append(f"Job: `{result.job_source}`")
         L.append("")
     status = "converged" if result.converged else "**NOT CONVERGED**"
-    L += [f"Solver: projected Levenberg-Marquardt on exact CasADi Jacobians (Gauss-Newton Hessian); "
-          f"{status} after {result.iterations} iterations ({result.message}); "
-          f"{result.seconds:.2f} s.", "",
-          f"Final cost 1/2 sum r^2 = {result.cost:.6g} over N = {result.n_residuals} weighted "
-          f"residuals; variance factor sum r^2/(N-n) = {result.variance_factor:.4g} "
-          f"(about 1 when the model explains the data down to the noise).", ""]
+    L += [
+        f"Solver: projected Levenberg-Marquardt on exact CasADi Jacobians (Gauss-Newton Hessian); "
+        f"{status} after {result.iterations} iterations ({result.message}); "
+        f"{result.seconds:.2f} s.",
+        "",
+        f"Final cost 1/2 sum r^2 = {result.cost:.6g} over N = {result.n_residuals} weighted "
+        f"residuals; variance factor sum r^2/(N-n) = {result.variance_factor:.4g} "
+        f"(about 1 when the model explains the data down to the noise).",
+        "",
+    ]
     if result.warnings:
         L += ["## Warnings", ""]
         L += [f"- {w}" for w in result.warnings]
         L.append("")
-    L += ["## Estimates", "",
-          "Standard error = the larger of the Gauss-Newton one (white noise at the stated levels, "
-          "times the variance factor if above 1) and the robust sandwich one (Newey-West, for "
-          "time-correlated residuals left by model mismatch).", "",
-          "| parameter | initial | estimate | std. error | (Gauss-Newton / robust) | 95 % CI | "
-          "rel. CI half-width | unit |",
-          "|---|---|---|---|---|---|---|---|"]
+    L += [
+        "## Estimates",
+        "",
+        "Standard error = the larger of the Gauss-Newton one (white noise at the stated levels, "
+        "times the variance factor if above 1) and the robust sandwich one (Newey-West, for "
+        "time-correlated residuals left by model mismatch).",
+        "",
+        "| parameter | initial | estimate | std. error | (Gauss-Newton / robust) | 95 % CI | "
+        "rel. CI half-width | unit |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for n in result.names:
         est = result.estimates[n]
         se = result.std_error[n]
         lo, hi = result.ci95[n]
         rel = (hi - lo) / 2 / abs(est) if est != 0 and math.isfinite(se) else math.inf
         rel_s = f"{100 * rel:.3g} %" if math.isfinite(rel) else "unbounded"
-        parts = (f"{_fmt_si(n, result.std_error_gn[n])} / {_fmt_si(n, result.std_error_robust[n])}")
-        L.append(f"| {n} | {_fmt_si(n, result.initial[n])} | {_fmt_si(n, est)} | {_fmt_si(n, se)} | "
-                 f"{parts} | [{_fmt_si(n, lo)}, {_fmt_si(n, hi)}] | {rel_s} | {units[n]} |")
+        parts = f"{_fmt_si(n, result.std_error_gn[n])} / {_fmt_si(n, result.std_error_robust[n])}"
+        L.append(
+            f"| {n} | {_fmt_si(n, result.initial[n])} | {_fmt_si(n, est)} | {_fmt_si(n, se)} | "
+            f"{parts} | [{_fmt_si(n, lo)}, {_fmt_si(n, hi)}] | {rel_s} | {units[n]} |"
+        )
     L.append("")
-    L += ["## Correlation of the estimates", "", "| | " + " | ".join(result.names) + " |",
-          "|---" * (len(result.names) + 1) + "|"]
+    L += [
+        "## Correlation of the estimates",
+        "",
+        "| | " + " | ".join(result.names) + " |",
+        "|---" * (len(result.names) + 1) + "|",
+    ]
     for i, n in enumerate(result.names):
         row = [f"{v:+.3f}" if math.isfinite(v) else "n/a" for v in result.correlation[i]]
         L.append(f"| {n} | " + " | ".join(row) + " |")
     L.append("")
-    L += ["## Experiments and fit (NRMSE fit %, as MATLAB `compare`)", "",
-          "| experiment | kind | samples | rate | shooting | channel | noise level | fit % |",
-          "|---|---|---|---|---|---|---|---|"]
+    L += [
+        "## Experiments and fit (NRMSE fit %, as MATLAB `compare`)",
+        "",
+        "| experiment | kind | samples | rate | shooting | channel | noise level | fit % |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for e in result.experiments:
         fs = (e.t.size - 1) / (e.t[-1] - e.t[0]) if e.t.size > 1 else float("nan")
         shoot = e.shooting.value + (f" ({e.intervals} intervals)" if e.intervals > 1 else "")
@@ -504,17 +526,23 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None,
             unit = channel_for(c).unit
             src = "given" if given else "estimated"
             first = k == 0
-            L.append(f"| {e.name if first else ''} | {e.kind.value if first else ''} | "
-                     f"{e.t.size if first else ''} | {f'{fs:.0f} Hz' if first else ''} | "
-                     f"{shoot if first else ''} | {c} | {sig:.3g} {unit} ({src}) | "
-                     f"{e.fit_percent[c]:.2f} |")
+            L.append(
+                f"| {e.name if first else ''} | {e.kind.value if first else ''} | "
+                f"{e.t.size if first else ''} | {f'{fs:.0f} Hz' if first else ''} | "
+                f"{shoot if first else ''} | {c} | {sig:.3g} {unit} ({src}) | "
+                f"{e.fit_percent[c]:.2f} |"
+            )
     L.append("")
     est_x0 = [(e.name, e.x0) for e in result.experiments]
     if job is not None:
-        L += ["## Model", "",
-              f"Parameter set: {job.params.name or job.params.source}; valve: "
-              f"{job.params.valve.describe()}; spool dynamics in the fitted model: "
-              f"{_spool_text(job)}; RK4 step <= {job.options.max_step * 1e3:g} ms.", ""]
+        L += [
+            "## Model",
+            "",
+            f"Parameter set: {job.params.name or job.params.source}; valve: "
+            f"{job.params.valve.describe()}; spool dynamics in the fitted model: "
+            f"{_spool_text(job)}; RK4 step <= {job.options.max_step * 1e3:g} ms.",
+            "",
+        ]
     L += ["## Initial states used", "", "| experiment | " + "state values (SI) |", "|---|---|"]
     for name, x0 in est_x0:
         L.append(f"| {name} | " + ", ".join(f"{k} = {v:.6g}" for k, v in x0.items()) + " |")
@@ -527,9 +555,29 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None,
     return "\n".join(L)
 
 
-_EXAMPLE = FitResult(("c_s",), {"c_s": 1e-3}, {"c_s": 1e-3}, {"c_s": 1e-4}, {"c_s": 1e-4},
-                     {"c_s": 1e-4}, {"c_s": (0.0, 1.0)}, {"c_s": (8e-4, 1.2e-3)}, np.eye(1), 0.0, 1.0,
-                     10, 9, True, 1, "", 0.0, (), {}, (), None)  # for the doctest only
+_EXAMPLE = FitResult(
+    ("c_s",),
+    {"c_s": 1e-3},
+    {"c_s": 1e-3},
+    {"c_s": 1e-4},
+    {"c_s": 1e-4},
+    {"c_s": 1e-4},
+    {"c_s": (0.0, 1.0)},
+    {"c_s": (8e-4, 1.2e-3)},
+    np.eye(1),
+    0.0,
+    1.0,
+    10,
+    9,
+    True,
+    1,
+    "",
+    0.0,
+    (),
+    {},
+    (),
+    None,
+)  # for the doctest only
 
 
 def _spool_text(job: IdentificationJob) -> str:
@@ -539,4 +587,3 @@ def _spool_text(job: IdentificationJob) -> str:
     if s.n_states == 1:
         return f"first order, tau = {s.tau * 1e3:g} ms (known, not fitted)"
     return f"second order, f_n = {s.f_n:g} Hz, zeta = {s.zeta:g} (known, not fitted)"
-

@@ -86,8 +86,9 @@ class SolverOutcome:
     history: tuple[Iteration, ...]
 
 
-def _kkt_solve(H: np.ndarray, g: np.ndarray, C: object | None, c: np.ndarray,
-               free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _kkt_solve(
+    H: np.ndarray, g: np.ndarray, C: object | None, c: np.ndarray, free: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Solve ``[H C^T; C 0] [d; y] = [-g; -c]`` on the free variables; returns ``(d, y)``."""
     nz = g.size
     d = np.zeros(nz)
@@ -112,7 +113,7 @@ def _kkt_solve(H: np.ndarray, g: np.ndarray, C: object | None, c: np.ndarray,
     except (RuntimeError, ValueError):
         sol = spl.lsqr(K, rhs, atol=1e-14, btol=1e-14)[0]
     d[fi] = sol[: fi.size]
-    return d, sol[fi.size:]
+    return d, sol[fi.size :]
 
 
 def solve(
@@ -177,17 +178,21 @@ def solve(
         if tiny_step and pred_gn > max(_STALL_PREDICTION * pt.cost, floor):
             # a vanishing step that still predicts a large decrease: the sensitivities are huge
             # (the point sits on a kink of the model, e.g. a friction parameter at 0), not a minimum
-            message = (f"stopped: the Gauss-Newton step is below the resolution of the unknowns but "
-                       f"predicts a relative decrease of {pred_gn / max(pt.cost, 1e-300):.1e}: the model "
-                       f"is not smooth at this point (a start value on a bound or at 0?); start from "
-                       f"other [initial] values")
+            message = (
+                f"stopped: the Gauss-Newton step is below the resolution of the unknowns but "
+                f"predicts a relative decrease of {pred_gn / max(pt.cost, 1e-300):.1e}: the model "
+                f"is not smooth at this point (a start value on a bound or at 0?); start from "
+                f"other [initial] values"
+            )
             it -= 1
             break
         if (pred_gn <= tolerance * pt.cost or tiny_step) and cviol <= 1e-7:
             converged = True
-            message = ("converged: the Gauss-Newton step predicts a relative decrease below the "
-                       "tolerance" if not tiny_step else
-                       "converged: the Gauss-Newton step is below the resolution of the unknowns")
+            message = (
+                "converged: the Gauss-Newton step predicts a relative decrease below the tolerance"
+                if not tiny_step
+                else "converged: the Gauss-Newton step is below the resolution of the unknowns"
+            )
             it -= 1
             break
         diag = np.maximum(diag, np.diag(H))  # Moré's scaling: never decreases
@@ -197,8 +202,7 @@ def solve(
         z_new = np.clip(z + d, lower, upper)
         step = z_new - z
         lin_c = pt.c + (pt.C @ step if pt.C is not None else 0.0)
-        pred = -(g @ step + 0.5 * step @ H @ step) + mu * (float(np.abs(pt.c).sum())
-                                                            - float(np.abs(lin_c).sum()))
+        pred = -(g @ step + 0.5 * step @ H @ step) + mu * (float(np.abs(pt.c).sum()) - float(np.abs(lin_c).sum()))
         try:
             new = evaluate(z_new, True)
             ok = math.isfinite(new.cost)
@@ -214,8 +218,15 @@ def solve(
         else:
             lam *= nu
             nu *= 2.0
-        rec = Iteration(it, pt.cost, accepted, lam, float(np.linalg.norm(step)),
-                        float(np.abs(pt.c).max()) if pt.c.size else 0.0, float(pred_gn))
+        rec = Iteration(
+            it,
+            pt.cost,
+            accepted,
+            lam,
+            float(np.linalg.norm(step)),
+            float(np.abs(pt.c).max()) if pt.c.size else 0.0,
+            float(pred_gn),
+        )
         history.append(rec)
         if progress is not None:
             progress(rec)
@@ -223,17 +234,22 @@ def solve(
             # the cost is only piecewise smooth (stick band, valve blend): near a kink the
             # Gauss-Newton prediction need not drop below the tolerance, so also stop when two
             # accepted steps in a row no longer change the cost (or the unknowns)
-            tiny = (old_merit - merit(pt) <= tolerance * old_merit
-                    or np.linalg.norm(step) <= tolerance * (tolerance + np.linalg.norm(z)))
+            tiny = old_merit - merit(pt) <= tolerance * old_merit or np.linalg.norm(step) <= tolerance * (
+                tolerance + np.linalg.norm(z)
+            )
             stalls = stalls + 1 if tiny and pred_gn <= max(_STALL_PREDICTION * old_merit, floor) else 0
             if stalls >= 2:
                 converged = True
-                message = (f"converged: accepted steps change the cost by less than the tolerance "
-                           f"(Gauss-Newton still predicts a relative decrease of "
-                           f"{pred_gn / max(old_merit, 1e-300):.1e}: the cost is not smooth here)")
+                message = (
+                    f"converged: accepted steps change the cost by less than the tolerance "
+                    f"(Gauss-Newton still predicts a relative decrease of "
+                    f"{pred_gn / max(old_merit, 1e-300):.1e}: the cost is not smooth here)"
+                )
                 break
         if lam > 1e20:
-            message = ("stopped: no step decreases the cost any further (the problem is "
-                       "numerically flat or the model is not smooth here)")
+            message = (
+                "stopped: no step decreases the cost any further (the problem is "
+                "numerically flat or the model is not smooth here)"
+            )
             break
     return SolverOutcome(z, pt, it, converged, message, tuple(history))

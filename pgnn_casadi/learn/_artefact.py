@@ -63,13 +63,25 @@ def plant_record(params: ParameterSet, **physics: Any) -> dict[str, Any]:
     >>> r["params"], round(r["A_bar_m2"] * 1e6, 1), r["p_S_Pa"], r["physics"]
     ('paper', 936.5, 5500000.0, 'derived')
     """
-    return {"params": params.name or params.source, "A_A_m2": params.A_A, "A_B_m2": params.A_B,
-            "A_bar_m2": params.A_bar, "p_S_Pa": params.p_S, "p_T_Pa": params.p_T, **physics}
+    return {
+        "params": params.name or params.source,
+        "A_A_m2": params.A_A,
+        "A_B_m2": params.A_B,
+        "A_bar_m2": params.A_bar,
+        "p_S_Pa": params.p_S,
+        "p_T_Pa": params.p_T,
+        **physics,
+    }
 
 
 def save_model(
-    model: TrainedModel, out: str | os.PathLike[str], *, data_hash: str = "", data_file: str = "",
-    force: bool = False, plant: dict[str, Any] | None = None,
+    model: TrainedModel,
+    out: str | os.PathLike[str],
+    *,
+    data_hash: str = "",
+    data_file: str = "",
+    force: bool = False,
+    plant: dict[str, Any] | None = None,
 ) -> Path:
     """Write a model directory (built in a temporary sibling and renamed: never half-written).
 
@@ -93,9 +105,14 @@ def save_model(
         (tmp / "metrics.json").write_text(_json(model.metrics), encoding="utf-8")
         (tmp / "history.json").write_text(_json(model.history), encoding="utf-8")
         meta = {
-            "format": ARTEFACT_FORMAT, "kind": model.kind.value, "package_version": __version__,
-            "settings": model.settings, "data_hash": data_hash, "data_file": data_file,
-            "metrics": model.metrics, "plant": plant if plant is not None else model.plant,
+            "format": ARTEFACT_FORMAT,
+            "kind": model.kind.value,
+            "package_version": __version__,
+            "settings": model.settings,
+            "data_hash": data_hash,
+            "data_file": data_file,
+            "metrics": model.metrics,
+            "plant": plant if plant is not None else model.plant,
         }
         (tmp / "artefact.json").write_text(_json(meta), encoding="utf-8")
         if out.exists():
@@ -119,8 +136,10 @@ def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = N
     path = Path(path)
     meta_path = path / "artefact.json"
     if not meta_path.is_file():
-        raise ArtefactError(f"{path}: not a model directory (no artefact.json); train one with "
-                            f"'pgnn-fit train KIND --data FILE --out DIR'")
+        raise ArtefactError(
+            f"{path}: not a model directory (no artefact.json); train one with "
+            f"'pgnn-fit train KIND --data FILE --out DIR'"
+        )
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
@@ -146,5 +165,6 @@ def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = N
             state = {n: z[n] for n in z.files}
     hist_path = path / "history.json"
     history = json.loads(hist_path.read_text(encoding="utf-8")) if hist_path.is_file() else {}
-    return TrainedModel(k, spec, state, history, meta.get("metrics", {}), meta.get("settings", {}),
-                        dict(meta.get("plant") or {}))
+    return TrainedModel(
+        k, spec, state, history, meta.get("metrics", {}), meta.get("settings", {}), dict(meta.get("plant") or {})
+    )

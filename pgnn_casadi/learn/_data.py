@@ -81,13 +81,24 @@ def regression_rows(pL: np.ndarray, u: np.ndarray, t: np.ndarray) -> RegressionD
     ([3.0, 2.0, 1.0, 0.0, 10.0, 1.0], 20.0, 2.0)
     """
     r = regressor_matrix(pL, u)
-    return RegressionData(np.asarray(r.phi), np.asarray(r.target), np.zeros(len(r)),
-                          np.asarray(t, dtype=float)[r.k], np.arange(len(r)), np.arange(0))
+    return RegressionData(
+        np.asarray(r.phi),
+        np.asarray(r.target),
+        np.zeros(len(r)),
+        np.asarray(t, dtype=float)[r.k],
+        np.arange(len(r)),
+        np.arange(0),
+    )
 
 
 def recurrent_data(
-    tr: Trajectory, params: ParameterSet, *, signal: PressureSignal = PressureSignal.FORCE_EQUIVALENT,
-    train_fraction: float = 0.7, split: SplitMode = SplitMode.CHRONOLOGICAL, seed: int = 0,
+    tr: Trajectory,
+    params: ParameterSet,
+    *,
+    signal: PressureSignal = PressureSignal.FORCE_EQUIVALENT,
+    train_fraction: float = 0.7,
+    split: SplitMode = SplitMode.CHRONOLOGICAL,
+    seed: int = 0,
     Ts: float | None = None,
 ) -> RegressionData:
     """Regressor rows of a PGNN data set (segments from the ``segment`` column, or one segment).
@@ -103,8 +114,7 @@ def recurrent_data(
     """
     if not 0 < train_fraction < 1:
         raise ConfigurationError(f"train_fraction must be in (0, 1), got {train_fraction}")
-    need = ["u_pct"] + (["F_N"] if signal is PressureSignal.FORCE_EQUIVALENT and "F_N" in tr
-                        else ["pA_bar", "pB_bar"])
+    need = ["u_pct"] + (["F_N"] if signal is PressureSignal.FORCE_EQUIVALENT and "F_N" in tr else ["pA_bar", "pB_bar"])
     missing = [c for c in need if c not in tr]
     if missing:
         raise LogFormatError(f"PGNN data set: missing column(s) {', '.join(missing)}")
@@ -122,13 +132,18 @@ def recurrent_data(
                 f"PGNN data set: segment {s:g} is not uniformly sampled: the step from t = "
                 f"{tr.t[m][j]:.6g} s to {tr.t[m][j + 1]:.6g} s is {dt[j]:.6g} s where the others are "
                 f"{np.median(dt):.6g} s; resample the log, or number the gap-free runs in a 'segment' "
-                f"column (rows with segment < 0 are ignored)")
+                f"column (rows with segment < 0 are ignored)"
+            )
         if Ts is not None and abs(dt.mean() - Ts) > 1e-6 * Ts:
             raise LogFormatError(
                 f"PGNN data set: segment {s:g} is sampled every {dt.mean() * 1e3:.6g} ms but the models "
                 f"run at Ts = {Ts * 1e3:.6g} ms; give --Ts {dt.mean():.6g} (s) or resample the log to Ts"
-                + (" (a step of a second or more: is the t_s column in ms? t_s is in seconds)"
-                   if dt.mean() >= 0.5 else ""))
+                + (
+                    " (a step of a second or more: is the t_s column in ms? t_s is in seconds)"
+                    if dt.mean() >= 0.5
+                    else ""
+                )
+            )
         r = regressor_matrix(pL[m], tr["u_pct"][m])
         phis.append(r.phi)
         targets.append(r.target)
@@ -164,24 +179,30 @@ class BenchmarkData:
     test: np.ndarray
 
 
-def benchmark_data(table: BenchmarkTable, *, fractions: tuple[float, float] = (0.7, 0.15),
-                   seed: int = 0) -> BenchmarkData:
+def benchmark_data(
+    table: BenchmarkTable, *, fractions: tuple[float, float] = (0.7, 0.15), seed: int = 0
+) -> BenchmarkData:
     """Valid grid points, split at random into train / validation / test."""
     ok = table.valid()
     X = np.column_stack([table.v[ok], table.F[ok]])
     y = table.u[ok]
     if y.size < 6:
-        raise LogFormatError(f"benchmark table: {y.size} valid grid points (rows with a finite u_pct); "
-                             f"give at least 6, over at least 2 speeds and 2 forces")
+        raise LogFormatError(
+            f"benchmark table: {y.size} valid grid points (rows with a finite u_pct); "
+            f"give at least 6, over at least 2 speeds and 2 forces"
+        )
     for i, col in enumerate(("v_mm_s", "F_N")):
         if np.unique(X[:, i]).size < 2:
-            raise LogFormatError(f"benchmark table: every valid row has the same {col}; the network maps "
-                                 f"speed and force to the opening, so give at least 2 values of each")
+            raise LogFormatError(
+                f"benchmark table: every valid row has the same {col}; the network maps "
+                f"speed and force to the opening, so give at least 2 values of each"
+            )
     f_train, f_val = fractions
     if not (0 < f_train < 1 and 0 <= f_val < 1 - f_train):
         raise ConfigurationError(f"fractions must satisfy 0 < train < 1, 0 <= val < 1 - train: {fractions}")
     idx = np.random.default_rng(seed).permutation(y.size)
     n_train = int(round(f_train * y.size))
     n_val = int(round(f_val * y.size))
-    return BenchmarkData(X, y, np.sort(idx[:n_train]), np.sort(idx[n_train:n_train + n_val]),
-                         np.sort(idx[n_train + n_val:]))
+    return BenchmarkData(
+        X, y, np.sort(idx[:n_train]), np.sort(idx[n_train : n_train + n_val]), np.sort(idx[n_train + n_val :])
+    )

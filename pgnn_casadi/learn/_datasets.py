@@ -124,8 +124,11 @@ class PgnnProtocol:
 
 
 def pgnn_dataset(
-    rig: VirtualRig, protocol: PgnnProtocol | None = None, *,
-    settings: SimulationSettings | None = None, keep_all: bool = False,
+    rig: VirtualRig,
+    protocol: PgnnProtocol | None = None,
+    *,
+    settings: SimulationSettings | None = None,
+    keep_all: bool = False,
 ) -> Trajectory:
     """Run the PGNN protocol on the virtual rig; return the positive-velocity strokes.
 
@@ -151,19 +154,34 @@ def pgnn_dataset(
     n = round(duration * proto.fs)
     n_periods = n // ctrl.period
     n = n_periods * ctrl.period
-    v_ref = stroke_velocity_schedule(n / proto.fs, fs=proto.fs, speed=proto.speed, x0=-x_limit,
-                                     x_limit=x_limit, return_speed=proto.return_speed,
-                                     start_delay=delay)
+    v_ref = stroke_velocity_schedule(
+        n / proto.fs,
+        fs=proto.fs,
+        speed=proto.speed,
+        x0=-x_limit,
+        x_limit=x_limit,
+        return_speed=proto.return_speed,
+        start_delay=delay,
+    )
     lo, hi = proto.force_range
-    F_ref = random_ramps(n_periods * ctrl.period / proto.fs, fs=proto.fs / ctrl.period, low=lo,
-                         high=hi, seed=proto.seed, start=lo)
+    F_ref = random_ramps(
+        n_periods * ctrl.period / proto.fs, fs=proto.fs / ctrl.period, low=lo, high=hi, seed=proto.seed, start=lo
+    )
     x0 = cfg.state(x=-x_limit)
     tr = sim.run_closed_loop(
-        ctrl, F_ref[:, None], exogenous={"v_ref": v_ref}, x0=x0, p=rig.p(),
+        ctrl,
+        F_ref[:, None],
+        exogenous={"v_ref": v_ref},
+        x0=x0,
+        p=rig.p(),
         reference_channels={"F_ref": np.repeat(F_ref, ctrl.period)},
         measurement_noise=rig.measurement_noise(n, seed=proto.seed + 1000),
-        metadata={"kind": "pgnn", "protocol": _describe(proto), "rig": rig.describe(),
-                  "pressure_signal_default": PressureSignal.FORCE_EQUIVALENT.value},
+        metadata={
+            "kind": "pgnn",
+            "protocol": _describe(proto),
+            "rig": rig.describe(),
+            "pressure_signal_default": PressureSignal.FORCE_EQUIVALENT.value,
+        },
     )
     seg = _positive_segments(tr["v2_mm_s"] * 1e-3, tr.si("v"), proto.speed, proto.strokes)
     tr = tr.with_columns(segment=seg)
@@ -190,10 +208,12 @@ def _positive_segments(v_ref: np.ndarray, v: np.ndarray, speed: float, strokes: 
 
 
 def _describe(proto: PgnnProtocol) -> str:
-    return (f"speed {proto.speed * 1e3:g} mm/s, return {proto.return_speed * 1e3:g} mm/s, "
-            f"{proto.strokes} strokes, forces {proto.force_range[0]:g}..{proto.force_range[1]:g} N, "
-            f"{proto.fs:g} Hz, PI kp {proto.gains.kp:g} %/N ki {proto.gains.ki:g} %/(N s), seed "
-            f"{proto.seed}")
+    return (
+        f"speed {proto.speed * 1e3:g} mm/s, return {proto.return_speed * 1e3:g} mm/s, "
+        f"{proto.strokes} strokes, forces {proto.force_range[0]:g}..{proto.force_range[1]:g} N, "
+        f"{proto.fs:g} Hz, PI kp {proto.gains.kp:g} %/N ki {proto.gains.ki:g} %/(N s), seed "
+        f"{proto.seed}"
+    )
 
 
 # ----------------------------------------------------------------------------- benchmark data
@@ -283,8 +303,10 @@ def read_benchmark_table(path: str | os.PathLike[str]) -> BenchmarkTable:
             need = ["v_mm_s", "F_N", "u_pct"]
             missing = [c for c in need if c not in header]
             if missing:
-                raise LogFormatError(f"benchmark table {path}, line {n}: missing column(s) "
-                                     f"{', '.join(missing)} (expected v_mm_s,F_N,u_pct[,u_solve_pct])")
+                raise LogFormatError(
+                    f"benchmark table {path}, line {n}: missing column(s) "
+                    f"{', '.join(missing)} (expected v_mm_s,F_N,u_pct[,u_solve_pct])"
+                )
             dup = sorted({c for c in header if header.count(c) > 1})
             if dup:
                 raise LogFormatError(f"benchmark table {path}, line {n}: duplicate column(s) {', '.join(dup)}")
@@ -294,8 +316,10 @@ def read_benchmark_table(path: str | os.PathLike[str]) -> BenchmarkTable:
         except ValueError:
             raise LogFormatError(f"benchmark table {path}, line {n}: not a row of numbers") from None
         if len(row) != len(header):
-            raise LogFormatError(f"benchmark table {path}, line {n}: {len(row)} values, the header has "
-                                 f"{len(header)} columns ({','.join(header)}); give one value per column")
+            raise LogFormatError(
+                f"benchmark table {path}, line {n}: {len(row)} values, the header has "
+                f"{len(header)} columns ({','.join(header)}); give one value per column"
+            )
         rows.append(row)
     if header is None or not rows:
         raise LogFormatError(f"benchmark table {path}: no data rows")
@@ -304,14 +328,19 @@ def read_benchmark_table(path: str | os.PathLike[str]) -> BenchmarkTable:
     for c in ("v_mm_s", "F_N"):
         bad = np.nonzero(~np.isfinite(col[c]))[0]
         if bad.size:
-            raise LogFormatError(f"benchmark table {path}: {c} must be a finite number in every row "
-                                 f"(row {int(bad[0]) + 1} of the data has {col[c][bad[0]]}); only u_pct "
-                                 f"may be NaN (a grid point out of reach)")
+            raise LogFormatError(
+                f"benchmark table {path}: {c} must be a finite number in every row "
+                f"(row {int(bad[0]) + 1} of the data has {col[c][bad[0]]}); only u_pct "
+                f"may be NaN (a grid point out of reach)"
+            )
     if np.any(np.isinf(col["u_pct"])):
-        raise LogFormatError(f"benchmark table {path}: u_pct holds an infinite value; give the opening "
-                             f"in %, or NaN (empty) for a grid point out of reach")
-    return BenchmarkTable(col["v_mm_s"] * 1e-3, col["F_N"], col["u_pct"],
-                          col.get("u_solve_pct", np.full(len(arr), np.nan)), md)
+        raise LogFormatError(
+            f"benchmark table {path}: u_pct holds an infinite value; give the opening "
+            f"in %, or NaN (empty) for a grid point out of reach"
+        )
+    return BenchmarkTable(
+        col["v_mm_s"] * 1e-3, col["F_N"], col["u_pct"], col.get("u_solve_pct", np.full(len(arr), np.nan)), md
+    )
 
 
 def steady_opening(params: ParameterSet, v: float, F: float, *, u_guess: float = 12.0) -> float:
@@ -325,10 +354,8 @@ def steady_opening(params: ParameterSet, v: float, F: float, *, u_guess: float =
     q = unpack(ca.DM(parameter_vector(params)))
     z = ca.SX.sym("z", 3)  # u [%], pA [bar], pB [bar]
     u, pA, pB = z[0], z[1] * 1e5, z[2] * 1e5
-    dpA, dpB, _, _ = chamber_pressure_rates(ca.SX(0.0), ca.SX(v), pA, pB, u, q, params.valve,
-                                            cfg.options)
-    res = ca.vertcat(dpA / params.beta * 1e5, dpB / params.beta * 1e5,
-                     (pA * params.A_A - pB * params.A_B - F) / 1e3)
+    dpA, dpB, _, _ = chamber_pressure_rates(ca.SX(0.0), ca.SX(v), pA, pB, u, q, params.valve, cfg.options)
+    res = ca.vertcat(dpA / params.beta * 1e5, dpB / params.beta * 1e5, (pA * params.A_A - pB * params.A_B - F) / 1e3)
     g = ca.Function("steady_residual", [z], [res], ["z"], ["residual"])
     solver = ca.rootfinder("steady_opening", "newton", g, {"max_iter": 100, "error_on_fail": False})
     pB0 = params.p_T / 1e5 + 3.0
@@ -343,8 +370,11 @@ def steady_opening(params: ParameterSet, v: float, F: float, *, u_guess: float =
 
 
 def benchmark_dataset(
-    rig: VirtualRig, protocol: BenchmarkProtocol | None = None, *,
-    settings: SimulationSettings | None = None, seed: int = 7,
+    rig: VirtualRig,
+    protocol: BenchmarkProtocol | None = None,
+    *,
+    settings: SimulationSettings | None = None,
+    seed: int = 7,
 ) -> BenchmarkTable:
     """The benchmark grid on the rig (PI to steady state) with the ``rootfinder`` cross-check.
 
@@ -368,8 +398,14 @@ def benchmark_dataset(
         for F in proto.forces:
             F_ref = np.minimum(np.arange(n_periods) * ctrl.period / proto.fs / 0.3, 1.0) * (F - 500.0) + 500.0
             x0 = cfg.state(x=-0.5 * params.stroke + 0.01)
-            tr = sim.run_closed_loop(ctrl, F_ref[:, None], exogenous={"v_ref": ramp}, x0=x0,
-                                     p=rig.p(), measurement_noise=rig.measurement_noise(n, seed=seed))
+            tr = sim.run_closed_loop(
+                ctrl,
+                F_ref[:, None],
+                exogenous={"v_ref": ramp},
+                x0=x0,
+                p=rig.p(),
+                measurement_noise=rig.measurement_noise(n, seed=seed),
+            )
             F_end = tr["F_N"][-n_avg:]
             settled = abs(float(F_end.mean()) - F) <= 0.02 * F and abs(float(tr["u_pct"][-1])) < 99.0
             u_rig = float(tr["u_pct"][-n_avg:].mean()) if settled else float("nan")
@@ -380,9 +416,13 @@ def benchmark_dataset(
             Fs.append(F)
             us.append(u_rig)
             uss.append(u_sol)
-    md = {"kind": "benchmark", "params": params.name or params.source, "rig": rig.describe(),
-          "protocol": f"{len(proto.speeds)} speeds x {len(proto.forces)} forces, settle {proto.settle} s, "
-                      f"average last {proto.average} s, {proto.fs:g} Hz"}
+    md = {
+        "kind": "benchmark",
+        "params": params.name or params.source,
+        "rig": rig.describe(),
+        "protocol": f"{len(proto.speeds)} speeds x {len(proto.forces)} forces, settle {proto.settle} s, "
+        f"average last {proto.average} s, {proto.fs:g} Hz",
+    }
     return BenchmarkTable(np.array(vs), np.array(Fs), np.array(us), np.array(uss), md)
 
 
@@ -399,8 +439,7 @@ def paper_table4() -> BenchmarkTable:
             v.append(sp)
             F.append(vals[0] * 1e3)
             u.append(uu)
-    return BenchmarkTable(np.array(v), np.array(F), np.array(u), np.full(len(u), np.nan),
-                          {"kind": "paper Table 4"})
+    return BenchmarkTable(np.array(v), np.array(F), np.array(u), np.full(len(u), np.nan), {"kind": "paper Table 4"})
 
 
 def data_hash(path_or_text: str | os.PathLike[str]) -> str:

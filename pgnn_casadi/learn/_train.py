@@ -161,12 +161,14 @@ def _deterministic(seed: int) -> Iterator[None]:
 
 
 def _act(a: Activation) -> torch.nn.Module:
-    return {Activation.TANH: torch.nn.Tanh(), Activation.RELU: torch.nn.ReLU(),
-            Activation.LINEAR: torch.nn.Identity()}[a]
+    return {Activation.TANH: torch.nn.Tanh(), Activation.RELU: torch.nn.ReLU(), Activation.LINEAR: torch.nn.Identity()}[
+        a
+    ]
 
 
-def build_mlp(n_in: int, hidden: tuple[int, ...], activation: Activation,
-              dtype: torch.dtype = torch.float32) -> torch.nn.Sequential:
+def build_mlp(
+    n_in: int, hidden: tuple[int, ...], activation: Activation, dtype: torch.dtype = torch.float32
+) -> torch.nn.Sequential:
     """Dense network ``n_in -> hidden... -> 1`` (linear output), torch default initialisation."""
     layers: list[torch.nn.Module] = []
     fan = n_in
@@ -187,7 +189,7 @@ def _dense_layers(net: torch.nn.Sequential, activation: Activation) -> tuple[Den
 
 
 def _weight_l2(net: torch.nn.Module) -> torch.Tensor:
-    return sum((m.weight ** 2).sum() for m in net.modules() if isinstance(m, torch.nn.Linear))
+    return sum((m.weight**2).sum() for m in net.modules() if isinstance(m, torch.nn.Linear))
 
 
 def _torch_bound(net: torch.nn.Sequential, gain: float, phys: torch.Tensor) -> torch.Tensor:
@@ -230,8 +232,14 @@ class _NN(torch.nn.Module):
 
 
 def _adam(
-    model: torch.nn.Module, Z: np.ndarray, Y: np.ndarray, train: np.ndarray, val: np.ndarray,
-    settings: TrainingSettings, penalty: Callable[[], torch.Tensor], progress: Callable | None,
+    model: torch.nn.Module,
+    Z: np.ndarray,
+    Y: np.ndarray,
+    train: np.ndarray,
+    val: np.ndarray,
+    settings: TrainingSettings,
+    penalty: Callable[[], torch.Tensor],
+    progress: Callable | None,
 ) -> dict[str, list[float]]:
     Zt = torch.tensor(Z, dtype=torch.float32)
     Yt = torch.tensor(Y, dtype=torch.float32)
@@ -245,7 +253,7 @@ def _adam(
         model.train()
         perm = tr_idx[torch.randperm(tr_idx.numel(), generator=gen)]
         for i in range(0, perm.numel(), settings.batch_size):
-            b = perm[i:i + settings.batch_size]
+            b = perm[i : i + settings.batch_size]
             opt.zero_grad()
             loss = torch.mean((model(Zt[b]) - Yt[b]) ** 2) + penalty()
             loss.backward()
@@ -271,8 +279,7 @@ def _dense_sample(phi: np.ndarray, n: int = 20000, seed: int = 0) -> np.ndarray:
 def contraction_metrics(spec: FeedforwardSpec, phi_train: np.ndarray) -> dict[str, float]:
     """Sampled ``sup |du[k]/du[k-1]|`` (exact AD, dense sample of the training domain), the
     certified bound, and the physics layer's own value ``theta_phy[u[k-1]] = -B'1/B'0``."""
-    out = {"sampled": spec.contraction_sampled(_dense_sample(phi_train)),
-           "bound": spec.contraction_bound()}
+    out = {"sampled": spec.contraction_sampled(_dense_sample(phi_train)), "bound": spec.contraction_bound()}
     out["physics_layer"] = float(spec.theta_phy[4]) if spec.theta_phy is not None else 0.0
     return out
 
@@ -281,8 +288,15 @@ def _mse_pct(spec: FeedforwardSpec, phi: np.ndarray, u: np.ndarray) -> float:
     return float(np.mean((spec.evaluate(phi[:, :5]) - u) ** 2)) if u.size else math.nan
 
 
-def _finish(kind: FeedforwardKind, spec: FeedforwardSpec, data: RegressionData, state: dict,
-            hist: dict, settings: dict, seconds: float) -> TrainedModel:
+def _finish(
+    kind: FeedforwardKind,
+    spec: FeedforwardSpec,
+    data: RegressionData,
+    state: dict,
+    hist: dict,
+    settings: dict,
+    seconds: float,
+) -> TrainedModel:
     metrics: dict[str, object] = {
         "kind": kind.value,
         "mse_unit": "%^2 (valve opening u in %)",
@@ -304,7 +318,10 @@ def warn_if_not_contracting(spec: FeedforwardSpec, *, stacklevel: int = 2) -> fl
         warnings.warn(
             f"{spec.kind.value}: certified contraction bound {bound:.3g} >= 1: the recursion in "
             "u[k-1] is not certified stable; retrain with a ContractionGuard "
-            "(pgnn-fit train --contraction-target 0.9)", ContractionWarning, stacklevel=stacklevel)
+            "(pgnn-fit train --contraction-target 0.9)",
+            ContractionWarning,
+            stacklevel=stacklevel,
+        )
     return bound
 
 
@@ -313,8 +330,12 @@ def _state(model: torch.nn.Module) -> dict[str, np.ndarray]:
 
 
 def train_pgnn(
-    data: RegressionData, theta_phy: np.ndarray, *, Ts: float,
-    settings: TrainingSettings | None = None, progress: Callable | None = None,
+    data: RegressionData,
+    theta_phy: np.ndarray,
+    *,
+    Ts: float,
+    settings: TrainingSettings | None = None,
+    progress: Callable | None = None,
 ) -> TrainedModel:
     """Train the PGNN on ``data`` with the fixed physics layer ``theta_phy`` (physical units, Eq. 49)."""
     settings = settings or TrainingSettings()
@@ -344,15 +365,24 @@ def train_pgnn(
     theta_sc = model.theta.detach().double().numpy()
     theta_out = _theta_physical(theta_sc, float(model.b_phy.detach().double()), sc)
     spec = FeedforwardSpec(
-        kind=FeedforwardKind.PGNN, input_names=RECURRENT_INPUTS, input_units=("Pa",) * 4 + ("%",),
-        input_offset=sc.m[:5], input_scale=sc.S[:5], theta_phy=theta_out,
-        layers=_dense_layers(model.net, settings.activation), output_offset=0.0,
-        output_scale=sc.u_range, Ts=Ts,
-        metadata={"theta_star": ",".join(repr(float(v)) for v in theta_phy),
-                  "regularizer": "Eq. 44" if settings.regularizer else "Eq. 54"},
+        kind=FeedforwardKind.PGNN,
+        input_names=RECURRENT_INPUTS,
+        input_units=("Pa",) * 4 + ("%",),
+        input_offset=sc.m[:5],
+        input_scale=sc.S[:5],
+        theta_phy=theta_out,
+        layers=_dense_layers(model.net, settings.activation),
+        output_offset=0.0,
+        output_scale=sc.u_range,
+        Ts=Ts,
+        metadata={
+            "theta_star": ",".join(repr(float(v)) for v in theta_phy),
+            "regularizer": "Eq. 44" if settings.regularizer else "Eq. 54",
+        },
     )
-    return _finish(FeedforwardKind.PGNN, spec, data, _state(model), hist,
-                   _settings_dict(settings), time.perf_counter() - t0)
+    return _finish(
+        FeedforwardKind.PGNN, spec, data, _state(model), hist, _settings_dict(settings), time.perf_counter() - t0
+    )
 
 
 def _theta_physical(theta_adj: np.ndarray, b_phy: float, sc: RegressorScaling) -> np.ndarray:
@@ -367,7 +397,10 @@ def _theta_physical(theta_adj: np.ndarray, b_phy: float, sc: RegressorScaling) -
 
 
 def train_standalone_nn(
-    data: RegressionData, *, Ts: float, settings: TrainingSettings | None = None,
+    data: RegressionData,
+    *,
+    Ts: float,
+    settings: TrainingSettings | None = None,
     progress: Callable | None = None,
 ) -> TrainedModel:
     """The standalone NN: same regressor and training, no physics layer (2 x 32 tanh by default)."""
@@ -388,13 +421,26 @@ def train_standalone_nn(
 
         hist = _adam(model, Z, Y, data.train, data.val, settings, penalty, progress)
     spec = FeedforwardSpec(
-        kind=FeedforwardKind.STANDALONE_NN, input_names=RECURRENT_INPUTS,
-        input_units=("Pa",) * 4 + ("%",), input_offset=sc.m[:5], input_scale=sc.S[:5],
-        theta_phy=None, layers=_dense_layers(model.net, settings.activation),
-        output_offset=sc.u_min, output_scale=sc.u_range, Ts=Ts,
+        kind=FeedforwardKind.STANDALONE_NN,
+        input_names=RECURRENT_INPUTS,
+        input_units=("Pa",) * 4 + ("%",),
+        input_offset=sc.m[:5],
+        input_scale=sc.S[:5],
+        theta_phy=None,
+        layers=_dense_layers(model.net, settings.activation),
+        output_offset=sc.u_min,
+        output_scale=sc.u_range,
+        Ts=Ts,
     )
-    return _finish(FeedforwardKind.STANDALONE_NN, spec, data, _state(model), hist,
-                   _settings_dict(settings), time.perf_counter() - t0)
+    return _finish(
+        FeedforwardKind.STANDALONE_NN,
+        spec,
+        data,
+        _state(model),
+        hist,
+        _settings_dict(settings),
+        time.perf_counter() - t0,
+    )
 
 
 def fit_physical_model(data: RegressionData, *, Ts: float) -> TrainedModel:
@@ -419,8 +465,12 @@ def _mapminmax(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def train_benchmark_nn(
-    data: BenchmarkData, *, Ts: float = 0.004, settings: LMSettings | None = None,
-    adam_epochs: int = 0, progress: Callable | None = None,
+    data: BenchmarkData,
+    *,
+    Ts: float = 0.004,
+    settings: LMSettings | None = None,
+    adam_epochs: int = 0,
+    progress: Callable | None = None,
 ) -> TrainedModel:
     """The benchmark NN (Sec. 3.1.1) trained with Levenberg-Marquardt (Table 5).
 
@@ -457,10 +507,18 @@ def train_benchmark_nn(
                     hist["adam_val_loss"].append(float(torch.mean((net_a(Zt[va])[:, 0] - Yt[va]) ** 2)))
     # fold mm/s and kN into the input scaling of the SI inputs (v in m/s, F in N)
     spec = FeedforwardSpec(
-        kind=FeedforwardKind.BENCHMARK_NN, input_names=BENCHMARK_INPUTS, input_units=("m/s", "N"),
-        input_offset=np.array([xc[0] * 1e-3, xc[1] * 1e3]), input_scale=np.array([xs[0] * 1e-3, xs[1] * 1e3]),
-        theta_phy=None, layers=_dense_layers(net, Activation.RELU), output_offset=float(yc[0]),
-        output_scale=float(ys[0]), Ts=Ts, u_min=-100.0, u_max=100.0,
+        kind=FeedforwardKind.BENCHMARK_NN,
+        input_names=BENCHMARK_INPUTS,
+        input_units=("m/s", "N"),
+        input_offset=np.array([xc[0] * 1e-3, xc[1] * 1e3]),
+        input_scale=np.array([xs[0] * 1e-3, xs[1] * 1e3]),
+        theta_phy=None,
+        layers=_dense_layers(net, Activation.RELU),
+        output_offset=float(yc[0]),
+        output_scale=float(ys[0]),
+        Ts=Ts,
+        u_min=-100.0,
+        u_max=100.0,
     )
     pred = spec.evaluate(data.X)
 
@@ -468,26 +526,40 @@ def train_benchmark_nn(
         return float(np.mean((pred[idx] - data.y[idx]) ** 2)) if idx.size else math.nan
 
     metrics: dict[str, object] = {
-        "kind": FeedforwardKind.BENCHMARK_NN.value, "mse_unit": "%^2 (valve opening u in %)",
-        "train_mse": mse(data.train), "val_mse": mse(data.val), "test_mse": mse(data.test),
-        "epochs": len(hist["train_loss"]), "best_epoch": hist.pop("best_epoch", None),
-        "n_train": int(data.train.size), "n_val": int(data.val.size), "n_test": int(data.test.size),
-        "seconds": round(time.perf_counter() - t0, 3), "stop_reason": hist.pop("stop_reason", ""),
+        "kind": FeedforwardKind.BENCHMARK_NN.value,
+        "mse_unit": "%^2 (valve opening u in %)",
+        "train_mse": mse(data.train),
+        "val_mse": mse(data.val),
+        "test_mse": mse(data.test),
+        "epochs": len(hist["train_loss"]),
+        "best_epoch": hist.pop("best_epoch", None),
+        "n_train": int(data.train.size),
+        "n_val": int(data.val.size),
+        "n_test": int(data.test.size),
+        "seconds": round(time.perf_counter() - t0, 3),
+        "stop_reason": hist.pop("stop_reason", ""),
     }
     if adam_epochs:
         target = min(hist["val_loss"]) if hist["val_loss"] else math.nan
         reached = [i + 1 for i, v in enumerate(hist["adam_val_loss"]) if v <= target]
-        metrics["adam"] = {"epochs": adam_epochs, "final_val_loss_scaled": hist["adam_val_loss"][-1],
-                           "best_val_loss_scaled": min(hist["adam_val_loss"]),
-                           "lm_best_val_loss_scaled": target,
-                           "epochs_to_reach_lm_val_loss": reached[0] if reached else None}
-    return TrainedModel(FeedforwardKind.BENCHMARK_NN, spec, _state(net), hist, metrics,
-                        dataclasses.asdict(s))
+        metrics["adam"] = {
+            "epochs": adam_epochs,
+            "final_val_loss_scaled": hist["adam_val_loss"][-1],
+            "best_val_loss_scaled": min(hist["adam_val_loss"]),
+            "lm_best_val_loss_scaled": target,
+            "epochs_to_reach_lm_val_loss": reached[0] if reached else None,
+        }
+    return TrainedModel(FeedforwardKind.BENCHMARK_NN, spec, _state(net), hist, metrics, dataclasses.asdict(s))
 
 
 def _levenberg_marquardt(
-    net: torch.nn.Sequential, Z: np.ndarray, Y: np.ndarray, train: np.ndarray, val: np.ndarray,
-    s: LMSettings, progress: Callable | None,
+    net: torch.nn.Sequential,
+    Z: np.ndarray,
+    Y: np.ndarray,
+    train: np.ndarray,
+    val: np.ndarray,
+    s: LMSettings,
+    progress: Callable | None,
 ) -> dict:
     """LM as MATLAB's trainlm: solve (J'J + mu I) d = -J'e, mu x0.1 on success, x10 on failure."""
     from torch.func import functional_call, jacrev
@@ -502,7 +574,7 @@ def _levenberg_marquardt(
     def unflat(v: torch.Tensor) -> dict[str, torch.Tensor]:
         out, i = {}, 0
         for n, sh, k in zip(names, shapes, sizes, strict=True):
-            out[n] = v[i:i + k].reshape(sh)
+            out[n] = v[i : i + k].reshape(sh)
             i += k
         return out
 

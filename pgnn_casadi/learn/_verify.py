@@ -31,8 +31,7 @@ def _pgnn_u_min(spec: FeedforwardSpec, theta_adj: np.ndarray, b_phy: float) -> f
     """
     u_range = spec.output_scale
     theta = theta_adj[:5] * u_range / spec.input_scale
-    return float(spec.theta_phy[5] - theta_adj[5] * u_range - u_range * b_phy
-                 + theta @ spec.input_offset)
+    return float(spec.theta_phy[5] - theta_adj[5] * u_range - u_range * b_phy + theta @ spec.input_offset)
 
 
 class TorchFeedforward:
@@ -72,32 +71,42 @@ class TorchFeedforward:
             self._theta = torch.tensor(np.asarray(spec.theta_phy), dtype=torch.float64)
             return
         prefix = "net." if self.kind in (FeedforwardKind.PGNN, FeedforwardKind.STANDALONE_NN) else ""
-        weights = sorted((k for k in state if k.startswith(prefix) and k.endswith(".weight")),
-                         key=lambda k: int(k[len(prefix):].split(".")[0]))
+        weights = sorted(
+            (k for k in state if k.startswith(prefix) and k.endswith(".weight")),
+            key=lambda k: int(k[len(prefix) :].split(".")[0]),
+        )
         if not weights:
-            raise ArtefactError(f"{self.kind.value} model: the torch state has no weights "
-                                f"(keys {sorted(state)}); re-train or re-save the model")
+            raise ArtefactError(
+                f"{self.kind.value} model: the torch state has no weights "
+                f"(keys {sorted(state)}); re-train or re-save the model"
+            )
         trained = np.asarray(state[weights[0]]).dtype
         self.dtype = torch.float64 if dtype == "float64" or trained == np.float64 else torch.float32
         act = spec.layers[0].activation if spec.layers else Activation.TANH
         layers: list[torch.nn.Module] = []
         for i, wk in enumerate(weights):
             W = torch.tensor(np.asarray(state[wk]), dtype=self.dtype)
-            b = torch.tensor(np.asarray(state[wk[:-len("weight")] + "bias"]), dtype=self.dtype)
+            b = torch.tensor(np.asarray(state[wk[: -len("weight")] + "bias"]), dtype=self.dtype)
             lin = torch.nn.Linear(W.shape[1], W.shape[0], dtype=self.dtype)
             with torch.no_grad():
                 lin.weight.copy_(W)
                 lin.bias.copy_(b)
             layers.append(lin)
             if i < len(weights) - 1:
-                layers.append({Activation.TANH: torch.nn.Tanh(), Activation.RELU: torch.nn.ReLU(),
-                               Activation.LINEAR: torch.nn.Identity()}[act])
+                layers.append(
+                    {
+                        Activation.TANH: torch.nn.Tanh(),
+                        Activation.RELU: torch.nn.ReLU(),
+                        Activation.LINEAR: torch.nn.Identity(),
+                    }[act]
+                )
         self.net = torch.nn.Sequential(*layers).eval()
         if self.kind is FeedforwardKind.PGNN:
             self._theta = torch.tensor(np.asarray(state["theta"]), dtype=self.dtype)
             self._b_phy = torch.tensor(float(np.asarray(state["b_phy"])), dtype=self.dtype)
-            self._u_min = _pgnn_u_min(spec, np.asarray(state["theta"], dtype=float),
-                                      float(np.asarray(state["b_phy"], dtype=float)))
+            self._u_min = _pgnn_u_min(
+                spec, np.asarray(state["theta"], dtype=float), float(np.asarray(state["b_phy"], dtype=float))
+            )
         elif self.kind is FeedforwardKind.STANDALONE_NN:
             self._u_min = spec.output_offset
 
@@ -181,8 +190,12 @@ class ExportCheck:
 
 
 def verify_export(
-    model: TrainedModel | str | os.PathLike[str], *, n: int = 10_000, seed: int = 0,
-    tol_trained: float = 1e-6, tol_float64: float = 1e-12,
+    model: TrainedModel | str | os.PathLike[str],
+    *,
+    n: int = 10_000,
+    seed: int = 0,
+    tol_trained: float = 1e-6,
+    tol_float64: float = 1e-12,
 ) -> ExportCheck:
     """Compare the exported ``ff_step`` with the torch model on ``n`` random inputs.
 
@@ -204,9 +217,13 @@ def verify_export(
     u_64 = t64(X)
     d_tr = np.abs(u_cas - u_tr)
     return ExportCheck(
-        kind=tm.kind.value, n=int(n), torch_dtype=str(t_trained.dtype).replace("torch.", ""),
+        kind=tm.kind.value,
+        n=int(n),
+        torch_dtype=str(t_trained.dtype).replace("torch.", ""),
         max_abs_trained=float(d_tr.max()),
         max_rel_trained=float(np.max(d_tr / np.maximum(1.0, np.abs(u_tr)))),
-        max_abs_float64=float(np.abs(u_cas - u_64).max()), tol_trained=tol_trained,
-        tol_float64=tol_float64, u_range=(float(u_cas.min()), float(u_cas.max())),
+        max_abs_float64=float(np.abs(u_cas - u_64).max()),
+        tol_trained=tol_trained,
+        tol_float64=tol_float64,
+        u_range=(float(u_cas.min()), float(u_cas.max())),
     )

@@ -4,7 +4,6 @@
 export, closed loop) and writes figures, tables, ``REPORT.md`` and ``summary.json``.
 """
 
-
 from ._reproduce import SPEED_FILTER_SWEEP, STAGES, ReproduceSettings, Stage, reproduce
 
 __all__ = [

@@ -6,7 +6,6 @@ The model is a set of named CasADi Functions; :func:`make_configuration` arrange
 cylinder, the process (cylinder and material), the two-cylinder rig or a prescribed motion.
 """
 
-
 from ._configs import (
     ConfigKind,
     Configuration,

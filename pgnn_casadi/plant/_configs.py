@@ -242,8 +242,7 @@ class Configuration(abc.ABC):
         """Position of a named input in ``w``."""
         if name not in self.input_names:
             raise ConfigurationError(
-                f"the {self.kind.value} configuration has no input {name!r}; inputs: "
-                f"{', '.join(self.input_names)}"
+                f"the {self.kind.value} configuration has no input {name!r}; inputs: {', '.join(self.input_names)}"
             )
         return self.input_names.index(name)
 
@@ -251,8 +250,7 @@ class Configuration(abc.ABC):
         """Position of a named output in ``y``."""
         if name not in self.output_names:
             raise ConfigurationError(
-                f"the {self.kind.value} configuration has no output {name!r}; outputs: "
-                f"{', '.join(self.output_names)}"
+                f"the {self.kind.value} configuration has no output {name!r}; outputs: {', '.join(self.output_names)}"
             )
         return self.output_names.index(name)
 
@@ -260,8 +258,7 @@ class Configuration(abc.ABC):
     def _spool_names(self, suffix: str = "") -> tuple[str, ...]:
         if self.spool is None:
             return ()
-        return ("u_spool" + suffix,) if self.spool.n_states == 1 else (
-            "u_spool" + suffix, "du_spool" + suffix)
+        return ("u_spool" + suffix,) if self.spool.n_states == 1 else ("u_spool" + suffix, "du_spool" + suffix)
 
     def _valve_opening(self, s: ca.SX, u_cmd: ca.SX) -> tuple[ca.SX, ca.SX]:
         """``(ds/dt, u_effective)``; without spool dynamics the opening is the command."""
@@ -286,12 +283,12 @@ class FreeCylinder(Configuration):
     kind = ConfigKind.FREE
     input_names = ("u", "F_ext")
 
-    def __init__(self, params: ParameterSet, *, options: ModelOptions | None = None,
-                 spool: SpoolDynamics | None = None) -> None:
+    def __init__(
+        self, params: ParameterSet, *, options: ModelOptions | None = None, spool: SpoolDynamics | None = None
+    ) -> None:
         super().__init__(params, options=options, spool=spool)
         self.state_names = ("x", "v", "pA", "pB") + self._spool_names()
-        self.output_names = ("x", "v", "pA", "pB", "u", "F", "F_ext") + (
-            ("u_spool",) if spool else ())
+        self.output_names = ("x", "v", "pA", "pB", "u", "F", "F_ext") + (("u_spool",) if spool else ())
 
     def _equations(self, x: ca.SX, w: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
         q = unpack(p)
@@ -328,12 +325,12 @@ class Process(Configuration):
     kind = ConfigKind.PROCESS
     input_names = ("u",)
 
-    def __init__(self, params: ParameterSet, *, options: ModelOptions | None = None,
-                 spool: SpoolDynamics | None = None) -> None:
+    def __init__(
+        self, params: ParameterSet, *, options: ModelOptions | None = None, spool: SpoolDynamics | None = None
+    ) -> None:
         super().__init__(params, options=options, spool=spool)
         self.state_names = ("x", "v", "pA", "pB", "F_lag") + self._spool_names()
-        self.output_names = ("x", "v", "pA", "pB", "u", "F", "F_ext", "F_p") + (
-            ("u_spool",) if spool else ())
+        self.output_names = ("x", "v", "pA", "pB", "u", "F", "F_ext", "F_p") + (("u_spool",) if spool else ())
 
     def _equations(self, x: ca.SX, w: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
         q = unpack(p)
@@ -343,8 +340,9 @@ class Process(Configuration):
         F_act = actuator_force(pA, pB, q)
         F_break = q.F_c0 + q.F_s0
         # moving forward: Eq. 9 with sgn(v) = +1; at rest: static friction takes the load first
-        F_int = ca.if_else(vel > 0, q.sigma * vel + q.F_c0 + q.F_s0 * ca.exp(-vel / q.c_s),
-                           ca.fmin(ca.fmax(F_act, -F_break), F_break))
+        F_int = ca.if_else(
+            vel > 0, q.sigma * vel + q.F_c0 + q.F_s0 * ca.exp(-vel / q.c_s), ca.fmin(ca.fmax(F_act, -F_break), F_break)
+        )
         F_p = F_act - F_int
         F_ext, dlag = material_force(F_p, lag, q)
         F_stop = end_stop_force(pos, vel, self.half_stroke, self.options)
@@ -387,23 +385,24 @@ class Rig(Configuration):
         super().__init__(params, options=options, spool=spool)
         self.velocity_loop = velocity_loop if velocity_loop is not None else VelocityLoop()
         self.layout = layout
-        self.state_names = (("x", "v", "pA", "pB", "pA2", "pB2", "I_v")
-                            + self._spool_names() + self._spool_names("2"))
+        self.state_names = ("x", "v", "pA", "pB", "pA2", "pB2", "I_v") + self._spool_names() + self._spool_names("2")
         self.output_names = ("x", "v", "pA", "pB", "u", "F", "pA2", "pB2", "u2", "F2", "v2_ref") + (
-            ("u_spool", "u_spool2") if spool else ())
+            ("u_spool", "u_spool2") if spool else ()
+        )
 
     def _equations(self, x: ca.SX, w: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
         q = unpack(p)
         pos, vel, pA, pB, pA2, pB2, I_v = (x[i] for i in range(7))
         ns = 0 if self.spool is None else self.spool.n_states
-        s1, s2 = x[7:7 + ns], x[7 + ns:7 + 2 * ns]
+        s1, s2 = x[7 : 7 + ns], x[7 + ns : 7 + 2 * ns]
         sign = -1.0 if self.layout is RigLayout.OPPOSED else 1.0
         loop = self.velocity_loop
         e = w[1] - vel
         u2_lin = sign * (loop.kp * e + loop.ki * I_v)  # cylinder 2's own direction
         u2_cmd = ca.fmin(ca.fmax(u2_lin, -loop.u_max), loop.u_max)
-        saturated = ca.logic_or(ca.logic_and(u2_lin >= loop.u_max, sign * e > 0),
-                                ca.logic_and(u2_lin <= -loop.u_max, sign * e < 0))
+        saturated = ca.logic_or(
+            ca.logic_and(u2_lin >= loop.u_max, sign * e > 0), ca.logic_and(u2_lin <= -loop.u_max, sign * e < 0)
+        )
         dI = ca.if_else(saturated, 0.0, e)
         ds1, u1 = self._valve_opening(s1, w[0])
         ds2, u2 = self._valve_opening(s2, u2_cmd)
@@ -438,8 +437,9 @@ class PrescribedMotion(Configuration):
     kind = ConfigKind.PRESCRIBED
     input_names = ("u", "x", "v")
 
-    def __init__(self, params: ParameterSet, *, options: ModelOptions | None = None,
-                 spool: SpoolDynamics | None = None) -> None:
+    def __init__(
+        self, params: ParameterSet, *, options: ModelOptions | None = None, spool: SpoolDynamics | None = None
+    ) -> None:
         super().__init__(params, options=options, spool=spool)
         self.state_names = ("pA", "pB") + self._spool_names()
         self.output_names = ("x", "v", "pA", "pB", "u", "F") + (("u_spool",) if spool else ())
@@ -448,8 +448,7 @@ class PrescribedMotion(Configuration):
         q = unpack(p)
         pA, pB = x[0], x[1]
         ds, u_eff = self._valve_opening(x[2:], w[0])
-        dpA, dpB, _, _ = chamber_pressure_rates(w[1], w[2], pA, pB, u_eff, q, self.valve,
-                                                self.options)
+        dpA, dpB, _, _ = chamber_pressure_rates(w[1], w[2], pA, pB, u_eff, q, self.valve, self.options)
         F_act = actuator_force(pA, pB, q)
         y = ca.vertcat(w[1], w[2], pA, pB, w[0], F_act)
         if self.spool is not None:
@@ -480,11 +479,14 @@ def make_configuration(
         k = ConfigKind(kind) if not isinstance(kind, ConfigKind) else kind
     except ValueError:
         raise ConfigurationError(
-            f"unknown configuration {kind!r}; choose one of "
-            f"{', '.join(c.value for c in ConfigKind)}"
+            f"unknown configuration {kind!r}; choose one of {', '.join(c.value for c in ConfigKind)}"
         ) from None
-    cls = {ConfigKind.FREE: FreeCylinder, ConfigKind.PROCESS: Process, ConfigKind.RIG: Rig,
-           ConfigKind.PRESCRIBED: PrescribedMotion}[k]
+    cls = {
+        ConfigKind.FREE: FreeCylinder,
+        ConfigKind.PROCESS: Process,
+        ConfigKind.RIG: Rig,
+        ConfigKind.PRESCRIBED: PrescribedMotion,
+    }[k]
     return cls(params, options=options, spool=spool)
 
 

@@ -127,8 +127,10 @@ class P:
 def unpack(p: ca.SX | ca.DM) -> P:
     """Split a model parameter vector into its named entries."""
     if p.shape[0] != len(MODEL_PARAMETERS):
-        raise ValueError(f"model parameter vector must have {len(MODEL_PARAMETERS)} entries "
-                         f"({', '.join(MODEL_PARAMETERS)}), got {p.shape[0]}")
+        raise ValueError(
+            f"model parameter vector must have {len(MODEL_PARAMETERS)} entries "
+            f"({', '.join(MODEL_PARAMETERS)}), got {p.shape[0]}"
+        )
     return P(*[p[i] for i in range(len(MODEL_PARAMETERS))])
 
 
@@ -138,9 +140,7 @@ def stribeck(v: ca.SX, p: ca.SX | P) -> ca.SX:
     return q.sigma * v + ca.sign(v) * (q.F_c0 + q.F_s0 * ca.exp(-ca.fabs(v) / q.c_s))
 
 
-def friction(
-    v: ca.SX, F_applied: ca.SX, mass: ca.SX, p: ca.SX | P, opts: ModelOptions, *, n: int = 1
-) -> ca.SX:
+def friction(v: ca.SX, F_applied: ca.SX, mass: ca.SX, p: ca.SX | P, opts: ModelOptions, *, n: int = 1) -> ca.SX:
     """Friction of ``n`` identical cylinders on a common mass, Karnopp-regularised Eq. 9.
 
     Parameters

@@ -54,16 +54,43 @@ __all__ = [
 
 #: Canonical parameter names, in the order of the symbolic parameter vector ``p``.
 PARAMETER_NAMES: tuple[str, ...] = (
-    "m", "A_A", "A_B", "beta", "p_S", "p_T", "V_A0", "V_B0", "C_i", "C_e",
-    "sigma", "F_c0", "F_s0", "c_s", "tau_ext", "F_yield",
+    "m",
+    "A_A",
+    "A_B",
+    "beta",
+    "p_S",
+    "p_T",
+    "V_A0",
+    "V_B0",
+    "C_i",
+    "C_e",
+    "sigma",
+    "F_c0",
+    "F_s0",
+    "c_s",
+    "tau_ext",
+    "F_yield",
 )
 
 #: Physical kind of each parameter (see :data:`pgnn_casadi.plant.DIMENSIONS`).
 PARAMETER_KINDS: dict[str, str] = {
-    "m": "mass", "A_A": "area", "A_B": "area", "beta": "pressure", "p_S": "pressure",
-    "p_T": "pressure", "V_A0": "volume", "V_B0": "volume", "C_i": "leakage", "C_e": "leakage",
-    "sigma": "damping", "F_c0": "force", "F_s0": "force", "c_s": "velocity",
-    "tau_ext": "time", "F_yield": "force", "stroke": "length",
+    "m": "mass",
+    "A_A": "area",
+    "A_B": "area",
+    "beta": "pressure",
+    "p_S": "pressure",
+    "p_T": "pressure",
+    "V_A0": "volume",
+    "V_B0": "volume",
+    "C_i": "leakage",
+    "C_e": "leakage",
+    "sigma": "damping",
+    "F_c0": "force",
+    "F_s0": "force",
+    "c_s": "velocity",
+    "tau_ext": "time",
+    "F_yield": "force",
+    "stroke": "length",
 }
 
 PARAMETER_DESCRIPTIONS: dict[str, str] = {
@@ -88,15 +115,32 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
 
 #: Datasheet units used in human-readable tables and reports.
 DISPLAY_UNITS: dict[str, str] = {
-    "m": "kg", "A_A": "mm^2", "A_B": "mm^2", "beta": "Pa", "p_S": "bar", "p_T": "bar",
-    "V_A0": "m^3", "V_B0": "m^3", "C_i": "L/min/bar", "C_e": "L/min/bar", "sigma": "N*s/m",
-    "F_c0": "N", "F_s0": "N", "c_s": "m/s", "tau_ext": "s", "F_yield": "N", "stroke": "mm",
-    "u_hat": "%", "pL_hat": "bar", "QL_hat": "L/min", "C_q": "L/min/%", "C_qp": "L/min/bar",
+    "m": "kg",
+    "A_A": "mm^2",
+    "A_B": "mm^2",
+    "beta": "Pa",
+    "p_S": "bar",
+    "p_T": "bar",
+    "V_A0": "m^3",
+    "V_B0": "m^3",
+    "C_i": "L/min/bar",
+    "C_e": "L/min/bar",
+    "sigma": "N*s/m",
+    "F_c0": "N",
+    "F_s0": "N",
+    "c_s": "m/s",
+    "tau_ext": "s",
+    "F_yield": "N",
+    "stroke": "mm",
+    "u_hat": "%",
+    "pL_hat": "bar",
+    "QL_hat": "L/min",
+    "C_q": "L/min/%",
+    "C_qp": "L/min/bar",
 }
 
 OPERATING_POINT_NAMES: tuple[str, ...] = ("u_hat", "pL_hat", "QL_hat", "C_q", "C_qp")
-_OP_KINDS = {"u_hat": "percent", "pL_hat": "pressure", "QL_hat": "flow",
-             "C_q": "flow_gain", "C_qp": "leakage"}
+_OP_KINDS = {"u_hat": "percent", "pL_hat": "pressure", "QL_hat": "flow", "C_q": "flow_gain", "C_qp": "leakage"}
 
 #: A chamber may empty within this distance (m) of its own end stop (see ParameterSet).
 END_STOP_TOLERANCE = 1e-4
@@ -264,10 +308,7 @@ class ParameterSet:
         valid = set(_field_names()) | {"valve", "operating_point", "name", "source"}
         unknown = sorted(set(changes) - valid)
         if unknown:
-            raise ParameterError(
-                f"unknown parameter(s) {', '.join(unknown)}; valid names: "
-                f"{', '.join(_field_names())}"
-            )
+            raise ParameterError(f"unknown parameter(s) {', '.join(unknown)}; valid names: {', '.join(_field_names())}")
         return dataclasses.replace(self, **changes)
 
     def with_vector(self, p: np.ndarray) -> ParameterSet:
@@ -340,8 +381,7 @@ def _load(source: str | os.PathLike[str], chain: tuple[str, ...]) -> ParameterSe
         name = path.stem
         if not path.is_file():
             raise InputFileError(
-                f"parameter file {path}: not found; give a TOML file path or a built-in set "
-                f"({', '.join(_BUILTIN)})"
+                f"parameter file {path}: not found; give a TOML file path or a built-in set ({', '.join(_BUILTIN)})"
             )
     resolved = str(path.resolve())
     if resolved in chain:
@@ -353,9 +393,7 @@ def _load(source: str | os.PathLike[str], chain: tuple[str, ...]) -> ParameterSe
     return _from_mapping(data, path=path, name=name, chain=chain + (resolved,))
 
 
-def _from_mapping(
-    data: Mapping[str, Any], *, path: Path, name: str, chain: tuple[str, ...]
-) -> ParameterSet:
+def _from_mapping(data: Mapping[str, Any], *, path: Path, name: str, chain: tuple[str, ...]) -> ParameterSet:
     src = str(path)
     allowed = set(_field_names()) | set(_TOP_LEVEL_EXTRA) | set(_SECTIONS)
     unknown = [k for k in data if k not in allowed]
@@ -372,8 +410,7 @@ def _from_mapping(
     if "base" in data:
         b = data["base"]
         if not isinstance(b, str):
-            raise ParameterError(f"parameter file {src}: base must be a string (a built-in name "
-                                 f"or a path), got {b!r}")
+            raise ParameterError(f"parameter file {src}: base must be a string (a built-in name or a path), got {b!r}")
         base_source: str | Path = b if b in _BUILTIN else (path.parent / b)
         base = _load(base_source, chain)
 
@@ -389,7 +426,7 @@ def _from_mapping(
             missing = [k for k in PARAMETER_NAMES if k not in data]
             raise ParameterError(
                 f"parameter file {src}: missing {', '.join(missing)}; give every canonical name "
-                f"or inherit them with base = \"paper\""
+                f'or inherit them with base = "paper"'
             )
 
     valve_section = data.get("valve")
@@ -399,14 +436,15 @@ def _from_mapping(
         valve = base.valve
     else:
         raise ParameterError(
-            f"parameter file {src}: no [valve] section; give table = \"valve.csv\" or "
-            f"law = \"orifice\" with Q_nom and dp_nom, or inherit it with base = \"paper\""
+            f'parameter file {src}: no [valve] section; give table = "valve.csv" or '
+            f'law = "orifice" with Q_nom and dp_nom, or inherit it with base = "paper"'
         )
 
     op_section = data.get("operating_point")
     # Q_L, C_q, C_qp of the base belong to its valve at its supply and tank pressures (Eq. 16)
-    flows_changed = valve_section is not None or (base is not None and (
-        values["p_S"] != base.p_S or values["p_T"] != base.p_T))
+    flows_changed = valve_section is not None or (
+        base is not None and (values["p_S"] != base.p_S or values["p_T"] != base.p_T)
+    )
     op = _parse_operating_point(op_section, base, valve_changed=flows_changed, src=src)
     return ParameterSet(**values, valve=valve, operating_point=op, name=name, source=src)
 
@@ -420,14 +458,18 @@ def _parse_valve(section: Any, path: Path) -> ValveCharacteristic:
     if unknown:
         raise ParameterError(
             f"parameter file {src}: unknown [valve] key(s) {', '.join(map(repr, unknown))}; valid: "
-            f"table, or law = \"orifice\" with Q_nom, dp_nom (and optional dp_smooth)"
+            f'table, or law = "orifice" with Q_nom, dp_nom (and optional dp_smooth)'
         )
-    dp_smooth = (parse_quantity(section["dp_smooth"], "pressure", name="valve.dp_smooth",
-                                source=src) if "dp_smooth" in section else 1.0 * BAR)
+    dp_smooth = (
+        parse_quantity(section["dp_smooth"], "pressure", name="valve.dp_smooth", source=src)
+        if "dp_smooth" in section
+        else 1.0 * BAR
+    )
     if "table" in section:
         if "law" in section and section["law"] != "table":
-            raise ParameterError(f"parameter file {src}: [valve] gives both table and "
-                                 f"law = {section['law']!r}; keep one")
+            raise ParameterError(
+                f"parameter file {src}: [valve] gives both table and law = {section['law']!r}; keep one"
+            )
         t = section["table"]
         if not isinstance(t, str):
             raise ParameterError(f"parameter file {src}: [valve] table must be a file path string")
@@ -439,17 +481,17 @@ def _parse_valve(section: Any, path: Path) -> ValveCharacteristic:
         for k in ("Q_nom", "dp_nom"):
             if k not in section:
                 raise ParameterError(
-                    f"parameter file {src}: [valve] law = \"orifice\" needs {k} (e.g. "
-                    f"Q_nom = \"40 L/min\", dp_nom = \"35 bar\": flow of one edge at 100 % and dp_nom)"
+                    f'parameter file {src}: [valve] law = "orifice" needs {k} (e.g. '
+                    f'Q_nom = "40 L/min", dp_nom = "35 bar": flow of one edge at 100 % and dp_nom)'
                 )
         return ValveCharacteristic.orifice(
             Q_nom=parse_quantity(section["Q_nom"], "flow", name="valve.Q_nom", source=src),
             dp_nom=parse_quantity(section["dp_nom"], "pressure", name="valve.dp_nom", source=src),
-            dp_smooth=dp_smooth, source=f"{src} [valve]",
+            dp_smooth=dp_smooth,
+            source=f"{src} [valve]",
         )
     raise ParameterError(
-        f"parameter file {src}: [valve] needs table = \"file.csv\" or law = \"orifice\" "
-        f"(got law = {law!r})"
+        f'parameter file {src}: [valve] needs table = "file.csv" or law = "orifice" (got law = {law!r})'
     )
 
 
@@ -460,7 +502,7 @@ def _parse_operating_point(
         if base is None:
             raise ParameterError(
                 f"parameter file {src}: no [operating_point] section; give u_hat and pL_hat "
-                f"(e.g. u_hat = \"14 %\", pL_hat = \"20 bar\") or inherit with base = \"paper\""
+                f'(e.g. u_hat = "14 %", pL_hat = "20 bar") or inherit with base = "paper"'
             )
         op = base.operating_point
         if valve_changed:  # values given for the base's valve do not describe the new valve
@@ -476,10 +518,12 @@ def _parse_operating_point(
         )
     vals: dict[str, float | None] = {
         k: parse_quantity(section[k], _OP_KINDS[k], name=f"operating_point.{k}", source=src)
-        for k in OPERATING_POINT_NAMES if k in section
+        for k in OPERATING_POINT_NAMES
+        if k in section
     }
-    moved = base is not None and any(k in vals and vals[k] != getattr(base.operating_point, k)
-                                     for k in ("u_hat", "pL_hat"))
+    moved = base is not None and any(
+        k in vals and vals[k] != getattr(base.operating_point, k) for k in ("u_hat", "pL_hat")
+    )
     for k in ("u_hat", "pL_hat"):
         if k not in vals:
             if base is None:
@@ -493,9 +537,7 @@ def _parse_operating_point(
 
 
 # ---------------------------------------------------------------------- writing
-def write_parameter_file(
-    params: ParameterSet, path: str | os.PathLike[str], *, header: str = ""
-) -> list[Path]:
+def write_parameter_file(params: ParameterSet, path: str | os.PathLike[str], *, header: str = "") -> list[Path]:
     """Write a complete, self-contained parameter TOML (and its valve CSV beside it).
 
     Values are written in SI with full precision, so loading the file gives back the same

@@ -145,50 +145,47 @@ def parse_quantity(text: Any, kind: str, *, name: str = "value", source: str = "
         raise UnitError(f"unknown quantity kind {kind!r}; valid kinds: {', '.join(DIMENSIONS)}")
     example = _EXAMPLES[kind]
     if isinstance(text, bool) or not isinstance(text, (str, int, float)):
-        raise UnitError(
-            f"{name}{where}: expected a string with units such as \"{example}\", got {text!r}"
-        )
+        raise UnitError(f'{name}{where}: expected a string with units such as "{example}", got {text!r}')
     if isinstance(text, (int, float)) or _NUMBER_ONLY.match(str(text)):
         if kind == "dimensionless":
             return float(text)
         raise UnitError(
-            f"{name} = {text!r}{where}: a unit is missing; write it as a string with units, "
-            f"e.g. {name} = \"{example}\""
+            f'{name} = {text!r}{where}: a unit is missing; write it as a string with units, e.g. {name} = "{example}"'
         )
     if _NON_FINITE.match(str(text)):
-        raise UnitError(f"{name} = {text!r}{where}: the value is not finite; give a number, e.g. "
-                        f"{name} = \"{example}\"")
+        raise UnitError(f'{name} = {text!r}{where}: the value is not finite; give a number, e.g. {name} = "{example}"')
     # pint reads "%" as the number 0.01, so a forgotten or extra "%" would pass silently
     n_pct = str(text).count("%") + str(text).count("percent")
     has_pct = n_pct > 0
     if n_pct > 1:
-        raise UnitError(f"{name} = {text!r}{where}: more than one % in the unit; write e.g. \"{example}\"")
+        raise UnitError(f'{name} = {text!r}{where}: more than one % in the unit; write e.g. "{example}"')
     wants_pct = "percent" in DIMENSIONS[kind]
     if kind != "dimensionless" and has_pct != wants_pct:
         raise UnitError(
-            f"{name} = {text!r}{where}: " + ("the unit needs a % (per cent of the valve opening)"
-                                             if wants_pct else "a % does not belong in this unit")
-            + f"; write e.g. \"{example}\"")
+            f"{name} = {text!r}{where}: "
+            + (
+                "the unit needs a % (per cent of the valve opening)"
+                if wants_pct
+                else "a % does not belong in this unit"
+            )
+            + f'; write e.g. "{example}"'
+        )
     ureg = registry()
     import pint
 
     try:
         q = ureg.Quantity(str(text).strip())
     except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError) as exc:
-        raise UnitError(
-            f"{name} = {text!r}{where}: unknown unit ({exc}); write e.g. \"{example}\""
-        ) from None
+        raise UnitError(f'{name} = {text!r}{where}: unknown unit ({exc}); write e.g. "{example}"') from None
     except Exception as exc:  # pint raises a zoo of parse errors
-        raise UnitError(
-            f"{name} = {text!r}{where}: cannot parse ({exc}); write e.g. \"{example}\""
-        ) from None
+        raise UnitError(f'{name} = {text!r}{where}: cannot parse ({exc}); write e.g. "{example}"') from None
     target = ureg.Unit(DIMENSIONS[kind])
     if not isinstance(q, ureg.Quantity) or q.dimensionality != target.dimensionality:
         got = _dims_text(q.dimensionality) if isinstance(q, ureg.Quantity) else "a plain number"
         article = "an" if kind[0] in "aeiou" else "a"
         raise UnitError(
             f"{name} = {text!r}{where}: expected {article} {kind.replace('_', ' ')} "
-            f"(e.g. \"{example}\"), got units of {got}"
+            f'(e.g. "{example}"), got units of {got}'
         )
     value = float(q.to(target).magnitude)
     if not math.isfinite(value):

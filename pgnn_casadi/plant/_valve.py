@@ -121,11 +121,11 @@ class ValveCharacteristic:
     source: str = ""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.dp_smooth, (int, float)) and math.isfinite(self.dp_smooth)
-                and self.dp_smooth > 0):
+        if not (isinstance(self.dp_smooth, (int, float)) and math.isfinite(self.dp_smooth) and self.dp_smooth > 0):
             raise ParameterError(
                 f"valve {self.source or self.law.value}: dp_smooth = {self.dp_smooth!r} Pa must be a "
-                f"positive pressure (the width of the laminar band around dp = 0; default \"1 bar\")")
+                f'positive pressure (the width of the laminar band around dp = 0; default "1 bar")'
+            )
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -143,8 +143,7 @@ class ValveCharacteristic:
             raise ValveTableError(f"valve orifice law: Q_nom must be positive, got {Q_nom!r} m^3/s")
         if not (dp_nom > 0 and math.isfinite(dp_nom)):
             raise ValveTableError(f"valve orifice law: dp_nom must be positive, got {dp_nom!r} Pa")
-        return cls(law=ValveLaw.ORIFICE, Q_nom=float(Q_nom), dp_nom=float(dp_nom),
-                   dp_smooth=dp_smooth, source=source)
+        return cls(law=ValveLaw.ORIFICE, Q_nom=float(Q_nom), dp_nom=float(dp_nom), dp_smooth=dp_smooth, source=source)
 
     @classmethod
     def from_table(
@@ -169,8 +168,10 @@ class ValveCharacteristic:
         Q = np.asarray(Q_lpm, dtype=float)
         where = f"valve table {source}"
         if u.size == 0 or dp.size == 0:
-            raise ValveTableError(f"{where}: no data rows; give one row u_pct,dp_bar,Q_lpm per grid "
-                                  f"point (at least 3 openings x 3 pressure drops)")
+            raise ValveTableError(
+                f"{where}: no data rows; give one row u_pct,dp_bar,Q_lpm per grid "
+                f"point (at least 3 openings x 3 pressure drops)"
+            )
         if u.ndim != 1 or dp.ndim != 1 or Q.shape != (u.size, dp.size):
             raise ValveTableError(
                 f"{where}: flow grid has shape {Q.shape}, expected ({u.size}, {dp.size}) for "
@@ -178,9 +179,7 @@ class ValveCharacteristic:
             )
         for label, g in (("u_pct", u), ("dp_bar", dp)):
             if g.size < 3:
-                raise ValveTableError(
-                    f"{where}: column {label} has {g.size} distinct values; give at least 3"
-                )
+                raise ValveTableError(f"{where}: column {label} has {g.size} distinct values; give at least 3")
             if not np.all(np.isfinite(g)) or np.any(np.diff(g) <= 0):
                 raise ValveTableError(f"{where}: column {label} values must be finite and distinct")
             if g[0] < 0:
@@ -203,8 +202,7 @@ class ValveCharacteristic:
             )
         if dp[0] != 0.0:
             raise ValveTableError(
-                f"{where}: the dp_bar grid must start at 0 (zero flow at zero pressure drop); "
-                f"it starts at {dp[0]}"
+                f"{where}: the dp_bar grid must start at 0 (zero flow at zero pressure drop); it starts at {dp[0]}"
             )
         if np.any(np.abs(Q[:, 0]) > 1e-12):
             raise ValveTableError(f"{where}: flow at dp_bar = 0 must be 0 for every opening")
@@ -235,11 +233,13 @@ class ValveCharacteristic:
 
     @classmethod
     def _from_csv_text(cls, text: str, *, source: str) -> ValveCharacteristic:
-        lines = [(n + 1, ln) for n, ln in enumerate(text.splitlines())
-                 if ln.strip() and not ln.lstrip().startswith("#")]
+        lines = [
+            (n + 1, ln) for n, ln in enumerate(text.splitlines()) if ln.strip() and not ln.lstrip().startswith("#")
+        ]
         if not lines:
-            raise ValveTableError(f"valve table {source}: file is empty; expected a header "
-                                  f"u_pct,dp_bar,Q_lpm and one row per grid point")
+            raise ValveTableError(
+                f"valve table {source}: file is empty; expected a header u_pct,dp_bar,Q_lpm and one row per grid point"
+            )
         header_no, header = lines[0]
         cols = [c.strip() for c in next(csv.reader([header]))]
         needed = ("u_pct", "dp_bar", "Q_lpm")
@@ -257,16 +257,14 @@ class ValveCharacteristic:
                 vals = [float(row[i]) for i in idx]
             except (ValueError, IndexError):
                 raise ValveTableError(
-                    f"valve table {source}, line {n}: expected three numbers u_pct,dp_bar,Q_lpm, "
-                    f"got {ln.strip()!r}"
+                    f"valve table {source}, line {n}: expected three numbers u_pct,dp_bar,Q_lpm, got {ln.strip()!r}"
                 ) from None
             if not all(math.isfinite(v) for v in vals):
                 raise ValveTableError(f"valve table {source}, line {n}: NaN or infinite value")
             key = (vals[0], vals[1])
             if key in triples:
                 raise ValveTableError(
-                    f"valve table {source}, line {n}: duplicate grid point u_pct={vals[0]}, "
-                    f"dp_bar={vals[1]}"
+                    f"valve table {source}, line {n}: duplicate grid point u_pct={vals[0]}, dp_bar={vals[1]}"
                 )
             triples[key] = vals[2]
         us = sorted({k[0] for k in triples})
@@ -276,8 +274,7 @@ class ValveCharacteristic:
             raise ValveTableError(
                 f"valve table {source}: the grid is not rectangular: {len(us)} openings x "
                 f"{len(dps)} pressure drops need {len(us) * len(dps)} rows, found "
-                f"{len(triples)}; missing e.g. "
-                + ", ".join(f"(u_pct={a}, dp_bar={b})" for a, b in absent)
+                f"{len(triples)}; missing e.g. " + ", ".join(f"(u_pct={a}, dp_bar={b})" for a, b in absent)
             )
         Q = np.array([[triples[(a, b)] for b in dps] for a in us])
         return cls.from_table(us, dps, Q, source=source)
@@ -286,7 +283,7 @@ class ValveCharacteristic:
     def to_csv_text(self) -> str:
         """The table in the long CSV format (orifice laws are sampled on a default grid)."""
         if self.law is ValveLaw.ORIFICE:
-            raise ValveTableError("an orifice law has no table; use law = \"orifice\" in TOML")
+            raise ValveTableError('an orifice law has no table; use law = "orifice" in TOML')
         buf = io.StringIO()
         buf.write("u_pct,dp_bar,Q_lpm\n")
         for i, u in enumerate(self.u_pct):
@@ -333,6 +330,7 @@ class ValveCharacteristic:
         ``x`` must lie in ``[knots[0], knots[-1]]`` (callers clamp). A single column of ``c`` is
         a global cubic in ``x - knots[0]``.
         """
+
         def seg(i: int) -> ca.SX:
             d = x - knots[i]
             return ((c[0, i] * d + c[1, i]) * d + c[2, i]) * d + c[3, i]
@@ -400,9 +398,7 @@ class ValveCharacteristic:
             return True
         return self.u_pct[0] == 0.0 and not any(q != 0.0 for q in self.Q_lpm[0])
 
-    def load_flow(
-        self, u_pct: ca.SX, p_L: ca.SX, p_S: ca.SX | float, p_T: ca.SX | float
-    ) -> ca.SX:
+    def load_flow(self, u_pct: ca.SX, p_L: ca.SX, p_S: ca.SX | float, p_T: ca.SX | float) -> ca.SX:
         """Load flow ``Q_L = (Q_A + Q_B) / 2`` at the chamber pressures of Eq. 16.
 
         ``p_A = (p_S + p_L) / 2`` and ``p_B = (p_S - p_L) / 2`` (Eq. 16); the return edge drains to
@@ -416,20 +412,21 @@ class ValveCharacteristic:
     def scaled(self, gain: float) -> ValveCharacteristic:
         """The same valve with every flow multiplied by ``gain`` (e.g. a valve-gain perturbation)."""
         if self.law is ValveLaw.ORIFICE:
-            return dataclasses.replace(self, Q_nom=self.Q_nom * gain,
-                                       source=f"{self.source} x{gain:g}")
+            return dataclasses.replace(self, Q_nom=self.Q_nom * gain, source=f"{self.source} x{gain:g}")
         return dataclasses.replace(
-            self, Q_lpm=tuple(tuple(q * gain for q in row) for row in self.Q_lpm),
+            self,
+            Q_lpm=tuple(tuple(q * gain for q in row) for row in self.Q_lpm),
             source=f"{self.source} x{gain:g}",
         )
 
     def describe(self) -> str:
         """One-line human description."""
         if self.law is ValveLaw.ORIFICE:
-            return (f"orifice law, {self.Q_nom / LPM:g} L/min per edge at 100 % and "
-                    f"{self.dp_nom / BAR:g} bar")
-        return (f"table {self.source} ({len(self.u_pct)} openings {self.u_pct[0]:g}..{self.u_pct[-1]:g} %"
-                f" x {len(self.dp_bar)} pressure drops {self.dp_bar[0]:g}..{self.dp_bar[-1]:g} bar)")
+            return f"orifice law, {self.Q_nom / LPM:g} L/min per edge at 100 % and {self.dp_nom / BAR:g} bar"
+        return (
+            f"table {self.source} ({len(self.u_pct)} openings {self.u_pct[0]:g}..{self.u_pct[-1]:g} %"
+            f" x {len(self.dp_bar)} pressure drops {self.dp_bar[0]:g}..{self.dp_bar[-1]:g} bar)"
+        )
 
 
 @functools.lru_cache(maxsize=1)
@@ -454,10 +451,14 @@ def _synthesise_paper_table() -> str:  # pragma: no cover - used once to write t
     dps = [0, 0.5, 1, 2, 3, 5, 7.5, 10, 15, 20, 25, 30, 40, 50, 60]
     out = io.StringIO()
     out.write("# Datasheet-style flow curves of one metering edge of the proportional valve.\n")
-    out.write("# Synthesised for pgnn-casadi: progressive spool Q = K (u + r u^2) sqrt(dp), "
-              f"K = {K:.6g} L/min/%/sqrt(bar), r = {r:.6g} 1/%,\n")
-    out.write("# calibrated so that the nominal point of the paper's Table 3 (u = 14 %, "
-              "p_L = 20 bar) gives Q_L = 3.37 L/min and C_q = 0.286634 L/min/%.\n")
+    out.write(
+        "# Synthesised for pgnn-casadi: progressive spool Q = K (u + r u^2) sqrt(dp), "
+        f"K = {K:.6g} L/min/%/sqrt(bar), r = {r:.6g} 1/%,\n"
+    )
+    out.write(
+        "# calibrated so that the nominal point of the paper's Table 3 (u = 14 %, "
+        "p_L = 20 bar) gives Q_L = 3.37 L/min and C_q = 0.286634 L/min/%.\n"
+    )
     out.write("u_pct,dp_bar,Q_lpm\n")
     for u in us:
         for dp in dps:

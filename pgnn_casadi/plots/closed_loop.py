@@ -37,11 +37,9 @@ def _window(ax: plt.Axes, run: ControllerRun) -> None:
     ax.axvspan(*run.window, color="0.92", zorder=0, lw=0)
 
 
-def plot_force_tracking(result: ExperimentResult, path: str | os.PathLike[str], *,
-                        title: str = "") -> Path:
+def plot_force_tracking(result: ExperimentResult, path: str | os.PathLike[str], *, title: str = "") -> Path:
     """Fig. 20 / Fig. 22 analogue: set-point and force of every controller, and the error."""
-    fig, (ax, ae) = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True,
-                                 gridspec_kw={"height_ratios": [2, 1]})
+    fig, (ax, ae) = plt.subplots(2, 1, figsize=(7.5, 5.0), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     first = result.runs[0]
     tr0 = first.trajectory
     _window(ax, first)
@@ -108,8 +106,10 @@ def plot_valve_opening(run: ControllerRun, path: str | os.PathLike[str], *, titl
 def plot_experiment(result: ExperimentResult, out: str | os.PathLike[str], *, prefix: str) -> tuple[Path, ...]:
     """Force, speed and (for every run with a feedforward) valve-opening figures into ``out``."""
     out = Path(out)
-    paths = [plot_force_tracking(result, out / f"{prefix}_force.png"),
-             plot_velocities(result, out / f"{prefix}_speed.png")]
+    paths = [
+        plot_force_tracking(result, out / f"{prefix}_force.png"),
+        plot_velocities(result, out / f"{prefix}_speed.png"),
+    ]
     slugs = run_slugs(result)
     for run in result.runs:
         if run.feedforward != "none":
@@ -132,8 +132,7 @@ def plot_ood(result: OodResult, path: str | os.PathLike[str]) -> Path:
     ax.set_ylabel("ISE [kN^2 s]")
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7, ncol=min(n_k, 3))
-    ax.set_title("closed-loop ISE outside the training data (recurrent models trained at 40 mm/s, "
-                 "1-5 kN)", fontsize=8)
+    ax.set_title("closed-loop ISE outside the training data (recurrent models trained at 40 mm/s, 1-5 kN)", fontsize=8)
     return _save(fig, path)
 
 

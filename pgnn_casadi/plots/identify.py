@@ -85,8 +85,7 @@ def plot_fit_experiment(result: FitResult, index: int, path: Path) -> Path:
         a.plot(t, e.simulated[k], "--", lw=0.9, color="k", label="model")
         a.set_ylabel(f"{c}\n[{unit}]", fontsize=8)
         a.grid(alpha=0.3)
-        a.text(0.99, 0.05, f"fit {e.fit_percent[c]:.1f} %", transform=a.transAxes, ha="right",
-               fontsize=7)
+        a.text(0.99, 0.05, f"fit {e.fit_percent[c]:.1f} %", transform=a.transAxes, ha="right", fontsize=7)
         res = e.measured[k] - e.simulated[k]
         sig = e.noise[c][0]
         b.plot(t, res, lw=0.6, color="tab:red")
@@ -117,8 +116,7 @@ def plot_correlation(result: FitResult, path: Path) -> Path:
     for i in range(k):
         for j in range(k):
             v = result.correlation[i, j]
-            ax.text(j, i, "n/a" if not math.isfinite(v) else f"{v:+.2f}", ha="center",
-                    va="center", fontsize=7)
+            ax.text(j, i, "n/a" if not math.isfinite(v) else f"{v:+.2f}", ha="center", va="center", fontsize=7)
     fig.colorbar(im, ax=ax, shrink=0.8)
     ax.set_title("correlation of the estimates", fontsize=9)
     fig.tight_layout()

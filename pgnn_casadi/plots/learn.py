@@ -56,9 +56,12 @@ def plot_pgnn_dataset(tr: Trajectory, A_A: float, A_B: float, out_dir: str | os.
     paths.append(_save(fig, out / "fig12_pgnn_data_force.png"))
     err = 100.0 * (pl_abar - tr["F_N"]) / np.maximum(np.abs(tr["F_N"]), 1.0)
     for y, ylabel, title, name in (
-        (err, "(p_L A_bar - F) / F [%]",
-         f"Force error of the reduced model (Fig. 13 analogue), mean {np.mean(np.abs(err)):.0f} %",
-         "fig13_reduced_model_force_error.png"),
+        (
+            err,
+            "(p_L A_bar - F) / F [%]",
+            f"Force error of the reduced model (Fig. 13 analogue), mean {np.mean(np.abs(err)):.0f} %",
+            "fig13_reduced_model_force_error.png",
+        ),
         (tr["u_pct"], "valve opening u [%]", "Valve opening (Fig. 14 analogue)", "fig14_pgnn_data_valve.png"),
         (tr["v_mm_s"], "piston velocity [mm/s]", "Piston speed (Fig. 15 analogue)", "fig15_pgnn_data_velocity.png"),
     ):
@@ -71,8 +74,12 @@ def plot_pgnn_dataset(tr: Trajectory, A_A: float, A_B: float, out_dir: str | os.
     return paths
 
 
-def plot_loss_curves(histories: Mapping[str, Mapping[str, list[float]]], path: str | os.PathLike[str],
-                     *, title: str = "Training and validation loss (Fig. 16 analogue)") -> Path:
+def plot_loss_curves(
+    histories: Mapping[str, Mapping[str, list[float]]],
+    path: str | os.PathLike[str],
+    *,
+    title: str = "Training and validation loss (Fig. 16 analogue)",
+) -> Path:
     """Loss per epoch (scaled target units) of one or more models."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for i, (name, h) in enumerate(histories.items()):
@@ -86,8 +93,9 @@ def plot_loss_curves(histories: Mapping[str, Mapping[str, list[float]]], path: s
     return _save(fig, path)
 
 
-def plot_decomposition(t: np.ndarray, u: np.ndarray, u_phy: np.ndarray, u_nn: np.ndarray,
-                       path: str | os.PathLike[str]) -> Path:
+def plot_decomposition(
+    t: np.ndarray, u: np.ndarray, u_phy: np.ndarray, u_nn: np.ndarray, path: str | os.PathLike[str]
+) -> Path:
     """Fig. 17: actual u, physics part, network correction and their sum (validation part)."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     axes[0].plot(t, u, lw=1.2, label="u actual")
@@ -104,8 +112,9 @@ def plot_decomposition(t: np.ndarray, u: np.ndarray, u_phy: np.ndarray, u_nn: np
     return _save(fig, path)
 
 
-def plot_model_comparison(t: np.ndarray, u: np.ndarray, predictions: Mapping[str, np.ndarray],
-                          path: str | os.PathLike[str]) -> Path:
+def plot_model_comparison(
+    t: np.ndarray, u: np.ndarray, predictions: Mapping[str, np.ndarray], path: str | os.PathLike[str]
+) -> Path:
     """Fig. 18: actual u against each model's one-step prediction (validation part)."""
     fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
     axes[0].plot(t, u, "k", lw=1.2, label="u actual")
@@ -122,9 +131,7 @@ def plot_model_comparison(t: np.ndarray, u: np.ndarray, predictions: Mapping[str
     return _save(fig, path)
 
 
-def plot_benchmark_vs_table4(
-    ours: BenchmarkTable, paper: BenchmarkTable, path: str | os.PathLike[str]
-) -> Path:
+def plot_benchmark_vs_table4(ours: BenchmarkTable, paper: BenchmarkTable, path: str | os.PathLike[str]) -> Path:
     """Steady valve opening over speed for each force: our rig (lines), rootfinder (x), Table 4 (o)."""
     fig, ax = plt.subplots(figsize=(7, 4.5))
     forces = sorted(set(np.round(ours.F, 6)) | set(np.round(paper.F, 6)))
@@ -147,13 +154,15 @@ def plot_benchmark_vs_table4(
 def plot_lm_vs_adam(history: Mapping[str, list[float]], path: str | os.PathLike[str]) -> Path:
     """Fig. 11: benchmark NN validation loss per epoch, Levenberg-Marquardt vs Adam."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.semilogy(np.arange(1, len(history["train_loss"]) + 1), history["train_loss"], lw=1.2,
-                label="LM training")
-    ax.semilogy(np.arange(1, len(history["val_loss"]) + 1), history["val_loss"], "--", lw=1.2,
-                label="LM validation")
+    ax.semilogy(np.arange(1, len(history["train_loss"]) + 1), history["train_loss"], lw=1.2, label="LM training")
+    ax.semilogy(np.arange(1, len(history["val_loss"]) + 1), history["val_loss"], "--", lw=1.2, label="LM validation")
     if "adam_val_loss" in history:
-        ax.semilogy(np.arange(1, len(history["adam_val_loss"]) + 1), history["adam_val_loss"], lw=1,
-                    label="Adam validation (same net)")
+        ax.semilogy(
+            np.arange(1, len(history["adam_val_loss"]) + 1),
+            history["adam_val_loss"],
+            lw=1,
+            label="Adam validation (same net)",
+        )
     ax.set(xlabel="epoch", ylabel="MSE (scaled output)")
     ax.set_title("Benchmark NN training (Fig. 11 analogue)", fontsize=9)
     ax.grid(alpha=0.3, which="both")

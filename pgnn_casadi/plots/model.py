@@ -14,10 +14,19 @@ from ..sim import Trajectory, channel_for
 __all__ = ["plot_trajectory", "plot_step_responses", "plot_process_force_tracking"]
 
 _LABELS = {
-    "u_pct": "valve opening u [%]", "x_mm": "position x [mm]", "v_mm_s": "velocity v [mm/s]",
-    "pA_bar": "p_A [bar]", "pB_bar": "p_B [bar]", "F_N": "actuator force F [N]",
-    "F_ext_N": "F_ext [N]", "F_ref_N": "force set-point [N]", "pA2_bar": "p_A2 [bar]",
-    "pB2_bar": "p_B2 [bar]", "u2_pct": "u_2 [%]", "F2_N": "F_2 [N]", "v2_mm_s": "v_ref [mm/s]",
+    "u_pct": "valve opening u [%]",
+    "x_mm": "position x [mm]",
+    "v_mm_s": "velocity v [mm/s]",
+    "pA_bar": "p_A [bar]",
+    "pB_bar": "p_B [bar]",
+    "F_N": "actuator force F [N]",
+    "F_ext_N": "F_ext [N]",
+    "F_ref_N": "force set-point [N]",
+    "pA2_bar": "p_A2 [bar]",
+    "pB2_bar": "p_B2 [bar]",
+    "u2_pct": "u_2 [%]",
+    "F2_N": "F_2 [N]",
+    "v2_mm_s": "v_ref [mm/s]",
     "F_p_N": "pushing force F_p [N]",
 }
 
@@ -32,7 +41,10 @@ def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
 
 
 def plot_trajectory(
-    tr: Trajectory, path: str | os.PathLike[str], *, columns: Sequence[str] | None = None,
+    tr: Trajectory,
+    path: str | os.PathLike[str],
+    *,
+    columns: Sequence[str] | None = None,
     title: str = "",
 ) -> Path:
     """One panel per channel (default: every known channel in the log), time on the x axis."""
@@ -48,8 +60,7 @@ def plot_trajectory(
     for ax, group in zip(axes[:, 0], groups, strict=True):
         for c in group:
             ax.plot(tr.t, tr[c], lw=1, label=c)
-        ax.set_ylabel(_LABELS.get(group[0], group[0]) if len(group) == 1 else "pressure [bar]",
-                      fontsize=8)
+        ax.set_ylabel(_LABELS.get(group[0], group[0]) if len(group) == 1 else "pressure [bar]", fontsize=8)
         if len(group) > 1:
             ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
@@ -60,7 +71,9 @@ def plot_trajectory(
 
 
 def plot_step_responses(
-    responses: Mapping[float, Trajectory], path: str | os.PathLike[str], *,
+    responses: Mapping[float, Trajectory],
+    path: str | os.PathLike[str],
+    *,
     measured: Mapping[float, Trajectory] | None = None,
 ) -> Path:
     """Fig. 2 analogue: piston velocity for step valve openings (solid: measured if given)."""
@@ -97,8 +110,7 @@ def plot_process_force_tracking(tr: Trajectory, path: str | os.PathLike[str], *,
     axes[2].set_ylabel(_LABELS["u_pct"])
     axes[2].set_xlabel("t [s]")
     axes[2].grid(alpha=0.3)
-    axes[0].set_title(title or "Pushing-force set-point tracking against the material "
-                      "(Fig. 4 analogue)", fontsize=9)
+    axes[0].set_title(title or "Pushing-force set-point tracking against the material (Fig. 4 analogue)", fontsize=9)
     return _save(fig, path)
 
 

@@ -80,9 +80,7 @@ def _save(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def plot_step_comparison(
-    rows: Sequence[tuple[str, Sequence[StepComparison]]], path: str | os.PathLike[str]
-) -> Path:
+def plot_step_comparison(rows: Sequence[tuple[str, Sequence[StepComparison]]], path: str | os.PathLike[str]) -> Path:
     """Draw pushing-force step responses, full vs reduced: one row per entry, one column per opening.
 
     Parameters
@@ -96,8 +94,7 @@ def plot_step_comparison(
     """
     rows = list(rows)
     ncol = max(len(r[1][0].openings) for r in rows)
-    fig, axes = plt.subplots(len(rows), ncol, figsize=(3.4 * ncol, 2.7 * len(rows)), squeeze=False,
-                             sharex=True)
+    fig, axes = plt.subplots(len(rows), ncol, figsize=(3.4 * ncol, 2.7 * len(rows)), squeeze=False, sharex=True)
     styles = ("--", ":")
     for i, (title, comps) in enumerate(rows):
         first = comps[0]
@@ -107,8 +104,11 @@ def plot_step_comparison(
             ax.plot(t_ms, first.F_full[j] / 1e3, "k-", lw=1.4, label="full model $F_p$")
             label_err = []
             for c, ls in zip(comps, styles, strict=False):
-                lab = ("Eq. 35, Eq. 25 as printed" if c.velocity_relation is VelocityRelation.PAPER
-                       else "Eq. 35, yield offset kept")
+                lab = (
+                    "Eq. 35, Eq. 25 as printed"
+                    if c.velocity_relation is VelocityRelation.PAPER
+                    else "Eq. 35, yield offset kept"
+                )
                 ax.plot(t_ms, c.F_reduced[j] / 1e3, ls, lw=1.4, label=f"{lab} $F_{{p,lin}}$")
                 label_err.append(f"{c.force_error_pct[j]:+.1f} %")
             ax.set_title(f"u = {u:g} %: error {', '.join(label_err)}", fontsize=9)
@@ -147,7 +147,8 @@ def fig5_analogue(
         "assumptions": compare_step_responses(params, F_yield=0.0, **common),
         "paper_material": compare_step_responses(params, F_yield=None, **common),
         "paper_material_yield_offset": compare_step_responses(
-            params, F_yield=None, velocity_relation=VelocityRelation.YIELD_OFFSET, **common),
+            params, F_yield=None, velocity_relation=VelocityRelation.YIELD_OFFSET, **common
+        ),
     }
     Fy = params.F_yield
     rows = [
@@ -157,7 +158,10 @@ def fig5_analogue(
     path = plot_step_comparison(rows, Path(out_dir) / name)
     errors = {k: tuple(float(e) for e in c.force_error_pct) for k, c in cases.items()}
     return Fig5Result(
-        path=path, openings=tuple(float(u) for u in openings),
-        force_error_pct=errors["assumptions"], errors=errors,
-        paper_error_pct=PAPER_FORCE_ERRORS, comparisons=cases,
+        path=path,
+        openings=tuple(float(u) for u in openings),
+        force_error_pct=errors["assumptions"],
+        errors=errors,
+        paper_error_pct=PAPER_FORCE_ERRORS,
+        comparisons=cases,
     )

@@ -4,7 +4,6 @@
 :class:`ImposedSpeedModel` (the rig's speed-imposed one) -> :class:`DiscreteInverse`.
 """
 
-
 from ._inverse import (
     DEFAULT_TS,
     REGRESSOR,

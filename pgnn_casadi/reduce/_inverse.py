@@ -100,10 +100,10 @@ def _ro(a: Any, *, size: int, name: str) -> np.ndarray:
 
 
 def _check_Ts(Ts: float) -> float:
-    if isinstance(Ts, bool) or not isinstance(Ts, (int, float, np.floating)) \
-            or not (math.isfinite(Ts) and Ts > 0):
-        raise ConfigurationError(f"sampling period Ts = {Ts!r} s: must be a positive number of "
-                                 f"seconds (the paper uses 0.004 s, 250 Hz)")
+    if isinstance(Ts, bool) or not isinstance(Ts, (int, float, np.floating)) or not (math.isfinite(Ts) and Ts > 0):
+        raise ConfigurationError(
+            f"sampling period Ts = {Ts!r} s: must be a positive number of seconds (the paper uses 0.004 s, 250 Hz)"
+        )
     return float(Ts)
 
 
@@ -113,8 +113,9 @@ def _pad(c: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-def _derive(A1: float, A0: float, B1: float, B0: float, C: float, Ts: float,
-            scheme: InverseScheme) -> tuple[np.ndarray, np.ndarray, float]:
+def _derive(
+    A1: float, A0: float, B1: float, B0: float, C: float, Ts: float, scheme: InverseScheme
+) -> tuple[np.ndarray, np.ndarray, float]:
     """``(A'[4], B'[2], D')`` of a derived scheme by polynomial algebra in ``q = z^-1``."""
     d = np.array([1.0, -1.0])  # 1 - q = Ts * backward difference
     P = npoly.polyadd(npoly.polyadd(npoly.polymul(d, d), A1 * Ts * d), [A0 * Ts**2])
@@ -122,8 +123,14 @@ def _derive(A1: float, A0: float, B1: float, B0: float, C: float, Ts: float,
     return _discretise(P, Q, C * Ts**2, Ts, scheme, (A1, A0))
 
 
-def _discretise(P: np.ndarray, Q: np.ndarray, const: float, Ts: float, scheme: InverseScheme,
-                second_order: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray, float]:
+def _discretise(
+    P: np.ndarray,
+    Q: np.ndarray,
+    const: float,
+    Ts: float,
+    scheme: InverseScheme,
+    second_order: tuple[float, float] | None,
+) -> tuple[np.ndarray, np.ndarray, float]:
     """``(A'[4], B'[2], D')`` of ``P(q) pL[k] = Q(q) u[k] + const`` under a derived scheme.
 
     ``second_order = (A1, A0)`` of Eq. 35 for the ``PAPER`` scheme (Eq. 47 as printed exists only
@@ -146,7 +153,8 @@ def _discretise(P: np.ndarray, Q: np.ndarray, const: float, Ts: float, scheme: I
     if scheme is InverseScheme.PAPER:
         raise ConfigurationError(
             f"scheme {scheme!r}: this model is discretised CONSISTENT or UNSHIFTED (Eq. 47 as printed "
-            f"belongs to the second-order Eq. 35)")
+            f"belongs to the second-order Eq. 35)"
+        )
     raise ConfigurationError(f"scheme {scheme!r} is not derived from a model; use from_theta")
 
 
@@ -203,8 +211,10 @@ class DiscreteInverse:
         object.__setattr__(self, "D_prime", D)
         b0, b1 = self.B_prime
         if b0 == 0.0:
-            raise StabilityError("B'0 = 0: the discrete model does not depend on u[k], so it cannot "
-                                 "be solved for u[k]; check B1, B0 of the reduced model")
+            raise StabilityError(
+                "B'0 = 0: the discrete model does not depend on u[k], so it cannot "
+                "be solved for u[k]; check B1, B0 of the reduced model"
+            )
         pole = -b1 / b0
         if not abs(pole) < 1.0:
             raise StabilityError(
@@ -220,8 +230,16 @@ class DiscreteInverse:
     # ------------------------------------------------------------------ constructors
     @classmethod
     def from_coefficients(
-        cls, *, A1: float, A0: float, B1: float, B0: float, C: float, Ts: float = DEFAULT_TS,
-        scheme: InverseScheme = InverseScheme.CONSISTENT, model: ReducedModel | None = None,
+        cls,
+        *,
+        A1: float,
+        A0: float,
+        B1: float,
+        B0: float,
+        C: float,
+        Ts: float = DEFAULT_TS,
+        scheme: InverseScheme = InverseScheme.CONSISTENT,
+        model: ReducedModel | None = None,
     ) -> DiscreteInverse:
         """Discretise Eq. 35 with coefficients ``A1, A0, B1, B0, C`` (SI, u in %).
 
@@ -243,16 +261,23 @@ class DiscreteInverse:
 
     @classmethod
     def from_reduced(
-        cls, model: ReducedModel, *, Ts: float = DEFAULT_TS,
+        cls,
+        model: ReducedModel,
+        *,
+        Ts: float = DEFAULT_TS,
         scheme: InverseScheme = InverseScheme.CONSISTENT,
     ) -> DiscreteInverse:
         """Discretise a :class:`~pgnn_casadi.reduce.ReducedModel` (default 4 ms, consistent)."""
-        return cls.from_coefficients(A1=model.A1, A0=model.A0, B1=model.B1, B0=model.B0,
-                                     C=model.C, Ts=Ts, scheme=scheme, model=model)
+        return cls.from_coefficients(
+            A1=model.A1, A0=model.A0, B1=model.B1, B0=model.B0, C=model.C, Ts=Ts, scheme=scheme, model=model
+        )
 
     @classmethod
     def from_imposed_speed(
-        cls, model: ImposedSpeedModel, *, Ts: float = DEFAULT_TS,
+        cls,
+        model: ImposedSpeedModel,
+        *,
+        Ts: float = DEFAULT_TS,
         scheme: InverseScheme = InverseScheme.CONSISTENT,
     ) -> DiscreteInverse:
         """Discretise the first-order rig model ``pL' + a pL = b u + c`` the same way as Eq. 35.
@@ -283,8 +308,9 @@ class DiscreteInverse:
         return cls(Ts=Ts, scheme=scheme, A_prime=A_p, B_prime=B_p, D_prime=D_p, model=model)
 
     @classmethod
-    def from_theta(cls, theta_phy: Any, *, Ts: float,
-                   scheme: InverseScheme = InverseScheme.IDENTIFIED) -> DiscreteInverse:
+    def from_theta(
+        cls, theta_phy: Any, *, Ts: float, scheme: InverseScheme = InverseScheme.IDENTIFIED
+    ) -> DiscreteInverse:
         """An inverse from a parameter vector (normalised to ``B'0 = 1``).
 
         Examples
@@ -355,8 +381,7 @@ class DiscreteInverse:
         u = np.full(p.size, np.nan)
         u[1] = float(u_init)
         for k in range(2, p.size - 1):
-            u[k] = (th[0] * p[k + 1] + th[1] * p[k] + th[2] * p[k - 1] + th[3] * p[k - 2]
-                    + th[4] * u[k - 1] + th[5])
+            u[k] = th[0] * p[k + 1] + th[1] * p[k] + th[2] * p[k - 1] + th[3] * p[k - 2] + th[4] * u[k - 1] + th[5]
         return u
 
     def function(self) -> ca.Function:
@@ -376,10 +401,15 @@ class DiscreteInverse:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (SI) with the keys of ``pgnn-fit linearize --json`` ``"discrete"``."""
         return {
-            "Ts": self.Ts, "scheme": self.scheme.value, "A_prime": self.A_prime.tolist(),
-            "B_prime": self.B_prime.tolist(), "D_prime": self.D_prime,
-            "theta_phy": self.theta_phy.tolist(), "regressor": list(self.regressor),
-            "u_pole": self.u_pole, "steady_state_gain": self.steady_state_gain,
+            "Ts": self.Ts,
+            "scheme": self.scheme.value,
+            "A_prime": self.A_prime.tolist(),
+            "B_prime": self.B_prime.tolist(),
+            "D_prime": self.D_prime,
+            "theta_phy": self.theta_phy.tolist(),
+            "regressor": list(self.regressor),
+            "u_pole": self.u_pole,
+            "steady_state_gain": self.steady_state_gain,
             "steady_state_offset": self.steady_state_offset,
         }
 
@@ -455,8 +485,9 @@ def regressor_matrix(pL: Any, u: Any, *, valid: Any = None) -> RegressorSet:
     if p.size < 4:
         raise ConfigurationError(f"need at least 4 samples to build a regressor, got {p.size}")
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(uu))):
-        raise ConfigurationError("pL or u contains NaN or infinite values; drop or mask them "
-                                 "(valid=...) before building regressors")
+        raise ConfigurationError(
+            "pL or u contains NaN or infinite values; drop or mask them (valid=...) before building regressors"
+        )
     k = np.arange(2, p.size - 1)
     if valid is not None:
         m = np.asarray(valid, dtype=bool).ravel()
@@ -531,8 +562,9 @@ def identify_theta(pL: Any, u: Any, *, Ts: float = DEFAULT_TS, valid: Any = None
     reg = regressor_matrix(pL, u, valid=valid)
     n = len(reg)
     if n < 12:
-        raise IdentificationError(f"only {n} regressor rows (need >= 12): give a longer series or "
-                                  f"a less restrictive valid mask")
+        raise IdentificationError(
+            f"only {n} regressor rows (need >= 12): give a longer series or a less restrictive valid mask"
+        )
     Phi, y = reg.phi, reg.target
     scale = np.sqrt(np.mean(Phi**2, axis=0))
     scale[scale == 0] = 1.0
@@ -552,8 +584,9 @@ def identify_theta(pL: Any, u: Any, *, Ts: float = DEFAULT_TS, valid: Any = None
     std = np.sqrt(np.clip(np.diag(cov_z), 0.0, None)) / scale
     std.setflags(write=False)
     inv = DiscreteInverse.from_theta(theta, Ts=Ts)
-    return InverseFit(inverse=inv, n_rows=n, rms=math.sqrt(mse), mse=mse, theta_std=std,
-                      condition_number=float(sv[0] / sv[-1]))
+    return InverseFit(
+        inverse=inv, n_rows=n, rms=math.sqrt(mse), mse=mse, theta_std=std, condition_number=float(sv[0] / sv[-1])
+    )
 
 
 def identify_theta_from_trajectory(tr: Trajectory, *, positive_speed: bool = True) -> InverseFit:

@@ -65,13 +65,34 @@ __all__ = [
 
 #: Coefficient names of Eqs. 31 and 34, in the order of :meth:`ReducedModel.coefficients`.
 COEFFICIENT_NAMES: tuple[str, ...] = (
-    "C1", "C2", "C3", "C4", "C5", "C6", "C7", "A1", "A0", "B1", "B0", "C",
+    "C1",
+    "C2",
+    "C3",
+    "C4",
+    "C5",
+    "C6",
+    "C7",
+    "A1",
+    "A0",
+    "B1",
+    "B0",
+    "C",
 )
 
 #: SI unit of each coefficient (u in %).
 COEFFICIENT_UNITS: dict[str, str] = {
-    "C1": "1/s", "C2": "Pa/(s*%)", "C3": "Pa/(N*s)", "C4": "1/s", "C5": "m^2/s", "C6": "N/s",
-    "C7": "Pa/s", "A1": "1/s", "A0": "1/s^2", "B1": "Pa/(s*%)", "B0": "Pa/(s^2*%)", "C": "Pa/s^2",
+    "C1": "1/s",
+    "C2": "Pa/(s*%)",
+    "C3": "Pa/(N*s)",
+    "C4": "1/s",
+    "C5": "m^2/s",
+    "C6": "N/s",
+    "C7": "Pa/s",
+    "A1": "1/s",
+    "A0": "1/s^2",
+    "B1": "Pa/(s*%)",
+    "B0": "Pa/(s^2*%)",
+    "C": "Pa/s^2",
 }
 
 
@@ -116,9 +137,11 @@ def valve_linearisation(valve: ValveCharacteristic, *, p_S: float, p_T: float) -
     pL = ca.SX.sym("pL_hat")
     Q = valve.load_flow(u, pL, p_S, p_T)
     return ca.Function(
-        "load_flow_linearisation", [u, pL],
+        "load_flow_linearisation",
+        [u, pL],
         [Q, ca.jacobian(Q, u), -ca.jacobian(Q, pL)],
-        ["u_hat", "pL_hat"], ["QL_hat", "C_q", "C_qp"],
+        ["u_hat", "pL_hat"],
+        ["QL_hat", "C_q", "C_qp"],
     )
 
 
@@ -163,8 +186,7 @@ class OperatingPoint:
     def __post_init__(self) -> None:
         for n in ("u_hat", "pL_hat", "QL_hat", "C_q", "C_qp"):
             v = getattr(self, n)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) \
-                    or not math.isfinite(float(v)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not math.isfinite(float(v)):
                 raise OperatingPointError(f"operating point {n} = {v!r} is not a finite number")
             object.__setattr__(self, n, float(v))
         if not self.u_hat > 0:
@@ -172,6 +194,7 @@ class OperatingPoint:
                 f"operating point u_hat = {self.u_hat:g} %: the reduced model linearises about an "
                 f"opening u_hat > 0 (positive piston speed, Eq. 26); the paper uses 14 %"
             )
+
         def where_of(key: str) -> str:
             return f" (from the valve {self.valve})" if key in self.computed else " (given)"
 
@@ -260,7 +283,11 @@ class OperatingPoint:
             values = {"QL_hat": Q, "C_q": Cq, "C_qp": Cqp}
         final = {k: (values[k] if v is None else float(v)) for k, v in use.items()}
         return cls(
-            u_hat=u, pL_hat=pL, QL_hat=final["QL_hat"], C_q=final["C_q"], C_qp=final["C_qp"],
+            u_hat=u,
+            pL_hat=pL,
+            QL_hat=final["QL_hat"],
+            C_q=final["C_q"],
+            C_qp=final["C_qp"],
             source=OperatingPointSource.VALVE if computed else OperatingPointSource.GIVEN,
             computed=computed,
             valve=params.valve.describe() if computed else "",
@@ -268,8 +295,14 @@ class OperatingPoint:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (SI; ``source`` as its string value)."""
-        return {"u_hat": self.u_hat, "pL_hat": self.pL_hat, "QL_hat": self.QL_hat,
-                "C_q": self.C_q, "C_qp": self.C_qp, "source": self.source.value}
+        return {
+            "u_hat": self.u_hat,
+            "pL_hat": self.pL_hat,
+            "QL_hat": self.QL_hat,
+            "C_q": self.C_q,
+            "C_qp": self.C_qp,
+            "source": self.source.value,
+        }
 
 
 # ---------------------------------------------------------------------------------- reduced model
@@ -383,8 +416,18 @@ class ReducedModel:
             C7 += C3 * self.F_yield
             C6 -= self.sigma * self.F_yield / self.m
         values = {
-            "C1": C1, "C2": C2, "C3": C3, "C4": C4, "C5": C5, "C6": C6, "C7": C7,
-            "A1": C1 + C4, "A0": C5 * C3 + C4 * C1, "B1": C2, "B0": C4 * C2, "C": C6 * C3 + C4 * C7,
+            "C1": C1,
+            "C2": C2,
+            "C3": C3,
+            "C4": C4,
+            "C5": C5,
+            "C6": C6,
+            "C7": C7,
+            "A1": C1 + C4,
+            "A0": C5 * C3 + C4 * C1,
+            "B1": C2,
+            "B0": C4 * C2,
+            "C": C6 * C3 + C4 * C7,
         }
         for n, v in values.items():
             object.__setattr__(self, n, float(v))
@@ -408,12 +451,18 @@ class ReducedModel:
         op = operating_point if operating_point is not None else OperatingPoint.from_params(params)
         if not abs(op.pL_hat) < params.p_S:
             raise OperatingPointError(
-                f"pL_hat = {op.pL_hat / BAR:g} bar: must satisfy |pL_hat| < p_S = "
-                f"{params.p_S / BAR:g} bar"
+                f"pL_hat = {op.pL_hat / BAR:g} bar: must satisfy |pL_hat| < p_S = {params.p_S / BAR:g} bar"
             )
         return cls(
-            operating_point=op, beta=params.beta, V_t=params.V_t, A_bar=params.A_bar, m=params.m,
-            tau_ext=params.tau_ext, sigma=params.sigma, F_c0=params.F_c0, F_yield=params.F_yield,
+            operating_point=op,
+            beta=params.beta,
+            V_t=params.V_t,
+            A_bar=params.A_bar,
+            m=params.m,
+            tau_ext=params.tau_ext,
+            sigma=params.sigma,
+            F_c0=params.F_c0,
+            F_yield=params.F_yield,
             velocity_relation=velocity_relation,
         )
 
@@ -462,9 +511,7 @@ class ReducedModel:
         b = np.array([self.C2 * u + self.C7, -self.C6])
         return A, b
 
-    def step_response(
-        self, u: float, t: np.ndarray, *, x0: Sequence[float]
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def step_response(self, u: float, t: np.ndarray, *, x0: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
         """Exact response ``(p_L(t), F_ext(t))`` of Eqs. 29-30 to a constant opening ``u`` from ``x0``.
 
         Uses the matrix exponential (no time-stepping error).
@@ -494,8 +541,9 @@ class ReducedModel:
         dF = (F_p - F) / self.tau_ext  # Eqs. 23, 28
         return ca.Function("reduced_rhs", [x, u], [ca.vertcat(dpL, dF)], ["x", "u"], ["xdot"])
 
-    def ad_jacobians(self, *, x: Sequence[float] | None = None, u: float | None = None
-                     ) -> tuple[np.ndarray, np.ndarray]:
+    def ad_jacobians(
+        self, *, x: Sequence[float] | None = None, u: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Exact Jacobians ``(df/dx, df/du)`` of :meth:`rhs_function` (CasADi AD) at ``(x, u)``.
 
         Default point: the operating point's ``pL_hat``, ``F_ext = 0`` and ``u_hat`` (the system is
@@ -505,8 +553,9 @@ class ReducedModel:
         xs = ca.SX.sym("x", 2)
         us = ca.SX.sym("u")
         xdot = f(xs, us)
-        jac = ca.Function("reduced_jacobians", [xs, us],
-                          [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)], ["x", "u"], ["A", "B"])
+        jac = ca.Function(
+            "reduced_jacobians", [xs, us], [ca.jacobian(xdot, xs), ca.jacobian(xdot, us)], ["x", "u"], ["A", "B"]
+        )
         op = self.operating_point
         x0 = [op.pL_hat, 0.0] if x is None else list(x)
         u0 = op.u_hat if u is None else float(u)
@@ -528,17 +577,24 @@ class ReducedModel:
         A, _ = self._affine(0.0)
         B = np.array([[self.C2], [0.0]])
         Cm = np.array([[1.0, 0.0]])
-        tf = control.tf([self.B1, self.B0], [1.0, self.A1, self.A0], inputs="u", outputs="pL",
-                        name="reduced_tf")
-        ss = control.ss(A, B, Cm, np.zeros((1, 1)), states=["pL", "F_ext"], inputs=["u"],
-                        outputs=["pL"], name="reduced_ss")
+        tf = control.tf([self.B1, self.B0], [1.0, self.A1, self.A0], inputs="u", outputs="pL", name="reduced_tf")
+        ss = control.ss(
+            A, B, Cm, np.zeros((1, 1)), states=["pL", "F_ext"], inputs=["u"], outputs=["pL"], name="reduced_ss"
+        )
         Baff = np.array([[self.C2, self.C7], [0.0, -self.C6]])
-        ss_aff = control.ss(A, Baff, Cm, np.zeros((1, 2)), states=["pL", "F_ext"],
-                            inputs=["u", "one"], outputs=["pL"], name="reduced_affine")
+        ss_aff = control.ss(
+            A,
+            Baff,
+            Cm,
+            np.zeros((1, 2)),
+            states=["pL", "F_ext"],
+            inputs=["u", "one"],
+            outputs=["pL"],
+            name="reduced_affine",
+        )
         x_off = -np.linalg.solve(A, np.array([self.C7, -self.C6]))
         x_off.setflags(write=False)
-        return ControlModel(tf=tf, ss=ss, ss_affine=ss_aff, x_offset=x_off,
-                            pL_offset=float(x_off[0]))
+        return ControlModel(tf=tf, ss=ss, ss_affine=ss_aff, x_offset=x_off, pL_offset=float(x_off[0]))
 
 
 # ---------------------------------------------------------------------------------- imposed speed
@@ -602,16 +658,17 @@ class ImposedSpeedModel:
         k = 4.0 * self.beta / self.V_t
         object.__setattr__(self, "a", float(k * op.C_qp))
         object.__setattr__(self, "b", float(k * op.C_q))
-        object.__setattr__(self, "c", float(k * (op.QL_hat - op.C_q * op.u_hat + op.C_qp * op.pL_hat
-                                                 - self.A_bar * self.speed)))
+        object.__setattr__(
+            self, "c", float(k * (op.QL_hat - op.C_q * op.u_hat + op.C_qp * op.pL_hat - self.A_bar * self.speed))
+        )
 
     @classmethod
-    def from_parameters(cls, params: ParameterSet, *, speed: float,
-                        operating_point: OperatingPoint | None = None) -> ImposedSpeedModel:
+    def from_parameters(
+        cls, params: ParameterSet, *, speed: float, operating_point: OperatingPoint | None = None
+    ) -> ImposedSpeedModel:
         """The model of a parameter set at its operating point (default) and an imposed ``speed`` (m/s)."""
         op = operating_point if operating_point is not None else OperatingPoint.from_params(params)
-        return cls(operating_point=op, beta=params.beta, V_t=params.V_t, A_bar=params.A_bar,
-                   speed=float(speed))
+        return cls(operating_point=op, beta=params.beta, V_t=params.V_t, A_bar=params.A_bar, speed=float(speed))
 
     def steady_opening(self, pL: np.ndarray | float) -> np.ndarray | float:
         """Opening (%) that holds the load pressure ``pL`` (Pa) at the imposed speed: ``(a pL - c)/b``."""
@@ -731,11 +788,9 @@ def compare_step_responses(
     """
     openings_a = np.asarray(list(openings), dtype=float)
     if openings_a.size == 0 or np.any(openings_a <= 0):
-        raise ConfigurationError(f"openings must be a non-empty list of positive % values, got "
-                                 f"{list(openings)!r}")
+        raise ConfigurationError(f"openings must be a non-empty list of positive % values, got {list(openings)!r}")
     if not (duration > settle_window > 0):
-        raise ConfigurationError(f"need duration > settle_window > 0, got {duration!r}, "
-                                 f"{settle_window!r} s")
+        raise ConfigurationError(f"need duration > settle_window > 0, got {duration!r}, {settle_window!r} s")
     Fy = params.F_yield if F_yield is None else float(F_yield)
     ps = params.replace(F_yield=Fy)
     model = ReducedModel.from_parameters(ps, operating_point, velocity_relation=velocity_relation)
@@ -769,13 +824,25 @@ def compare_step_responses(
     pLf = pL_full_a[:, tail].mean(axis=1)
     pLr_ss = pL_red_a[:, tail].mean(axis=1)
     perr = 100.0 * (pLr_ss - pLf) / np.abs(pLf)
-    desc = (f"Process (cylinder + material, F_yield = {Fy:g} N, tau_ext = {ps.tau_ext * 1e3:g} ms) vs "
-            f"Eq. 35 at u_hat = {model.operating_point.u_hat:g} %, pL_hat = "
-            f"{model.operating_point.pL_hat / BAR:g} bar ({model.operating_point.source.value}), "
-            f"Eq. 25 {velocity_relation.value}")
+    desc = (
+        f"Process (cylinder + material, F_yield = {Fy:g} N, tau_ext = {ps.tau_ext * 1e3:g} ms) vs "
+        f"Eq. 35 at u_hat = {model.operating_point.u_hat:g} %, pL_hat = "
+        f"{model.operating_point.pL_hat / BAR:g} bar ({model.operating_point.source.value}), "
+        f"Eq. 25 {velocity_relation.value}"
+    )
     return StepComparison(
-        t=t, openings=openings_a, F_full=F_full_a, F_reduced=F_red_a, pL_full=pL_full_a,
-        pL_reduced=pL_red_a, F_act_full=np.array(F_act), force_error_pct=err, rms_error_pct=rms,
-        pL_error_pct=perr, F_yield=Fy, velocity_relation=velocity_relation, model=model,
+        t=t,
+        openings=openings_a,
+        F_full=F_full_a,
+        F_reduced=F_red_a,
+        pL_full=pL_full_a,
+        pL_reduced=pL_red_a,
+        F_act_full=np.array(F_act),
+        force_error_pct=err,
+        rms_error_pct=rms,
+        pL_error_pct=perr,
+        F_yield=Fy,
+        velocity_relation=velocity_relation,
+        model=model,
         description=desc,
     )

@@ -6,7 +6,6 @@ the experiment protocols and the virtual two-cylinder rig.
 (:func:`read_log`, :func:`write_log`).
 """
 
-
 from ._logs import CHANNELS, Channel, Trajectory, channel_for, read_log, write_log
 from ._pi import FORCE_PI_GAINS, DiscretePI, PIGains, force_pi_controller
 from ._protocols import (

@@ -92,8 +92,13 @@ CHANNELS: tuple[Channel, ...] = (
     _ch("F_ext_N", "F_ext", "N", "1/1", "external (material / load) force"),
     _ch("F_ref_N", "F_ref", "N", "1/1", "force set-point"),
     _ch("F_N", "F", "N", "1/1", "actuator force p_A A_A - p_B A_B"),
-    _ch("v2_mm_s", "v2_ref", "mm/s", "1000/1",
-        "velocity set-point of the rig's velocity-mode cylinder 2 (cylinder 1's direction)"),
+    _ch(
+        "v2_mm_s",
+        "v2_ref",
+        "mm/s",
+        "1000/1",
+        "velocity set-point of the rig's velocity-mode cylinder 2 (cylinder 1's direction)",
+    ),
     _ch("pA2_bar", "pA2", "bar", "1/100000", "rig cylinder 2 piston-side pressure"),
     _ch("pB2_bar", "pB2", "bar", "1/100000", "rig cylinder 2 rod-side pressure"),
     _ch("u2_pct", "u2", "%", "1/1", "rig cylinder 2 valve opening"),
@@ -191,8 +196,7 @@ class Trajectory:
         try:
             return self.data[column]
         except KeyError:
-            raise KeyError(f"log has no column {column!r}; columns: t_s, "
-                           f"{', '.join(self.data)}") from None
+            raise KeyError(f"log has no column {column!r}; columns: t_s, {', '.join(self.data)}") from None
 
     def __contains__(self, column: object) -> bool:
         return column == "t_s" or column in self.data
@@ -303,8 +307,10 @@ def _parse(text: str, src: str, require: tuple[str, ...]) -> Trajectory:
                 metadata[k.strip()] = v.strip()
         i += 1
     if i >= len(lines):
-        raise LogFormatError(f"log {src}: file is empty (no header line); expected a header such "
-                             f"as t_s,u_pct,x_mm,v_mm_s,pA_bar,pB_bar followed by data rows")
+        raise LogFormatError(
+            f"log {src}: file is empty (no header line); expected a header such "
+            f"as t_s,u_pct,x_mm,v_mm_s,pA_bar,pB_bar followed by data rows"
+        )
     header_line = i + 1
     cols = [c.strip() for c in lines[i].split(",")]
     if "t_s" not in cols:
@@ -333,17 +339,13 @@ def _parse(text: str, src: str, require: tuple[str, ...]) -> Trajectory:
             continue
         fields = s.split(",")
         if len(fields) != len(cols):
-            raise LogFormatError(
-                f"log {src}, line {n + 1}: {len(fields)} fields, the header has {len(cols)}"
-            )
+            raise LogFormatError(f"log {src}, line {n + 1}: {len(fields)} fields, the header has {len(cols)}")
         vals = []
         for c, f in zip(cols, fields, strict=True):
             try:
                 val = float(f)
             except ValueError:
-                raise LogFormatError(
-                    f"log {src}, line {n + 1}, column {c}: {f.strip()!r} is not a number"
-                ) from None
+                raise LogFormatError(f"log {src}, line {n + 1}, column {c}: {f.strip()!r} is not a number") from None
             if not math.isfinite(val):
                 raise LogFormatError(
                     f"log {src}, line {n + 1}, column {c}: value {f.strip()!r} is not finite; "

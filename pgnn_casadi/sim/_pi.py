@@ -86,13 +86,10 @@ class DiscretePI:
         """Named Function ``pi_step(e, u_ff, I) -> (u, I_next, u_fb)``."""
         e, u_ff, integ = ca.SX.sym("e"), ca.SX.sym("u_ff"), ca.SX.sym("I")
         u, I_next, u_fb = self.expressions(e, u_ff, integ)
-        return ca.Function("pi_step", [e, u_ff, integ], [u, I_next, u_fb],
-                           ["e", "u_ff", "I"], ["u", "I_next", "u_fb"])
+        return ca.Function("pi_step", [e, u_ff, integ], [u, I_next, u_fb], ["e", "u_ff", "I"], ["u", "I_next", "u_fb"])
 
 
-def force_pi_controller(
-    gains: PIGains = FORCE_PI_GAINS, *, fs: float = 1000.0, measured: str = "F"
-) -> Controller:
+def force_pi_controller(gains: PIGains = FORCE_PI_GAINS, *, fs: float = 1000.0, measured: str = "F") -> Controller:
     """A force PI without feedforward, ready for :meth:`Simulator.run_closed_loop`.
 
     The reference per control period is ``[F_ref]`` (N); the measured channel is ``F`` (the
@@ -100,13 +97,11 @@ def force_pi_controller(
     """
     period = round(gains.Ts * fs)
     if period < 1 or abs(period - gains.Ts * fs) > 1e-9:
-        raise ConfigurationError(
-            f"the PI period Ts = {gains.Ts} s must be a whole number of samples at fs = {fs} Hz"
-        )
+        raise ConfigurationError(f"the PI period Ts = {gains.Ts} s must be a whole number of samples at fs = {fs} Hz")
     pi = DiscretePI(gains)
     y, r, c = ca.SX.sym("y", 1), ca.SX.sym("r", 1), ca.SX.sym("c", 1)
     u, I_next, u_fb = pi.expressions(r[0] - y[0], ca.SX(0.0), c[0])
-    fn = ca.Function("force_pi", [y, r, c], [u, I_next, u_fb], ["y", "r", "c"],
-                     ["u", "c_next", "log"])
-    return Controller(function=fn, measured=(measured,), commands=("u",), period=period,
-                      c0=np.zeros(1), log_names=("u_fb",))
+    fn = ca.Function("force_pi", [y, r, c], [u, I_next, u_fb], ["y", "r", "c"], ["u", "c_next", "log"])
+    return Controller(
+        function=fn, measured=(measured,), commands=("u",), period=period, c0=np.zeros(1), log_names=("u_fb",)
+    )

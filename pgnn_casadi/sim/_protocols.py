@@ -39,8 +39,14 @@ __all__ = [
 FIG2_OPENINGS: tuple[float, ...] = (5.0, 10.0, 14.0, 20.0, 30.0)
 #: Force set-point corners (t [s], F [N]) of the Fig. 4 analogue (F_yield = 4000 N in the paper set).
 FIG4_SETPOINTS: tuple[tuple[float, float], ...] = (
-    (0.0, 0.0), (0.1, 0.0), (0.4, 3000.0), (0.8, 3000.0), (1.2, 5200.0), (1.8, 5200.0),
-    (2.0, 4400.0), (2.6, 4400.0),
+    (0.0, 0.0),
+    (0.1, 0.0),
+    (0.4, 3000.0),
+    (0.8, 3000.0),
+    (1.2, 5200.0),
+    (1.8, 5200.0),
+    (2.0, 4400.0),
+    (2.6, 4400.0),
 )
 
 
@@ -50,8 +56,9 @@ def step_profile(n: int, *, fs: float, u: float, t_step: float = 0.0, u0: float 
     return np.where(t >= t_step - 1e-12, float(u), float(u0))
 
 
-def ramp_profile(n: int, *, fs: float, u_end: float, t_start: float = 0.0, t_end: float | None = None,
-                 u0: float = 0.0) -> np.ndarray:
+def ramp_profile(
+    n: int, *, fs: float, u_end: float, t_start: float = 0.0, t_end: float | None = None, u0: float = 0.0
+) -> np.ndarray:
     """Linear ramp from ``u0`` at ``t_start`` to ``u_end`` at ``t_end`` (default: the last sample)."""
     t = np.arange(n) / fs
     t_end = t[-1] if t_end is None else t_end
@@ -59,8 +66,14 @@ def ramp_profile(n: int, *, fs: float, u_end: float, t_start: float = 0.0, t_end
 
 
 def random_ramps(
-    duration: float, *, fs: float, low: float, high: float, seed: int,
-    ramp_time: tuple[float, float] = (0.5, 1.5), hold_time: tuple[float, float] = (0.2, 0.8),
+    duration: float,
+    *,
+    fs: float,
+    low: float,
+    high: float,
+    seed: int,
+    ramp_time: tuple[float, float] = (0.5, 1.5),
+    hold_time: tuple[float, float] = (0.2, 0.8),
     start: float | None = None,
 ) -> np.ndarray:
     """Randomised ramps between levels drawn uniformly in ``[low, high]``, each followed by a hold.
@@ -87,8 +100,15 @@ def random_ramps(
 
 
 def stroke_velocity_schedule(
-    duration: float, *, fs: float, speed: float, x0: float, x_limit: float,
-    return_speed: float | None = None, accel: float = 0.5, start_delay: float = 0.0,
+    duration: float,
+    *,
+    fs: float,
+    speed: float,
+    x0: float,
+    x_limit: float,
+    return_speed: float | None = None,
+    accel: float = 0.5,
+    start_delay: float = 0.0,
 ) -> np.ndarray:
     """Velocity set-point that drives between ``-x_limit`` and ``+x_limit`` (m), reversing at the ends.
 
@@ -152,8 +172,7 @@ def free_step_responses(
     for u in openings:
         start = x0 if u >= 0 else -x0
         W = np.column_stack([step_profile(n, fs=settings.fs, u=u, t_step=t_step), np.zeros(n)])
-        out[u] = sim.run(W, x0=sim.config.state(x=start),
-                         metadata={"experiment": f"free step to {u:g} %"})
+        out[u] = sim.run(W, x0=sim.config.state(x=start), metadata={"experiment": f"free step to {u:g} %"})
     return out
 
 
@@ -180,7 +199,9 @@ def process_force_tracking(
     ts, fs_ = zip(*setpoints, strict=True)
     F_ref = np.interp(t_ctrl, ts, fs_)
     return sim.run_closed_loop(
-        ctrl, F_ref[:, None], x0=cfg.default_state(),
+        ctrl,
+        F_ref[:, None],
+        x0=cfg.default_state(),
         reference_channels={"F_ref": np.repeat(F_ref, ctrl.period)},
         metadata={"experiment": "Fig. 4 pushing-force tracking", "controller": "PI"},
     )

@@ -91,10 +91,17 @@ class VirtualRig:
     def describe(self) -> str:
         """One-line description of the rig for metadata."""
         sp = self.spool
-        spool = ("ideal valve" if sp is None else f"spool {sp.order.name.lower()} order "
-                 + (f"tau {sp.tau:g} s" if sp.tau else f"{sp.f_n:g} Hz zeta {sp.zeta:g}"))
-        noise = ("no noise" if self.noise is None else
-                 f"noise p {self.noise.pressure / 1e5:g} bar, v {self.noise.velocity * 1e3:g} mm/s")
+        spool = (
+            "ideal valve"
+            if sp is None
+            else f"spool {sp.order.name.lower()} order "
+            + (f"tau {sp.tau:g} s" if sp.tau else f"{sp.f_n:g} Hz zeta {sp.zeta:g}")
+        )
+        noise = (
+            "no noise"
+            if self.noise is None
+            else f"noise p {self.noise.pressure / 1e5:g} bar, v {self.noise.velocity * 1e3:g} mm/s"
+        )
         return f"params {self.params.name or self.params.source}, {spool}, {noise}, valve gain {self.valve_gain:g}"
 
     def ideal(self) -> VirtualRig:

@@ -42,8 +42,7 @@ __all__ = [
 
 def jit_options() -> dict:
     """CasADi options that compile a Function with the system C compiler (``-O2``)."""
-    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False},
-            "jit_cleanup": True}
+    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}, "jit_cleanup": True}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,8 +159,7 @@ class Simulator:
         w = ca.SX.sym("w", cfg.nw)
         p = ca.SX.sym("p", cfg.rhs.size1_in(2))
         h = self.settings.dt / self.settings.substeps
-        return ca.Function("rk4", [x, w, p], [rk4_step(cfg.rhs, x, w, p, h)], ["x", "w", "p"],
-                           ["x_next"])
+        return ca.Function("rk4", [x, w, p], [rk4_step(cfg.rhs, x, w, p, h)], ["x", "w", "p"], ["x_next"])
 
     @functools.cached_property
     def _sample_loop(self) -> ca.Function:
@@ -192,8 +190,9 @@ class Simulator:
         X = ca.horzcat(x0, X_after[:, : n - 1]) if n > 1 else x0
         Y = cfg.output.map(n)(X, W, ca.repmat(p, 1, n))
         opts = jit_options() if self.settings.jit else {}
-        return ca.Function("simulate", [x0, W, p], [X, Y, X_after[:, n - 1]],
-                           ["x0", "W", "p"], ["X", "Y", "x_end"], opts)
+        return ca.Function(
+            "simulate", [x0, W, p], [X, Y, X_after[:, n - 1]], ["x0", "W", "p"], ["X", "Y", "x_end"], opts
+        )
 
     # ------------------------------------------------------------- running
     def _inputs(self, inputs: np.ndarray | Mapping[str, np.ndarray], n: int | None) -> np.ndarray:
@@ -261,23 +260,28 @@ class Simulator:
         p = cfg.p_nominal() if p is None else np.asarray(p, dtype=float)
         if x0.size != cfg.nx:
             raise ConfigurationError(
-                f"initial state must have {cfg.nx} entries ({', '.join(cfg.state_names)}), "
-                f"got {x0.size}"
+                f"initial state must have {cfg.nx} entries ({', '.join(cfg.state_names)}), got {x0.size}"
             )
         n = W.shape[0]
         X, Y, _ = self.horizon(n)(x0, W.T, p)
         return np.array(X).T, np.array(Y).T
 
     def _trajectory(
-        self, t: np.ndarray, Y: np.ndarray, metadata: Mapping[str, str] | None,
+        self,
+        t: np.ndarray,
+        Y: np.ndarray,
+        metadata: Mapping[str, str] | None,
         extra: Mapping[str, np.ndarray] | None = None,
     ) -> Trajectory:
         cfg = self.config
         channels = {name: Y[:, i] for i, name in enumerate(cfg.output_names)}
         if extra:
             channels.update(extra)
-        md = {"config": cfg.kind.value, "fs_hz": f"{self.settings.fs:g}",
-              "params": cfg.params.name or cfg.params.source}
+        md = {
+            "config": cfg.kind.value,
+            "fs_hz": f"{self.settings.fs:g}",
+            "params": cfg.params.name or cfg.params.source,
+        }
         md.update(metadata or {})
         return Trajectory.from_si(t, channels, md)
 
@@ -337,9 +341,11 @@ class Simulator:
             ys.append(self._sensors(cfg.output(xs, wj, p), Np[:, j]))
             xs = self._sample_loop(xs, wj, p)
         period_fn = ca.Function(
-            "control_period", [ca.vertcat(x, c), r, Wp, p, Np],
+            "control_period",
+            [ca.vertcat(x, c), r, Wp, p, Np],
             [ca.vertcat(xs, c_next), ca.horzcat(*ys), ca.repmat(log, 1, m), u_cmd],
-            ["z", "r", "W", "p", "N"], ["z_next", "Y", "L", "U"],
+            ["z", "r", "W", "p", "N"],
+            ["z_next", "Y", "L", "U"],
         )
         acc = period_fn.mapaccum("loop", n_periods)
         z0 = ca.MX.sym("z0", cfg.nx + nc)
@@ -349,8 +355,14 @@ class Simulator:
         N = ca.MX.sym("N", ny, m * n_periods)
         Z, Y, L, U = acc(z0, R, W, ca.repmat(P_, 1, n_periods), N)
         opts = jit_options() if self.settings.jit else {}
-        return ca.Function("closed_loop", [z0, R, W, P_, N], [Y, L, U, Z[:, -1]],
-                           ["z0", "R", "W", "p", "N"], ["Y", "L", "U", "z_end"], opts)
+        return ca.Function(
+            "closed_loop",
+            [z0, R, W, P_, N],
+            [Y, L, U, Z[:, -1]],
+            ["z0", "R", "W", "p", "N"],
+            ["Y", "L", "U", "z_end"],
+            opts,
+        )
 
     def run_closed_loop(
         self,
