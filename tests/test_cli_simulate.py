@@ -78,6 +78,7 @@ def test_simulate_help_describes_every_option(capsys: pytest.CaptureFixture[str]
     }
 
 
+@pytest.mark.slow
 def test_console_script_prints_help() -> None:
     path = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
     exe = shutil.which("pgnn-fit", path=path)

@@ -425,6 +425,7 @@ def test_cli_closed_loop(models, rig, tmp_path, capsys) -> None:
     assert main(["closed-loop", "3.2.7", "--out", str(tmp_path / "y")]) == 2
 
 
+@pytest.mark.slow
 def test_cli_closed_loop_two_models_of_one_kind_and_speed_filter(models, rig, tmp_path) -> None:
     """A second row of one kind is named by its model directory; --speed-filter reaches the run."""
     a = save_model(models[FeedforwardKind.PHYSICAL], tmp_path / "phys_a")

@@ -35,6 +35,7 @@ def _snapshot(d):
     return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
 
 
+@pytest.mark.slow
 def test_export_all_and_replay_from_directory_alone(tmp_path):
     model = _model_dir(tmp_path, example_spec(ExampleKind.PGNN, seed=1))
     res = export(model, formats="all", out_dir=tmp_path / "out", precision=Precision.REAL)
@@ -65,6 +66,7 @@ def test_export_all_and_replay_from_directory_alone(tmp_path):
         replay(moved)
 
 
+@pytest.mark.slow
 def test_lreal_st_export_replays_at_1e_12(tmp_path):
     res = export(
         example_spec(ExampleKind.PGNN, seed=2),
@@ -128,6 +130,7 @@ def test_bad_inputs_leave_directory_untouched(tmp_path, capsys, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temp dirs left
 
 
+@pytest.mark.slow
 def test_cli_verify_roundtrip(tmp_path, capsys):
     model = _model_dir(tmp_path, example_spec(ExampleKind.PHYSICAL))
     out = tmp_path / "plc" / "physical"  # missing parents are created (the README tour's plc/pgnn)

@@ -106,6 +106,7 @@ def _rel(name, value):
 
 
 # ---------------------------------------------------------------------- check 1
+@pytest.mark.slow
 def test_noiseless_recovery_or_flagged():
     """Check 1: noiseless data from the model itself; each parameter to 1 % or flagged."""
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=200) + [blocked_experiment(fs=500.0, max_step=2.5e-4, seg=100)]
@@ -133,6 +134,7 @@ def test_noiseless_recovery_or_flagged():
 
 
 # ---------------------------------------------------------------------- check 2
+@pytest.mark.slow
 def test_noisy_virtual_rig_recovery_and_coverage():
     """Check 2 (small): noisy data from a rig with second-order spool lag, the spool known in the
     fitted model; sigma, F_c0 within 5 %, truths inside the 95 % CIs, C_i within 10 %."""
@@ -158,6 +160,7 @@ def test_noisy_virtual_rig_recovery_and_coverage():
 
 
 # ---------------------------------------------------------------------- check 5
+@pytest.mark.slow
 def test_standard_error_matches_monte_carlo():
     """Check 5: reported std. error within 30 % of the spread over 60 noisy refits."""
     cfg = FreeCylinder(PS)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # runs the whole pipeline (quick settings)
+
 from pgnn_casadi.cli import main
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
