@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow  # runs the whole pipeline (quick settings)
-
 from pgnn_casadi.cli import main
+
+pytestmark = pytest.mark.slow  # runs the whole pipeline (quick settings)
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 
