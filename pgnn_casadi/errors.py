@@ -23,6 +23,7 @@ __all__ = [
     "LogFormatError",
     "OnnxAccuracyWarning",
     "OperatingPointError",
+    "OutputBusyError",
     "OutputExistsError",
     "ParameterError",
     "PgnnError",
@@ -62,6 +63,10 @@ class ConfigurationError(PgnnError):
 
 class OutputExistsError(PgnnError):
     """Refusing to overwrite an existing output without ``--force``."""
+
+
+class OutputBusyError(PgnnError):
+    """Another run is writing the same output directory right now."""
 
 
 class IdentificationError(PgnnError):

@@ -185,7 +185,8 @@ def test_ff_update_shifts_history_and_feeds_back_the_saturated_output(models) ->
 def test_casadi_files_round_trip(models, tmp_path) -> None:
     m = models[FeedforwardKind.PGNN]
     mdir = save_model(m, tmp_path / "pgnn")
-    paths = write_casadi_functions(load_model(mdir).spec, mdir)
+    assert all((mdir / f).is_file() for f in CASADI_FILES.values())  # save_model writes them before publishing
+    paths = write_casadi_functions(load_model(mdir).spec, mdir, force=True)
     assert sorted(p.name for p in paths) == sorted(CASADI_FILES.values())
     fns = load_casadi_functions(mdir)
     f0 = m.spec.step_function()

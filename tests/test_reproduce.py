@@ -121,3 +121,46 @@ def test_refuses_to_replace_results_without_force(run: Path, capsys: pytest.Capt
     assert main(["reproduce", "--quick", "--out", str(run)]) == 2
     assert "--force" in capsys.readouterr().err
     assert (run / "summary.json").read_bytes() == before
+
+
+def test_killed_rerun_leaves_the_old_or_the_new_result(run: Path, tmp_path: Path):
+    """SIGKILL a ``reproduce --quick --force`` rerun at random moments (``PGNN_REPRODUCE_KILLS``, default 3).
+
+    ``--out`` holds a small old result; after every kill it is that old result, byte for byte, or a
+    complete new one (the file list of the fixture's full run). The acceptance run of issue 12 used
+    ``PGNN_REPRODUCE_KILLS=20``; the default keeps the suite within its time budget.
+    """
+    import os
+    import time
+
+    from test_output_safety import kill_at_random_moments, leftovers, listing
+
+    kills = int(os.environ.get("PGNN_REPRODUCE_KILLS", "3"))
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "REPORT.md").write_text("the old result\n")
+    old = listing(out)
+    new = set(listing(run))
+    summary_seconds = json.loads((run / "summary.json").read_text())["seconds"]
+    duration = sum(summary_seconds.values()) + 5.0  # stages + start-up
+    t0 = time.monotonic()
+    seen = kill_at_random_moments(
+        ["reproduce", "--quick", "--force", "--out", str(out)],
+        tmp_path,
+        out,
+        duration=duration,
+        is_old=lambda o: o.is_dir() and listing(o) == old and (o / "REPORT.md").read_text() == "the old result\n",
+        is_new=lambda o: o.is_dir() and set(listing(o)) == new,
+        kills=kills,
+        seed=12,
+    )
+    assert seen["old"] + seen["new"] == kills, (seen, time.monotonic() - t0)
+    # the next run into --out removes what the killed ones left, before it does anything else (here it
+    # is interrupted right after taking the lock: --out stays as it was)
+    from pgnn_casadi.files import OutputDir
+
+    before = listing(out)
+    with pytest.raises(KeyboardInterrupt), OutputDir(out, force=True):
+        assert leftovers(out) == [".results.pgnn-lock", f".results.pgnn-new-{os.getpid()}"]  # only its own
+        raise KeyboardInterrupt
+    assert leftovers(out) == [] and listing(out) == before

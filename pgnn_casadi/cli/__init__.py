@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -58,17 +59,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``pgnn-fit``; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Entry point of ``pgnn-fit``; returns the exit status.
+
+    Errors of the toolkit (:class:`~pgnn_casadi.errors.PgnnError`) print ``pgnn-fit: error: ...`` and
+    return 2; an operating-system error (disk full, permission denied) prints its message and returns
+    1; Ctrl-C at any moment prints ``pgnn-fit: interrupted`` and returns 130. No traceback reaches the
+    user, and an interrupted command leaves its ``--out`` as it was (:class:`~pgnn_casadi.files.OutputDir`).
+    """
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
         status = args.handler(args)
     except PgnnError as exc:
         print(f"pgnn-fit: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C during shutdown prints nothing either
         print("pgnn-fit: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        print(f"pgnn-fit: error: {exc}", file=sys.stderr)
+        return 1
     return int(status or 0)
 
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the stage is imported lazily, when the command runs
-    from ..closed_loop import ConstantForceSpeedSteps, RandomForceRamps
+    from ..closed_loop import ConstantForceSpeedSteps, ExperimentResult, RandomForceRamps
+    from ..feedforward import FeedforwardSpec
+    from ..plant import ParameterSet
 
 __all__ = ["register"]
 
@@ -140,15 +140,13 @@ def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomFor
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..closed_loop import run_experiment, write_experiment
-    from ..errors import ConfigurationError, OutputExistsError
-    from ..files import check_output_dir
+    from ..closed_loop import write_experiment
+    from ..errors import ConfigurationError
+    from ..files import OutputDir
     from ..learn import load_model
     from ..plant import load_parameters
     from ..plots.closed_loop import plot_experiment
-    from ..sim import SimulationSettings, VirtualRig
 
-    check_output_dir(args.out, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])])
     for opt in ("seed", "noise_seed"):
         if getattr(args, opt) is not None and getattr(args, opt) < 0:
             raise ConfigurationError(f"--{opt.replace('_', '-')} {getattr(args, opt)}: give a non-negative integer")
@@ -181,9 +179,39 @@ def _run(args: argparse.Namespace) -> int:
         trained_for.append((mdir, tm.plant))
         ffs[name] = tm.spec
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.force:
-        raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
-    params = load_parameters(args.params)
+    with OutputDir(
+        out, force=args.force, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])]
+    ) as od:
+        result = _simulate(args, exp, ffs, trained_for, load_parameters(args.params))
+        write_experiment(result, od.path)
+        plot_experiment(result, od.path, prefix=exp.kind.value)
+    d = result.to_dict()
+    print(
+        f"experiment {exp.section} ({exp.kind.value}); ISE [kN^2 s] over "
+        f"{result.runs[0].window[0]:g}..{result.runs[0].window[1]:g} s:"
+    )
+    paper = d.get("paper_ise", {})
+    for name, value in result.ise.items():
+        ratio = d.get("ise_ratio_to_pi", {}).get(name)
+        extra = f"  ratio to PI {ratio:.3f}" if ratio is not None else ""
+        extra += f"  (paper: {paper[name]:g})" if name in paper else ""
+        print(f"  {name:22s} {value:.4g}{extra}")
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+def _simulate(
+    args: argparse.Namespace,
+    exp: ConstantForceSpeedSteps | RandomForceRamps,
+    ffs: dict[str, FeedforwardSpec | None],
+    trained_for: list[tuple[str, dict]],
+    params: ParameterSet,
+) -> ExperimentResult:
+    """Check the models against the rig of ``params`` and run the experiment."""
+    from ..closed_loop import run_experiment
+    from ..errors import ConfigurationError
+    from ..sim import SimulationSettings, VirtualRig
+
     for mdir, plant in trained_for:
         A = plant.get("A_bar_m2")
         if isinstance(A, int | float) and abs(A - params.A_bar) > 1e-9 * params.A_bar:
@@ -218,31 +246,6 @@ def _run(args: argparse.Namespace) -> int:
         if args.speed_filter is None
         else quantity_option(args.speed_filter, "time", "ms", name="--speed-filter")
     )
-    result = run_experiment(
+    return run_experiment(
         exp, ffs, rig, settings=settings, noise_seed=None if args.ideal_rig else args.noise_seed, speed_filter=tau
     )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    tmp.chmod(0o755)
-    try:
-        write_experiment(result, tmp)
-        plot_experiment(result, tmp, prefix=exp.kind.value)
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    d = result.to_dict()
-    print(
-        f"experiment {exp.section} ({exp.kind.value}); ISE [kN^2 s] over "
-        f"{result.runs[0].window[0]:g}..{result.runs[0].window[1]:g} s:"
-    )
-    paper = d.get("paper_ise", {})
-    for name, value in result.ise.items():
-        ratio = d.get("ise_ratio_to_pi", {}).get(name)
-        extra = f"  ratio to PI {ratio:.3f}" if ratio is not None else ""
-        extra += f"  (paper: {paper[name]:g})" if name in paper else ""
-        print(f"  {name:22s} {value:.4g}{extra}")
-    print(f"wrote {out}", file=sys.stderr)
-    return 0

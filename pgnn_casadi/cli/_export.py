@@ -66,6 +66,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _handle(args: argparse.Namespace) -> int:
     from ..codegen import ExportOptions, Format, Precision, export, replay
     from ..errors import ContractionWarning
+    from ..files import OutputDir
 
     formats = Format.parse(args.format)
     precision = Precision.parse(args.precision)
@@ -76,26 +77,25 @@ def _handle(args: argparse.Namespace) -> int:
         F_range_kN=_pair(args.F_range, "--F-range"),
         v_range_mm_s=_pair(args.v_range, "--v-range"),
     )
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ContractionWarning)
-        res = export(
-            args.model_dir, formats=formats, out_dir=args.out, precision=precision, options=options, force=args.force
-        )
-    for w in caught:
-        if issubclass(w.category, ContractionWarning):
-            print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
-        else:
-            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-    print(f"wrote {len(res['files'])} files to {res['out_dir']}: {', '.join(res['files'])}")
-    if args.verify:
-        bad = 0
-        for r in replay(res["out_dir"]):
-            prog = "" if r.program_mismatches is None else f", replay program mismatches {r.program_mismatches}"
-            print(f"  {r.artefact:28s} n={r.n} max|err|={r.max_abs_err:.3g} % mismatches={r.mismatches}{prog}")
-            bad += r.mismatches + (r.program_mismatches or 0)
-        if bad:
-            print("pgnn-fit: error: generated code does not reproduce the test vectors", file=sys.stderr)
-            return 1
+    bad = 0
+    with OutputDir(args.out, force=args.force, inputs=[args.model_dir]) as od:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ContractionWarning)
+            res = export(args.model_dir, formats=formats, out_dir=od, precision=precision, options=options)
+        for w in caught:
+            if issubclass(w.category, ContractionWarning):
+                print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
+            else:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        print(f"wrote {len(res['files'])} files to {res['out_dir']}: {', '.join(res['files'])}")
+        if args.verify:  # replayed before the directory is published
+            for r in replay(od.path):
+                prog = "" if r.program_mismatches is None else f", replay program mismatches {r.program_mismatches}"
+                print(f"  {r.artefact:28s} n={r.n} max|err|={r.max_abs_err:.3g} % mismatches={r.mismatches}{prog}")
+                bad += r.mismatches + (r.program_mismatches or 0)
+    if bad:
+        print("pgnn-fit: error: generated code does not reproduce the test vectors", file=sys.stderr)
+        return 1
     return 0
 
 

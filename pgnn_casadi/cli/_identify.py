@@ -15,9 +15,18 @@ import math
 import sys
 from pathlib import Path
 
-from ..errors import ConfigurationError, OutputExistsError
-from ..files import check_output_dir
-from ..identify import FitResult, Iteration, Shooting, identify, load_job, model_parameter_units, write_outputs
+from ..errors import ConfigurationError
+from ..files import OutputDir
+from ..identify import (
+    FitResult,
+    IdentificationJob,
+    Iteration,
+    Shooting,
+    identify,
+    load_job,
+    model_parameter_units,
+    write_outputs,
+)
 
 __all__ = ["register", "run"]
 
@@ -96,13 +105,30 @@ def _summary(result: FitResult) -> str:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``pgnn-fit identify``; returns the exit status."""
     out: Path = args.out
-    if out.exists() and not args.force:
-        raise OutputExistsError(
-            f"output directory {out} exists; refusing to overwrite it (use --force, or choose another --out)"
-        )
     job = load_job(args.job)
     files = [args.job, *(e.source for e in job.experiments if e.source), job.params.source, job.params.valve.source]
-    check_output_dir(out, inputs=[f for f in files if f and Path(f).is_file()])
+    with OutputDir(out, force=args.force, inputs=[f for f in files if f and Path(f).is_file()]) as od:
+        result = _fit(args, job)
+        figures = None
+        if not args.no_plots:
+            from ..plots import plot_fit
+
+            figures = plot_fit
+        write_outputs(result, od, job=job, figures=figures)
+    print(_summary(result))
+    print(f"wrote {out}/params.json, params.toml, report.md" + ("" if args.no_plots else " and figures"))
+    for w in result.warnings:
+        print(f"pgnn-fit identify: warning: {w}", file=sys.stderr)
+    if not result.converged:
+        print(
+            f"pgnn-fit identify: the fit did NOT converge ({result.message}); results written with converged: false",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _fit(args: argparse.Namespace, job: IdentificationJob) -> FitResult:
     opts = job.options
     if args.max_iter is not None:
         if args.max_iter < 1:
@@ -115,21 +141,4 @@ def run(args: argparse.Namespace) -> int:
         job = dataclasses.replace(
             job, experiments=tuple(dataclasses.replace(e, shooting=shoot) for e in job.experiments)
         )
-    result = identify(job, options=opts, progress=_progress(args.quiet))
-    figures = None
-    if not args.no_plots:
-        from ..plots.identify import plot_fit
-
-        figures = plot_fit
-    write_outputs(result, out, job=job, force=args.force, figures=figures)
-    print(_summary(result))
-    print(f"wrote {out}/params.json, params.toml, report.md" + ("" if args.no_plots else " and figures"))
-    for w in result.warnings:
-        print(f"pgnn-fit identify: warning: {w}", file=sys.stderr)
-    if not result.converged:
-        print(
-            f"pgnn-fit identify: the fit did NOT converge ({result.message}); results written with converged: false",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+    return identify(job, options=opts, progress=_progress(args.quiet))

@@ -3,47 +3,25 @@
 from __future__ import annotations
 
 import argparse
-import enum
 import json
 import math
 import sys
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ..errors import ConfigurationError, OutputExistsError
+from ..errors import ConfigurationError
 from ..feedforward import FeedforwardKind
-from ..files import check_output_dir
-from ..learn import (
-    STANDALONE_SETTINGS,
-    ContractionGuard,
-    Eq44Regularizer,
-    LMSettings,
-    PressureSignal,
-    TrainingSettings,
-    benchmark_data,
-    data_hash,
-    fit_physical_model,
-    plant_record,
-    read_benchmark_table,
-    recurrent_data,
-    save_model,
-    train_benchmark_nn,
-    train_pgnn,
-    train_standalone_nn,
-)
-from ..plant import load_parameters, parse_quantity
-from ..reduce import DiscreteInverse, ImposedSpeedModel, InverseScheme, ReducedModel
-from ..sim import read_log
+from ..learn import PhysicsSource, PressureSignal
+from ..reduce import InverseScheme
 
-__all__ = ["register", "PhysicsSource"]
+if TYPE_CHECKING:
+    from ..learn import ContractionGuard, TrainedModel
 
+__all__ = ["register"]
 
-class PhysicsSource(enum.Enum):
-    """Where the PGNN's fixed physics layer theta* comes from."""
-
-    DERIVED = "derived"  #: the discrete inverse of the reduced model (Eqs. 46-50), as the paper
-    IDENTIFIED = "identified"  #: linear least squares on the training rows (Eq. 44's "identified")
-    RIG = "rig"  #: the rig's own reduction: speed imposed by cylinder 2 (ImposedSpeedModel)
+#: ``--physics`` choices: the sources a user picks (the yield-offset variant is the pipeline's).
+_PHYSICS_CHOICES = (PhysicsSource.DERIVED, PhysicsSource.IDENTIFIED, PhysicsSource.RIG)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -93,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--physics",
-        choices=[ps.value for ps in PhysicsSource],
+        choices=[ps.value for ps in _PHYSICS_CHOICES],
         default=PhysicsSource.DERIVED.value,
         help="pgnn: physics layer from the reduced model of --params (derived: the paper's "
         "Eq. 48, the cylinder pushing the material), from the first-order model of the "
@@ -133,92 +111,82 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    check_output_dir(out, inputs=[args.data, *([args.params] if Path(args.params).is_file() else [])])
-    if out.exists() and any(out.iterdir()) and not args.force:
-        raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
+    from ..files import OutputDir
+    from ..learn import (
+        STANDALONE_SETTINGS,
+        Eq44Regularizer,
+        LMSettings,
+        TrainingSettings,
+        benchmark_data,
+        data_hash,
+        fit_physical_model,
+        physics_layer,
+        plant_record,
+        read_benchmark_table,
+        recurrent_data,
+        save_model,
+        train_benchmark_nn,
+        train_pgnn,
+        train_standalone_nn,
+    )
+    from ..plant import load_parameters
+    from ..sim import read_log
+
     kind = FeedforwardKind(args.kind)
     _check_options(args, kind)
-    params = load_parameters(args.params)
-    progress = None
-    if not args.no_progress:
-        from tqdm.auto import tqdm
+    inputs = [args.data, *([args.params] if Path(args.params).is_file() else [])]
+    with OutputDir(args.out, force=args.force, inputs=inputs) as od:  # the lock is held from here to publication
+        params = load_parameters(args.params)
+        progress = None
+        if not args.no_progress:
+            from tqdm.auto import tqdm
 
-        def progress(it):
-            return tqdm(it, desc=f"train {kind.value}", unit="epoch", file=sys.stderr)
+            def progress(it):
+                return tqdm(it, desc=f"train {kind.value}", unit="epoch", file=sys.stderr)
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        if kind is FeedforwardKind.BENCHMARK_NN:
-            table = read_benchmark_table(args.data)
-            lm = LMSettings(seed=args.seed, epochs=args.epochs or 500)
-            model = train_benchmark_nn(
-                benchmark_data(table, seed=args.seed), settings=lm, adam_epochs=args.adam_epochs, progress=progress
-            )
-        else:
-            tr = read_log(args.data)
-            data = recurrent_data(tr, params, signal=PressureSignal(args.signal), Ts=args.Ts)
-            if kind is FeedforwardKind.PHYSICAL:
-                model = fit_physical_model(data, Ts=args.Ts)
-            elif kind is FeedforwardKind.PGNN:
-                source = PhysicsSource(args.physics)
-                if source is PhysicsSource.IDENTIFIED:
-                    theta = fit_physical_model(data, Ts=args.Ts).spec.theta_phy
-                elif source is PhysicsSource.RIG:
-                    if InverseScheme(args.scheme) is InverseScheme.PAPER:
-                        raise ConfigurationError(
-                            "--physics rig is first order; Eq. 47 as printed "
-                            "(--scheme paper) is for the second-order Eq. 35"
-                        )
-                    theta = DiscreteInverse.from_imposed_speed(
-                        ImposedSpeedModel.from_parameters(params, speed=args.speed_m_s), Ts=args.Ts
-                    ).theta_phy
-                else:
-                    theta = DiscreteInverse.from_reduced(
-                        ReducedModel.from_parameters(params), Ts=args.Ts, scheme=InverseScheme(args.scheme)
-                    ).theta_phy
-                settings = TrainingSettings(
-                    epochs=args.epochs or 70,
-                    seed=args.seed,
-                    regularizer=Eq44Regularizer(lambda_phy=args.eq44) if args.eq44 is not None else None,
-                    contraction=_guard(args.contraction_target),
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            if kind is FeedforwardKind.BENCHMARK_NN:
+                table = read_benchmark_table(args.data)
+                lm = LMSettings(seed=args.seed, epochs=args.epochs or 500)
+                model = train_benchmark_nn(
+                    benchmark_data(table, seed=args.seed), settings=lm, adam_epochs=args.adam_epochs, progress=progress
                 )
-                model = train_pgnn(data, theta, Ts=args.Ts, settings=settings, progress=progress)
+                plant = plant_record(params)
             else:
-                settings = TrainingSettings(
-                    hidden=STANDALONE_SETTINGS.hidden,
-                    epochs=args.epochs or 70,
-                    seed=args.seed,
-                    contraction=_guard(args.contraction_target),
-                )
-                model = train_standalone_nn(data, Ts=args.Ts, settings=settings, progress=progress)
-    for w in caught:
-        print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
-    if kind is FeedforwardKind.BENCHMARK_NN:
-        plant = plant_record(params)
-    elif kind is FeedforwardKind.PGNN:
-        source = PhysicsSource(args.physics)
-        plant = plant_record(
-            params,
-            physics=source.value,
-            Ts_s=args.Ts,
-            signal=args.signal,
-            **({"speed_m_s": args.speed_m_s} if source is PhysicsSource.RIG else {}),
-            **({"scheme": args.scheme} if source is not PhysicsSource.IDENTIFIED else {}),
-        )
-    else:
-        plant = plant_record(params, Ts_s=args.Ts, signal=args.signal)
-    save_model(model, out, data_hash=data_hash(args.data), data_file=str(args.data), force=args.force, plant=plant)
-    from ..feedforward import write_casadi_functions
-
-    write_casadi_functions(model.spec, out, force=True)
-    if model.history.get("train_loss"):
-        from ..plots.learn import plot_lm_vs_adam, plot_loss_curves
-
-        if kind is FeedforwardKind.BENCHMARK_NN:
-            plot_lm_vs_adam(model.history, out / "loss.png")
-        else:
-            plot_loss_curves({kind.value: model.history}, out / "loss.png")
+                tr = read_log(args.data)
+                data = recurrent_data(tr, params, signal=PressureSignal(args.signal), Ts=args.Ts)
+                plant = plant_record(params, Ts_s=args.Ts, signal=args.signal)
+                if kind is FeedforwardKind.PHYSICAL:
+                    model = fit_physical_model(data, Ts=args.Ts)
+                elif kind is FeedforwardKind.PGNN:
+                    layer = physics_layer(
+                        PhysicsSource(args.physics),
+                        params,
+                        Ts=args.Ts,
+                        data=data,
+                        scheme=InverseScheme(args.scheme),
+                        speed=args.speed_m_s,
+                    )
+                    settings = TrainingSettings(
+                        epochs=args.epochs or 70,
+                        seed=args.seed,
+                        regularizer=Eq44Regularizer(lambda_phy=args.eq44) if args.eq44 is not None else None,
+                        contraction=_guard(args.contraction_target),
+                    )
+                    model = train_pgnn(data, layer.theta_phy, Ts=args.Ts, settings=settings, progress=progress)
+                    plant = plant_record(params, Ts_s=args.Ts, signal=args.signal, **layer.record())
+                else:
+                    settings = TrainingSettings(
+                        hidden=STANDALONE_SETTINGS.hidden,
+                        epochs=args.epochs or 70,
+                        seed=args.seed,
+                        contraction=_guard(args.contraction_target),
+                    )
+                    model = train_standalone_nn(data, Ts=args.Ts, settings=settings, progress=progress)
+        for w in caught:
+            print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
+        save_model(model, od, data_hash=data_hash(args.data), data_file=str(args.data), plant=plant, figures=_loss_plot)
     print(
         json.dumps(
             {
@@ -233,7 +201,21 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _loss_plot(model: TrainedModel, directory: Path) -> None:
+    """``loss.png`` of a model directory (LM against Adam for the benchmark NN)."""
+    if not model.history.get("train_loss"):
+        return
+    from ..plots import plot_lm_vs_adam, plot_loss_curves
+
+    if model.kind is FeedforwardKind.BENCHMARK_NN:
+        plot_lm_vs_adam(model.history, directory / "loss.png")
+    else:
+        plot_loss_curves({model.kind.value: model.history}, directory / "loss.png")
+
+
 def _guard(target: float | None) -> ContractionGuard | None:
+    from ..learn import ContractionGuard
+
     if target is None:
         return None
     if not 0 < target < 1:
@@ -246,6 +228,8 @@ def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
     from ._options import quantity_option
 
     args.Ts = quantity_option(str(args.Ts), "time", "s", name="--Ts")  # a number in s, or "4 ms"
+    from ..plant import parse_quantity
+
     args.speed_m_s = parse_quantity(args.speed, "velocity", name="--speed")
     if not (math.isfinite(args.Ts) and args.Ts > 0):
         raise ConfigurationError(f"--Ts {args.Ts!r}: the sampling period must be a positive number of seconds")

@@ -7,13 +7,11 @@ format) leaves an existing output directory untouched.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import json
 import os
-import shutil
-import sys
-import tempfile
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,9 +20,9 @@ from typing import Any
 import casadi as ca
 
 from .. import __version__
-from ..errors import ArtefactError, ContractionWarning, ExportError, OutputExistsError
+from ..errors import ArtefactError, ConfigurationError, ContractionWarning, ExportError
 from ..feedforward import FeedforwardSpec
-from ..files import check_output_dir
+from ..files import OutputDir, output_dir
 from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
 from ._c import CReal, generate_c
 from ._manifest import MANIFEST_FORMAT, sha256_file
@@ -92,21 +90,6 @@ def _ranges_from_plant(options: ExportOptions, model_dir: Path) -> tuple[ExportO
     return dataclasses.replace(options, **changes), note
 
 
-def _check_out_dir(out: Path, force: bool) -> None:
-    parent = out.parent if str(out.parent) else Path(".")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise OutputExistsError(f"{out}: exists and is not empty; use --force to replace it")
-    if not parent.is_dir():  # like train and closed-loop: create missing parents (README tour: plc/pgnn)
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ExportError(
-                f"{parent}: cannot create the parent of the output directory ({exc}); choose another --out"
-            ) from None
-    if not os.access(parent, os.W_OK | os.X_OK) or (out.is_dir() and not os.access(out, os.W_OK)):
-        raise ExportError(f"{out}: directory is not writable; choose another --out")
-
-
 def _parse_formats(formats: Format | str | Sequence[Format | str]) -> tuple[Format, ...]:
     if isinstance(formats, Format):
         return (formats,)
@@ -144,7 +127,7 @@ def export(
     model: FeedforwardSpec | str | os.PathLike[str],
     *,
     formats: Format | str | Sequence[Format | str],
-    out_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str] | OutputDir,
     precision: Precision | str = Precision.LREAL,
     options: ExportOptions | None = None,
     force: bool = False,
@@ -159,7 +142,9 @@ def export(
     formats
         :class:`Format` value(s) or a string (``"c"``, ``"st,scl"``, ``"all"``).
     out_dir
-        Output directory; created (or, with ``force``, replaced) atomically.
+        Output directory, built aside and published whole (or, with ``force``, replacing an
+        existing one); or an open :class:`~pgnn_casadi.files.OutputDir` of the caller, who then
+        publishes it (``pgnn-fit export --verify`` replays the vectors before publishing).
     precision
         REAL or LREAL for the ST/SCL/PLCopen code (C always gets double and float).
     options
@@ -186,9 +171,6 @@ def export(
     """
     fmts = _parse_formats(formats)
     prec = Precision.parse(precision)
-    out = Path(out_dir)
-    check_output_dir(out, inputs=[] if isinstance(model, FeedforwardSpec) else [model])
-    _check_out_dir(out, force)
     metrics = None
     source = "in-memory FeedforwardSpec"
     if isinstance(model, FeedforwardSpec):
@@ -215,13 +197,12 @@ def export(
         notes.append(msg)
     vectors = make_vectors(block, precision=prec, n=options.n_vectors, seed=options.seed)
 
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent if str(out.parent) else "."))
-    except OSError as exc:
-        raise ExportError(
-            f"{out}: cannot create a working directory next to it ({exc}); choose another --out"
-        ) from None
-    try:
+    inputs = [] if isinstance(model, FeedforwardSpec) else [model]
+    with contextlib.ExitStack() as stack:
+        try:
+            tmp = stack.enter_context(output_dir(out_dir, force=force, inputs=inputs))
+        except ConfigurationError as exc:  # export's documented error for an unusable out_dir
+            raise ExportError(str(exc)) from None
         files: list[dict[str, str]] = []
         c_entries: list[dict[str, str]] = []
         onnx_info: dict[str, Any] | None = None
@@ -333,10 +314,7 @@ def export(
             "test_vectors": vectors.to_json(),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1), encoding="utf-8")
-        _swap_into_place(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    out = out_dir.target if isinstance(out_dir, OutputDir) else Path(out_dir)
     res = ExportResult(
         out_dir=out, files=[f["path"] for f in files] + ["manifest.json"], manifest=manifest, warnings=notes
     )
@@ -353,21 +331,3 @@ def _spec_hash(spec: FeedforwardSpec) -> str:
     d = spec.to_dict()
     d.pop("package_version", None)
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
-
-
-def _swap_into_place(tmp: Path, out: Path) -> None:
-    if out.exists():
-        backup = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, backup)
-        try:
-            os.replace(tmp, out)
-        except OSError:
-            os.replace(backup, out)
-            raise
-        shutil.rmtree(backup, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
-    try:
-        os.chmod(out, 0o755)
-    except OSError:  # pragma: no cover
-        print(f"pgnn-fit: note: could not set permissions of {out}", file=sys.stderr)

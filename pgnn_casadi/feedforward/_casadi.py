@@ -34,6 +34,7 @@ from pathlib import Path
 import casadi as ca
 
 from ..errors import ArtefactError, OutputExistsError
+from ..files import file_mode
 from ._spec import FeedforwardSpec
 
 __all__ = [
@@ -90,6 +91,7 @@ def write_casadi_functions(
         os.close(fd)
         try:
             fn.save(tmp)
+            os.chmod(tmp, file_mode())  # mkstemp makes it private; a model file is an ordinary file
             os.replace(tmp, targets[name])
         except BaseException:
             Path(tmp).unlink(missing_ok=True)

@@ -34,14 +34,12 @@ import enum
 import math
 import os
 import shutil
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import OutputExistsError
-from ..files import atomic_write_text
+from ..files import OutputDir, atomic_write_text
 from ..plant import FreeCylinder, ParameterSet, PrescribedMotion, SpoolDynamics, paper_parameters
 from ..sim import SensorNoise, SimulationSettings, Simulator, Trajectory
 
@@ -294,13 +292,6 @@ def campaign_job_text(
     return "\n".join(lines) + "\n"
 
 
-def _publish_permissions(directory: Path) -> None:
-    """Temporary files are private (0600); give the finished campaign normal permissions."""
-    os.chmod(directory, 0o755)
-    for f in directory.iterdir():
-        os.chmod(f, 0o644)
-
-
 def _step_name(a: float) -> str:
     return f"step_{'p' if a > 0 else 'm'}{abs(a):02.0f}.csv"
 
@@ -326,8 +317,8 @@ def make_identification_campaign(
     quick
         Four step amplitudes of 0.6 s instead of ten of 1 s (for smoke runs).
     force
-        Write into an existing directory, replacing the campaign's own files (other files such as
-        a README are kept).
+        Replace the campaign in an existing directory; its other files (a README, scripts) are
+        kept. The directory is published whole (:class:`~pgnn_casadi.files.OutputDir`).
     rig
         The virtual rig (default :class:`CampaignRig`).
     declared_spool, stated_noise
@@ -339,16 +330,12 @@ def make_identification_campaign(
         Path of ``job.toml`` (steps and blocked-piston test); ``job_steps.toml`` beside it uses
         the steps only.
     """
-    out = Path(out_dir)
-    if out.exists() and not force:
-        raise OutputExistsError(f"campaign directory {out} exists; refusing to overwrite it (use force=True)")
     rig = rig if rig is not None else CampaignRig()
     rng = np.random.default_rng(seed)
     amps = QUICK_AMPLITUDES if quick else STEP_AMPLITUDES
     duration = 0.6 if quick else 1.0
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with OutputDir(out_dir, force=force) as od:
+        tmp = od.path
         files = []
         for a in amps:
             name = _step_name(a)
@@ -377,14 +364,9 @@ def make_identification_campaign(
                 title="Virtual-rig campaign, step responses only (no blocked-piston test)",
             ),
         )
-        _publish_permissions(tmp)
-        if out.exists():  # replace the campaign's own files only (keep a README, scripts, ...)
-            for f in tmp.iterdir():
-                os.replace(f, out / f.name)
-            tmp.rmdir()
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        if od.target.is_dir():  # keep what is not the campaign's own (a README, scripts, ...)
+            for f in od.target.iterdir():
+                if not (tmp / f.name).exists():
+                    (shutil.copytree if f.is_dir() else shutil.copy2)(f, tmp / f.name)
+    out = od.target
     return out / "job.toml"

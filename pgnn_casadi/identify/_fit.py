@@ -45,15 +45,14 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import IdentificationError, OutputExistsError
+from ..errors import IdentificationError
+from ..files import OutputDir, output_dir
 from ..plant import write_parameter_file
 from ..sim import channel_for
 from ._jit import compiler, is_cached
@@ -367,7 +366,7 @@ def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentF
 # ---------------------------------------------------------------------- outputs
 def write_outputs(
     result: FitResult,
-    out_dir: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str] | OutputDir,
     *,
     job: IdentificationJob | None = None,
     force: bool = False,
@@ -375,36 +374,35 @@ def write_outputs(
 ) -> Path:
     """Write ``params.json``, ``params.toml`` (+ its valve CSV), ``report.md`` and figures.
 
-    Everything is built in a temporary directory next to ``out_dir`` and renamed into place only
-    when complete, so a failure (or a refusal) leaves an earlier ``out_dir`` untouched.
+    The directory is built aside and published whole (:func:`pgnn_casadi.files.output_dir`), so a
+    failure (or a refusal) leaves an earlier ``out_dir`` untouched.
 
     Parameters
     ----------
     result
         The fit.
     out_dir
-        Output directory; must not exist unless ``force``.
+        Output directory (must be empty or new unless ``force``), or an open
+        :class:`~pgnn_casadi.files.OutputDir` of the caller (which then publishes it).
     job
         The job (adds the model description to the report).
     force
         Replace an existing ``out_dir``.
     figures
         ``figures(result, directory) -> paths`` writing PNGs (e.g.
-        :func:`pgnn_casadi.plots.identify.plot_fit`); none when ``None``.
+        :func:`pgnn_casadi.plots.plot_fit`); none when ``None``.
+
+    Returns
+    -------
+    Path
+        The output directory.
 
     Raises
     ------
     OutputExistsError
-        If ``out_dir`` exists and ``force`` is false.
+        If ``out_dir`` exists and is not empty and ``force`` is false.
     """
-    out = Path(out_dir)
-    if out.exists() and not force:
-        raise OutputExistsError(
-            f"output directory {out} exists; refusing to overwrite it (use --force, or choose another --out)"
-        )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with output_dir(out_dir, force=force) as tmp:
         (tmp / "params.json").write_text(result.json_text(), encoding="utf-8")
         header = (
             f"Identified by pgnn-casadi from {result.job_source or 'a job built in code'}"
@@ -413,15 +411,4 @@ def write_outputs(
         write_parameter_file(result.params, tmp / "params.toml", header=header)
         names = [p.name for p in figures(result, tmp)] if figures is not None else []
         (tmp / "report.md").write_text(report_markdown(result, job=job, figures=names), encoding="utf-8")
-        os.chmod(tmp, 0o755)  # mkdtemp makes it private; the result is an ordinary directory
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            os.replace(out, old / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+    return out_dir.target if isinstance(out_dir, OutputDir) else Path(out_dir)

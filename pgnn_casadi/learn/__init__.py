@@ -26,6 +26,7 @@ from ._datasets import (
     read_benchmark_table,
     steady_opening,
 )
+from ._physics import PhysicsLayer, PhysicsSource, physics_layer
 from ._scaling import RegressorScaling, physics_layer_scaled
 
 if TYPE_CHECKING:
@@ -73,6 +74,9 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
+    "PhysicsLayer",
+    "PhysicsSource",
+    "physics_layer",
     "ExportCheck",
     "TorchFeedforward",
     "random_inputs",

@@ -7,6 +7,8 @@ Layout of ``DIR``::
     weights.npz       the torch state (float32 as trained), to rebuild the torch model
     metrics.json      the metrics alone (validation MSE with u in %, contraction figures, ...)
     history.json      loss curves per epoch
+    ff_step.casadi    the feedforward as a CasADi Function (ff_update.casadi: its stateful form)
+    loss.png          the loss curves (when written by ``pgnn-fit train``)
 
 Loading checks the format tag and the kind and fails with :class:`~pgnn_casadi.errors.ArtefactError`
 naming the file and the fix.
@@ -16,16 +18,16 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .. import __version__
-from ..errors import ArtefactError, OutputExistsError
-from ..feedforward import FeedforwardKind, FeedforwardSpec
+from ..errors import ArtefactError
+from ..feedforward import FeedforwardKind, FeedforwardSpec, write_casadi_functions
+from ..files import OutputDir, output_dir
 from ..plant import ParameterSet
 from ._train import TrainedModel
 
@@ -76,14 +78,21 @@ def plant_record(params: ParameterSet, **physics: Any) -> dict[str, Any]:
 
 def save_model(
     model: TrainedModel,
-    out: str | os.PathLike[str],
+    out: str | os.PathLike[str] | OutputDir,
     *,
     data_hash: str = "",
     data_file: str = "",
     force: bool = False,
     plant: dict[str, Any] | None = None,
+    figures: Callable[[TrainedModel, Path], object] | None = None,
 ) -> Path:
-    """Write a model directory (built in a temporary sibling and renamed: never half-written).
+    """Write a model directory, complete or not at all.
+
+    The directory holds ``feedforward.json``, ``weights.npz``, ``metrics.json``, ``history.json``,
+    the CasADi Functions ``ff_step.casadi`` (and ``ff_update.casadi`` for recurrent models), the
+    figures of ``figures(model, directory)`` (e.g. ``loss.png``) and ``artefact.json``. It is built
+    aside and published whole (:func:`pgnn_casadi.files.output_dir`): a run killed at any moment
+    leaves the old model or the new one.
 
     ``plant`` (default ``model.plant``) is written to ``artefact.json`` as ``"plant"``; the closed
     loop checks its ``A_bar_m2`` against the rig, and the PLC export takes its load-pressure range
@@ -94,16 +103,14 @@ def save_model(
     OutputExistsError
         If ``out`` exists and is not empty, unless ``force``.
     """
-    out = Path(out)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with output_dir(out, force=force) as tmp:
         model.spec.save(tmp / "feedforward.json")
         np.savez(tmp / "weights.npz", **model.state)
         (tmp / "metrics.json").write_text(_json(model.metrics), encoding="utf-8")
         (tmp / "history.json").write_text(_json(model.history), encoding="utf-8")
+        write_casadi_functions(model.spec, tmp)
+        if figures is not None:
+            figures(model, tmp)
         meta = {
             "format": ARTEFACT_FORMAT,
             "kind": model.kind.value,
@@ -115,13 +122,7 @@ def save_model(
             "plant": plant if plant is not None else model.plant,
         }
         (tmp / "artefact.json").write_text(_json(meta), encoding="utf-8")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+    return out.target if isinstance(out, OutputDir) else Path(out)
 
 
 def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = None) -> TrainedModel:

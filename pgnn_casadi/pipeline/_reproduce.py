@@ -1,9 +1,9 @@
 """The main job: reproduce the paper end to end on the virtual rig (``pgnn-fit reproduce``).
 
 Stages run in the order of the data flow; each takes the results of the earlier ones and adds its
-own figures, tables and a block of ``summary.json``. The output directory is built in a temporary
-sibling and renamed into place at the end, so a failed run never leaves a half-written
-``results/`` behind (and an existing one is only replaced with ``--force``).
+own figures, tables and a block of ``summary.json``. The output directory is built aside and
+published whole (:class:`~pgnn_casadi.files.OutputDir`), so a failed or killed run never leaves a
+half-written ``results/`` behind (and an existing one is only replaced with ``--force``).
 
 Examples
 --------
@@ -16,9 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import platform
-import shutil
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -27,8 +25,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..errors import OutputExistsError
-from ..files import check_output_dir
+from ..files import OutputDir
 from ..plant import ParameterSet, paper_parameters
 
 __all__ = ["ReproduceSettings", "Stage", "STAGES", "SPEED_FILTER_SWEEP", "reproduce"]
@@ -904,16 +901,11 @@ def reproduce(
         If ``out`` exists and is not empty, unless ``force``.
     """
     settings = settings or ReproduceSettings()
-    out = Path(out)
-    check_output_dir(out)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise OutputExistsError(f"{out} exists and is not empty; use --force to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     say = progress or (lambda msg: print(msg, file=sys.stderr))
-    ctx = Context(out=tmp, settings=settings, params=paper_parameters(), summary={}, values={}, report=[])
     seconds: dict[str, float] = {}
-    try:
+    with OutputDir(out, force=force) as od:  # locked from the start; published whole at the end
+        tmp = od.path
+        ctx = Context(out=tmp, settings=settings, params=paper_parameters(), summary={}, values={}, report=[])
         for i, stage in enumerate(STAGES, 1):
             say(f"[{i}/{len(STAGES)}] {stage.title} ...")
             t0 = time.perf_counter()
@@ -936,12 +928,6 @@ def reproduce(
         if ctx.report_warnings:
             ctx.report += ["## Warnings raised during the run", ""] + [f"- {w}" for w in ctx.report_warnings]
         (tmp / "REPORT.md").write_text("\n".join(header + ctx.report) + "\n", encoding="utf-8")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return ctx.summary
 
 

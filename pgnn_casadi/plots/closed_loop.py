@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..closed_loop import ControllerRun, ExperimentResult, MonteCarloResult, OodResult, run_slugs
+from ._figure import save_figure
 
 __all__ = [
     "plot_force_tracking",
@@ -22,15 +23,6 @@ __all__ = [
     "plot_monte_carlo",
     "plot_experiment",
 ]
-
-
-def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
 
 
 def _window(ax: plt.Axes, run: ControllerRun) -> None:
@@ -62,7 +54,7 @@ def plot_force_tracking(result: ExperimentResult, path: str | os.PathLike[str], 
     for a in (ax, ae):
         a.grid(alpha=0.3)
     ax.set_title(title or f"force tracking, experiment {result.experiment.get('section', '')}", fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_velocities(result: ExperimentResult, path: str | os.PathLike[str], *, title: str = "") -> Path:
@@ -78,7 +70,7 @@ def plot_velocities(result: ExperimentResult, path: str | os.PathLike[str], *, t
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     ax.set_title(title or f"piston speeds, experiment {result.experiment.get('section', '')}", fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_valve_opening(run: ControllerRun, path: str | os.PathLike[str], *, title: str = "") -> Path:
@@ -100,7 +92,7 @@ def plot_valve_opening(run: ControllerRun, path: str | os.PathLike[str], *, titl
     ax2.set_ylabel("v [mm/s]", color="0.4")
     ax.legend(fontsize=7, loc="upper left")
     ax.set_title(title or f"valve opening, {run.name}", fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_experiment(result: ExperimentResult, out: str | os.PathLike[str], *, prefix: str) -> tuple[Path, ...]:
@@ -133,7 +125,7 @@ def plot_ood(result: OodResult, path: str | os.PathLike[str]) -> Path:
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7, ncol=min(n_k, 3))
     ax.set_title("closed-loop ISE outside the training data (recurrent models trained at 40 mm/s, 1-5 kN)", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_monte_carlo(result: MonteCarloResult, path: str | os.PathLike[str]) -> Path:
@@ -149,4 +141,4 @@ def plot_monte_carlo(result: MonteCarloResult, path: str | os.PathLike[str]) -> 
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7)
     ax.set_title(f"ISE over {result.ise.shape[0]} perturbed plants (whiskers 5-95 %)", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)

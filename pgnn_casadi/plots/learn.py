@@ -11,7 +11,7 @@ import numpy as np
 
 from ..learn import BenchmarkTable
 from ..sim import Trajectory
-from .model import _save
+from ._figure import save_figure
 
 __all__ = [
     "plot_pgnn_dataset",
@@ -53,7 +53,7 @@ def plot_pgnn_dataset(tr: Trajectory, A_A: float, A_B: float, out_dir: str | os.
     ax.set_title("PGNN data set: force profile (Fig. 12 analogue)", fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    paths.append(_save(fig, out / "fig12_pgnn_data_force.png"))
+    paths.append(save_figure(fig, out / "fig12_pgnn_data_force.png"))
     err = 100.0 * (pl_abar - tr["F_N"]) / np.maximum(np.abs(tr["F_N"]), 1.0)
     for y, ylabel, title, name in (
         (
@@ -70,7 +70,7 @@ def plot_pgnn_dataset(tr: Trajectory, A_A: float, A_B: float, out_dir: str | os.
         ax.set(xlabel="t [s] (positive strokes only)", ylabel=ylabel)
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
-        paths.append(_save(fig, out / name))
+        paths.append(save_figure(fig, out / name))
     return paths
 
 
@@ -90,7 +90,7 @@ def plot_loss_curves(
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_decomposition(
@@ -109,7 +109,7 @@ def plot_decomposition(
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].set_title("PGNN decomposition on the validation data (Fig. 17 analogue)", fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_model_comparison(
@@ -128,7 +128,7 @@ def plot_model_comparison(
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     axes[0].set_title("Model comparison on the validation data (Fig. 18 analogue)", fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_benchmark_vs_table4(ours: BenchmarkTable, paper: BenchmarkTable, path: str | os.PathLike[str]) -> Path:
@@ -148,7 +148,7 @@ def plot_benchmark_vs_table4(ours: BenchmarkTable, paper: BenchmarkTable, path: 
     ax.set_title("Benchmark data: our rig (lines; x = rootfinder) vs the paper's Table 4 (o)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6, ncol=3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_lm_vs_adam(history: Mapping[str, list[float]], path: str | os.PathLike[str]) -> Path:
@@ -167,4 +167,4 @@ def plot_lm_vs_adam(history: Mapping[str, list[float]], path: str | os.PathLike[
     ax.set_title("Benchmark NN training (Fig. 11 analogue)", fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    return _save(fig, path)
+    return save_figure(fig, path)

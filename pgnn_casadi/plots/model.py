@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..sim import Trajectory, channel_for
+from ._figure import save_figure
 
 __all__ = ["plot_trajectory", "plot_step_responses", "plot_process_force_tracking"]
 
@@ -29,15 +30,6 @@ _LABELS = {
     "v2_mm_s": "v_ref [mm/s]",
     "F_p_N": "pushing force F_p [N]",
 }
-
-
-def _save(fig: plt.Figure, path: str | os.PathLike[str]) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
 
 
 def plot_trajectory(
@@ -67,7 +59,7 @@ def plot_trajectory(
     axes[-1, 0].set_xlabel("t [s]")
     if title:
         axes[0, 0].set_title(title, fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_step_responses(
@@ -90,7 +82,7 @@ def plot_step_responses(
     ax.set_title("Free-cylinder step responses (Fig. 2 analogue, F_ext = 0)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_process_force_tracking(tr: Trajectory, path: str | os.PathLike[str], *, title: str = "") -> Path:
@@ -111,7 +103,7 @@ def plot_process_force_tracking(tr: Trajectory, path: str | os.PathLike[str], *,
     axes[2].set_xlabel("t [s]")
     axes[2].grid(alpha=0.3)
     axes[0].set_title(title or "Pushing-force set-point tracking against the material (Fig. 4 analogue)", fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 _ = channel_for

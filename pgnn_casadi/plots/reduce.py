@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import matplotlib.pyplot as plt
 
 from ..plant import ParameterSet
 from ..reduce import OperatingPoint, StepComparison, VelocityRelation, compare_step_responses
+from ._figure import save_figure
 
 __all__ = ["FIG5_NAME", "PAPER_FORCE_ERRORS", "Fig5Result", "fig5_analogue", "plot_step_comparison"]
 
@@ -64,20 +64,6 @@ class Fig5Result:
     errors: dict[str, tuple[float, ...]]
     paper_error_pct: tuple[float, float, float]
     comparisons: dict[str, StepComparison]
-
-
-def _save(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", prefix=".tmp_", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=100)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
 
 
 def plot_step_comparison(rows: Sequence[tuple[str, Sequence[StepComparison]]], path: str | os.PathLike[str]) -> Path:
@@ -121,7 +107,7 @@ def plot_step_comparison(rows: Sequence[tuple[str, Sequence[StepComparison]]], p
                 ax.legend(fontsize=7, loc="best")
     fig.suptitle("Fig. 5 analogue: pushing force, full nonlinear model vs reduced Eq. 35", fontsize=10)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, path, dpi=100, tight=False)
 
 
 def fig5_analogue(

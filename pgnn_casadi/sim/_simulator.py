@@ -22,12 +22,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 from collections.abc import Mapping, Sequence
 
 import casadi as ca
 import numpy as np
 
 from ..errors import ConfigurationError
+from ..files import private_temp_dir
 from ..plant import Configuration
 from ._logs import Trajectory
 
@@ -41,8 +43,18 @@ __all__ = [
 
 
 def jit_options() -> dict:
-    """CasADi options that compile a Function with the system C compiler (``-O2``)."""
-    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}, "jit_cleanup": True}
+    """CasADi options that compile a Function with the system C compiler (``-O2``).
+
+    CasADi's temporaries (``jit_tmp*.c``, ``tmp_casadi_compiler_shell*``) go to a directory of this
+    process under the system temp directory (:func:`pgnn_casadi.files.private_temp_dir`), never into
+    the working directory.
+    """
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_options": {"flags": ["-O2"], "verbose": False, "directory": f"{private_temp_dir()}{os.sep}"},
+        "jit_cleanup": True,
+    }
 
 
 @dataclasses.dataclass(frozen=True)
