@@ -872,7 +872,7 @@ def make_experiment(
     shooting: Shooting = Shooting.SINGLE,
     interval: float = 0.2,
 ) -> LoggedExperiment:
-    """An :class:`Experiment` from an in-memory log (SI values for noise, inputs and states).
+    """A :class:`LoggedExperiment` from an in-memory log (SI values for noise, inputs and states).
 
     Examples
     --------

@@ -1,4 +1,4 @@
-"""Configurations of the plant, each a small object over the same equations of :mod:`model`.
+"""Configurations of the plant, each a small object over the same equations of :mod:`._model`.
 
 * :class:`FreeCylinder` -- (a) the free cylinder, ``F_ext = 0`` or a logged ``F_ext(t)``: the
   paper's identification experiment (Fig. 2).
