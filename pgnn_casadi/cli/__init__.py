@@ -32,7 +32,7 @@ SUBCOMMANDS: tuple[str, ...] = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The complete argument parser (also used to check the README's CLI reference)."""
+    """The complete argument parser (also used to generate and check the CLI reference of the docs)."""
     parser = argparse.ArgumentParser(
         prog="pgnn-fit",
         description=(

@@ -1,8 +1,10 @@
-"""The CLI reference of the README, generated from the real parser.
+"""The CLI reference of the manual (``docs/reference/cli.md``), generated from the real parser.
 
-``python -m pgnn_casadi.cli.reference README.md`` rewrites the block between the markers
-``<!-- BEGIN CLI REFERENCE -->`` and ``<!-- END CLI REFERENCE -->``; the test suite checks that the
-README's block equals :func:`cli_reference` (so the docs always match the options).
+``python -m pgnn_casadi.cli.reference [PAGE]`` rewrites the block between the markers
+``<!-- BEGIN CLI REFERENCE -->`` and ``<!-- END CLI REFERENCE -->`` of ``PAGE`` (default
+``docs/reference/cli.md``, relative to the current directory: run it from the repository's top);
+the test suite checks that the page's block equals :func:`cli_reference` (so the docs always match
+the options).
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ from pathlib import Path
 
 from ..cli import build_parser
 
-__all__ = ["BEGIN", "END", "cli_reference", "update_readme"]
+__all__ = ["BEGIN", "DEFAULT_PAGE", "END", "cli_reference", "update_page"]
 
 BEGIN = "<!-- BEGIN CLI REFERENCE -->"
 END = "<!-- END CLI REFERENCE -->"
+#: The page that holds the reference, relative to the repository's top.
+DEFAULT_PAGE = "docs/reference/cli.md"
 _WIDTH = "100"
 
 
@@ -39,8 +43,8 @@ def cli_reference() -> str:
     return "\n".join(parts)
 
 
-def update_readme(path: str | os.PathLike[str]) -> bool:
-    """Rewrite the CLI block of a README; return True if it changed."""
+def update_page(path: str | os.PathLike[str] = DEFAULT_PAGE) -> bool:
+    """Rewrite the CLI block of a Markdown page; return True if it changed."""
     path = Path(path)
     text = path.read_text(encoding="utf-8")
     if BEGIN not in text or END not in text:
@@ -55,5 +59,5 @@ def update_readme(path: str | os.PathLike[str]) -> bool:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    changed = update_readme(sys.argv[1] if len(sys.argv) > 1 else "README.md")
+    changed = update_page(sys.argv[1] if len(sys.argv) > 1 else DEFAULT_PAGE)
     print("updated" if changed else "unchanged")
