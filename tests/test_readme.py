@@ -1,33 +1,27 @@
-"""The README documents every CLI option exactly, and its two commands are the ones CI runs (issue 8)."""
+"""The README is the short entry page: at most 200 lines, its two commands are the ones CI runs (issues 8, 12).
+
+The manual, and the CLI reference generated from the parser, live in ``docs/`` (``tests/test_docs.py``).
+"""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-from pgnn_casadi.cli import SUBCOMMANDS, build_parser
-from pgnn_casadi.cli.reference import BEGIN, END, cli_reference
-
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
-def test_cli_reference_matches_the_parser():
-    block = README.split(BEGIN, 1)[1].split(END, 1)[0].strip()
-    assert block == cli_reference().strip(), (
-        "README's CLI reference is stale: run `python -m pgnn_casadi.cli.reference README.md`"
-    )
+def test_readme_is_at_most_200_lines():
+    n = len(README.splitlines())
+    assert n <= 200, f"README.md has {n} lines; keep it to the pitch, the two commands, the tour, the table, links"
 
 
-def test_every_subcommand_and_option_is_in_the_readme():
-    parser = build_parser()
-    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
-    assert {n.replace("_", "-") for n in SUBCOMMANDS} <= set(sub.choices) | {"closed-loop"}
-    for name, p in sub.choices.items():
-        assert f"pgnn-fit {name} --help" in README
-        for action in p._actions:
-            for opt in action.option_strings:
-                assert opt in README, f"{name} {opt} missing from the README"
+def test_readme_links_into_the_docs_resolve():
+    links = re.findall(r"\]\(((?:docs/)[^)#\s]+)(?:#[^)]*)?\)", README)
+    assert links, "README links to no docs page"
+    missing = sorted({link for link in links if not (ROOT / link).is_file()})
+    assert not missing, f"README links to missing files: {missing}"
 
 
 def _commands() -> list[str]:
@@ -46,3 +40,8 @@ def test_two_setup_commands_install_torch_first():
 def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
     assert _commands()[1] in ci
+
+
+def test_docs_show_the_same_two_commands():
+    page = (ROOT / "docs" / "getting-started.md").read_text(encoding="utf-8")
+    assert re.findall(r"```bash\n(python3 -m venv .*?)\n```", page) == _commands()

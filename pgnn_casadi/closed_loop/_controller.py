@@ -16,7 +16,7 @@ comes from a :class:`~pgnn_casadi.feedforward.FeedforwardSpec` (or is 0 for the 
   ``tau = speed_filter`` (default :data:`DEFAULT_SPEED_FILTER`, 20 ms = 5 control periods), as a
   PLC derives a speed signal from an encoder; ``speed_filter = 0`` feeds the raw sample. On the
   virtual rig the raw speed, fed straight into the valve, excites the low-speed stick-slip; the
-  closed-loop report shows both (see the README, "Closed loop").
+  closed-loop report shows both (see ``docs/guides/closed-loop.md``).
 
 The reference vector per control period is always ``r[k] = [F_ref[k], F_ref[k+1]]`` (N), so every
 variant runs on the same reference array. The controller is the Function

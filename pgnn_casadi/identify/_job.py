@@ -2,7 +2,8 @@
 
 This module only reads and validates; nothing here touches CasADi. Every problem with a job is
 reported before any fitting starts (and before anything is written), with the file, the key and
-the fix in the message. The layout is documented in :func:`load_job` (and in the README).
+the fix in the message. The layout is documented in :func:`load_job` (and in the manual,
+``docs/formats/identification-job.md``).
 
 Examples
 --------

@@ -2,7 +2,7 @@
 
 A :class:`ParameterSet` is frozen and validated on construction. Values are SI inside
 (valve opening in percent). Files give every value as a string with units; see
-``docs`` in the README ("Parameter file") for the layout::
+``docs/formats/parameter-file.md`` in the manual for the layout::
 
     base = "paper"                 # optional: inherit every value not given here
     sigma = "1800 N*s/m"           # flat canonical names, each a string with units
