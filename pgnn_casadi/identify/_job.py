@@ -2,7 +2,8 @@
 
 This module only reads and validates; nothing here touches CasADi. Every problem with a job is
 reported before any fitting starts (and before anything is written), with the file, the key and
-the fix in the message. The layout is documented in :func:`load_job` (and in the README).
+the fix in the message. The layout is documented in :func:`load_job` (and in the manual,
+``docs/formats/identification-job.md``).
 
 Examples
 --------
@@ -872,7 +873,7 @@ def make_experiment(
     shooting: Shooting = Shooting.SINGLE,
     interval: float = 0.2,
 ) -> LoggedExperiment:
-    """An :class:`Experiment` from an in-memory log (SI values for noise, inputs and states).
+    """A :class:`LoggedExperiment` from an in-memory log (SI values for noise, inputs and states).
 
     Examples
     --------
