@@ -13,6 +13,9 @@ True
 
 from __future__ import annotations
 
+import importlib
+from types import ModuleType
+
 __all__ = [
     "ArtefactError",
     "ConfigurationError",
@@ -21,6 +24,7 @@ __all__ = [
     "IdentificationError",
     "InputFileError",
     "LogFormatError",
+    "MissingDependencyError",
     "OnnxAccuracyWarning",
     "OperatingPointError",
     "OutputBusyError",
@@ -30,6 +34,7 @@ __all__ = [
     "StabilityError",
     "UnitError",
     "ValveTableError",
+    "optional_import",
 ]
 
 
@@ -87,6 +92,31 @@ class ArtefactError(PgnnError):
 
 class ExportError(PgnnError):
     """Code generation or export of a model failed."""
+
+
+class MissingDependencyError(PgnnError):
+    """An optional package is not installed; the message names the extra that installs it."""
+
+
+def optional_import(module: str, *, extra: str, purpose: str) -> ModuleType:
+    """Import ``module`` or raise :class:`MissingDependencyError` naming the extra that provides it.
+
+    Examples
+    --------
+    >>> optional_import("json", extra="plc", purpose="reading").__name__
+    'json'
+    >>> try:
+    ...     optional_import("no_such_module_pgnn", extra="plc", purpose="checking generated ST")
+    ... except MissingDependencyError as exc:
+    ...     print(exc)
+    checking generated ST needs the optional package 'no_such_module_pgnn': pip install 'pgnn-casadi[plc]'
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingDependencyError(
+            f"{purpose} needs the optional package {module.split('.')[0]!r}: pip install 'pgnn-casadi[{extra}]'"
+        ) from None
 
 
 class ContractionWarning(UserWarning):

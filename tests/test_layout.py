@@ -38,7 +38,10 @@ SHARED: tuple[str, ...] = ("errors", "files")
 
 
 def _modules() -> list[Path]:
-    return sorted(PKG.rglob("*.py"))
+    """The package's modules (``examples/`` holds shipped data: the campaign and its scripts)."""
+    return sorted(
+        p for p in PKG.rglob("*.py") if "examples" not in p.relative_to(PKG).parts[:1] or p.name == "__init__.py"
+    )
 
 
 def _dotted(path: Path) -> list[str]:

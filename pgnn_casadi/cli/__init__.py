@@ -21,6 +21,7 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
 #: Subcommands in the order of the data flow.
 SUBCOMMANDS: tuple[str, ...] = (
+    "example",
     "simulate",
     "identify",
     "linearize",

@@ -20,7 +20,7 @@ from typing import Any
 import casadi as ca
 
 from .. import __version__
-from ..errors import ArtefactError, ConfigurationError, ContractionWarning, ExportError
+from ..errors import ArtefactError, ConfigurationError, ContractionWarning, ExportError, MissingDependencyError
 from ..feedforward import FeedforwardSpec
 from ..files import OutputDir, output_dir
 from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
@@ -239,7 +239,10 @@ def export(
             put("scl_test", Format.SCL, f"FB_TEST_{block.base_name.upper()}.scl", render_scl(tp))
         if Format.PLCOPEN in fmts:
             xml = plcopen_xml([fb, tp], project_name=block.fb_name)
-            validate_plcopen(xml)
+            try:
+                validate_plcopen(xml)
+            except MissingDependencyError as exc:  # verification only: export without it, and say so
+                notes.append(f"PLCopen XML not validated against TC6 0201 ({exc})")
             put("plcopen", Format.PLCOPEN, f"{block.base_name}_plcopen.xml", xml)
         if Format.ONNX in fmts:
             from ._onnx import export_onnx

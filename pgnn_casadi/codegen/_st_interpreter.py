@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ExportError
+from ..errors import ExportError, optional_import
 
 __all__ = ["STProgram", "STRuntimeError", "STSyntaxError", "error_nodes", "parse_st"]
 
@@ -58,9 +58,9 @@ _PARSER = None
 def _parser() -> Any:
     global _PARSER
     if _PARSER is None:
-        import tree_sitter
-        import tree_sitter_iec61131_3_st
-
+        purpose = "parsing and replaying generated ST"
+        tree_sitter = optional_import("tree_sitter", extra="plc", purpose=purpose)
+        tree_sitter_iec61131_3_st = optional_import("tree_sitter_iec61131_3_st", extra="plc", purpose=purpose)
         _PARSER = tree_sitter.Parser(tree_sitter.Language(tree_sitter_iec61131_3_st.language()))
     return _PARSER
 

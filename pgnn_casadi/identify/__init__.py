@@ -20,6 +20,7 @@ from ._campaign import (
     make_identification_campaign,
     step_log,
 )
+from ._examples import Example, copy_example
 from ._fit import identify, write_outputs
 from ._jit import FLAGS, cache_dir, compiled, compiler, is_cached
 from ._job import (
@@ -60,6 +61,8 @@ from ._result import (
 from ._solver import Iteration, Point, SolverOutcome, solve
 
 __all__ = [
+    "Example",
+    "copy_example",
     "BLOCKED_POSITION",
     "CAMPAIGN_NOISE",
     "DEFAULT_FIT_OPTIONS",
