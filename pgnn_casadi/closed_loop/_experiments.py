@@ -23,14 +23,8 @@ with ``F_ref`` the set-point held over each control period and ``F`` the true ac
 cylinder 1 (the simulated force without the sensor noise the controller sees). The paper does not
 state its unit; its figures are in kN.
 
-Beyond the paper:
-
-* :func:`ood_study` -- out-of-distribution: closed-loop ISE at other speeds and force ranges than
-  the recurrent models were trained on;
-* :func:`monte_carlo` -- robustness: ISE distributions over random plant perturbations (beta,
-  friction, leakage, valve gain), all members in one CasADi ``map`` over the parameter vector;
-* :func:`seed_study` -- the same experiment over several seeds of the ramps or of the sensor noise
-  (one draw of ramps is a small sample; the low-speed stick-slip of Sec. 3.2.1 is chaotic).
+The studies beyond the paper (seeds, out of distribution, Monte Carlo) are in
+:mod:`pgnn_casadi.closed_loop` too (private module ``_studies``).
 
 Results are frozen values with ``.to_dict()``; the figures are in :mod:`pgnn_casadi.plots`.
 
@@ -59,7 +53,6 @@ import numpy as np
 from ..errors import ConfigurationError
 from ..feedforward import FeedforwardSpec
 from ..files import atomic_write_text
-from ..plant import MODEL_PARAMETERS
 from ..sim import (
     FORCE_PI_GAINS,
     Controller,
@@ -80,20 +73,11 @@ __all__ = [
     "ExperimentKind",
     "ExperimentProfile",
     "ExperimentResult",
-    "MonteCarloResult",
-    "OodCondition",
-    "OodResult",
-    "Perturbation",
     "RandomForceRamps",
-    "SeedStudy",
-    "SeedVariation",
     "default_experiment",
     "ise",
-    "monte_carlo",
-    "ood_study",
     "run_experiment",
     "run_slugs",
-    "seed_study",
     "write_experiment",
 ]
 
@@ -454,8 +438,9 @@ def _initial_state(rig: VirtualRig, x0: float, F0: float) -> np.ndarray:
     return rig.configuration().state(x=x0, pA=pA, pB=pB, pA2=pA, pB2=pB)
 
 
-class _Runner:
-    """Builds the simulator once and runs controllers on profiles (internal)."""
+class Runner:
+    """Builds the simulator once and runs controllers on profiles (the engine of experiments and studies;
+    not part of the public API)."""
 
     def __init__(
         self, rig: VirtualRig, settings: SimulationSettings, gains: PIGains, speed_filter: float = DEFAULT_SPEED_FILTER
@@ -560,7 +545,7 @@ def _make_run(
     )
 
 
-def _settings(settings: SimulationSettings | None, gains: PIGains) -> SimulationSettings:
+def default_settings(settings: SimulationSettings | None, gains: PIGains) -> SimulationSettings:
     """Default: log one sample per control period (250 Hz for Ts = 4 ms), default RK4 step."""
     return settings or SimulationSettings(fs=1.0 / gains.Ts)
 
@@ -598,396 +583,14 @@ def run_experiment(
     """
     if not feedforwards:
         raise ConfigurationError("give at least one controller (e.g. {'PI': None})")
-    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
+    runner = Runner(rig, default_settings(settings, gains), gains, speed_filter)
     prof = experiment.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
     md = {"experiment": experiment.kind.value, "rig": rig.describe()}
     runs = tuple(runner.run(name, ff, prof, noise_seed, metadata=md) for name, ff in feedforwards.items())
     return ExperimentResult(experiment.describe(), rig.describe(), runs, gains, speed_filter)
 
 
-# ----------------------------------------------------------------------------- seed study
-class SeedVariation(enum.Enum):
-    """What a :func:`seed_study` varies."""
-
-    RAMPS = "ramps"  #: the random force ramps (RandomForceRamps.seed)
-    NOISE = "noise"  #: the sensor-noise realisation
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class SeedStudy:
-    """ISE of every controller for several seeds of one experiment.
-
-    Attributes
-    ----------
-    variation
-        What was varied (:class:`SeedVariation`).
-    seeds
-        The seeds, in order.
-    controllers
-        Controller names.
-    ise
-        ``(n_seeds, n_controllers)`` ISE (kN^2 s).
-    experiment
-        The base experiment settings.
-    """
-
-    variation: SeedVariation
-    seeds: tuple[int, ...]
-    controllers: tuple[str, ...]
-    ise: np.ndarray
-    experiment: dict[str, Any]
-
-    def __post_init__(self) -> None:
-        a = np.array(self.ise, dtype=float, copy=True)
-        a.setflags(write=False)
-        object.__setattr__(self, "ise", a)
-
-    def pooled_ratio_to(self, reference: str = "PI") -> dict[str, float]:
-        """Summed ISE over the seeds divided by the reference's summed ISE (the whole-set ratio)."""
-        tot = self.ise.sum(axis=0)
-        j = self.controllers.index(reference)
-        return {c: float(tot[i] / tot[j]) for i, c in enumerate(self.controllers)}
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: per-seed ISE, ratios per seed, pooled ratios, means."""
-        d: dict[str, Any] = {
-            "ise_unit": ISE_UNIT,
-            "variation": self.variation.value,
-            "seeds": list(self.seeds),
-            "experiment": self.experiment,
-            "controllers": list(self.controllers),
-            "ise": {c: self.ise[:, i].tolist() for i, c in enumerate(self.controllers)},
-            "mean_ise": {c: float(self.ise[:, i].mean()) for i, c in enumerate(self.controllers)},
-        }
-        if "PI" in self.controllers:
-            j = self.controllers.index("PI")
-            d["ratio_to_pi"] = {c: (self.ise[:, i] / self.ise[:, j]).tolist() for i, c in enumerate(self.controllers)}
-            d["pooled_ratio_to_pi"] = self.pooled_ratio_to("PI")
-        return d
-
-
-def seed_study(
-    experiment: Experiment,
-    feedforwards: Mapping[str, FeedforwardSpec | None],
-    rig: VirtualRig,
-    *,
-    seeds: tuple[int, ...] = (11, 12, 13, 14, 15),
-    variation: SeedVariation = SeedVariation.RAMPS,
-    gains: PIGains = FORCE_PI_GAINS,
-    settings: SimulationSettings | None = None,
-    noise_seed: int = 5,
-    speed_filter: float = DEFAULT_SPEED_FILTER,
-) -> SeedStudy:
-    """Repeat one experiment for several seeds (of the ramps, or of the sensor noise).
-
-    One realisation of random ramps is a small sample (about four ramps per stroke), and at low
-    speed the rig's stick-slip makes the ISE of Sec. 3.2.1 sensitive to the noise realisation; the
-    per-seed values and the pooled ratio show how much of a difference is the draw.
-    """
-    if variation is SeedVariation.RAMPS and not isinstance(experiment, RandomForceRamps):
-        raise ConfigurationError("varying the ramp seed needs a RandomForceRamps experiment")
-    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
-    names = tuple(feedforwards)
-    table = np.zeros((len(seeds), len(names)))
-    for i, sd in enumerate(seeds):
-        exp, ns = (
-            (dataclasses.replace(experiment, seed=sd), noise_seed)
-            if variation is SeedVariation.RAMPS
-            else (experiment, sd)
-        )
-        prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
-        for j, (name, ff) in enumerate(feedforwards.items()):
-            table[i, j] = runner.run(name, ff, prof, ns).ise
-    return SeedStudy(variation, tuple(seeds), names, table, experiment.describe())
-
-
-# ----------------------------------------------------------------------------- OOD study
-@dataclasses.dataclass(frozen=True)
-class OodCondition:
-    """One condition of the out-of-distribution study."""
-
-    label: str
-    speed: float
-    force_range: tuple[float, float]
-    in_distribution: bool
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class OodResult:
-    """Closed-loop ISE per condition and controller (kN^2 s).
-
-    Attributes
-    ----------
-    conditions
-        The conditions, in order.
-    controllers
-        Controller names, in order.
-    ise
-        ``(n_conditions, n_controllers)`` ISE values.
-    training
-        Description of the training data of the recurrent models.
-    base
-        The :class:`RandomForceRamps` settings every condition starts from.
-    """
-
-    conditions: tuple[OodCondition, ...]
-    controllers: tuple[str, ...]
-    ise: np.ndarray
-    training: str
-    base: dict[str, Any]
-
-    def __post_init__(self) -> None:
-        a = np.array(self.ise, dtype=float, copy=True)
-        a.setflags(write=False)
-        object.__setattr__(self, "ise", a)
-
-    def ratio_to(self, reference: str = "PI") -> np.ndarray:
-        """ISE divided by the reference controller's ISE in the same condition."""
-        j = self.controllers.index(reference)
-        return self.ise / self.ise[:, j : j + 1]
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
-        rows = []
-        ratio = self.ratio_to("PI") if "PI" in self.controllers else None
-        for i, c in enumerate(self.conditions):
-            row = {
-                "label": c.label,
-                "speed_mm_s": c.speed * 1e3,
-                "force_range_N": list(c.force_range),
-                "in_distribution": c.in_distribution,
-                "ise": dict(zip(self.controllers, map(float, self.ise[i]), strict=True)),
-            }
-            if ratio is not None:
-                row["ise_ratio_to_pi"] = dict(zip(self.controllers, map(float, ratio[i]), strict=True))
-            rows.append(row)
-        return {
-            "ise_unit": ISE_UNIT,
-            "training": self.training,
-            "base_experiment": self.base,
-            "controllers": list(self.controllers),
-            "conditions": rows,
-        }
-
-    def markdown(self) -> str:
-        """The table as Markdown (ISE in kN^2 s, ratio to the PI in brackets)."""
-        head = "| condition | speed [mm/s] | forces [N] | " + " | ".join(self.controllers) + " |"
-        lines = [head, "|" + "---|" * (3 + len(self.controllers))]
-        ratio = self.ratio_to("PI") if "PI" in self.controllers else None
-        for i, c in enumerate(self.conditions):
-            cells = []
-            for j in range(len(self.controllers)):
-                v = self.ise[i, j]
-                cells.append(f"{v:.3g}" + (f" ({ratio[i, j]:.2f})" if ratio is not None else ""))
-            mark = "" if not c.in_distribution else " (training)"
-            lines.append(
-                f"| {c.label}{mark} | {c.speed * 1e3:g} | {c.force_range[0]:g}-{c.force_range[1]:g}"
-                f" | " + " | ".join(cells) + " |"
-            )
-        return "\n".join(lines)
-
-
-#: Default OOD conditions: speeds at the training force range, force ranges at 40 mm/s.
-OOD_SPEEDS: tuple[float, ...] = (0.010, 0.020, 0.030, 0.040, 0.050)
-OOD_FORCE_RANGES: tuple[tuple[str, tuple[float, float]], ...] = (
-    ("forces below", (300.0, 1000.0)),
-    ("forces above", (5000.0, 6500.0)),
-)
-
-
-def ood_study(
-    feedforwards: Mapping[str, FeedforwardSpec | None],
-    rig: VirtualRig,
-    *,
-    speeds: tuple[float, ...] = OOD_SPEEDS,
-    force_ranges: tuple[tuple[str, tuple[float, float]], ...] = OOD_FORCE_RANGES,
-    training_speed: float = 0.040,
-    training_forces: tuple[float, float] = (1000.0, 5000.0),
-    base: RandomForceRamps | None = None,
-    gains: PIGains = FORCE_PI_GAINS,
-    settings: SimulationSettings | None = None,
-    noise_seed: int | None = 5,
-    speed_filter: float = DEFAULT_SPEED_FILTER,
-) -> OodResult:
-    """Closed-loop ISE of every controller at other speeds and force ranges than the training data.
-
-    Conditions: each speed of ``speeds`` with ramps over ``training_forces``, then each force range
-    of ``force_ranges`` at ``training_speed``. The recurrent models are meant to be trained only on
-    the paper's limited data (``training_speed``, ``training_forces``), the benchmark NN on its full
-    grid; the function only runs what it is given.
-    """
-    base = base or RandomForceRamps(duration=5.0)
-    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
-    conds = [OodCondition(f"{s * 1e3:g} mm/s", s, training_forces, abs(s - training_speed) < 1e-12) for s in speeds]
-    conds += [OodCondition(label, training_speed, fr, False) for label, fr in force_ranges]
-    names = tuple(feedforwards)
-    table = np.zeros((len(conds), len(names)))
-    for i, c in enumerate(conds):
-        exp = dataclasses.replace(base, speed=c.speed, force_range=c.force_range)
-        prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
-        for j, (name, ff) in enumerate(feedforwards.items()):
-            table[i, j] = runner.run(name, ff, prof, noise_seed).ise
-    training = (
-        f"recurrent models: {training_speed * 1e3:g} mm/s, forces {training_forces[0]:g}.."
-        f"{training_forces[1]:g} N; benchmark NN: its full speed x force grid"
-    )
-    return OodResult(tuple(conds), names, table, training, base.describe())
-
-
-# ----------------------------------------------------------------------------- Monte Carlo
-@dataclasses.dataclass(frozen=True)
-class Perturbation:
-    """Random multiplicative plant perturbations (each factor drawn independently per member).
-
-    ``beta``, ``friction`` (each of sigma, F_c0, F_s0) and ``valve_gain`` are uniform in
-    ``[1 - w, 1 + w]``; ``leakage`` (C_i) is log-uniform in ``[1/f, f]``.
-    """
-
-    beta: float = 0.3
-    friction: float = 0.3
-    leakage: float = 2.0
-    valve_gain: float = 0.1
-
-    def __post_init__(self) -> None:
-        for name in ("beta", "friction", "valve_gain"):
-            w = getattr(self, name)
-            if not 0 <= w < 1:
-                raise ConfigurationError(f"Perturbation.{name} = {w}: must be in [0, 1)")
-        if not self.leakage >= 1:
-            raise ConfigurationError(f"Perturbation.leakage = {self.leakage}: must be >= 1")
-
-    def factors(self, n: int, *, seed: int) -> dict[str, np.ndarray]:
-        """``parameter name -> n factors``."""
-        rng = np.random.default_rng(seed)
-        out = {"beta": rng.uniform(1 - self.beta, 1 + self.beta, n)}
-        for k in ("sigma", "F_c0", "F_s0"):
-            out[k] = rng.uniform(1 - self.friction, 1 + self.friction, n)
-        out["C_i"] = np.exp(rng.uniform(-math.log(self.leakage), math.log(self.leakage), n))
-        out["valve_gain"] = rng.uniform(1 - self.valve_gain, 1 + self.valve_gain, n)
-        return out
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class MonteCarloResult:
-    """ISE distribution per controller over perturbed plants.
-
-    Attributes
-    ----------
-    controllers
-        Controller names.
-    ise
-        ``(n_members, n_controllers)`` ISE (kN^2 s); NaN where a member's simulation failed.
-    factors
-        ``parameter -> (n_members,)`` multiplicative factors applied to the rig's parameters.
-    nominal_ise
-        ISE of each controller on the unperturbed rig.
-    perturbation, experiment
-        The settings.
-    """
-
-    controllers: tuple[str, ...]
-    ise: np.ndarray
-    factors: dict[str, np.ndarray]
-    nominal_ise: dict[str, float]
-    perturbation: Perturbation
-    experiment: dict[str, Any]
-
-    def __post_init__(self) -> None:
-        a = np.array(self.ise, dtype=float, copy=True)
-        a.setflags(write=False)
-        object.__setattr__(self, "ise", a)
-
-    def stats(self) -> dict[str, dict[str, float]]:
-        """Median, mean, 5/25/75/95 % quantiles and max of the ISE per controller."""
-        out = {}
-        for j, c in enumerate(self.controllers):
-            v = self.ise[:, j]
-            v = v[np.isfinite(v)]
-            q = np.quantile(v, [0.05, 0.25, 0.5, 0.75, 0.95]) if v.size else [math.nan] * 5
-            out[c] = {
-                "median": float(q[2]),
-                "mean": float(v.mean()) if v.size else math.nan,
-                "q05": float(q[0]),
-                "q25": float(q[1]),
-                "q75": float(q[3]),
-                "q95": float(q[4]),
-                "max": float(v.max()) if v.size else math.nan,
-                "n_failed": int(self.ise.shape[0] - v.size),
-            }
-        return out
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (statistics, per-member values and factors)."""
-        return {
-            "ise_unit": ISE_UNIT,
-            "experiment": self.experiment,
-            "perturbation": dataclasses.asdict(self.perturbation),
-            "n_members": int(self.ise.shape[0]),
-            "controllers": list(self.controllers),
-            "nominal_ise": self.nominal_ise,
-            "stats": self.stats(),
-            "ise": {c: self.ise[:, j].tolist() for j, c in enumerate(self.controllers)},
-            "factors": {k: v.tolist() for k, v in self.factors.items()},
-        }
-
-
-def monte_carlo(
-    feedforwards: Mapping[str, FeedforwardSpec | None],
-    rig: VirtualRig,
-    *,
-    n: int = 32,
-    experiment: RandomForceRamps | None = None,
-    perturbation: Perturbation | None = None,
-    seed: int = 0,
-    gains: PIGains = FORCE_PI_GAINS,
-    settings: SimulationSettings | None = None,
-    noise_seed: int | None = 5,
-    parallelization: str = "thread",
-    workers: int = 2,
-    speed_filter: float = DEFAULT_SPEED_FILTER,
-) -> MonteCarloResult:
-    """ISE of every controller on ``n`` randomly perturbed rigs (the controllers stay nominal).
-
-    All members of one controller are evaluated in one call of the closed-loop Function mapped over
-    the parameter vector ``p`` (``closed_loop.map(n, parallelization, workers)``, the other inputs
-    broadcast). Member ``i`` sees the same plant for every controller (common random numbers) and
-    the same sensor-noise realisation.
-    """
-    experiment = experiment or RandomForceRamps()
-    perturbation = perturbation or Perturbation()
-    if n < 1:
-        raise ConfigurationError(f"n must be >= 1, got {n}")
-    runner = _Runner(rig, _settings(settings, gains), gains, speed_filter)
-    prof = experiment.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
-    factors = perturbation.factors(n, seed=seed)
-    p0 = rig.p()
-    P = np.tile(p0[:, None], (1, n))
-    for k, f in factors.items():
-        P[MODEL_PARAMETERS.index(k)] *= f
-    names = tuple(feedforwards)
-    table = np.full((n, len(names)), np.nan)
-    nominal = {}
-    iF = runner.cfg.output_index("F")
-    a, b = prof.window
-    F_ref = prof.F_ref_samples()
-    for j, (name, ff) in enumerate(feedforwards.items()):
-        _, ctrl = runner.controller(ff)
-        R, W, Nz = runner.arrays(prof, noise_seed)
-        z0 = runner.z0(ff, prof)
-        fn = runner.sim.closed_loop_horizon(ctrl, prof.n_periods)
-        Y0 = np.array(fn(z0, R, W, p0, Nz)[0])
-        nominal[name] = ise(F_ref[a:b], Y0[iF, a:b] - Nz[iF, a:b], dt=1.0 / prof.fs)
-        mapped = fn.map(n, parallelization, workers)
-        Y = np.array(mapped(z0, R, W, P, Nz)[0])  # ny x (n * samples)
-        for i in range(n):
-            F_true = Y[iF, i * prof.n : (i + 1) * prof.n] - Nz[iF]
-            if np.all(np.isfinite(F_true)):
-                table[i, j] = ise(F_ref[a:b], F_true[a:b], dt=1.0 / prof.fs)
-    return MonteCarloResult(names, table, factors, nominal, perturbation, experiment.describe())
-
-
-# ----------------------------------------------------------------------------- writing
-def _slug(name: str) -> str:
+def slug(name: str) -> str:
     """``"PI + benchmark NN"`` -> ``"pi_benchmark_nn"``."""
     return "_".join("".join(ch if ch.isalnum() else " " for ch in name.lower()).split())
 
@@ -997,13 +600,13 @@ def run_slugs(result: ExperimentResult) -> dict[str, str]:
 
     Examples
     --------
-    >>> [_slug(n) for n in ("PI + PGNN (a b)", "PI + PGNN (a-b)")]
+    >>> [slug(n) for n in ("PI + PGNN (a b)", "PI + PGNN (a-b)")]
     ['pi_pgnn_a_b', 'pi_pgnn_a_b']
     """
     out: dict[str, str] = {}
     used: set[str] = set()
     for run in result.runs:
-        base = stem = _slug(run.name)
+        base = stem = slug(run.name)
         i = 2
         while stem in used:
             stem, i = f"{base}_{i}", i + 1
