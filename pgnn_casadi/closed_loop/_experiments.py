@@ -235,6 +235,10 @@ class ConstantForceSpeedSteps:
         F_ref = np.full(n_periods + 1, float(self.force))
         return ExperimentProfile(fs, period, F_ref, v_ref, x0, (n_settle, n_settle + n_win))
 
+    def title(self) -> str:
+        """One line for reports, from the experiment's own settings."""
+        return f"constant {self.force:g} N, speed 0 -> {self.speed_max * 1e3:g} mm/s"
+
     def describe(self) -> dict[str, Any]:
         """Parameters as a JSON-ready dict."""
         return {"experiment": self.kind.value, "section": self.section, **dataclasses.asdict(self)}
@@ -302,6 +306,10 @@ class RandomForceRamps:
         v_ref = np.minimum(np.arange(n) / fs * _ACCEL, self.speed)
         x0 = _check_travel(stroke, self.stroke_margin, v_ref, fs, "force-ramps experiment")
         return ExperimentProfile(fs, period, F_ref[: n_settle + n_win + 1], v_ref, x0, (n_settle * period, n))
+
+    def title(self) -> str:
+        """One line for reports, from the experiment's own settings."""
+        return f"random force ramps at {self.speed * 1e3:g} mm/s"
 
     def describe(self) -> dict[str, Any]:
         """Parameters as a JSON-ready dict."""

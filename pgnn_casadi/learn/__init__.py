@@ -32,6 +32,7 @@ from ._scaling import RegressorScaling, physics_layer_scaled
 if TYPE_CHECKING:
     from ._artefact import ARTEFACT_FORMAT, load_model, plant_record, save_model
     from ._train import (
+        PAPER_TABLE6_MSE,
         STANDALONE_SETTINGS,
         ContractionGuard,
         Eq44Regularizer,
@@ -54,6 +55,7 @@ _LAZY: dict[str, str] = {
     "Eq44Regularizer": "_train",
     "LMSettings": "_train",
     "STANDALONE_SETTINGS": "_train",
+    "PAPER_TABLE6_MSE": "_train",
     "TrainedModel": "_train",
     "TrainingSettings": "_train",
     "build_mlp": "_train",
@@ -74,6 +76,7 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
+    "PAPER_TABLE6_MSE",
     "PhysicsLayer",
     "PhysicsSource",
     "physics_layer",

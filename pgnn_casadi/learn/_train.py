@@ -44,6 +44,7 @@ from ._data import BenchmarkData, RegressionData
 from ._scaling import RegressorScaling, physics_layer_scaled
 
 __all__ = [
+    "PAPER_TABLE6_MSE",
     "Eq44Regularizer",
     "ContractionGuard",
     "TrainingSettings",
@@ -58,6 +59,11 @@ __all__ = [
     "STANDALONE_SETTINGS",
     "warn_if_not_contracting",
 ]
+
+
+#: Table 6 of the paper: MSE (u in %, read as %^2) of the identified physical model, the standalone NN
+#: and the PGNN, keyed as the models are named in ``summary.json``.
+PAPER_TABLE6_MSE: dict[str, float] = {"physical_id": 2.49e-2, "standalone_nn": 2.42e-2, "pgnn": 2.33e-2}
 
 
 @dataclasses.dataclass(frozen=True)
