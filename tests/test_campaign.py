@@ -7,8 +7,8 @@ import pytest
 
 from pgnn_casadi.errors import OutputExistsError
 from pgnn_casadi.identify import (
+    PAPER_RIG_CAMPAIGN,
     QUICK_AMPLITUDES,
-    CampaignRig,
     LogKind,
     blocked_piston_log,
     load_job,
@@ -21,7 +21,7 @@ from pgnn_casadi.sim import read_log
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory):
     out = tmp_path_factory.mktemp("camp") / "rig"
-    return make_identification_campaign(out, seed=3, quick=True)
+    return make_identification_campaign(out, seed=3, quick=True, rig=PAPER_RIG_CAMPAIGN)
 
 
 def test_campaign_writes_loadable_jobs(campaign):
@@ -30,7 +30,7 @@ def test_campaign_writes_loadable_jobs(campaign):
     assert kinds.count(LogKind.FREE) == len(QUICK_AMPLITUDES)
     assert kinds[-1] is LogKind.PRESCRIBED_MOTION
     assert job.free == ("sigma", "F_c0", "F_s0", "c_s", "C_i")
-    assert job.spool is not None and job.spool == CampaignRig().spool  # known, declared effect
+    assert job.spool is not None and job.spool == PAPER_RIG_CAMPAIGN.spool  # known, declared effect
     blocked = job.experiments[-1]
     assert blocked.inputs == {"x": 0.0, "v": 0.0}
     assert blocked.estimate_x0 == ("pA", "pB")
@@ -59,7 +59,7 @@ def test_campaign_refuses_existing_directory(campaign):
 
 
 def test_seeded_and_physical():
-    rig = CampaignRig()
+    rig = PAPER_RIG_CAMPAIGN
     a = step_log(rig, 14.0, rng=np.random.default_rng(9), duration=0.2)
     b = step_log(rig, 14.0, rng=np.random.default_rng(9), duration=0.2)
     assert a.equals(b)
@@ -68,3 +68,31 @@ def test_seeded_and_physical():
     closed = (log.t > 0.251) & (log.t < 0.45)  # valve closed from 0.25 s to 0.45 s
     dp = log["pA_bar"][closed] - log["pB_bar"][closed]
     assert dp[0] > 20.0 and dp[-1] < 0.3 * dp[0]
+
+
+@pytest.mark.slow
+def test_the_committed_campaign_regenerates_byte_for_byte(tmp_path):
+    """identification/paper_rig is PAPER_RIG_CAMPAIGN's campaign with seed 1 (the ideal rig's code path)."""
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[1] / "identification" / "paper_rig"
+    make_identification_campaign(tmp_path / "c", seed=1, rig=PAPER_RIG_CAMPAIGN)
+    for f in sorted(shipped.glob("*.csv")) + [shipped / "job.toml", shipped / "job_steps.toml"]:
+        assert (tmp_path / "c" / f.name).read_bytes() == f.read_bytes(), f.name
+
+
+def test_a_campaign_on_the_realistic_rig_states_its_effective_noise(tmp_path):
+    from pgnn_casadi.identify import effective_noise
+    from pgnn_casadi.plant import paper_parameters
+    from pgnn_casadi.sim import VirtualRig
+
+    rig = VirtualRig(paper_parameters())
+    job = load_job(make_identification_campaign(tmp_path / "r", seed=2, quick=True, rig=rig))
+    eff = effective_noise(rig)
+    assert job.experiments[0].noise["pA_bar"] == pytest.approx(eff.pressure, rel=1e-5)
+    log = read_log(tmp_path / "r" / "step_p10.csv")
+    assert np.all(np.abs(np.mod(log.t, 0.001)) > 1e-5)  # the trace's own clock
+    q = rig.instruments.pressure_step / 1e5
+    assert np.max(np.abs(log["pA_bar"] / q - np.round(log["pA_bar"] / q))) < 1e-6  # through the ADC
+    rest = log.t < 0.045
+    assert np.all(log["v_mm_s"][rest] == 0.0)  # the encoder is not noisy: at rest its speed is 0

@@ -59,7 +59,7 @@ SHORT = RandomForceRamps(duration=1.0, settle=0.4)
 
 @pytest.fixture(scope="module")
 def rig() -> VirtualRig:
-    return VirtualRig(paper_parameters())
+    return VirtualRig.ideal(paper_parameters())
 
 
 @pytest.fixture(scope="module")
@@ -408,6 +408,8 @@ def test_cli_closed_loop(models, rig, tmp_path, capsys) -> None:
         str(out),
         "--duration",
         "0.6",
+        "--rig",
+        "ideal",
     ]
     assert main(args) == 0
     names = sorted(p.name for p in out.iterdir())

@@ -46,7 +46,7 @@ QUICK = TrainingSettings(epochs=4, seed=3)
 @pytest.fixture(scope="module")
 def pgnn_log():
     proto = PgnnProtocol(strokes=1, speed=0.08, return_speed=0.08, seed=5)
-    return pgnn_dataset(VirtualRig(PARAMS), proto, settings=SimulationSettings(max_step=2.5e-4))
+    return pgnn_dataset(VirtualRig.ideal(PARAMS), proto, settings=SimulationSettings(max_step=2.5e-4))
 
 
 @pytest.fixture(scope="module")
@@ -232,7 +232,7 @@ def bench_table():
     proto = BenchmarkProtocol(
         speeds=(0.01, 0.02, 0.03, 0.04, 0.05), forces=(1000.0, 2000.0, 3000.0, 4000.0), settle=1.2, average=0.3
     )
-    return benchmark_dataset(VirtualRig(PARAMS).ideal(), proto, settings=SimulationSettings(max_step=2.5e-4))
+    return benchmark_dataset(VirtualRig.ideal(PARAMS).nominal(), proto, settings=SimulationSettings(max_step=2.5e-4))
 
 
 def test_benchmark_rig_agrees_with_rootfinder(bench_table):

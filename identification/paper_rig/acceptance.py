@@ -12,20 +12,23 @@ Run from the repository root (about a minute once the model is compiled):
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from pathlib import Path
 
-from pgnn_casadi.identify._campaign import (
+from pgnn_casadi.identify import (
     CAMPAIGN_NOISE,
-    CampaignRig,
-    SensorNoise,
+    PAPER_RIG_CAMPAIGN,
+    FitResult,
+    identify,
+    load_job,
     make_identification_campaign,
 )
-from pgnn_casadi.identify._fit import FitResult, identify, load_job
 from pgnn_casadi.plant import MODEL_PARAMETERS, parameter_vector
+from pgnn_casadi.sim import SensorNoise
 
 HERE = Path(__file__).resolve().parent
-TRUTH = dict(zip(MODEL_PARAMETERS, parameter_vector(CampaignRig().params), strict=True))
+TRUTH = dict(zip(MODEL_PARAMETERS, parameter_vector(PAPER_RIG_CAMPAIGN.params), strict=True))
 
 
 def show(title: str, res: FitResult) -> None:
@@ -47,9 +50,9 @@ def show(title: str, res: FitResult) -> None:
 
 def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        rig = CampaignRig(noise=SensorNoise(pressure=0.0, velocity=0.0, position=0.0), max_step=1.25e-4)
+        rig = dataclasses.replace(PAPER_RIG_CAMPAIGN, noise=SensorNoise(pressure=0.0, velocity=0.0, position=0.0))
         job = make_identification_campaign(
-            Path(tmp) / "noiseless", seed=1, rig=rig, stated_noise=CAMPAIGN_NOISE
+            Path(tmp) / "noiseless", seed=1, rig=rig, stated_noise=CAMPAIGN_NOISE, max_step=1.25e-4
         )  # CIs at the sensor noise
         show("check 1: noiseless data from the model itself", identify(load_job(job)))
     show("check 2: noisy virtual rig, steps + blocked piston (job.toml)", identify(load_job(HERE / "job.toml")))

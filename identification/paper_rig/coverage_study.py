@@ -18,15 +18,22 @@ from pathlib import Path
 
 import numpy as np
 
-from pgnn_casadi.identify import CampaignRig, SpoolChoice, make_identification_campaign
-from pgnn_casadi.identify._fit import identify, load_job
+from pgnn_casadi.identify import (
+    CAMPAIGN_MAX_STEP,
+    PAPER_RIG_CAMPAIGN,
+    SpoolChoice,
+    identify,
+    load_job,
+    make_identification_campaign,
+    spool_tau,
+)
 from pgnn_casadi.plant import MODEL_PARAMETERS, SpoolDynamics, parameter_vector
 
 SPOOLS = {
     "rig": SpoolChoice.SAME_AS_RIG,  # the rig's own spool (the committed job)
     "zeta07": SpoolDynamics.second_order(60.0, 0.7),  # datasheet f_n, damping guessed 0.7
     "fn55": SpoolDynamics.second_order(55.0, 0.8),  # f_n 8 % low
-    "first_order": SpoolDynamics.first_order(CampaignRig().spool_tau),  # 2 zeta / omega
+    "first_order": SpoolDynamics.first_order(spool_tau(PAPER_RIG_CAMPAIGN.spool)),  # 2 zeta / omega
     "none": None,  # spool lag not modelled
 }
 
@@ -44,13 +51,14 @@ def main() -> None:
     )
     ap.add_argument("--json", type=Path, default=None, help="also write the per-seed results here")
     args = ap.parse_args()
-    rig = CampaignRig() if args.rig_step is None else CampaignRig(max_step=args.rig_step)
+    rig = PAPER_RIG_CAMPAIGN
+    max_step = CAMPAIGN_MAX_STEP if args.rig_step is None else args.rig_step
     truth = dict(zip(MODEL_PARAMETERS, parameter_vector(rig.params), strict=True))
     rows = []
     for seed in range(1, args.seeds + 1):
         with tempfile.TemporaryDirectory() as tmp:
             job_path = make_identification_campaign(
-                Path(tmp) / "c", seed=seed, rig=rig, declared_spool=SPOOLS[args.spool]
+                Path(tmp) / "c", seed=seed, rig=rig, declared_spool=SPOOLS[args.spool], max_step=max_step
             )
             if args.steps_only:
                 job_path = job_path.with_name("job_steps.toml")

@@ -78,9 +78,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="parameter TOML of the rig or built-in set name (default: paper)",
     )
     p.add_argument(
+        "--rig",
+        choices=("realistic", "ideal"),
+        default="realistic",
+        help="preset of the virtual rig (default realistic: valve, I/O, timing, velocity-loop and supply effects; "
+        "ideal: the rig before them, 40 Hz spool and white sensor noise)",
+    )
+    p.add_argument(
+        "--nominal",
         "--ideal-rig",
+        dest="ideal_rig",
         action="store_true",
-        help="rig without spool dynamics and sensor noise (default: the virtual rig with its 40 Hz spool and noise)",
+        help="the nominal plant instead: no spool dynamics, no sensor noise, no other effect (--ideal-rig is "
+        "the earlier name of this option)",
     )
     p.add_argument(
         "--duration",
@@ -210,7 +220,7 @@ def _simulate(
     """Check the models against the rig of ``params`` and run the experiment."""
     from ..closed_loop import run_experiment
     from ..errors import ConfigurationError
-    from ..sim import SimulationSettings, VirtualRig
+    from ..sim import RigPreset, SimulationSettings, VirtualRig
 
     for mdir, plant in trained_for:
         A = plant.get("A_bar_m2")
@@ -234,9 +244,9 @@ def _simulate(
                 f"models trained before pgnn-casadi recorded it); its A_bar cannot be checked against the rig",
                 file=sys.stderr,
             )
-    rig = VirtualRig(params)
+    rig = VirtualRig.from_preset(RigPreset(args.rig), params)
     if args.ideal_rig:
-        rig = rig.ideal()
+        rig = rig.nominal()
     settings = SimulationSettings(fs=250.0, jit=args.jit)
     from ..closed_loop import DEFAULT_SPEED_FILTER
     from ._options import quantity_option

@@ -11,7 +11,7 @@ from pathlib import Path
 from ..errors import OutputExistsError
 from ..learn import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, pgnn_dataset
 from ..plant import load_parameters
-from ..sim import SimulationSettings, VirtualRig
+from ..sim import RigPreset, SimulationSettings, VirtualRig
 from ._options import number_list
 
 __all__ = ["register", "DatasetKind"]
@@ -66,7 +66,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N,...",
         help="benchmark: comma-separated forces in N (default 500,1000,...,6000)",
     )
-    p.add_argument("--ideal-rig", action="store_true", help="no spool dynamics and no sensor noise (the nominal model)")
+    p.add_argument(
+        "--rig",
+        choices=("realistic", "ideal"),
+        default="realistic",
+        help="preset of the virtual rig (default realistic: valve, I/O, timing, velocity-loop and supply effects; "
+        "ideal: the rig before them, 40 Hz spool and white sensor noise)",
+    )
+    p.add_argument(
+        "--nominal",
+        "--ideal-rig",
+        dest="ideal_rig",
+        action="store_true",
+        help="the nominal plant instead: no spool dynamics, no sensor noise, no other effect (--ideal-rig is "
+        "the earlier name of this option)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(handler=_run)
 
@@ -75,9 +89,9 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise OutputExistsError(f"{out} exists; refusing to overwrite it (use --force)")
-    rig = VirtualRig(load_parameters(args.params))
+    rig = VirtualRig.from_preset(RigPreset(args.rig), load_parameters(args.params))
     if args.ideal_rig:
-        rig = rig.ideal()
+        rig = rig.nominal()
     settings = SimulationSettings(jit=True)
     if DatasetKind(args.kind) is DatasetKind.PGNN:
         lo, hi = number_list(args.force_range, "--force-range", count=2)

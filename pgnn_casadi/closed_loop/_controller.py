@@ -218,5 +218,5 @@ class ForceController:
             commands=("u",),
             period=period,
             c0=self.initial_state(F_ref0),
-            log_names=LOG_NAMES[:3],
+            log_names=LOG_NAMES,
         )

@@ -55,10 +55,10 @@ from ..feedforward import FeedforwardSpec
 from ..files import atomic_write_text
 from ..sim import (
     FORCE_PI_GAINS,
-    Controller,
+    LoopRun,
     PIGains,
+    RigLoop,
     SimulationSettings,
-    Simulator,
     Trajectory,
     VirtualRig,
     random_ramps,
@@ -447,8 +447,8 @@ def _initial_state(rig: VirtualRig, x0: float, F0: float) -> np.ndarray:
 
 
 class Runner:
-    """Builds the simulator once and runs controllers on profiles (the engine of experiments and studies;
-    not part of the public API)."""
+    """Builds the rig's loop once per controller and runs it on profiles (the engine of experiments and
+    studies; not part of the public API)."""
 
     def __init__(
         self, rig: VirtualRig, settings: SimulationSettings, gains: PIGains, speed_filter: float = DEFAULT_SPEED_FILTER
@@ -456,39 +456,33 @@ class Runner:
         self.rig = rig
         self.speed_filter = speed_filter
         self.cfg = rig.configuration()
-        self.sim = Simulator(self.cfg, settings)
+        self.settings = settings
         self.gains = gains
         self.fs = settings.fs
         self.period = round(gains.Ts * settings.fs)
-        self._controllers: dict[int, tuple[FeedforwardSpec | None, ForceController, Controller]] = {}
+        self._loops: dict[int, tuple[FeedforwardSpec | None, ForceController, RigLoop]] = {}
 
-    def controller(self, ff: FeedforwardSpec | None) -> tuple[ForceController, Controller]:
-        """The controller of a feedforward (cached per spec, so its closed-loop Function is reused)."""
+    def controller(self, ff: FeedforwardSpec | None) -> tuple[ForceController, RigLoop]:
+        """The controller of a feedforward and its loop on the rig (cached per spec: one graph each)."""
         key = id(ff)
-        if key not in self._controllers:
+        if key not in self._loops:
             fc = ForceController(
                 A_bar=self.rig.params.A_bar, feedforward=ff, gains=self.gains, speed_filter=self.speed_filter
             )
-            self._controllers[key] = (ff, fc, fc.controller(fs=self.fs))
-        _, fc, ctrl = self._controllers[key]
-        return fc, ctrl
+            self._loops[key] = (ff, fc, self.rig.loop(fc.controller(fs=self.fs), self.settings))
+        _, fc, loop = self._loops[key]
+        return fc, loop
 
-    def z0(self, ff: FeedforwardSpec | None, prof: ExperimentProfile) -> np.ndarray:
+    def start(self, ff: FeedforwardSpec | None, prof: ExperimentProfile) -> tuple[np.ndarray, np.ndarray]:
+        """Plant and controller state at the start of a profile."""
         fc, _ = self.controller(ff)
-        x0 = _initial_state(self.rig, prof.x0, float(prof.F_ref[0]))
-        return np.concatenate([x0, fc.initial_state(float(prof.F_ref[0]))])
+        return _initial_state(self.rig, prof.x0, float(prof.F_ref[0])), fc.initial_state(float(prof.F_ref[0]))
 
-    def arrays(self, prof: ExperimentProfile, noise_seed: int | None) -> tuple[np.ndarray, ...]:
-        cfg = self.cfg
-        n = prof.n
-        W = np.zeros((cfg.nw, n))
-        W[cfg.input_index("v_ref")] = prof.v_ref[:n]
-        Nz = np.zeros((cfg.output.size1_out(0), n))
-        if noise_seed is not None:
-            for k, v in self.rig.measurement_noise(n, seed=noise_seed).items():
-                if k in cfg.output_names:
-                    Nz[cfg.output_index(k)] = v
-        return prof.reference().T, W, Nz
+    def arrays(self, prof: ExperimentProfile) -> tuple[np.ndarray, np.ndarray]:
+        """Reference per control period and exogenous inputs per sample."""
+        W = np.zeros((self.cfg.nw, prof.n))
+        W[self.cfg.input_index("v_ref")] = prof.v_ref[: prof.n]
+        return prof.reference().T, W
 
     def run(
         self,
@@ -499,29 +493,26 @@ class Runner:
         p: np.ndarray | None = None,
         metadata: Mapping[str, str] | None = None,
     ) -> ControllerRun:
-        _, ctrl = self.controller(ff)
-        R, W, Nz = self.arrays(prof, noise_seed)
-        z0 = self.z0(ff, prof)
-        p = self.rig.p() if p is None else p
-        fn = self.sim.closed_loop_horizon(ctrl, prof.n_periods)
-        Y, L, _, _ = fn(z0, R, W, p, Nz)
-        Y, L = np.array(Y), np.array(L)
-        return _make_run(name, ff, self.cfg, prof, Y, L, Nz, metadata or {})
+        _, loop = self.controller(ff)
+        R, W = self.arrays(prof)
+        x0, c0 = self.start(ff, prof)
+        res = loop.run(R, W, x0=x0, c0=c0, p=p, noise_seed=noise_seed)
+        return _make_run(name, ff, loop, prof, res, metadata or {})
 
 
 def _make_run(
     name: str,
     ff: FeedforwardSpec | None,
-    cfg: Any,
+    loop: RigLoop,
     prof: ExperimentProfile,
-    Y: np.ndarray,
-    L: np.ndarray,
-    Nz: np.ndarray,
+    res: LoopRun,
     metadata: Mapping[str, str],
 ) -> ControllerRun:
+    cfg = loop.config
+    L = res.L
     t = np.arange(prof.n) / prof.fs
-    chans = {nm: Y[i] for i, nm in enumerate(cfg.output_names)}
-    F_true = Y[cfg.output_index("F")] - Nz[cfg.output_index("F")]
+    chans = loop.trajectory_channels(res)
+    F_true = res.Y_true[cfg.output_index("F")]
     F_ref = prof.F_ref_samples()
     for i, nm in enumerate(LOG_NAMES[:3]):
         chans[nm] = L[i]
@@ -553,9 +544,10 @@ def _make_run(
     )
 
 
-def default_settings(settings: SimulationSettings | None, gains: PIGains) -> SimulationSettings:
-    """Default: log one sample per control period (250 Hz for Ts = 4 ms), default RK4 step."""
-    return settings or SimulationSettings(fs=1.0 / gains.Ts)
+def default_settings(settings: SimulationSettings | None, gains: PIGains, rig: VirtualRig) -> SimulationSettings:
+    """Default: one sample per control period (250 Hz for Ts = 4 ms), or the rig's sensor rate (the
+    realistic rig: 1 kHz), default RK4 step."""
+    return rig.settings(settings or SimulationSettings(fs=1.0 / gains.Ts))
 
 
 def run_experiment(
@@ -591,7 +583,7 @@ def run_experiment(
     """
     if not feedforwards:
         raise ConfigurationError("give at least one controller (e.g. {'PI': None})")
-    runner = Runner(rig, default_settings(settings, gains), gains, speed_filter)
+    runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
     prof = experiment.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
     md = {"experiment": experiment.kind.value, "rig": rig.describe()}
     runs = tuple(runner.run(name, ff, prof, noise_seed, metadata=md) for name, ff in feedforwards.items())

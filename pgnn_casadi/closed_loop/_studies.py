@@ -123,7 +123,7 @@ def seed_study(
     """
     if variation is SeedVariation.RAMPS and not isinstance(experiment, RandomForceRamps):
         raise ConfigurationError("varying the ramp seed needs a RandomForceRamps experiment")
-    runner = Runner(rig, default_settings(settings, gains), gains, speed_filter)
+    runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
     names = tuple(feedforwards)
     table = np.zeros((len(seeds), len(names)))
     for i, sd in enumerate(seeds):
@@ -254,7 +254,7 @@ def ood_study(
     grid; the function only runs what it is given.
     """
     base = base or RandomForceRamps(duration=5.0)
-    runner = Runner(rig, default_settings(settings, gains), gains, speed_filter)
+    runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
     conds = [OodCondition(f"{s * 1e3:g} mm/s", s, training_forces, abs(s - training_speed) < 1e-12) for s in speeds]
     conds += [OodCondition(label, training_speed, fr, False) for label, fr in force_ranges]
     names = tuple(feedforwards)
@@ -394,7 +394,7 @@ def monte_carlo(
     perturbation = perturbation or Perturbation()
     if n < 1:
         raise ConfigurationError(f"n must be >= 1, got {n}")
-    runner = Runner(rig, default_settings(settings, gains), gains, speed_filter)
+    runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
     prof = experiment.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
     factors = perturbation.factors(n, seed=seed)
     p0 = rig.p()
@@ -408,16 +408,18 @@ def monte_carlo(
     a, b = prof.window
     F_ref = prof.F_ref_samples()
     for j, (name, ff) in enumerate(feedforwards.items()):
-        _, ctrl = runner.controller(ff)
-        R, W, Nz = runner.arrays(prof, noise_seed)
-        z0 = runner.z0(ff, prof)
-        fn = runner.sim.closed_loop_horizon(ctrl, prof.n_periods)
-        Y0 = np.array(fn(z0, R, W, p0, Nz)[0])
-        nominal[name] = ise(F_ref[a:b], Y0[iF, a:b] - Nz[iF, a:b], dt=1.0 / prof.fs)
+        _, loop = runner.controller(ff)
+        R, W = runner.arrays(prof)
+        x0, c0 = runner.start(ff, prof)
+        z0 = loop.z0(x0, c0, p0)
+        N = loop.noise(prof.n, noise_seed)
+        fn = loop.horizon(prof.n_periods)
+        Yt0 = np.array(fn(z0, R, W, p0, N)[1])
+        nominal[name] = ise(F_ref[a:b], Yt0[iF, a:b], dt=1.0 / prof.fs)
         mapped = fn.map(n, parallelization, workers)
-        Y = np.array(mapped(z0, R, W, P, Nz)[0])  # ny x (n * samples)
+        Yt = np.array(mapped(z0, R, W, P, N)[1])  # ny x (n * samples), true outputs
         for i in range(n):
-            F_true = Y[iF, i * prof.n : (i + 1) * prof.n] - Nz[iF]
+            F_true = Yt[iF, i * prof.n : (i + 1) * prof.n]
             if np.all(np.isfinite(F_true)):
                 table[i, j] = ise(F_ref[a:b], F_true[a:b], dt=1.0 / prof.fs)
     return MonteCarloResult(names, table, factors, nominal, perturbation, experiment.describe())

@@ -1,17 +1,22 @@
 """The virtual-rig identification campaign: the paper's protocol (Sec. 2.1.1, Fig. 2) on a
 simulated rig, written as logs plus a job file for ``pgnn-fit identify``.
 
-The "true rig" is the paper's cylinder with the Table 2 values, but it has effects the fitted
-model does not know exactly, so the fit is not an inverse crime:
+The "true rig" is one cylinder of the virtual rig (:class:`pgnn_casadi.sim.VirtualRig`, by default
+the realistic preset) with the Table 2 values; it has effects the fitted model does not know
+exactly, so the fit is not an inverse crime:
 
-* valve spool dynamics of second order (``f_n = 60 Hz``, ``zeta = 0.8``). The job declares them
-  as a known effect of the fitted model (measured beforehand, e.g. on a valve test bench); they are
-  not fitted. ``campaign_job_text(..., declared_spool=...)`` writes other declarations, e.g. the
-  first-order approximation ``tau = 2 zeta / (2 pi f_n)`` (4.2 ms), to study the effect of a
-  mis-declared spool (see ``identification/paper_rig/README.md``);
+* valve spool dynamics of second order, declared in the job as a known effect of the fitted model
+  (measured beforehand, e.g. on a valve test bench); not fitted. ``campaign_job_text(...,
+  declared_spool=...)`` writes other declarations, e.g. the first-order approximation
+  ``tau = 2 zeta / (2 pi f_n)``, to study the effect of a mis-declared spool;
 * a finer integration (RK4 step 1/32 ms) than the fitted model's (1/8 ms);
-* seeded white sensor noise: 0.05 bar on both pressures, 0.2 mm/s on the velocity, 0.01 mm on the
-  position (the job states these levels as the sensors' datasheet noise).
+* the rig's sensors (seeded noise; on the realistic rig also the transducer lag, the ADC, the
+  encoder and the speed derived from it, the valve's overlap, hysteresis and edge gains, the command's
+  DAC and delay, the supply's droop and a trace clock). The job states the sensors' effective noise.
+
+The committed campaign of ``identification/paper_rig`` was made on :data:`PAPER_RIG_CAMPAIGN`: the
+ideal preset with a 60 Hz spool (``zeta = 0.8``) and white noise of 0.05 bar on both pressures,
+0.2 mm/s on the velocity and 0.01 mm on the position.
 
 Experiments: valve steps from rest of +-5, 10, 14, 20, 30 % (``F_ext = 0``, 1 s each at 1 kHz,
 starting 150 mm from the end stop they move away from), and a blocked-piston pressure test (piston
@@ -20,8 +25,7 @@ relax through the internal leakage C_i; then the same the other way).
 
 Examples
 --------
->>> rig = CampaignRig()
->>> rig.spool.f_n, rig.noise.pressure
+>>> PAPER_RIG_CAMPAIGN.spool.f_n, PAPER_RIG_CAMPAIGN.noise.pressure
 (60.0, 5000.0)
 >>> [round(a) for a in STEP_AMPLITUDES]
 [5, 10, 14, 20, 30, -5, -10, -14, -20, -30]
@@ -29,7 +33,6 @@ Examples
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import math
 import os
@@ -40,8 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from ..files import OutputDir, atomic_write_text
-from ..plant import FreeCylinder, ParameterSet, PrescribedMotion, SpoolDynamics, paper_parameters
-from ..sim import SensorNoise, SimulationSettings, Simulator, Trajectory
+from ..plant import ConfigKind, FreeCylinder, PrescribedMotion, SpoolDynamics, paper_parameters
+from ..sim import SensorNoise, SimulationSettings, Simulator, Trajectory, VirtualRig
 
 __all__ = [
     "BLOCKED_POSITION",
@@ -49,9 +52,13 @@ __all__ = [
     "QUICK_AMPLITUDES",
     "STEP_AMPLITUDES",
     "START_POSITION",
-    "SensorNoise",
+    "CAMPAIGN_FS",
+    "CAMPAIGN_MAX_STEP",
+    "CONTROL_PERIOD",
+    "PAPER_RIG_CAMPAIGN",
     "SpoolChoice",
-    "CampaignRig",
+    "effective_noise",
+    "spool_tau",
     "blocked_piston_log",
     "campaign_job_text",
     "make_identification_campaign",
@@ -84,49 +91,63 @@ class SpoolChoice(enum.Enum):
     SAME_AS_RIG = "same_as_rig"
 
 
-#: Sensor noise of the campaign's rig (standard deviations): 0.05 bar, 0.2 mm/s, 0.01 mm.
+#: Sensor noise of the committed campaign's rig (standard deviations): 0.05 bar, 0.2 mm/s, 0.01 mm.
 CAMPAIGN_NOISE = SensorNoise(pressure=5.0e3, velocity=2.0e-4, position=1.0e-5)
 
+#: The rig of the committed campaign (``identification/paper_rig``): the ideal preset with a 60 Hz spool
+#: (damping 0.8) and the white noise of :data:`CAMPAIGN_NOISE`.
+PAPER_RIG_CAMPAIGN = VirtualRig.ideal(
+    paper_parameters(), spool=SpoolDynamics.second_order(60.0, 0.8), noise=CAMPAIGN_NOISE
+)
 
-@dataclasses.dataclass(frozen=True)
-class CampaignRig:
-    """The simulated "true rig" of the identification campaign (free cylinder, one valve).
+#: The PLC cycle of the step experiments (s): commands change, and pass the rig's I/O, at this period.
+CONTROL_PERIOD = 0.004
 
-    It is a separate, simpler object than :class:`pgnn_casadi.sim.VirtualRig` (the
-    two-cylinder rig of the training and closed-loop experiments) because identification needs
-    single-cylinder experiments; its defaults follow the identification brief (60 Hz spool,
-    0.05 bar pressure noise).
+#: Default logging rate (Hz) and RK4 step (s) of the true rig's simulation (finer than the fitted model's).
+CAMPAIGN_FS = 1000.0
+CAMPAIGN_MAX_STEP = 1.0 / 32000.0
 
-    Attributes
-    ----------
-    params
-        True parameter values (default: the paper set, Tables 1-2).
-    spool
-        True spool dynamics.
-    noise
-        Sensor noise.
-    fs
-        Logging rate (Hz).
-    max_step
-        RK4 step (s) of the true rig's simulation (finer than the fitted model's).
+
+def spool_tau(spool: SpoolDynamics) -> float:
+    """First-order approximation of a spool (s): ``2 zeta / omega`` for second order."""
+    if spool.n_states == 1:
+        return spool.tau
+    return 2.0 * spool.zeta / (2.0 * math.pi * spool.f_n)
+
+
+def _exact_io(rig: VirtualRig) -> bool:
+    """The rig measures by additive noise alone (the ideal preset): the campaign's original path."""
+    return (
+        rig.valve is None
+        and rig.supply is None
+        and rig.trace is None
+        and (rig.instruments is None or not rig.instruments.active)
+    )
+
+
+def effective_noise(rig: VirtualRig) -> SensorNoise:
+    """The standard deviations a job should state for the rig's sensors, from its noise and resolutions.
+
+    Quantisation with step ``q`` adds ``q / sqrt(12)``; a speed derived from the encoder over a window
+    ``T`` has ``q sqrt(2/12) / T`` (two independent readings).
+
+    Examples
+    --------
+    >>> round(effective_noise(VirtualRig.realistic(paper_parameters())).velocity * 1e3, 3)
+    0.51
     """
-
-    params: ParameterSet = dataclasses.field(default_factory=paper_parameters)
-    spool: SpoolDynamics = SpoolDynamics.second_order(60.0, 0.8)
-    noise: SensorNoise = CAMPAIGN_NOISE
-    fs: float = 1000.0
-    max_step: float = 1.0 / 32000.0
-
-    @property
-    def spool_tau(self) -> float:
-        """First-order approximation of the spool (s): ``2 zeta / omega`` for second order."""
-        if self.spool.n_states == 1:
-            return self.spool.tau
-        return 2.0 * self.spool.zeta / (2.0 * math.pi * self.spool.f_n)
-
-    def settings(self) -> SimulationSettings:
-        """Simulation settings of the true rig."""
-        return SimulationSettings(fs=self.fs, max_step=self.max_step)
+    nz = rig.noise or SensorNoise(pressure=0.0, velocity=0.0, position=0.0)
+    ins = rig.instruments
+    if ins is None or not ins.active:
+        return nz
+    p = math.hypot(nz.pressure, ins.pressure_step / math.sqrt(12.0))
+    x = math.hypot(nz.position, ins.encoder_step / math.sqrt(12.0))
+    v = (
+        math.hypot(nz.velocity, ins.encoder_step * math.sqrt(2.0 / 12.0) / ins.speed_window)
+        if ins.speed_window > 0
+        else nz.velocity
+    )
+    return SensorNoise(pressure=p, velocity=v, position=x)
 
 
 def _measure(
@@ -134,11 +155,12 @@ def _measure(
     t: np.ndarray,
     Y: np.ndarray,
     names: Sequence[str],
-    rig: CampaignRig,
+    noise: SensorNoise,
     channels: Sequence[str],
     metadata: dict[str, str],
 ) -> Trajectory:
-    sd = {"x": rig.noise.position, "v": rig.noise.velocity, "pA": rig.noise.pressure, "pB": rig.noise.pressure}
+    """Additive white noise per channel drawn from ``rng`` (the campaign's original measurement)."""
+    sd = {"x": noise.position, "v": noise.velocity, "pA": noise.pressure, "pB": noise.pressure}
     data: dict[str, np.ndarray] = {}
     for c in channels:
         y = Y[:, names.index(c)]
@@ -146,10 +168,62 @@ def _measure(
     return Trajectory.from_si(t, data, metadata)
 
 
-def step_log(
-    rig: CampaignRig, amplitude: float, *, rng: np.random.Generator, duration: float = 1.0, rest: float = 0.05
+def _instrumented(
+    rig: VirtualRig,
+    kind: ConfigKind,
+    u: np.ndarray,
+    other: Sequence[np.ndarray],
+    x0: dict[str, float],
+    *,
+    rng: np.random.Generator,
+    fs: float,
+    max_step: float,
+    metadata: dict[str, str],
 ) -> Trajectory:
-    """A valve step from rest on the true rig, with sensor noise (``F_ext = 0``).
+    """An open-loop experiment through the rig's I/O: command ``u`` at ``fs`` (with the other inputs),
+    simulated four times finer when the rig has a trace clock, measured by its sensors, logged at ``fs``."""
+    cfg = rig.configuration(kind)
+    over = 4 if rig.trace is not None else 1
+    fs_sim = fs * over
+    sim = Simulator(cfg, SimulationSettings(fs=fs_sim, max_step=max_step))
+    U = np.repeat(u, over)
+    n = U.size
+    W = np.column_stack([U] + [np.repeat(w, over) for w in other])
+    chain = rig.instrument_chain(cfg, fs=fs_sim, commands=("u",))
+    period = max(1, round(CONTROL_PERIOD * fs_sim))
+    if chain is not None:
+        W[:, 0] = chain.actuate_open_loop(U[:, None], period)[:, 0]
+    _, Y = sim.run_arrays(W, x0=cfg.state(**x0), p=rig.p())
+    noise = rig.measurement_noise(n, seed=int(rng.integers(2**31)), fs=fs_sim)
+    if chain is not None:
+        Ym = chain.measure_open_loop(Y, noise)
+    else:
+        Ym = Y.copy()
+        for k, v in noise.items():
+            if k in cfg.output_names:
+                Ym[:, cfg.output_index(k)] += v
+    names = cfg.output_names
+    chans = {c: Ym[:, names.index(c)] for c in ("x", "v", "pA", "pB")}
+    chans["u"] = U
+    t_fine = np.arange(n) / fs_sim
+    if rig.trace is not None:
+        t, chans = rig.trace.sample(t_fine, chans, 1.0 / fs)
+    else:
+        t = t_fine
+    return Trajectory.from_si(t, chans, {**metadata, "rig": rig.describe()})
+
+
+def step_log(
+    rig: VirtualRig,
+    amplitude: float,
+    *,
+    rng: np.random.Generator,
+    duration: float = 1.0,
+    rest: float = 0.05,
+    fs: float = CAMPAIGN_FS,
+    max_step: float = CAMPAIGN_MAX_STEP,
+) -> Trajectory:
+    """A valve step from rest on one cylinder of the rig, as its sensors report it (``F_ext = 0``).
 
     Parameters
     ----------
@@ -164,41 +238,47 @@ def step_log(
         Log length after the step (s).
     rest
         Time at rest before the step (s).
+    fs, max_step
+        Logging rate (Hz) and RK4 step (s) of the rig's simulation.
     """
-    cfg = FreeCylinder(rig.params, spool=rig.spool)
-    sim = Simulator(cfg, rig.settings())
-    n_rest = int(round(rest * rig.fs))
-    n = n_rest + int(round(duration * rig.fs))
+    n_rest = int(round(rest * fs))
+    n = n_rest + int(round(duration * fs))
     u = np.zeros(n)
     u[n_rest:] = amplitude
     x_start = START_POSITION if amplitude > 0 else -START_POSITION
-    _, Y = sim.run_arrays(np.column_stack([u, np.zeros(n)]), x0=cfg.state(x=x_start))
-    t = np.arange(n) / rig.fs
-    md = {
-        "config": "free",
-        "fs_hz": f"{rig.fs:g}",
-        "experiment": f"valve step to {amplitude:g} %",
-        "rig": "virtual rig: paper set, second-order spool, sensor noise",
-    }
-    log = _measure(rng, t, Y, cfg.output_names, rig, ("x", "v", "pA", "pB"), md)
+    md = {"config": "free", "fs_hz": f"{fs:g}", "experiment": f"valve step to {amplitude:g} %"}
+    if not _exact_io(rig):
+        return _instrumented(
+            rig, ConfigKind.FREE, u, [np.zeros(n)], {"x": x_start}, rng=rng, fs=fs, max_step=max_step, metadata=md
+        )
+    cfg = FreeCylinder(rig.params, spool=rig.spool)
+    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
+    _, Y = sim.run_arrays(np.column_stack([u, np.zeros(n)]), x0=cfg.state(x=x_start), p=rig.p())
+    t = np.arange(n) / fs
+    md["rig"] = "virtual rig: paper set, second-order spool, sensor noise"
+    log = _measure(rng, t, Y, cfg.output_names, rig.noise or SensorNoise(0.0, 0.0, 0.0), ("x", "v", "pA", "pB"), md)
     return log.with_columns(u_pct=u)
 
 
 def blocked_piston_log(
-    rig: CampaignRig, *, rng: np.random.Generator, opening: float = 2.0, phase: float = 0.35
+    rig: VirtualRig,
+    *,
+    rng: np.random.Generator,
+    opening: float = 2.0,
+    phase: float = 0.35,
+    fs: float = CAMPAIGN_FS,
+    max_step: float = CAMPAIGN_MAX_STEP,
 ) -> Trajectory:
-    """A blocked-piston pressure test on the true rig (piston clamped, ``v = 0``).
+    """A blocked-piston pressure test on one cylinder of the rig (piston clamped, ``v = 0``).
 
     The valve command is 0, ``+opening``, 0, ``-opening``, 0 (each ``phase`` long, the first
     0.05 s): the open phases pressurise one chamber against the leakage, the closed phases let the
-    pressures relax through ``C_i``. The log holds the (noisy) position, velocity and pressures.
+    pressures relax through ``C_i``. The log holds the position, velocity and pressures as measured.
     """
-    cfg = PrescribedMotion(rig.params, spool=rig.spool)
-    sim = Simulator(cfg, rig.settings())
-    seg = int(round(phase * rig.fs))
+    seg = int(round(phase * fs))
     u = np.concatenate(
         [
-            np.zeros(int(round(0.05 * rig.fs))),
+            np.zeros(int(round(0.05 * fs))),
             np.full(seg, opening),
             np.zeros(seg),
             np.full(seg, -opening),
@@ -206,17 +286,31 @@ def blocked_piston_log(
         ]
     )
     n = u.size
-    W = np.column_stack([u, np.full(n, BLOCKED_POSITION), np.zeros(n)])
-    _, Y = sim.run_arrays(W, x0=cfg.state(pA=5e5, pB=5e5))
-    t = np.arange(n) / rig.fs
     md = {
         "config": "prescribed",
-        "fs_hz": f"{rig.fs:g}",
+        "fs_hz": f"{fs:g}",
         "experiment": f"blocked piston at x = {BLOCKED_POSITION * 1e3:g} mm, +-{opening:g} % "
         f"pressurisation and relaxation",
-        "rig": "virtual rig: paper set, second-order spool, sensor noise",
     }
-    log = _measure(rng, t, Y, cfg.output_names, rig, ("x", "v", "pA", "pB"), md)
+    if not _exact_io(rig):
+        return _instrumented(
+            rig,
+            ConfigKind.PRESCRIBED,
+            u,
+            [np.full(n, BLOCKED_POSITION), np.zeros(n)],
+            {"pA": 5e5, "pB": 5e5},
+            rng=rng,
+            fs=fs,
+            max_step=max_step,
+            metadata=md,
+        )
+    cfg = PrescribedMotion(rig.params, spool=rig.spool)
+    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
+    W = np.column_stack([u, np.full(n, BLOCKED_POSITION), np.zeros(n)])
+    _, Y = sim.run_arrays(W, x0=cfg.state(pA=5e5, pB=5e5), p=rig.p())
+    t = np.arange(n) / fs
+    md["rig"] = "virtual rig: paper set, second-order spool, sensor noise"
+    log = _measure(rng, t, Y, cfg.output_names, rig.noise or SensorNoise(0.0, 0.0, 0.0), ("x", "v", "pA", "pB"), md)
     return log.with_columns(u_pct=u)
 
 
@@ -224,7 +318,7 @@ def campaign_job_text(
     step_files: Sequence[str],
     blocked_file: str | None,
     *,
-    rig: CampaignRig,
+    rig: VirtualRig,
     free: Sequence[str] = ("sigma", "F_c0", "F_s0", "c_s", "C_i"),
     title: str = "",
     declared_spool: SpoolDynamics | SpoolChoice | None = SpoolChoice.SAME_AS_RIG,
@@ -234,10 +328,11 @@ def campaign_job_text(
 
     ``declared_spool`` is the spool model written into the job: ``SpoolChoice.SAME_AS_RIG``
     (default) the rig's own, ``None`` none, or any :class:`SpoolDynamics`. ``stated_noise`` is
-    the sensor noise written into ``[noise]`` (default: the rig's; give it for noiseless rigs).
+    the sensor noise written into ``[noise]`` (default: the rig's effective noise,
+    :func:`effective_noise`; give it for noiseless rigs).
     """
     spool = rig.spool if isinstance(declared_spool, SpoolChoice) else declared_spool
-    noise = stated_noise if stated_noise is not None else rig.noise
+    noise = stated_noise if stated_noise is not None else effective_noise(rig)
     mm = 1e3
     lines = [
         f"# {title}" if title else "# Identification job of the virtual-rig campaign",
@@ -302,9 +397,11 @@ def make_identification_campaign(
     seed: int = 1,
     quick: bool = False,
     force: bool = False,
-    rig: CampaignRig | None = None,
+    rig: VirtualRig | None = None,
     declared_spool: SpoolDynamics | SpoolChoice | None = SpoolChoice.SAME_AS_RIG,
     stated_noise: SensorNoise | None = None,
+    fs: float = CAMPAIGN_FS,
+    max_step: float = CAMPAIGN_MAX_STEP,
 ) -> Path:
     """Simulate the campaign on the virtual rig and write logs, ``job.toml`` and ``job_steps.toml``.
 
@@ -320,9 +417,12 @@ def make_identification_campaign(
         Replace the campaign in an existing directory; its other files (a README, scripts) are
         kept. The directory is published whole (:class:`~pgnn_casadi.files.OutputDir`).
     rig
-        The virtual rig (default :class:`CampaignRig`).
+        The virtual rig (default: the realistic preset with the paper's parameters;
+        :data:`PAPER_RIG_CAMPAIGN` made the committed campaign).
     declared_spool, stated_noise
         Spool model and sensor noise written into the jobs (see :func:`campaign_job_text`).
+    fs, max_step
+        Logging rate (Hz) and RK4 step (s) of the rig's simulation.
 
     Returns
     -------
@@ -330,7 +430,7 @@ def make_identification_campaign(
         Path of ``job.toml`` (steps and blocked-piston test); ``job_steps.toml`` beside it uses
         the steps only.
     """
-    rig = rig if rig is not None else CampaignRig()
+    rig = rig if rig is not None else VirtualRig.realistic(paper_parameters())
     rng = np.random.default_rng(seed)
     amps = QUICK_AMPLITUDES if quick else STEP_AMPLITUDES
     duration = 0.6 if quick else 1.0
@@ -339,9 +439,10 @@ def make_identification_campaign(
         files = []
         for a in amps:
             name = _step_name(a)
-            step_log(rig, a, rng=rng, duration=duration).write(tmp / name)
+            step_log(rig, a, rng=rng, duration=duration, fs=fs, max_step=max_step).write(tmp / name)
             files.append(name)
-        blocked_piston_log(rig, rng=rng, phase=0.25 if quick else 0.35).write(tmp / "blocked.csv")
+        blocked = blocked_piston_log(rig, rng=rng, phase=0.25 if quick else 0.35, fs=fs, max_step=max_step)
+        blocked.write(tmp / "blocked.csv")
         atomic_write_text(
             tmp / "job.toml",
             campaign_job_text(

@@ -40,7 +40,6 @@ from ..sim import (
     FORCE_PI_GAINS,
     PIGains,
     SimulationSettings,
-    Simulator,
     Trajectory,
     VirtualRig,
     force_pi_controller,
@@ -137,26 +136,22 @@ def pgnn_dataset(
     ...). With ``keep_all`` every sample is returned and ``segment`` is -1 outside the kept strokes.
     """
     proto = protocol or PgnnProtocol()
-    base = settings or SimulationSettings()
-    settings = dataclasses.replace(base, fs=proto.fs)
     params = rig.params
-    cfg = rig.configuration()
-    sim = Simulator(cfg, settings)
-    period = round(proto.gains.Ts * proto.fs)
-    if period != 1 and abs(period - proto.gains.Ts * proto.fs) > 1e-9:
-        raise ConfigurationError("the PI period must be a whole number of samples")
-    ctrl = force_pi_controller(proto.gains, fs=proto.fs)
+    ctrl = force_pi_controller(proto.gains, fs=proto.fs if rig.fs is None else rig.fs)
+    loop = rig.loop(ctrl, rig.settings(settings, fs=proto.fs))
+    fs = loop.fs
+    cfg = loop.config
     x_limit = 0.5 * params.stroke - proto.stroke_margin
     stroke_time = 2 * x_limit / proto.speed
     return_time = 2 * x_limit / proto.return_speed
     delay = 0.5
     duration = delay + proto.strokes * stroke_time + (proto.strokes - 1) * return_time + 1.5
-    n = round(duration * proto.fs)
+    n = round(duration * fs)
     n_periods = n // ctrl.period
     n = n_periods * ctrl.period
     v_ref = stroke_velocity_schedule(
-        n / proto.fs,
-        fs=proto.fs,
+        n / fs,
+        fs=fs,
         speed=proto.speed,
         x0=-x_limit,
         x_limit=x_limit,
@@ -164,24 +159,20 @@ def pgnn_dataset(
         start_delay=delay,
     )
     lo, hi = proto.force_range
-    F_ref = random_ramps(
-        n_periods * ctrl.period / proto.fs, fs=proto.fs / ctrl.period, low=lo, high=hi, seed=proto.seed, start=lo
-    )
-    x0 = cfg.state(x=-x_limit)
-    tr = sim.run_closed_loop(
-        ctrl,
-        F_ref[:, None],
-        exogenous={"v_ref": v_ref},
-        x0=x0,
-        p=rig.p(),
+    F_ref = random_ramps(n_periods * ctrl.period / fs, fs=fs / ctrl.period, low=lo, high=hi, seed=proto.seed, start=lo)
+    tr = loop.run_log(
+        F_ref[None, :],
+        {"v_ref": v_ref},
+        x0=cfg.state(x=-x_limit),
+        noise_seed=proto.seed + 1000,
         reference_channels={"F_ref": np.repeat(F_ref, ctrl.period)},
-        measurement_noise=rig.measurement_noise(n, seed=proto.seed + 1000),
         metadata={
             "kind": "pgnn",
             "protocol": _describe(proto),
             "rig": rig.describe(),
             "pressure_signal_default": PressureSignal.FORCE_EQUIVALENT.value,
         },
+        log_period=1.0 / proto.fs,
     )
     seg = _positive_segments(tr["v2_mm_s"] * 1e-3, tr.si("v"), proto.speed, proto.strokes)
     tr = tr.with_columns(segment=seg)
@@ -383,29 +374,22 @@ def benchmark_dataset(
     in steady state is the same plant.
     """
     proto = protocol or BenchmarkProtocol()
-    settings = dataclasses.replace(settings or SimulationSettings(jit=True), fs=proto.fs)
     params = rig.params
-    cfg = rig.configuration()
-    sim = Simulator(cfg, settings)
-    ctrl = force_pi_controller(proto.gains, fs=proto.fs)
-    n_periods = round(proto.settle * proto.fs / ctrl.period)
+    ctrl = force_pi_controller(proto.gains, fs=proto.fs if rig.fs is None else rig.fs)
+    loop = rig.loop(ctrl, rig.settings(settings or SimulationSettings(jit=True), fs=proto.fs))
+    fs = loop.fs
+    cfg = loop.config
+    n_periods = round(proto.settle * fs / ctrl.period)
     n = n_periods * ctrl.period
-    n_avg = max(1, round(proto.average * proto.fs))
+    n_avg = max(1, round(proto.average * fs))
     vs, Fs, us, uss = [], [], [], []
     for v in proto.speeds:
-        ramp = np.minimum(np.arange(n) / proto.fs / 0.3, 1.0) * v
+        ramp = np.minimum(np.arange(n) / fs / 0.3, 1.0) * v
         u_guess = 12.0
         for F in proto.forces:
-            F_ref = np.minimum(np.arange(n_periods) * ctrl.period / proto.fs / 0.3, 1.0) * (F - 500.0) + 500.0
+            F_ref = np.minimum(np.arange(n_periods) * ctrl.period / fs / 0.3, 1.0) * (F - 500.0) + 500.0
             x0 = cfg.state(x=-0.5 * params.stroke + 0.01)
-            tr = sim.run_closed_loop(
-                ctrl,
-                F_ref[:, None],
-                exogenous={"v_ref": ramp},
-                x0=x0,
-                p=rig.p(),
-                measurement_noise=rig.measurement_noise(n, seed=seed),
-            )
+            tr = loop.run_log(F_ref[None, :], {"v_ref": ramp}, x0=x0, noise_seed=seed)
             F_end = tr["F_N"][-n_avg:]
             settled = abs(float(F_end.mean()) - F) <= 0.02 * F and abs(float(tr["u_pct"][-1])) < 99.0
             u_rig = float(tr["u_pct"][-n_avg:].mean()) if settled else float("nan")

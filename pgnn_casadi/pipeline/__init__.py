@@ -6,7 +6,7 @@ function of the earlier stages' results and returns a frozen, typed value (:clas
 its subclasses), so a stage can be rerun on its own in a notebook.
 """
 
-from ._report import paper_vs_ours, report_markdown
+from ._report import paper_vs_ours, reproduction_report
 from ._reproduce import FEEDFORWARD_TS, STAGES, ReproduceSettings, Stage, reproduce
 from ._stages import (
     SPEED_FILTER_SWEEP,
@@ -50,7 +50,7 @@ __all__ = [
     "model_stage",
     "paper_vs_ours",
     "reduction_stage",
-    "report_markdown",
+    "reproduction_report",
     "reproduce",
     "training_stage",
 ]

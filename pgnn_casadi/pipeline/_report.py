@@ -20,7 +20,7 @@ from ._stages import (
     TrainingStage,
 )
 
-__all__ = ["paper_vs_ours", "report_markdown"]
+__all__ = ["paper_vs_ours", "reproduction_report"]
 
 _NAN = float("nan")
 
@@ -167,7 +167,7 @@ def paper_vs_ours(
     return out
 
 
-def report_markdown(header: Sequence[str], table: Sequence[str], stages: Sequence[StageResult]) -> str:
+def reproduction_report(header: Sequence[str], table: Sequence[str], stages: Sequence[StageResult]) -> str:
     """``REPORT.md``: header, the paper-vs-ours table, every stage's section, then the warnings raised."""
     lines = [*header, *table]
     for stage in stages:

@@ -26,7 +26,7 @@ from typing import Any, TypeVar
 from .. import __version__
 from ..files import OutputDir
 from ..plant import paper_parameters
-from ._report import paper_vs_ours, report_markdown
+from ._report import paper_vs_ours, reproduction_report
 from ._stages import (
     SPEED_FILTER_SWEEP,
     Run,
@@ -144,7 +144,7 @@ def reproduce(
             "",
         ]
         table = paper_vs_ours(run.params, ident, red, data, train, loop)
-        report = report_markdown(header, table, (model, ident, red, data, train, loop, code))
+        report = reproduction_report(header, table, (model, ident, red, data, train, loop, code))
         (run.out / "REPORT.md").write_text(report, encoding="utf-8")
     return summary
 

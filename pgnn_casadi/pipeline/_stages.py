@@ -601,7 +601,7 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage) -> Clo
             "paper_ise": d.get("paper_ise"),
             "ise_unit": d["ise_unit"],
         }
-        ideal = run_experiment(exp, ffs, rig.ideal(), noise_seed=None)
+        ideal = run_experiment(exp, ffs, rig.nominal(), noise_seed=None)
         out[key]["ideal_rig_ise_ratio_to_pi"] = {_CL_NAMES[k]: v / ideal.ise["PI"] for k, v in ideal.ise.items()}
         paper = d.get("paper_ise") or {}
         lines += [

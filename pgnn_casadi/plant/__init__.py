@@ -23,6 +23,8 @@ from ._model import (
     MODEL_PARAMETERS,
     ModelOptions,
     P,
+    Supply,
+    ValveEffects,
     actuator_force,
     chamber_pressure_rates,
     chamber_volumes,
@@ -51,6 +53,8 @@ from ._units import DIMENSIONS, format_quantity, parse_quantity, registry, to_un
 from ._valve import BAR, LPM, PAPER_VALVE_CSV, ValveCharacteristic, ValveLaw, paper_valve, signed_sqrt
 
 __all__ = [
+    "Supply",
+    "ValveEffects",
     "BAR",
     "DIMENSIONS",
     "DISPLAY_UNITS",

@@ -41,6 +41,9 @@ from ..errors import ConfigurationError
 from ._model import (
     MODEL_PARAMETERS,
     ModelOptions,
+    P,
+    Supply,
+    ValveEffects,
     actuator_force,
     chamber_pressure_rates,
     end_stop_force,
@@ -168,10 +171,14 @@ class Configuration(abc.ABC):
         *,
         options: ModelOptions | None = None,
         spool: SpoolDynamics | None = None,
+        valve_effects: ValveEffects | None = None,
+        supply: Supply | None = None,
     ) -> None:
         self.params = params
         self.options = options if options is not None else ModelOptions()
         self.spool = spool
+        self.valve_effects = valve_effects if valve_effects is not None and valve_effects.active else None
+        self.supply = supply
         self.valve = params.valve
         self.half_stroke = 0.5 * params.stroke
 
@@ -266,6 +273,26 @@ class Configuration(abc.ABC):
             return ca.SX(0, 1), u_cmd
         return self.spool.rhs(s, u_cmd)
 
+    def _supply_names(self) -> tuple[str, ...]:
+        return ("p_S",) if self.supply is not None else ()
+
+    def _with_supply(self, q: P, x_supply: ca.SX) -> P:
+        """The parameter view the valves see: ``p_S`` replaced by the supply state, if there is one."""
+        if self.supply is None:
+            return q
+        return dataclasses.replace(q, p_S=x_supply[0])
+
+    def _supply_rate(self, q: P, x_supply: ca.SX, valves: list[tuple[ca.SX, ca.SX, ca.SX]]) -> ca.SX:
+        """``dp_S/dt`` from the pump and the flows the valves draw from P (``(u, Q_A, Q_B)`` per valve)."""
+        if self.supply is None:
+            return ca.SX(0, 1)
+        p_S = x_supply[0]
+        drawn = 0.0
+        for u, Q_A, Q_B in valves:
+            u_flow = u if self.valve_effects is None else self.valve_effects.opening(u)
+            drawn = drawn + ca.if_else(u_flow >= 0, ca.fmax(Q_A, 0.0), ca.fmax(-Q_B, 0.0))
+        return (self.supply.pump_flow(p_S, q.p_S) - drawn) / self.supply.capacitance(p_S)
+
     def _rest_pressures(self) -> tuple[float, float]:
         """Chamber pressures of a piston at rest with the valve closed: both at 5 bar.
 
@@ -284,31 +311,48 @@ class FreeCylinder(Configuration):
     input_names = ("u", "F_ext")
 
     def __init__(
-        self, params: ParameterSet, *, options: ModelOptions | None = None, spool: SpoolDynamics | None = None
+        self,
+        params: ParameterSet,
+        *,
+        options: ModelOptions | None = None,
+        spool: SpoolDynamics | None = None,
+        valve_effects: ValveEffects | None = None,
+        supply: Supply | None = None,
     ) -> None:
-        super().__init__(params, options=options, spool=spool)
-        self.state_names = ("x", "v", "pA", "pB") + self._spool_names()
-        self.output_names = ("x", "v", "pA", "pB", "u", "F", "F_ext") + (("u_spool",) if spool else ())
+        super().__init__(params, options=options, spool=spool, valve_effects=valve_effects, supply=supply)
+        self.state_names = ("x", "v", "pA", "pB") + self._spool_names() + self._supply_names()
+        self.output_names = (
+            ("x", "v", "pA", "pB", "u", "F", "F_ext") + (("u_spool",) if spool else ()) + self._supply_names()
+        )
 
     def _equations(self, x: ca.SX, w: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
-        q = unpack(p)
+        q0 = unpack(p)
         pos, vel, pA, pB = x[0], x[1], x[2], x[3]
-        ds, u_eff = self._valve_opening(x[4:], w[0])
-        dpA, dpB, _, _ = chamber_pressure_rates(pos, vel, pA, pB, u_eff, q, self.valve, self.options)
+        ns = 0 if self.spool is None else self.spool.n_states
+        xs = x[4 + ns :]
+        q = self._with_supply(q0, xs)
+        ds, u_eff = self._valve_opening(x[4 : 4 + ns], w[0])
+        dpA, dpB, Q_A, Q_B = chamber_pressure_rates(
+            pos, vel, pA, pB, u_eff, q, self.valve, self.options, self.valve_effects
+        )
         F_act = actuator_force(pA, pB, q)
         F_stop = end_stop_force(pos, vel, self.half_stroke, self.options)
         F_applied = F_act - w[1] + F_stop
         F_int = friction(vel, F_applied, q.m, q, self.options)
         dv = (F_applied - F_int) / q.m  # Eq. 1
-        xdot = ca.vertcat(vel, dv, dpA, dpB, ds)  # Eq. 2
+        dpS = self._supply_rate(q0, xs, [(u_eff, Q_A, Q_B)])
+        xdot = ca.vertcat(vel, dv, dpA, dpB, ds, dpS)  # Eq. 2
         y = ca.vertcat(pos, vel, pA, pB, w[0], F_act, w[1])
         if self.spool is not None:
             y = ca.vertcat(y, u_eff)
-        return xdot, y
+        return xdot, ca.vertcat(y, xs)
 
     def default_state(self) -> np.ndarray:
         pA, pB = self._rest_pressures()
-        return np.array([0.0, 0.0, pA, pB] + [0.0] * (self.nx - 4))
+        x0 = np.array([0.0, 0.0, pA, pB] + [0.0] * (self.nx - 4))
+        if self.supply is not None:
+            x0[-1] = self.params.p_S
+        return x0
 
 
 class Process(Configuration):
@@ -326,9 +370,17 @@ class Process(Configuration):
     input_names = ("u",)
 
     def __init__(
-        self, params: ParameterSet, *, options: ModelOptions | None = None, spool: SpoolDynamics | None = None
+        self,
+        params: ParameterSet,
+        *,
+        options: ModelOptions | None = None,
+        spool: SpoolDynamics | None = None,
+        valve_effects: ValveEffects | None = None,
+        supply: Supply | None = None,
     ) -> None:
-        super().__init__(params, options=options, spool=spool)
+        if supply is not None:
+            raise ConfigurationError("the process configuration has no supply model; give supply=None")
+        super().__init__(params, options=options, spool=spool, valve_effects=valve_effects)
         self.state_names = ("x", "v", "pA", "pB", "F_lag") + self._spool_names()
         self.output_names = ("x", "v", "pA", "pB", "u", "F", "F_ext", "F_p") + (("u_spool",) if spool else ())
 
@@ -336,7 +388,9 @@ class Process(Configuration):
         q = unpack(p)
         pos, vel, pA, pB, lag = x[0], x[1], x[2], x[3], x[4]
         ds, u_eff = self._valve_opening(x[5:], w[0])
-        dpA, dpB, _, _ = chamber_pressure_rates(pos, vel, pA, pB, u_eff, q, self.valve, self.options)
+        dpA, dpB, _, _ = chamber_pressure_rates(
+            pos, vel, pA, pB, u_eff, q, self.valve, self.options, self.valve_effects
+        )
         F_act = actuator_force(pA, pB, q)
         F_break = q.F_c0 + q.F_s0
         # moving forward: Eq. 9 with sgn(v) = +1; at rest: static friction takes the load first
@@ -364,14 +418,22 @@ class Rig(Configuration):
 
     Two identical cylinders (parameters of the set) are rigidly coupled (:class:`RigLayout`), so
     the moving mass is ``2 m`` and both frictions act. Cylinder 1 gets the valve command ``u``
-    (force mode, the controlled one); cylinder 2 is held at the velocity set-point ``v_ref``
-    (expressed in cylinder 1's direction) by the continuous PI loop :class:`VelocityLoop`.
+    (force mode, the controlled one). Cylinder 2 holds the velocity set-point ``v_ref`` (expressed
+    in cylinder 1's direction):
+
+    * by default with the continuous PI :class:`VelocityLoop` on the true velocity, inside the
+      equations (inputs ``u, v_ref``);
+    * with ``external_velocity_loop=True``, by a controller outside the plant (a PLC's discrete
+      loop on the encoder, :class:`pgnn_casadi.sim.VirtualRig`): cylinder 2's valve command ``u2``
+      is an input (inputs ``u, u2, v_ref``; ``v_ref`` only passes through to the output ``v2_ref``).
+
     ``x``, ``v`` are cylinder 1's position and velocity; ``F`` is cylinder 1's actuator force
-    ``p_A A_A - p_B A_B`` (from its pressure sensors) and ``F2`` cylinder 2's.
+    ``p_A A_A - p_B A_B`` (from its pressure sensors) and ``F2`` cylinder 2's. Both valves have the
+    same spool dynamics and :class:`~pgnn_casadi.plant.ValveEffects` and draw from one
+    :class:`~pgnn_casadi.plant.Supply` if given.
     """
 
     kind = ConfigKind.RIG
-    input_names = ("u", "v_ref")
 
     def __init__(
         self,
@@ -381,34 +443,59 @@ class Rig(Configuration):
         spool: SpoolDynamics | None = None,
         velocity_loop: VelocityLoop | None = None,
         layout: RigLayout = RigLayout.OPPOSED,
+        valve_effects: ValveEffects | None = None,
+        supply: Supply | None = None,
+        external_velocity_loop: bool = False,
     ) -> None:
-        super().__init__(params, options=options, spool=spool)
-        self.velocity_loop = velocity_loop if velocity_loop is not None else VelocityLoop()
+        super().__init__(params, options=options, spool=spool, valve_effects=valve_effects, supply=supply)
+        if external_velocity_loop and velocity_loop is not None:
+            raise ConfigurationError("give either a continuous velocity_loop or external_velocity_loop=True, not both")
+        self.velocity_loop = None if external_velocity_loop else (velocity_loop or VelocityLoop())
         self.layout = layout
-        self.state_names = ("x", "v", "pA", "pB", "pA2", "pB2", "I_v") + self._spool_names() + self._spool_names("2")
-        self.output_names = ("x", "v", "pA", "pB", "u", "F", "pA2", "pB2", "u2", "F2", "v2_ref") + (
-            ("u_spool", "u_spool2") if spool else ()
+        loop_state = ("I_v",) if self.velocity_loop is not None else ()
+        self.input_names = ("u", "v_ref") if self.velocity_loop is not None else ("u", "u2", "v_ref")
+        self.state_names = (
+            ("x", "v", "pA", "pB", "pA2", "pB2")
+            + loop_state
+            + self._spool_names()
+            + self._spool_names("2")
+            + self._supply_names()
+        )
+        self.output_names = (
+            ("x", "v", "pA", "pB", "u", "F", "pA2", "pB2", "u2", "F2", "v2_ref")
+            + (("u_spool", "u_spool2") if spool else ())
+            + self._supply_names()
         )
 
     def _equations(self, x: ca.SX, w: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
-        q = unpack(p)
-        pos, vel, pA, pB, pA2, pB2, I_v = (x[i] for i in range(7))
+        q0 = unpack(p)
+        pos, vel, pA, pB, pA2, pB2 = (x[i] for i in range(6))
+        nl = 1 if self.velocity_loop is not None else 0
         ns = 0 if self.spool is None else self.spool.n_states
-        s1, s2 = x[7 : 7 + ns], x[7 + ns : 7 + 2 * ns]
+        s1, s2 = x[6 + nl : 6 + nl + ns], x[6 + nl + ns : 6 + nl + 2 * ns]
+        xs = x[6 + nl + 2 * ns :]
+        q = self._with_supply(q0, xs)
         sign = -1.0 if self.layout is RigLayout.OPPOSED else 1.0
-        loop = self.velocity_loop
-        e = w[1] - vel
-        u2_lin = sign * (loop.kp * e + loop.ki * I_v)  # cylinder 2's own direction
-        u2_cmd = ca.fmin(ca.fmax(u2_lin, -loop.u_max), loop.u_max)
-        saturated = ca.logic_or(
-            ca.logic_and(u2_lin >= loop.u_max, sign * e > 0), ca.logic_and(u2_lin <= -loop.u_max, sign * e < 0)
-        )
-        dI = ca.if_else(saturated, 0.0, e)
+        v_ref = w[-1]
+        if self.velocity_loop is not None:
+            loop = self.velocity_loop
+            I_v = x[6]
+            e = v_ref - vel
+            u2_lin = sign * (loop.kp * e + loop.ki * I_v)  # cylinder 2's own direction
+            u2_cmd = ca.fmin(ca.fmax(u2_lin, -loop.u_max), loop.u_max)
+            saturated = ca.logic_or(
+                ca.logic_and(u2_lin >= loop.u_max, sign * e > 0), ca.logic_and(u2_lin <= -loop.u_max, sign * e < 0)
+            )
+            dI = ca.vertcat(ca.if_else(saturated, 0.0, e))
+        else:
+            u2_cmd = w[1]
+            dI = ca.SX(0, 1)
         ds1, u1 = self._valve_opening(s1, w[0])
         ds2, u2 = self._valve_opening(s2, u2_cmd)
         x2, v2 = sign * pos, sign * vel
-        dpA, dpB, _, _ = chamber_pressure_rates(pos, vel, pA, pB, u1, q, self.valve, self.options)
-        dpA2, dpB2, _, _ = chamber_pressure_rates(x2, v2, pA2, pB2, u2, q, self.valve, self.options)
+        fx = self.valve_effects
+        dpA, dpB, QA1, QB1 = chamber_pressure_rates(pos, vel, pA, pB, u1, q, self.valve, self.options, fx)
+        dpA2, dpB2, QA2, QB2 = chamber_pressure_rates(x2, v2, pA2, pB2, u2, q, self.valve, self.options, fx)
         F1 = actuator_force(pA, pB, q)
         F2 = actuator_force(pA2, pB2, q)
         F_stop = end_stop_force(pos, vel, self.half_stroke, self.options)
@@ -416,15 +503,19 @@ class Rig(Configuration):
         mass = 2.0 * q.m
         F_int = friction(vel, F_applied, mass, q, self.options, n=2)
         dv = (F_applied - F_int) / mass
-        xdot = ca.vertcat(vel, dv, dpA, dpB, dpA2, dpB2, dI, ds1, ds2)
-        y = ca.vertcat(pos, vel, pA, pB, w[0], F1, pA2, pB2, u2_cmd, F2, w[1])
+        dpS = self._supply_rate(q0, xs, [(u1, QA1, QB1), (u2, QA2, QB2)])
+        xdot = ca.vertcat(vel, dv, dpA, dpB, dpA2, dpB2, dI, ds1, ds2, dpS)
+        y = ca.vertcat(pos, vel, pA, pB, w[0], F1, pA2, pB2, u2_cmd, F2, v_ref)
         if self.spool is not None:
             y = ca.vertcat(y, u1, u2)
-        return xdot, y
+        return xdot, ca.vertcat(y, xs)
 
     def default_state(self) -> np.ndarray:
         pA, pB = self._rest_pressures()
-        return np.array([0.0, 0.0, pA, pB, pA, pB, 0.0] + [0.0] * (self.nx - 7))
+        x0 = np.array([0.0, 0.0, pA, pB, pA, pB] + [0.0] * (self.nx - 6))
+        if self.supply is not None:
+            x0[-1] = self.params.p_S
+        return x0
 
 
 class PrescribedMotion(Configuration):
@@ -438,26 +529,41 @@ class PrescribedMotion(Configuration):
     input_names = ("u", "x", "v")
 
     def __init__(
-        self, params: ParameterSet, *, options: ModelOptions | None = None, spool: SpoolDynamics | None = None
+        self,
+        params: ParameterSet,
+        *,
+        options: ModelOptions | None = None,
+        spool: SpoolDynamics | None = None,
+        valve_effects: ValveEffects | None = None,
+        supply: Supply | None = None,
     ) -> None:
-        super().__init__(params, options=options, spool=spool)
-        self.state_names = ("pA", "pB") + self._spool_names()
-        self.output_names = ("x", "v", "pA", "pB", "u", "F") + (("u_spool",) if spool else ())
+        super().__init__(params, options=options, spool=spool, valve_effects=valve_effects, supply=supply)
+        self.state_names = ("pA", "pB") + self._spool_names() + self._supply_names()
+        self.output_names = ("x", "v", "pA", "pB", "u", "F") + (("u_spool",) if spool else ()) + self._supply_names()
 
     def _equations(self, x: ca.SX, w: ca.SX, p: ca.SX) -> tuple[ca.SX, ca.SX]:
-        q = unpack(p)
+        q0 = unpack(p)
         pA, pB = x[0], x[1]
-        ds, u_eff = self._valve_opening(x[2:], w[0])
-        dpA, dpB, _, _ = chamber_pressure_rates(w[1], w[2], pA, pB, u_eff, q, self.valve, self.options)
+        ns = 0 if self.spool is None else self.spool.n_states
+        xs = x[2 + ns :]
+        q = self._with_supply(q0, xs)
+        ds, u_eff = self._valve_opening(x[2 : 2 + ns], w[0])
+        dpA, dpB, Q_A, Q_B = chamber_pressure_rates(
+            w[1], w[2], pA, pB, u_eff, q, self.valve, self.options, self.valve_effects
+        )
         F_act = actuator_force(pA, pB, q)
         y = ca.vertcat(w[1], w[2], pA, pB, w[0], F_act)
         if self.spool is not None:
             y = ca.vertcat(y, u_eff)
-        return ca.vertcat(dpA, dpB, ds), y
+        dpS = self._supply_rate(q0, xs, [(u_eff, Q_A, Q_B)])
+        return ca.vertcat(dpA, dpB, ds, dpS), ca.vertcat(y, xs)
 
     def default_state(self) -> np.ndarray:
         pA, pB = self._rest_pressures()
-        return np.array([pA, pB] + [0.0] * (self.nx - 2))
+        x0 = np.array([pA, pB] + [0.0] * (self.nx - 2))
+        if self.supply is not None:
+            x0[-1] = self.params.p_S
+        return x0
 
 
 def make_configuration(

@@ -41,6 +41,7 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
+from ..errors import ConfigurationError
 from ._params import PARAMETER_NAMES, ParameterSet
 from ._valve import ValveCharacteristic
 
@@ -48,6 +49,8 @@ __all__ = [
     "MODEL_PARAMETERS",
     "ModelOptions",
     "P",
+    "Supply",
+    "ValveEffects",
     "actuator_force",
     "chamber_pressure_rates",
     "chamber_volumes",
@@ -87,6 +90,124 @@ class ModelOptions:
     V_min: float = 2.0e-6
     k_stop: float = 5.0e7
     c_stop: float = 1.0e4
+
+
+@dataclasses.dataclass(frozen=True)
+class ValveEffects:
+    """What a real proportional valve does besides its nominal flow curves (all off by default).
+
+    Attributes
+    ----------
+    overlap_pct
+        Spool overlap left after the amplifier's compensation, as a dead band of the command (%):
+        no edge passes flow while ``|u_spool| <= overlap_pct``; beyond it the edge opens as the
+        table's curve of ``(|u| - overlap_pct) * 100 / (100 - overlap_pct)``, so full opening is
+        unchanged. Applied in the plant equations.
+    edge_gains
+        Flow-gain factors of the four metering edges ``(P->A, B->T, P->B, A->T)``: a datasheet's
+        flow tolerance between the edges of one valve. Applied in the plant equations.
+    hysteresis_pct
+        Width (%) of the valve's hysteresis, a play (backlash) operator on the command: the
+        effective command follows the command only after it has moved ``hysteresis_pct`` the
+        other way. Applied by the rig's actuator chain at the control rate
+        (:class:`pgnn_casadi.sim.Instrumentation`), since it needs memory.
+
+    Examples
+    --------
+    >>> ValveEffects(overlap_pct=1.0).active
+    True
+    >>> ValveEffects().active
+    False
+    """
+
+    overlap_pct: float = 0.0
+    edge_gains: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    hysteresis_pct: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.overlap_pct < 50.0:
+            raise ConfigurationError(f"valve overlap must be in [0, 50) %, got {self.overlap_pct!r}")
+        if len(self.edge_gains) != 4 or not all(0.5 <= g <= 1.5 for g in self.edge_gains):
+            raise ConfigurationError(f"edge_gains must be four factors in [0.5, 1.5], got {self.edge_gains!r}")
+        if not 0.0 <= self.hysteresis_pct < 20.0:
+            raise ConfigurationError(f"valve hysteresis must be in [0, 20) %, got {self.hysteresis_pct!r}")
+
+    @property
+    def active(self) -> bool:
+        """Whether any effect is on."""
+        return self.overlap_pct > 0 or self.edge_gains != (1.0, 1.0, 1.0, 1.0) or self.hysteresis_pct > 0
+
+    def opening(self, u_pct: ca.SX) -> ca.SX:
+        """The opening the flow curves see: the dead band of the overlap removed (exact 0 inside)."""
+        if self.overlap_pct == 0.0:
+            return u_pct
+        d = self.overlap_pct
+        return ca.sign(u_pct) * ca.fmax(ca.fabs(u_pct) - d, 0.0) * (100.0 / (100.0 - d))
+
+    def scale_flows(self, u_pct: ca.SX, Q_A: ca.SX, Q_B: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """``(Q_A, Q_B)`` with the edge gains: P->A and B->T for ``u > 0``, A->T and P->B for ``u < 0``."""
+        g_PA, g_BT, g_PB, g_AT = self.edge_gains
+        if self.edge_gains == (1.0, 1.0, 1.0, 1.0):
+            return Q_A, Q_B
+        fwd = u_pct >= 0
+        return Q_A * ca.if_else(fwd, g_PA, g_AT), Q_B * ca.if_else(fwd, g_BT, g_PB)
+
+
+@dataclasses.dataclass(frozen=True)
+class Supply:
+    """A supply that droops under flow: a pressure-compensated pump and a bladder accumulator.
+
+    Without it (``None`` in a configuration) the supply pressure is the parameter ``p_S``. With it,
+    the supply pressure ``p_S`` is a state:
+
+    ``C(p_S) dp_S/dt = Q_pump(p_S) - Q_valves``, with the pump's regulator droop
+    ``Q_pump = Q_max clip((p_S,0 - p_S) / dp_droop + 1, 0, 1)`` (``Q_max`` up to ``p_S,0 - dp_droop``,
+    none at ``p_S,0``) and the accumulator's gas capacitance ``C = V_gas / (n p_S)``,
+    ``V_gas = V_0 (p_0 / p_S)^(1/n)``. ``p_S,0`` is the parameter set's ``p_S`` (the pressure at zero
+    flow); in steady flow ``Q`` the supply sits ``dp_droop Q / Q_max`` below it.
+
+    Attributes
+    ----------
+    Q_max
+        Largest pump flow (m^3/s).
+    dp_droop
+        Regulator droop (Pa) from zero to ``Q_max``.
+    V_0
+        Accumulator size (gas volume at pre-charge, m^3).
+    p_0
+        Accumulator pre-charge pressure (Pa, absolute).
+    n
+        Polytropic exponent of the gas (1.4: adiabatic, fast transients).
+
+    Examples
+    --------
+    >>> s = Supply()
+    >>> round(s.steady_pressure(55e5, 0.5 * s.Q_max) / 1e5, 3)
+    53.5
+    """
+
+    Q_max: float = 15.0 / 60000.0
+    dp_droop: float = 3.0e5
+    V_0: float = 1.0e-3
+    p_0: float = 35.0e5
+    n: float = 1.4
+
+    def __post_init__(self) -> None:
+        if not (self.Q_max > 0 and self.dp_droop > 0 and self.V_0 > 0 and self.p_0 > 0 and self.n >= 1):
+            raise ConfigurationError("Supply: Q_max, dp_droop, V_0 and p_0 must be positive and n >= 1")
+
+    def pump_flow(self, p_S: ca.SX, p_S0: ca.SX | float) -> ca.SX:
+        """Pump flow (m^3/s) at supply pressure ``p_S`` for the zero-flow pressure ``p_S0``."""
+        return self.Q_max * ca.fmin(ca.fmax((p_S0 - p_S) / self.dp_droop, 0.0), 1.0)
+
+    def capacitance(self, p_S: ca.SX) -> ca.SX:
+        """Hydraulic capacitance ``dV/dp`` of the accumulator's gas (m^3/Pa)."""
+        p = ca.fmax(p_S, self.p_0)  # below pre-charge the bladder is empty: the gas volume is V_0
+        return self.V_0 * (self.p_0 / p) ** (1.0 / self.n) / (self.n * p)
+
+    def steady_pressure(self, p_S0: float, flow: float) -> float:
+        """Supply pressure (Pa) in steady consumption ``flow`` (m^3/s), up to ``Q_max``."""
+        return p_S0 - self.dp_droop * min(max(flow / self.Q_max, 0.0), 1.0)
 
 
 def parameter_vector(params: ParameterSet, *, valve_gain: float = 1.0) -> np.ndarray:
@@ -199,14 +320,20 @@ def chamber_pressure_rates(
     p: ca.SX | P,
     valve: ValveCharacteristic,
     opts: ModelOptions,
+    effects: ValveEffects | None = None,
 ) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
     """Eqs. 4-7: ``(dp_A/dt, dp_B/dt, Q_A, Q_B)`` for one cylinder at valve opening ``u_pct``.
 
     ``V_A/beta dp_A/dt + A_A v = Q_A - C_i (p_A - p_B)`` and
-    ``V_B/beta dp_B/dt - A_B v = -Q_B + C_i (p_A - p_B) - C_e p_B``.
+    ``V_B/beta dp_B/dt - A_B v = -Q_B + C_i (p_A - p_B) - C_e p_B``. With ``effects`` the flows
+    see the valve's overlap and edge gains (:class:`ValveEffects`).
     """
     q = p if isinstance(p, P) else unpack(p)
-    Q_A, Q_B = valve.chamber_flows(u_pct, p_A, p_B, q.p_S, q.p_T)
+    if effects is not None and effects.active:
+        u_flow = effects.opening(u_pct)
+        Q_A, Q_B = effects.scale_flows(u_flow, *valve.chamber_flows(u_flow, p_A, p_B, q.p_S, q.p_T))
+    else:
+        Q_A, Q_B = valve.chamber_flows(u_pct, p_A, p_B, q.p_S, q.p_T)
     Q_A = q.valve_gain * Q_A
     Q_B = q.valve_gain * Q_B
     V_A, V_B = chamber_volumes(x, q, opts)

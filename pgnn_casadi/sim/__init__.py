@@ -1,13 +1,15 @@
-"""Simulation: the fixed-step simulator, the experiment-log format, the rig's PLC controllers,
-the experiment protocols and the virtual two-cylinder rig.
+"""Simulation: the fixed-step simulator, the experiment-log format, the rig's PLC controllers and
+instrumentation, the experiment protocols and the virtual two-cylinder rig.
 
 :class:`Simulator` integrates a configuration of :mod:`pgnn_casadi.plant` with RK4 under a CasADi
 ``mapaccum`` and returns a :class:`Trajectory`, the in-memory form of the CSV log format
-(:func:`read_log`, :func:`write_log`).
+(:func:`read_log`, :func:`write_log`). :class:`VirtualRig` is the one true plant of every
+experiment, with the presets ``realistic`` (default) and ``ideal`` (:class:`RigPreset`).
 """
 
+from ._instruments import Instrumentation, InstrumentChain, SensorNoise, TraceClock
 from ._logs import CHANNELS, Channel, Trajectory, channel_for, read_log, write_log
-from ._pi import FORCE_PI_GAINS, DiscretePI, PIGains, force_pi_controller
+from ._pi import FORCE_PI_GAINS, DiscretePI, DiscreteVelocityLoop, PIGains, force_pi_controller, with_velocity_loop
 from ._protocols import (
     FIG2_OPENINGS,
     FIG4_SETPOINTS,
@@ -19,10 +21,18 @@ from ._protocols import (
     step_profile,
     stroke_velocity_schedule,
 )
-from ._rig import DEFAULT_SPOOL, SensorNoise, VirtualRig
+from ._rig import DEFAULT_SPOOL, LoopRun, RigLoop, RigPreset, VirtualRig
 from ._simulator import Controller, SimulationSettings, Simulator, jit_options, rk4_step
 
 __all__ = [
+    "with_velocity_loop",
+    "RigPreset",
+    "RigLoop",
+    "LoopRun",
+    "DiscreteVelocityLoop",
+    "TraceClock",
+    "Instrumentation",
+    "InstrumentChain",
     "CHANNELS",
     "DEFAULT_SPOOL",
     "FIG2_OPENINGS",

@@ -113,6 +113,8 @@ CHANNELS: tuple[Channel, ...] = (
     _ch("F_true_N", "F_true", "N", "1/1", "actuator force without sensor noise (simulation only)"),
     _ch("pL_bar", "pL", "bar", "1/100000", "load pressure p_A - p_B"),
     _ch("pL_ref_bar", "pL_ref", "bar", "1/100000", "load-pressure reference F_ref / A_bar"),
+    _ch("pS_bar", "p_S", "bar", "1/100000", "supply pressure at the valves, absolute (rig with a supply model)"),
+    _ch("u_valve_pct", "u_valve", "%", "1/1", "valve command after the rig's I/O (DAC, delay, hysteresis)"),
 )
 
 _BY_COLUMN = {c.column: c for c in CHANNELS}

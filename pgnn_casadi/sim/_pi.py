@@ -28,7 +28,14 @@ import numpy as np
 from ..errors import ConfigurationError
 from ._simulator import Controller
 
-__all__ = ["FORCE_PI_GAINS", "DiscretePI", "PIGains", "force_pi_controller"]
+__all__ = [
+    "FORCE_PI_GAINS",
+    "DiscretePI",
+    "DiscreteVelocityLoop",
+    "PIGains",
+    "force_pi_controller",
+    "with_velocity_loop",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,4 +111,74 @@ def force_pi_controller(gains: PIGains = FORCE_PI_GAINS, *, fs: float = 1000.0, 
     fn = ca.Function("force_pi", [y, r, c], [u, I_next, u_fb], ["y", "r", "c"], ["u", "c_next", "log"])
     return Controller(
         function=fn, measured=(measured,), commands=("u",), period=period, c0=np.zeros(1), log_names=("u_fb",)
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscreteVelocityLoop:
+    """Cylinder 2's velocity PI as a PLC runs it: discrete, at the control rate, on the encoder's speed.
+
+    ``u_2[k] = sign sat(kp e[k] + ki I[k])``, ``e[k] = v_ref[k] - v_meas[k]``, clamping anti-windup,
+    where ``v_meas`` is the speed the rig's instrumentation derives from the encoder (quantised, one
+    PLC cycle of difference) and ``sign`` is -1 for the opposed layout (cylinder 2's own direction).
+
+    The default gains are soft, "not thoroughly tuned" as the paper's Sec. 3.2.2 says of its velocity
+    loop (kp 40 %/(m/s), integral time 0.1 s, about a quarter of the ideal preset's continuous loop):
+    cylinder 2 then follows 40 mm/s with errors of a few mm/s while cylinder 1's force changes push
+    the coupled mass, the "somewhat lower quality" of the paper's Fig. 23. Stiffer gains track better;
+    from about ten times these the delayed, quantised loop turns into a limit cycle.
+
+    Attributes
+    ----------
+    kp, ki
+        Gains (% per m/s, % per m).
+    u_max
+        Valve range (%).
+    """
+
+    kp: float = 40.0
+    ki: float = 400.0
+    u_max: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.kp < 0 or self.ki < 0 or not self.u_max > 0:
+            raise ConfigurationError("velocity-loop gains must not be negative and u_max must be positive")
+
+
+def with_velocity_loop(controller: Controller, loop: DiscreteVelocityLoop, *, Ts: float, sign: float) -> Controller:
+    """``controller`` (of cylinder 1) and cylinder 2's discrete velocity loop as one controller.
+
+    The result measures ``controller.measured`` plus ``v`` and ``v2_ref`` (the set-point, passed
+    through the plant's outputs), commands ``u`` and ``u2``, and keeps cylinder 2's integrator after
+    the force controller's state. Its log appends ``u2``.
+    """
+    fn = controller.function
+    measured = tuple(controller.measured) + tuple(k for k in ("v", "v2_ref") if k not in controller.measured)
+    iv, ir = measured.index("v"), measured.index("v2_ref")
+    nc = fn.size1_in(2)
+    y = ca.SX.sym("y", len(measured))
+    r = ca.SX.sym("r", fn.size1_in(1))
+    c = ca.SX.sym("c", nc + 1)
+    outs = fn(y[: len(controller.measured)], r, c[:nc])
+    e = y[ir] - y[iv]
+    integ = c[nc]
+    lin = loop.kp * e + loop.ki * integ
+    u2 = ca.fmin(ca.fmax(lin, -loop.u_max), loop.u_max)
+    hold = ca.logic_or(ca.logic_and(lin >= loop.u_max, e > 0), ca.logic_and(lin <= -loop.u_max, e < 0))
+    I_next = ca.if_else(hold, integ, integ + Ts * e)
+    log = outs[2] if fn.n_out() > 2 else ca.SX(0, 1)
+    f = ca.Function(
+        f"{fn.name()}_with_velocity_loop",
+        [y, r, c],
+        [ca.vertcat(outs[0], sign * u2), ca.vertcat(outs[1], I_next), ca.vertcat(log, sign * u2)],
+        ["y", "r", "c"],
+        ["u", "c_next", "log"],
+    )
+    return Controller(
+        function=f,
+        measured=measured,
+        commands=("u", "u2"),
+        period=controller.period,
+        c0=np.concatenate([np.asarray(controller.c0, dtype=float).ravel(), [0.0]]),
+        log_names=tuple(controller.log_names) + ("u2",),
     )

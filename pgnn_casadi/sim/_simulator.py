@@ -31,6 +31,7 @@ import numpy as np
 from ..errors import ConfigurationError
 from ..files import private_temp_dir
 from ..plant import Configuration
+from ._instruments import InstrumentChain
 from ._logs import Trajectory
 
 __all__ = [
@@ -373,6 +374,75 @@ class Simulator:
             [Y, L, U, Z[:, -1]],
             ["z0", "R", "W", "p", "N"],
             ["Y", "L", "U", "z_end"],
+            opts,
+        )
+
+    @functools.lru_cache(maxsize=8)  # noqa: B019
+    def closed_loop_io_horizon(self, controller: Controller, chain: InstrumentChain, n_periods: int) -> ca.Function:
+        """The closed loop through the rig's instrumentation: ``(z0, R, W, p, N) -> (Y, Y_true, L, U, z_end)``.
+
+        Like :meth:`closed_loop_horizon`, with ``z = [x; c; a; s]`` holding the actuator chain's state
+        ``a`` and the sensor chain's ``s`` (:class:`~pgnn_casadi.sim.InstrumentChain`). Per control
+        period: the controller reads the sensors at the control instant, its commands pass the
+        actuator chain (DAC, delay, hysteresis) and drive the plant over the period; every sample is
+        measured through the sensor chain (``Y``, what the PLC sees) and returned true (``Y_true``).
+        ``U`` holds the commands as computed (the PLC's variables), not as applied.
+        """
+        cfg = self.config
+        fn = controller.function
+        m = int(controller.period)
+        nr, nc = fn.size1_in(1), fn.size1_in(2)
+        y_idx = [cfg.output_index(k) for k in controller.measured]
+        u_idx = [cfg.input_index(k) for k in controller.commands]
+        nl = fn.size1_out(2) if fn.n_out() > 2 else 0
+        sensor, actuator = chain.sensor(), chain.actuator()
+        na, ns = chain.na, chain.ns
+        ny = cfg.output.size1_out(0)
+        np_ = cfg.rhs.size1_in(2)
+
+        x = ca.MX.sym("x", cfg.nx)
+        c = ca.MX.sym("c", nc)
+        a = ca.MX.sym("a", na)
+        s = ca.MX.sym("s", ns)
+        r = ca.MX.sym("r", nr)
+        Wp = ca.MX.sym("W", cfg.nw, m)
+        p = ca.MX.sym("p", np_)
+        Np = ca.MX.sym("N", ny, m)
+        y_ctrl = sensor(cfg.output(x, Wp[:, 0], p), Np[:, 0], s)[0]
+        outs = fn(ca.vertcat(*[y_ctrl[i] for i in y_idx]), r, c)
+        u_cmd, c_next = outs[0], outs[1]
+        log = outs[2] if nl else ca.MX(0, 1)
+        u_valve, a_next = actuator(u_cmd, a)
+        xs, ss, ym, yt = x, s, [], []
+        for j in range(m):
+            wj = Wp[:, j]
+            wj = ca.vertcat(*[u_valve[u_idx.index(i)] if i in u_idx else wj[i] for i in range(cfg.nw)])
+            y_true = cfg.output(xs, wj, p)
+            y_meas, ss = sensor(y_true, Np[:, j], ss)
+            ym.append(y_meas)
+            yt.append(y_true)
+            xs = self._sample_loop(xs, wj, p)
+        period_fn = ca.Function(
+            "control_period_io",
+            [ca.vertcat(x, c, a, s), r, Wp, p, Np],
+            [ca.vertcat(xs, c_next, a_next, ss), ca.horzcat(*ym), ca.horzcat(*yt), ca.repmat(log, 1, m), u_cmd],
+            ["z", "r", "W", "p", "N"],
+            ["z_next", "Y", "Y_true", "L", "U"],
+        )
+        acc = period_fn.mapaccum("loop", n_periods)
+        z0 = ca.MX.sym("z0", cfg.nx + nc + na + ns)
+        R = ca.MX.sym("R", nr, n_periods)
+        W = ca.MX.sym("W", cfg.nw, m * n_periods)
+        P_ = ca.MX.sym("p", np_)
+        N = ca.MX.sym("N", ny, m * n_periods)
+        Z, Y, Yt, L, U = acc(z0, R, W, ca.repmat(P_, 1, n_periods), N)
+        opts = jit_options() if self.settings.jit else {}
+        return ca.Function(
+            "closed_loop_io",
+            [z0, R, W, P_, N],
+            [Y, Yt, L, U, Z[:, -1]],
+            ["z0", "R", "W", "p", "N"],
+            ["Y", "Y_true", "L", "U", "z_end"],
             opts,
         )
 
