@@ -457,6 +457,8 @@ def test_cli_closed_loop_two_models_of_one_kind_and_speed_filter(models, rig, tm
                 str(out),
                 "--duration",
                 "0.4",
+                "--rig",
+                "ideal",
             ]
         )
         == 0
