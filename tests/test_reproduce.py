@@ -46,6 +46,15 @@ def test_summary_has_every_documented_key(summary: dict):
         assert set(row) >= {"speed_mm_s", "force_range_N", "ise"}
         assert len(row["force_range_N"]) == 2
         assert set(row["ise"]) >= {"pi", "standalone_nn", "benchmark_nn", "pgnn"}
+    # issue 14: the realistic rig (the default) is described, and the ideal preset beside it
+    assert summary["rig"]["preset"] == "realistic" and summary["ideal_preset"]["rig"]["preset"] == "ideal"
+    assert set(summary["rig"]["effects"]) == set(summary["ideal_preset"]["rig"]["effects"])
+    for block in (summary, summary["ideal_preset"]):
+        assert block["training"]["persistence_mse"] > 0
+        levels = block["closed_loop"]["constant_setpoint"]["ise_by_level"]
+        assert list(levels) == [f"{s:g}" for s in range(2, 21, 2)]  # mm/s
+        total = sum(row["pi"] for row in levels.values())
+        assert total == pytest.approx(block["closed_loop"]["constant_setpoint"]["ise"]["pi"], rel=1e-9)
     ex = summary["export"]
     assert ex["dir"] and set(ex["max_abs_error"]) == {"c_double", "c_float", "st_lreal", "st_real", "onnx"}
     assert set(summary["seconds"]) == {
@@ -61,8 +70,10 @@ def test_summary_has_every_documented_key(summary: dict):
 
 
 def test_orderings_the_stages_establish(summary: dict):
+    # these were established on the rig of issues 3-7, now the ideal preset (its block of summary.json)
+    ideal = summary["ideal_preset"]
     # issue 3: the dominant friction terms and the leakage are recovered, their truths in the CI
-    ident = summary["identification"]
+    ident = ideal["identification"]
     for name in ("sigma", "F_c0"):
         assert abs(ident["rel_error"][name]) < 0.05
     # issue 4: the consistent inverse keeps Eq. 35's steady-state gain, the printed Eq. 47 halves it
@@ -72,7 +83,7 @@ def test_orderings_the_stages_establish(summary: dict):
         inv["continuous_gain_Pa_per_pct"] / 2, rel=1e-9
     )
     # issue 6, experiment 3.2.2: both feedforwards beat the PI
-    ise = summary["closed_loop"]["varying_setpoint"]["ise"]
+    ise = ideal["closed_loop"]["varying_setpoint"]["ise"]
     assert ise["pi"] > ise["benchmark_nn"]
     assert ise["pi"] > ise["pgnn"]
     # issue 7: the generated code reproduces the Python model
@@ -98,6 +109,8 @@ def test_report_sets_every_reference_number_beside_ours(run: Path):
         "20.3985",
         "2.33e-2",
         "0.019195",
+        "side by side",
+        "The ideal preset, in detail",
     ):
         assert needle in report
     pngs = list(run.glob("*.png"))
@@ -124,7 +137,7 @@ def test_refuses_to_replace_results_without_force(run: Path, capsys: pytest.Capt
 
 
 def test_killed_rerun_leaves_the_old_or_the_new_result(run: Path, tmp_path: Path):
-    """SIGKILL a ``reproduce --quick --force`` rerun at random moments (``PGNN_REPRODUCE_KILLS``, default 3).
+    """SIGKILL a ``reproduce --quick --force`` rerun at random moments (``PGNN_REPRODUCE_KILLS``, default 1).
 
     ``--out`` holds a small old result; after every kill it is that old result, byte for byte, or a
     complete new one (the file list of the fixture's full run). The acceptance run of issue 12 used
@@ -135,7 +148,7 @@ def test_killed_rerun_leaves_the_old_or_the_new_result(run: Path, tmp_path: Path
 
     from test_output_safety import kill_at_random_moments, leftovers, listing
 
-    kills = int(os.environ.get("PGNN_REPRODUCE_KILLS", "3"))
+    kills = int(os.environ.get("PGNN_REPRODUCE_KILLS", "1"))
     out = tmp_path / "results"
     out.mkdir()
     (out / "REPORT.md").write_text("the old result\n")

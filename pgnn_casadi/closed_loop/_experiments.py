@@ -76,6 +76,7 @@ __all__ = [
     "RandomForceRamps",
     "default_experiment",
     "ise",
+    "ise_by_level",
     "run_experiment",
     "run_slugs",
     "write_experiment",
@@ -239,6 +240,22 @@ class ConstantForceSpeedSteps:
         """One line for reports, from the experiment's own settings."""
         return f"constant {self.force:g} N, speed 0 -> {self.speed_max * 1e3:g} mm/s"
 
+    def levels(self) -> tuple[tuple[float, float, float], ...]:
+        """``(speed, t_start, t_end)`` of each speed level (m/s; s from the start of the ISE window).
+
+        The last level holds on for ``hold_end``.
+
+        Examples
+        --------
+        >>> ConstantForceSpeedSteps(n_steps=2, step_time=0.5, hold_end=1.0).levels()
+        ((0.01, 0.0, 0.5), (0.02, 0.5, 2.0))
+        """
+        v = self.speed_max / self.n_steps
+        out = [((j + 1) * v, j * self.step_time, (j + 1) * self.step_time) for j in range(self.n_steps)]
+        last = out[-1]
+        out[-1] = (last[0], last[1], last[2] + self.hold_end)
+        return tuple((round(s, 12), a, b) for s, a, b in out)
+
     def describe(self) -> dict[str, Any]:
         """Parameters as a JSON-ready dict."""
         return {"experiment": self.kind.value, "section": self.section, **dataclasses.asdict(self)}
@@ -320,6 +337,25 @@ class RandomForceRamps:
 
 
 Experiment = ConstantForceSpeedSteps | RandomForceRamps
+
+
+def ise_by_level(result: ExperimentResult, experiment: ConstantForceSpeedSteps) -> dict[str, dict[str, float]]:
+    """ISE (kN^2 s) of every controller per speed level of experiment 3.2.1, keyed by the speed in mm/s.
+
+    Each level's integral uses the same samples and set-point as the headline ISE; the levels add up
+    to it.
+    """
+    out: dict[str, dict[str, float]] = {}
+    for speed, t0, t1 in experiment.levels():
+        key = f"{speed * 1e3:g}"
+        out[key] = {}
+        for run in result.runs:
+            tr = run.trajectory
+            fs = 1.0 / float(np.median(np.diff(tr.t)))
+            a = int(round((run.window[0] + t0) * fs))
+            b = min(int(round((run.window[0] + t1) * fs)), int(round(run.window[1] * fs)))
+            out[key][run.name] = ise(tr["F_ref_N"][a:b], tr["F_true_N"][a:b], dt=1.0 / fs)
+    return out
 
 
 def default_experiment(kind: ExperimentKind) -> Experiment:

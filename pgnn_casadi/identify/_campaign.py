@@ -108,6 +108,11 @@ CAMPAIGN_FS = 1000.0
 CAMPAIGN_MAX_STEP = 1.0 / 32000.0
 
 
+#: Smallest noise level a campaign job states per channel (an exact simulated channel would otherwise
+#: state 0, which a job refuses): 0.001 bar, 0.001 mm/s, 0.0001 mm.
+_FLOOR = {"pressure": 100.0, "velocity": 1e-6, "position": 1e-7}
+
+
 def spool_tau(spool: SpoolDynamics) -> float:
     """First-order approximation of a spool (s): ``2 zeta / omega`` for second order."""
     if spool.n_states == 1:
@@ -333,6 +338,12 @@ def campaign_job_text(
     """
     spool = rig.spool if isinstance(declared_spool, SpoolChoice) else declared_spool
     noise = stated_noise if stated_noise is not None else effective_noise(rig)
+    # a job states positive levels: an exact channel gets the resolution of the log's number format
+    noise = SensorNoise(
+        pressure=max(noise.pressure, _FLOOR["pressure"]),
+        velocity=max(noise.velocity, _FLOOR["velocity"]),
+        position=max(noise.position, _FLOOR["position"]),
+    )
     mm = 1e3
     lines = [
         f"# {title}" if title else "# Identification job of the virtual-rig campaign",

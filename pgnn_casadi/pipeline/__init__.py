@@ -6,7 +6,7 @@ function of the earlier stages' results and returns a frozen, typed value (:clas
 its subclasses), so a stage can be rerun on its own in a notebook.
 """
 
-from ._report import paper_vs_ours, reproduction_report
+from ._report import in_subdirectory, paper_vs_ours, reproduction_report, side_by_side
 from ._reproduce import FEEDFORWARD_TS, STAGES, ReproduceSettings, Stage, reproduce
 from ._stages import (
     SPEED_FILTER_SWEEP,
@@ -48,9 +48,11 @@ __all__ = [
     "export_stage",
     "identification_stage",
     "model_stage",
+    "in_subdirectory",
     "paper_vs_ours",
     "reduction_stage",
     "reproduction_report",
+    "side_by_side",
     "reproduce",
     "training_stage",
 ]

@@ -7,7 +7,8 @@ stage results that own them.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import re
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..plant import ParameterSet
@@ -20,7 +21,7 @@ from ._stages import (
     TrainingStage,
 )
 
-__all__ = ["paper_vs_ours", "reproduction_report"]
+__all__ = ["in_subdirectory", "paper_vs_ours", "reproduction_report", "side_by_side"]
 
 _NAN = float("nan")
 
@@ -167,12 +168,112 @@ def paper_vs_ours(
     return out
 
 
-def reproduction_report(header: Sequence[str], table: Sequence[str], stages: Sequence[StageResult]) -> str:
-    """``REPORT.md``: header, the paper-vs-ours table, every stage's section, then the warnings raised."""
+def reproduction_report(
+    header: Sequence[str], table: Sequence[str], stages: Sequence[StageResult], *, appendix: Sequence[str] = ()
+) -> str:
+    """``REPORT.md``: header, the paper-vs-ours tables, every stage's section, the warnings, the appendix."""
     lines = [*header, *table]
     for stage in stages:
         lines += stage.report
     raised = [w for stage in stages for w in stage.warnings]
     if raised:
         lines += ["## Warnings raised during the run", ""] + [f"- {w}" for w in raised]
+    lines += ["", *appendix] if appendix else []
     return "\n".join(lines) + "\n"
+
+
+def in_subdirectory(lines: Sequence[str], directory: str) -> tuple[str, ...]:
+    """Report lines whose relative links (figures, tables) point into ``directory``; headings one level down.
+
+    Examples
+    --------
+    >>> in_subdirectory(["## Training", "![Fig. 16](fig16.png)"], "ideal")
+    ('### Training', '![Fig. 16](ideal/fig16.png)')
+    """
+    out = []
+    for line in lines:
+        line = re.sub(r"\]\((?!https?:|/|#)([^)]+)\)", rf"]({directory}/\1)", line)
+        if line.startswith("#"):
+            line = "#" + line
+        out.append(line)
+    return tuple(out)
+
+
+def _f(x: Any, fmt: str = ".3g") -> str:
+    return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def side_by_side(
+    rigs: Mapping[str, Any],
+    identification: Mapping[str, IdentificationStage],
+    training: Mapping[str, TrainingStage],
+    closed_loop: Mapping[str, ClosedLoopStage],
+) -> list[str]:
+    """Every headline number on each rig preset, one column per preset."""
+    cols = list(rigs)
+    head = "| what | " + " | ".join(cols) + " |"
+    sep = "|---|" + "---|" * len(cols)
+    lines = [
+        "## Realistic rig and ideal preset, side by side",
+        "",
+        "Every headline of the run on the realistic rig (the default) and on the ideal preset. The effects of "
+        "the realistic rig:",
+        "",
+    ]
+    lines += [f"- {k}: {v}" for k, v in rigs[cols[0]].effects().items()]
+    lines += ["", "### Identification (relative error of the estimate; the truth in the 95 % interval?)", ""]
+    lines += [head, sep]
+    names = identification[cols[0]].summary.get("rel_error", {})
+    for n in names:
+        cells = []
+        for c in cols:
+            s = identification[c].summary
+            e, inside = s["rel_error"].get(n), s["truth_inside_ci95"].get(n)
+            cells.append("" if e is None else f"{100 * e:+.2f} % ({'yes' if inside else 'no'})")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    lines.append("| converged | " + " | ".join(str(identification[c].summary.get("converged")) for c in cols) + " |")
+    lines += ["", "### Training (validation rows, u in %)", "", head, sep]
+    lines.append(
+        "| persistence MSE u[k] = u[k-1] [%^2] | "
+        + " | ".join(_f(training[c].summary.get("persistence_mse"), ".3e") for c in cols)
+        + " |"
+    )
+    for k, label in (("physical_id", "LS physical model"), ("standalone_nn", "standalone NN"), ("pgnn", "PGNN")):
+        lines.append(
+            f"| one-step MSE, {label} [%^2] | "
+            + " | ".join(_f(training[c].summary["val_mse"].get(k), ".3e") for c in cols)
+            + " |"
+        )
+    for key, title in (("constant_setpoint", "3.2.1"), ("varying_setpoint", "3.2.2")):
+        lines += ["", f"### Experiment {title}: ISE ratio to the PI (PI's ISE in kN^2 s)", "", head, sep]
+        first = closed_loop[cols[0]].summary[key]
+        for name in first["ise"]:
+            cells = []
+            for c in cols:
+                d = closed_loop[c].summary[key]
+                cells.append(_f(d["ise"][name]) if name == "pi" else _f(d["ise_ratio_to_pi"].get(name)))
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        if "ise_from_6_mm_s" in first:
+            for name in first["ise_from_6_mm_s"]:
+                cells = []
+                for c in cols:
+                    d = closed_loop[c].summary[key]["ise_from_6_mm_s"]
+                    cells.append(_f(d[name]) if name == "pi" else _f(d[name] / d["pi"] if d["pi"] else None))
+                lines.append(f"| {name}, from 6 mm/s on | " + " | ".join(cells) + " |")
+    lines += ["", "### Out of distribution: ISE ratio to the PI", "", head, sep]
+    gen = {c: closed_loop[c].summary.get("generalization", []) for c in cols}
+    for i, cond in enumerate(gen[cols[0]]):
+        for name in cond["ise"]:
+            if name == "pi":
+                continue
+            cells = []
+            for c in cols:
+                g = gen[c][i]["ise"] if i < len(gen[c]) else {}
+                cells.append(_f(g.get(name) / g["pi"] if g.get("pi") else None))
+            lines.append(f"| {cond['label']}: {name} | " + " | ".join(cells) + " |")
+    lines += ["", "### Monte Carlo over plant perturbations: median ISE [kN^2 s]", "", head, sep]
+    rob = {c: closed_loop[c].summary.get("robustness", {}).get("ise", {}) for c in cols}
+    for name in rob[cols[0]]:
+        lines.append(f"| {name} | " + " | ".join(_f(rob[c].get(name, {}).get("median")) for c in cols) + " |")
+    lines.append("")
+    return lines

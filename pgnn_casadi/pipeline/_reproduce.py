@@ -26,7 +26,8 @@ from typing import Any, TypeVar
 from .. import __version__
 from ..files import OutputDir
 from ..plant import paper_parameters
-from ._report import paper_vs_ours, reproduction_report
+from ..sim import RigPreset, VirtualRig
+from ._report import in_subdirectory, paper_vs_ours, reproduction_report, side_by_side
 from ._stages import (
     SPEED_FILTER_SWEEP,
     Run,
@@ -74,11 +75,11 @@ class Stage:
 
 STAGES: tuple[Stage, ...] = (
     Stage("model", "plant model: Fig. 2 and Fig. 4 analogues"),
-    Stage("identification", "identification of friction and leakage on the virtual-rig campaign"),
+    Stage("identification", "identification of friction and leakage on the campaign (realistic and ideal rig)"),
     Stage("reduce", "reduced model (Fig. 5) and discrete inverse theta_phy"),
-    Stage("datasets", "training data on the virtual rig (Figs. 12-15, Table 4)"),
-    Stage("training", "PGNN, standalone NN, benchmark NN, LS physical model (Figs. 11, 16-18, Table 6)"),
-    Stage("closed_loop", "closed-loop experiments 3.2.1 / 3.2.2, OOD study, Monte Carlo (Figs. 19-23)"),
+    Stage("datasets", "training data on both rigs (Figs. 12-15, Table 4)"),
+    Stage("training", "PGNN, standalone NN, benchmark NN, LS physical model on both rigs (Figs. 11, 16-18, Table 6)"),
+    Stage("closed_loop", "closed-loop 3.2.1 / 3.2.2, OOD, Monte Carlo on both rigs (Figs. 19-23)"),
     Stage("export", "PLC code for the PGNN: C, ST, SCL, PLCopen XML, ONNX, verified"),
 )
 
@@ -114,22 +115,41 @@ def reproduce(
         return result
 
     with OutputDir(out, force=force) as od:  # locked from the start; published whole at the end
-        run = Run(out=od.path, quick=settings.quick, seed=settings.seed, params=paper_parameters())
+        params = paper_parameters()
+        runs = {
+            RigPreset.REALISTIC: Run(out=od.path, quick=settings.quick, seed=settings.seed, params=params),
+            RigPreset.IDEAL: Run(out=od.path / "ideal", quick=settings.quick, seed=settings.seed, params=params),
+        }
+        runs[RigPreset.IDEAL].out.mkdir()
+        rigs = {preset: VirtualRig.from_preset(preset, params) for preset in runs}
+        run = runs[RigPreset.REALISTIC]
         model = timed("model", lambda: model_stage(run))
-        ident = timed("identification", lambda: identification_stage(run))
+        ident = timed("identification", lambda: {k: identification_stage(runs[k], rigs[k]) for k in runs})
         red = timed("reduce", lambda: reduction_stage(run, Ts=FEEDFORWARD_TS))
-        data = timed("datasets", lambda: data_stage(run))
-        train = timed("training", lambda: training_stage(run, red, data))
-        loop = timed("closed_loop", lambda: closed_loop_stage(run, data, train))
-        code = timed("export", lambda: export_stage(run, train))
+        data = timed("datasets", lambda: {k: data_stage(runs[k], rigs[k]) for k in runs})
+        train = timed("training", lambda: {k: training_stage(runs[k], red, data[k]) for k in runs})
+        loop = timed(
+            "closed_loop",
+            lambda: {k: closed_loop_stage(runs[k], data[k], train[k], studies=k is RigPreset.REALISTIC) for k in runs},
+        )
+        code = timed("export", lambda: export_stage(run, train[RigPreset.REALISTIC]))
+        real, ideal = RigPreset.REALISTIC, RigPreset.IDEAL
         summary: dict[str, Any] = {
+            "rig": {"preset": real.value, "effects": rigs[real].effects()},
             "model": model.summary,
-            "identification": ident.summary,
+            "identification": ident[real].summary,
             **red.summary,
-            "datasets": data.summary,
-            "training": train.summary,
-            "closed_loop": loop.summary,
+            "datasets": data[real].summary,
+            "training": train[real].summary,
+            "closed_loop": loop[real].summary,
             "export": code.summary,
+            "ideal_preset": {
+                "rig": {"preset": ideal.value, "effects": rigs[ideal].effects()},
+                "identification": ident[ideal].summary,
+                "datasets": data[ideal].summary,
+                "training": train[ideal].summary,
+                "closed_loop": loop[ideal].summary,
+            },
             "seconds": seconds,
             "versions": _versions(),
             "settings": dataclasses.asdict(settings),
@@ -140,11 +160,29 @@ def reproduce(
             "",
             f"pgnn-casadi {__version__}; {'quick' if settings.quick else 'full'} run, seed "
             f"{settings.seed}. Every number below comes from the virtual rig of this package, "
-            "not from the paper's hardware.",
+            "not from the paper's hardware: the realistic preset (the default; valve, I/O, timing, "
+            "velocity-loop and supply effects) and, beside it, the ideal preset (the rig before those "
+            "effects). The detailed sections are the realistic rig's; the ideal preset's follow at the end "
+            "(figures in `ideal/`).",
             "",
         ]
-        table = paper_vs_ours(run.params, ident, red, data, train, loop)
-        report = reproduction_report(header, table, (model, ident, red, data, train, loop, code))
+        table = paper_vs_ours(run.params, ident[real], red, data[real], train[real], loop[real])
+        side = side_by_side(
+            {k.value: rigs[k] for k in runs},
+            {k.value: ident[k] for k in runs},
+            {k.value: train[k] for k in runs},
+            {k.value: loop[k] for k in runs},
+        )
+        ideal_detail = [
+            dataclasses.replace(s, report=in_subdirectory(s.report, "ideal"), warnings=())
+            for s in (ident[ideal], data[ideal], train[ideal], loop[ideal])
+        ]
+        report = reproduction_report(
+            header,
+            [*table, *side],
+            (model, ident[real], red, data[real], train[real], loop[real], code),
+            appendix=("# The ideal preset, in detail", "", *[line for s in ideal_detail for line in s.report]),
+        )
         (run.out / "REPORT.md").write_text(report, encoding="utf-8")
     return summary
 

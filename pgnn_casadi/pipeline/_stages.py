@@ -19,12 +19,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..plant import BAR, LPM, ParameterSet
+from ..sim import VirtualRig
 
 if TYPE_CHECKING:
     from ..identify import FitResult
     from ..learn import BenchmarkTable, PgnnProtocol, RegressionData, TrainedModel
     from ..reduce import DiscreteInverse, ReducedModel
-    from ..sim import Trajectory, VirtualRig
+    from ..sim import Trajectory
 
 __all__ = [
     "ClosedLoopStage",
@@ -149,14 +150,17 @@ class IdentificationStage(StageResult):
     truth: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
 
-def identification_stage(run: Run) -> IdentificationStage:
-    """Simulate the campaign on the virtual rig, fit it, and compare with the rig's parameters."""
+def identification_stage(run: Run, rig: VirtualRig) -> IdentificationStage:
+    """Simulate the campaign on one cylinder of ``rig``, fit it, and compare with the rig's parameters."""
     from ..identify import identify, load_job, make_identification_campaign, write_outputs
     from ..plots import plot_fit
 
-    job_path = make_identification_campaign(run.art / "identification_campaign", seed=run.seed, quick=run.quick)
+    job_path = make_identification_campaign(
+        run.art / "identification_campaign", seed=run.seed, quick=run.quick, rig=rig
+    )
     job = load_job(job_path)
-    result = identify(job)
+    # a quick run (tests, CI) caps the iterations: a fit that has not converged by then says so
+    result = identify(job, options=dataclasses.replace(job.options, max_iter=25) if run.quick else None)
     fit_dir = write_outputs(result, run.art / "identification_fit", job=job, figures=plot_fit)
     figs = []
     for png in sorted(fit_dir.glob("*.png")):
@@ -181,8 +185,8 @@ def identification_stage(run: Run) -> IdentificationStage:
     lines = [
         "## Identification (Sec. 2.1.1): friction and leakage from the virtual-rig campaign",
         "",
-        f"Campaign: valve steps from rest of several amplitudes (F_ext = 0) and a blocked-piston test on a "
-        f"rig with spool lag and sensor noise; fit of {', '.join(result.names)} by Gauss-Newton / "
+        f"Campaign: valve steps from rest of several amplitudes (F_ext = 0) and a blocked-piston test on one "
+        f"cylinder of the {rig.describe()}; fit of {', '.join(result.names)} by Gauss-Newton / "
         f"Levenberg-Marquardt with exact CasADi Jacobians ({result.iterations} iterations, "
         f"{'converged' if result.converged else 'NOT converged'}, {result.seconds:.1f} s).",
         "",
@@ -286,13 +290,12 @@ class DataStage(StageResult):
     benchmark_table: BenchmarkTable | None = None
 
 
-def data_stage(run: Run) -> DataStage:
-    """Sec. 3.1's protocols on the virtual rig (Figs. 12-15) and the benchmark grid beside Table 4."""
+def data_stage(run: Run, rig: VirtualRig) -> DataStage:
+    """Sec. 3.1's protocols on ``rig`` (Figs. 12-15) and the benchmark grid beside Table 4."""
     from ..learn import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, paper_table4, pgnn_dataset
     from ..plots import plot_benchmark_vs_table4, plot_pgnn_dataset
-    from ..sim import SimulationSettings, VirtualRig
+    from ..sim import SimulationSettings
 
-    rig = VirtualRig(run.params)
     settings = SimulationSettings(jit=True)
     proto = PgnnProtocol(strokes=2 if run.quick else 3, seed=run.seed)
     tr = pgnn_dataset(rig, proto, settings=settings)
@@ -340,7 +343,7 @@ def data_stage(run: Run) -> DataStage:
     }
     push_max = run.params.p_S * run.params.A_A
     lines = [
-        f"## Training data (virtual rig: {rig.describe()})",
+        f"## Training data ({rig.describe()})",
         "",
         f"PGNN data: {proto.strokes} positive strokes at {proto.speed * 1e3:g} mm/s, {proto.fs:g} Hz, "
         f"{len(tr)} samples, force ramps {proto.force_range[0]:g}..{proto.force_range[1]:g} N. "
@@ -474,11 +477,13 @@ def training_stage(run: Run, reduction: ReductionStage, data: DataStage) -> Trai
     preds = {k: models[k].spec.evaluate(rows.phi[val, :5]) for k in ("physical_id", "standalone_nn", "pgnn")}
     plot_model_comparison(rows.time[val], rows.target[val], preds, run.out / "fig18_model_comparison.png")
     val_mse = {k: float(models[k].metrics["val_mse"]) for k in ("physical_id", "standalone_nn", "pgnn")}
+    persistence = float(np.mean((rows.target[val] - rows.phi[val, 4]) ** 2))
     contraction = {k: models[k].metrics["contraction"] for k in ("physical_id", "standalone_nn", "pgnn")}
     bm = models["benchmark_nn"].metrics
     ordering = bool(val_mse["pgnn"] <= val_mse["standalone_nn"] and val_mse["pgnn"] <= val_mse["physical_id"])
     summary = {
         "val_mse": val_mse,
+        "persistence_mse": persistence,
         "mse_unit": "%^2 (u in %), one-step prediction on the last 30 % of the rows",
         "contraction": contraction,
         "benchmark_nn": {
@@ -506,6 +511,7 @@ def training_stage(run: Run, reduction: ReductionStage, data: DataStage) -> Trai
     for k, v in variants.items():
         c = v.metrics["contraction"]
         lines.append(f"| {k} (variant) | {v.metrics['val_mse']:.3e} | | {c['sampled']:.3f} | {c['bound']:.3f} |")
+    lines.append(f"| persistence u[k] = u[k-1] (reference) | {persistence:.3e} | | | |")
     lines += [
         "",
         "Table 6's ordering (PGNN best) "
@@ -545,14 +551,18 @@ class ClosedLoopStage(StageResult):
     """Experiments 3.2.1 and 3.2.2, the seed studies, the speed-filter sweep, OOD and Monte Carlo."""
 
 
-def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage) -> ClosedLoopStage:
-    """Every controller on the same rig, with the same PI gains; ISE over the same window."""
+def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, studies: bool = True) -> ClosedLoopStage:
+    """Every controller on the data's rig, with the same PI gains; ISE over the same window.
+
+    ``studies``: also the seed studies and the benchmark NN's speed-filter sweep (full runs only).
+    """
     from ..closed_loop import (
         DEFAULT_SPEED_FILTER,
         OOD_SPEEDS,
         ConstantForceSpeedSteps,
         RandomForceRamps,
         SeedVariation,
+        ise_by_level,
         monte_carlo,
         ood_study,
         run_experiment,
@@ -573,6 +583,9 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage) -> Clo
         "PI + PGNN (rig physics)": variants["pgnn_rig_physics"].spec,
         "PI + PGNN (identified physics)": variants["pgnn_identified_physics"].spec,
     }
+    # the studies of a quick run keep the headline controllers only (tests and CI)
+    core = ("PI", "PI + benchmark NN", "PI + PGNN", "PI + standalone NN")
+    study_ffs = {k: v for k, v in ffs.items() if k in core} if run.quick else ffs
     cl_dir = run.art / "closed_loop"
     cl_dir.mkdir(exist_ok=True)
     g = FORCE_PI_GAINS
@@ -601,13 +614,21 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage) -> Clo
             "paper_ise": d.get("paper_ise"),
             "ise_unit": d["ise_unit"],
         }
-        ideal = run_experiment(exp, ffs, rig.nominal(), noise_seed=None)
-        out[key]["ideal_rig_ise_ratio_to_pi"] = {_CL_NAMES[k]: v / ideal.ise["PI"] for k, v in ideal.ise.items()}
+        if isinstance(exp, ConstantForceSpeedSteps):
+            levels = ise_by_level(r, exp)
+            out[key]["ise_by_level"] = {s: {_CL_NAMES[k]: v for k, v in row.items()} for s, row in levels.items()}
+            out[key]["ise_from_6_mm_s"] = {
+                _CL_NAMES[name]: sum(row[name] for s, row in levels.items() if float(s) >= 6.0) for name in r.ise
+            }
+        nominal = run_experiment(exp, study_ffs, rig.nominal(), noise_seed=None)
+        out[key]["ideal_rig_ise_ratio_to_pi"] = {
+            _CL_NAMES[k]: v / nominal.ise["PI"] for k, v in nominal.ise.items()
+        }  # the nominal plant: no spool lag, no noise, no other effect (the key's earlier name)
         paper = d.get("paper_ise") or {}
         lines += [
             f"### Experiment {exp.section} ({exp.title()})",
             "",
-            "| controller | ISE ours [kN^2 s] | ratio to PI | ideal rig ratio | paper ISE | paper ratio |",
+            "| controller | ISE ours [kN^2 s] | ratio to PI | nominal plant ratio | paper ISE | paper ratio |",
             "|---|---|---|---|---|---|",
         ]
         for name, v in r.ise.items():
@@ -615,11 +636,11 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage) -> Clo
             pr = f"{pv / paper['PI']:.3f}" if pv is not None and "PI" in paper else ""
             lines.append(
                 f"| {name} | {v:.4g} | {v / r.ise['PI']:.3f} | "
-                f"{out[key]['ideal_rig_ise_ratio_to_pi'][_CL_NAMES[name]]:.3f} | "
+                f"{out[key]['ideal_rig_ise_ratio_to_pi'].get(_CL_NAMES[name], float('nan')):.3f} | "
                 f"{'' if pv is None else f'{pv:g}'} | {pr} |"
             )
         lines += ["", f"![force]({pre}{exp.kind.value}_force.png) ![speed]({pre}{exp.kind.value}_speed.png)", ""]
-    if not run.quick:
+    if studies and not run.quick:
         noise_seeds, ramp_seeds = (5, 6, 7, 8, 9), (11, 12, 13, 14, 15)
         s1 = seed_study(ConstantForceSpeedSteps(), ffs, rig, seeds=noise_seeds, variation=SeedVariation.NOISE)
         s2 = seed_study(RandomForceRamps(), ffs, rig, seeds=ramp_seeds)
@@ -683,7 +704,7 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage) -> Clo
             "stick-slip of the first two speed levels, which dominates that experiment's ISE.",
             "",
         ]
-    ood = ood_study(ffs, rig, speeds=(0.010, 0.040) if run.quick else OOD_SPEEDS)
+    ood = ood_study(study_ffs, rig, speeds=(0.010, 0.040) if run.quick else OOD_SPEEDS)
     plot_ood(ood, run.out / "fig_ood_ise.png")
     od = ood.to_dict()
     out["generalization"] = [
@@ -708,7 +729,7 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage) -> Clo
         "",
     ]
     n_mc = 4 if run.quick else 32
-    mc = monte_carlo(ffs, rig, n=n_mc)
+    mc = monte_carlo(study_ffs, rig, n=n_mc)
     plot_monte_carlo(mc, run.out / "fig_monte_carlo_ise.png")
     stats = mc.stats()
     out["robustness"] = {
