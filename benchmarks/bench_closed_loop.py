@@ -1,21 +1,23 @@
 """Closed-loop speed with the PGNN feedforward: CasADi graph against a scipy ``solve_ivp`` loop.
 
-Scenario: 60 s (5 s with ``--quick``) on the virtual rig (paper parameters, 40 Hz spool, sensor
-noise), cylinder 2 at 40 mm/s reversing at +-150 mm, cylinder 1 force-controlled on random ramps
-between 1 and 5 kN by the Fig. 8 controller (PI + PGNN feedforward, 4 ms control period, logging at
-250 Hz, one sample per period). The PGNN is trained here in a few seconds (one stroke, a few
-epochs: its accuracy does not matter for timing); training time is not measured.
+Scenario: 60 s (5 s with ``--quick``), cylinder 2 at 40 mm/s reversing at +-150 mm, cylinder 1
+force-controlled on random ramps between 1 and 5 kN by the Fig. 8 controller (PI + PGNN feedforward,
+4 ms control period). The PGNN is trained here in a few seconds (one stroke, a few epochs: its
+accuracy does not matter for timing); training time is not measured.
 
-* Toolkit: the closed loop as one CasADi Function
-  (:meth:`~pgnn_casadi.sim.Simulator.closed_loop_horizon`: rig RK4 sub-steps, PI, PGNN
-  recurrence, ``mapaccum`` over the periods), JIT-compiled with the default RK4 step (0.125 ms,
-  32 sub-steps per period); compile time reported separately, real-time factor from the best of 3
-  warm runs. Variants with coarser RK4 steps are reported too.
-* scipy: ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-6 of each state's scale) on the same right-hand
-  side, evaluated numerically through the configuration's CasADi ``rhs`` Function (buffer call),
-  restarted every control period; the PI is computed in Python and the PGNN in torch (float32, as
-  trained, :class:`~pgnn_casadi.learn.TorchFeedforward`) with its history kept in Python.
-  With ``--quick`` scipy runs the first 2 s and its time is extrapolated per simulated second.
+* Toolkit: the closed loop as one CasADi Function (:meth:`~pgnn_casadi.sim.RigLoop.horizon`: rig
+  RK4 sub-steps, PI, PGNN recurrence, ``mapaccum`` over the periods), JIT-compiled with the default
+  RK4 step (0.125 ms, 32 sub-steps per period); compile time reported separately, real-time factor
+  from the best of 3 warm runs. ``realtime_factor`` is the realistic rig's (the default: its I/O
+  chain, discrete velocity loop, supply state and 1 kHz sensor rate included);
+  ``realtime_factor_ideal`` the ideal preset's (250 Hz, one sample per period, the earlier graph).
+  Variants with coarser RK4 steps on the realistic rig are reported too.
+* scipy, on the ideal preset: ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-6 of each state's scale) on
+  the same right-hand side, evaluated numerically through the configuration's CasADi ``rhs`` Function
+  (buffer call), restarted every control period; the PI is computed in Python and the PGNN in torch
+  (float32, as trained, :class:`~pgnn_casadi.learn.TorchFeedforward`) with its history kept in
+  Python. ``speedup_vs_scipy`` compares it with the toolkit on the same (ideal) rig. With
+  ``--quick`` scipy runs the first 2 s and its time is extrapolated per simulated second.
 
 The two force traces are compared as a sanity check: they agree to a few mN in the median; they
 differ by up to kilonewtons for a while after each stroke reversal, where the piston sticks and
@@ -28,7 +30,6 @@ Goals (reported, not asserted): >= 1000x real time, >= 100x faster than scipy. L
 
 from __future__ import annotations
 
-import dataclasses
 import time
 import warnings
 from typing import Any
@@ -92,6 +93,38 @@ def _scenario(rig: VirtualRig, duration: float) -> dict[str, Any]:
     x0 = cfg.state(x=-x_limit)
     noise = rig.measurement_noise(n, seed=3)
     return {"n": n, "v_ref": v_ref, "F_ref": F_ref, "x0": x0, "noise": noise}
+
+
+def _rig_loop(rig: VirtualRig, fc: ForceController, scn: dict[str, Any], jit: bool, max_step: float, repeats: int = 3):
+    """The toolkit's closed loop on any rig through its RigLoop (the sensor rate is the rig's)."""
+    settings = rig.settings(SimulationSettings(fs=FS, jit=jit, max_step=max_step))
+    loop = rig.loop(fc.controller(fs=settings.fs), settings)
+    up = round(settings.fs / FS)
+    n_periods = scn["n"]
+    R = np.vstack([scn["F_ref"][:n_periods], scn["F_ref"][1 : n_periods + 1]])
+    W = np.zeros((loop.config.nw, n_periods * loop.period))
+    W[loop.config.input_index("v_ref")] = np.repeat(scn["v_ref"], up)
+    x0 = scn["x0"] if rig.supply is None else loop.config.state(x=float(scn["x0"][0]))
+    c0 = fc.initial_state(float(scn["F_ref"][0]))
+    z0 = loop.z0(x0, c0, rig.p())
+    N = loop.noise(n_periods * loop.period, 3)
+    t0 = time.perf_counter()
+    fn = loop.horizon(n_periods)
+    Y = fn(z0, R, W, rig.p(), N)[1]
+    first = time.perf_counter() - t0
+    warm = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        Y = fn(z0, R, W, rig.p(), N)[1]
+        warm.append(time.perf_counter() - t0)
+    duration = n_periods / FS
+    return {
+        "first_s": first,
+        "warm_s": min(warm),
+        "compile_s": max(first - min(warm), 0.0),
+        "realtime_factor": duration / min(warm),
+        "F": np.array(Y)[loop.config.output_index("F"), ::up],
+    }
 
 
 def _toolkit(
@@ -180,7 +213,8 @@ def _scipy(rig: VirtualRig, fc: ForceController, model: Any, scn: dict[str, Any]
 
 def run(quick: bool) -> dict[str, Any]:
     """Run the toolkit and scipy loops side by side (see the module docstring)."""
-    rig = VirtualRig(paper_parameters())
+    realistic = VirtualRig(paper_parameters())
+    rig = VirtualRig.ideal(paper_parameters())  # scipy's Python loop models the ideal preset
     duration = 5.0 if quick else 60.0
     scipy_duration = 2.0 if quick else duration
     t0 = time.perf_counter()
@@ -190,18 +224,23 @@ def run(quick: bool) -> dict[str, Any]:
     scn = _scenario(rig, duration)
     settings = SimulationSettings(fs=FS, jit=True)
     tk = _toolkit(rig, fc, scn, settings)
+    real = _rig_loop(realistic, fc, scn, True, settings.max_step)
     variants = {}
     for step in (2.5e-4, 5e-4):
-        v = _toolkit(rig, fc, scn, dataclasses.replace(settings, max_step=step))
+        v = _rig_loop(realistic, fc, scn, True, step)
         variants[f"max_step_{step:g}_s"] = v["realtime_factor"]
-        variants[f"max_step_{step:g}_s_max_dF_N"] = float(np.max(np.abs(v["F"] - tk["F"])))
+        variants[f"max_step_{step:g}_s_max_dF_N"] = float(np.max(np.abs(v["F"] - real["F"])))
     n_sp = round(scipy_duration * FS)
     sp = _scipy(rig, fc, model, scn, n_sp)
     speedup = sp["per_sim_second_s"] / (tk["warm_s"] / duration)
     diff = np.abs(tk["F"][:n_sp] - sp["F"])
     print(f"closed loop, PI + PGNN, {duration:g} s at {FS:g} Hz control (PGNN trained in {train_s:.1f} s, not timed)")
     print(
-        f"  toolkit (CasADi JIT, RK4 0.125 ms): compile {tk['compile_s']:.2f} s, warm run "
+        f"  toolkit, realistic rig (CasADi JIT, RK4 0.125 ms, 1 kHz sensors, I/O chain): compile "
+        f"{real['compile_s']:.2f} s, warm run {real['warm_s'] * 1e3:.1f} ms -> {real['realtime_factor']:.0f}x real time"
+    )
+    print(
+        f"  toolkit, ideal preset (CasADi JIT, RK4 0.125 ms): compile {tk['compile_s']:.2f} s, warm run "
         f"{tk['warm_s'] * 1e3:.1f} ms -> {tk['realtime_factor']:.0f}x real time"
     )
     for k, v in variants.items():
@@ -220,9 +259,10 @@ def run(quick: bool) -> dict[str, Any]:
     )
     print("  goals: >= 1000x real time, >= 100x scipy (reported, not asserted)")
     return {
-        "realtime_factor": tk["realtime_factor"],
+        "realtime_factor": real["realtime_factor"],
+        "realtime_factor_ideal": tk["realtime_factor"],
         "speedup_vs_scipy": speedup,
-        "compile_s": tk["compile_s"],
+        "compile_s": real["compile_s"],
         "toolkit_warm_s": tk["warm_s"],
         "scipy_wall_s": sp["wall_s"],
         "scipy_simulated_s": scipy_duration,
