@@ -164,9 +164,14 @@ def test_scl_parses_after_documented_conversion():
     head = scl.splitlines()[:3]
     assert head == ['FUNCTION_BLOCK "FB_PGNN_FF"', "{ S7_Optimized_Access := 'TRUE' }", "VERSION : 0.1"]
     assert "BEGIN" in scl and "REGION Physics layer" in scl and "#u_phy_pct := #PHY_GAIN[1]" in scl
-    assert "VAR CONSTANT" not in scl  # constants as static VAR with start values
+    # scalar constants are constants; the arrays (TIA has no ARRAY constants) are hidden from HMI/OPC UA
+    const = scl.split("VAR CONSTANT\n", 1)[1].split("END_VAR", 1)[0]
+    assert "U_MAX_PCT : LREAL := 3.0E+01;" in const and "ARRAY" not in const
+    assert "W1 { ExternalAccessible := 'False'; ExternalVisible := 'False'; ExternalWritable := 'False'" in scl
+    assert "#status := #status OR WORD#16#0001;" in scl and "status : WORD;" in scl
     assert error_nodes(scl) != []  # raw SCL is not IEC ST ...
     assert error_nodes(scl_to_st(scl)) == []  # ... the converted text is
+    assert "{" not in scl_to_st(scl).split("BEGIN")[0]
 
 
 def _pi_reference(e, u_ff, integ, g: PIGains):

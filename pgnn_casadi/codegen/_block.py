@@ -66,13 +66,14 @@ FINITE_MAX = 1.0e30
 #: tanh is evaluated as ``1 - 2 / (EXP(2 x) + 1)`` with ``x`` clamped to ``[-20, 20]``.
 TANH_CLAMP = 20.0
 
-#: Status bits of the guard (added up in the ``status`` output).
+#: Status bits of the guard (OR-ed into the ``status`` WORD; C returns them as an ``int``).
 STATUS_CODES: dict[int, str] = {
     0: "normal: physics layer + network, no limit active",
     1: "an input was outside its admissible range and was clamped",
     2: "the output was saturated at U_MIN or U_MAX",
     4: "network correction rejected (non-finite or |u_nn| > NN_LIMIT): output = physics layer",
     8: "an input was NaN/Inf/|x|>1e30: last valid value held, physics layer only (always with 4)",
+    32: "C only: the CasADi function returned an error code (never for this generated code): output held",
 }
 
 
@@ -156,7 +157,7 @@ class Port:
     unit: str
     si_factor: float
     description: str
-    kind: str = "real"  # "real" | "bool" | "int"
+    kind: str = "real"  # "real" | "bool" | "word"
 
 
 #: Input ranges of a block whose model carries no training record (the paper's rig: p_S = 55 bar).
@@ -338,7 +339,7 @@ class Block:
             Port("u_ff_pct", "%", 1.0, "feedforward valve opening u_ff (saturated, fed back)"),
             Port("u_phy_pct", "%", 1.0, "physics-layer part u_phy"),
             Port("u_nn_pct", "%", 1.0, "network correction u_nn"),
-            Port("status", "1", 1.0, "guard status bits (see STATUS_CODES)", kind="int"),
+            Port("status", "1", 1.0, "guard status bits, OR-ed (see STATUS_CODES)", kind="word"),
         )
         if spec.recurrent:
             regressor = (
@@ -432,6 +433,11 @@ class Block:
         """Number of guarded real inputs (1 for recurrent blocks, 2 for the benchmark NN)."""
         return int(self.in_min.size)
 
+    @staticmethod
+    def iec_type(port: Port, precision: Precision) -> str:
+        """IEC 61131-3 type of ``port`` in the generated code (``LREAL``/``REAL``, ``BOOL``, ``WORD``)."""
+        return {"real": precision.st_type, "bool": "BOOL", "word": "WORD"}[port.kind]
+
     def zero_state_value(self) -> np.ndarray:
         """Start value of the 'last valid input' memory: 0 clamped into the admissible range."""
         return np.clip(np.zeros(self.n_external), self.in_min, self.in_max)
@@ -465,7 +471,7 @@ class Block:
         first = np.asarray(next(iter(inputs.values())))
         L, N = first.shape
         st = self.initial_state(L) if state is None else {k: np.array(v, copy=True) for k, v in state.items()}
-        out = {p.name: np.zeros((L, N), dtype=int if p.kind == "int" else float) for p in self.outputs}
+        out = {p.name: np.zeros((L, N), dtype=int if p.kind == "word" else float) for p in self.outputs}
         out["u_pre"] = np.zeros((L, N))
         out["phi"] = np.zeros((L, N, self.n_regressor))
         for k in range(N):

@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -42,7 +43,15 @@ from ..errors import ExportError
 from ..feedforward import Activation
 from ._block import FINITE_MAX, Block
 
-__all__ = ["CReal", "CSources", "compile_shared", "generate_c", "step_function_eng"]
+__all__ = [
+    "STRICT_CFLAGS",
+    "CReal",
+    "CSources",
+    "compile_shared",
+    "generate_c",
+    "silence_unused_parameters",
+    "step_function_eng",
+]
 
 
 class CReal(enum.Enum):
@@ -114,6 +123,50 @@ def _lit(v: float) -> str:
     return repr(float(v))
 
 
+_FUNC_HEAD = re.compile(r"^(?:CASADI_SYMBOL_EXPORT\s+)?(?:static\s+)?[A-Za-z_][\w\s\*]*?\b\w+\(([^()]*)\)\s*\{", re.M)
+
+
+def silence_unused_parameters(c_text: str) -> str:
+    r"""Insert ``(void)name;`` for every parameter a function definition of ``c_text`` never uses.
+
+    CasADi's generated C passes ``iw``, ``w`` and ``mem`` to functions that do not need them, which
+    ``-Wextra -Werror`` (unused parameter) refuses. Function bodies are found by brace matching from
+    the definition's opening brace (CasADi's code has no braces in strings or comments).
+
+    Examples
+    --------
+    >>> print(silence_unused_parameters("int f(int a, int* b) {\n  return a;\n}\n"))
+    int f(int a, int* b) {
+      (void)b;
+      return a;
+    }
+    <BLANKLINE>
+    """
+    out: list[str] = []
+    pos = 0
+    for m in _FUNC_HEAD.finditer(c_text):
+        if m.start() < pos:
+            continue
+        params = [q.strip() for q in m.group(1).split(",") if q.strip() and q.strip() != "void"]
+        names = [re.findall(r"\w+", q)[-1] for q in params]
+        depth, i = 0, m.end() - 1
+        while True:
+            ch = c_text[i]
+            depth += ch == "{"
+            depth -= ch == "}"
+            if depth == 0:
+                break
+            i += 1
+        body = c_text[m.end() : i]
+        unused = [nm for nm in names if not re.search(rf"\b{nm}\b", body)]
+        out.append(c_text[pos : m.end()])
+        if unused:
+            out.append("\n  " + " ".join(f"(void){nm};" for nm in unused))
+        pos = m.end()
+    out.append(c_text[pos:])
+    return "".join(out)
+
+
 def _wrapper(block: Block, f: ca.Function, name: str, T: str) -> tuple[str, str]:
     """(declarations for the header, definitions for the .c file) of the stateful wrapper."""
     fabs = "fabs"
@@ -152,8 +205,8 @@ void {name}_init({name}_state* s, {T} pL0_bar, {T} u0_pct) {{
 }}
 
 int {name}_step({name}_state* s, {T} pL_next_bar, {T}* u_ff_pct, {T}* u_phy_pct, {T}* u_nn_pct) {{
-  int status = 0;
-  {T} p, u, pl[4], up, out[3];
+  int status = 0, bad = 0;
+  {T} p, u, pl[4], up, out[3] = {{0, 0, 0}};
   const {T}* arg[{f.sz_arg() + 1}];
   {T}* res[{f.sz_res() + 1}];
   casadi_int iw[{f.sz_iw() + 1}];
@@ -165,18 +218,18 @@ int {name}_step({name}_state* s, {T} pL_next_bar, {T}* u_ff_pct, {T}* u_phy_pct,
     else if (p < ({T}){_lit(block.in_min[0])}) {{ p = ({T}){_lit(block.in_min[0])}; status = 1; }}
   }} else {{
     p = s->pL_hist_bar[0]; /* hold the last valid reference */
-    status = 12;           /* 8: invalid input, 4: physics layer only */
+    status = 12; bad = 1;  /* 8: invalid input, 4: physics layer only */
   }}
   pl[0] = p; pl[1] = s->pL_hist_bar[0]; pl[2] = s->pL_hist_bar[1]; pl[3] = s->pL_hist_bar[2];
   up = s->u_prev_pct;
   arg[0] = pl; arg[1] = &up;
   res[0] = out; res[1] = out + 1; res[2] = out + 2;
-  {name}(arg, res, iw, w, 0);
-  if (status >= 8) u = out[1];
+  if ({name}(arg, res, iw, w, 0) != 0) {{ u = up; status |= 32; }} /* never for this code: hold */
+  else if (bad) u = out[1];
   else if ({fabs}(out[2]) <= ({T}){_lit(block.nn_limit)}) u = out[1] + out[2];
-  else {{ u = out[1]; status += 4; }}
-  if (u > ({T}){_lit(block.u_max)}) {{ u = ({T}){_lit(block.u_max)}; status += 2; }}
-  else if (u < ({T}){_lit(block.u_min)}) {{ u = ({T}){_lit(block.u_min)}; status += 2; }}
+  else {{ u = out[1]; status |= 4; }}
+  if (u > ({T}){_lit(block.u_max)}) {{ u = ({T}){_lit(block.u_max)}; status |= 2; }}
+  else if (u < ({T}){_lit(block.u_min)}) {{ u = ({T}){_lit(block.u_min)}; status |= 2; }}
   s->pL_hist_bar[2] = s->pL_hist_bar[1];
   s->pL_hist_bar[1] = s->pL_hist_bar[0];
   s->pL_hist_bar[0] = p;
@@ -222,13 +275,14 @@ void {name}_init({name}_state* s) {{
 
 int {name}_step({name}_state* s, {args_decl}, {T}* u_ff_pct, {T}* u_phy_pct, {T}* u_nn_pct) {{
   int status = 0, clamped = 0, bad = 0, i;
-  {T} phi[{n}] = {{{", ".join(names)}}};
-  {T} u, out[3];
+  {T} phi[{n}];
+  {T} u, out[3] = {{0, 0, 0}};
   const {T}* arg[{f.sz_arg() + 1}];
   {T}* res[{f.sz_res() + 1}];
   casadi_int iw[{f.sz_iw() + 1}];
   {T} w[{f.sz_w() + 1}];
   if (!s->initialised) {name}_init(s);
+{chr(10).join(f"  phi[{i}] = {nm};" for i, nm in enumerate(names))}
   for (i = 0; i < {n}; ++i) {{
     if ({name}_finite(phi[i])) {{
       if (phi[i] > {name}_in_max[i]) {{ phi[i] = {name}_in_max[i]; clamped = 1; }}
@@ -239,16 +293,16 @@ int {name}_step({name}_state* s, {args_decl}, {T}* u_ff_pct, {T}* u_phy_pct, {T}
       bad = 1;
     }}
   }}
-  if (clamped) status = 1;
-  if (bad) status += 12;
+  if (clamped) status |= 1;
+  if (bad) status |= 12;
   for (i = 0; i < {n}; ++i) arg[i] = phi + i;
   res[0] = out; res[1] = out + 1; res[2] = out + 2;
-  {name}(arg, res, iw, w, 0);
-  if (status >= 8) u = out[1];
+  if ({name}(arg, res, iw, w, 0) != 0) {{ u = ({T})0; status |= 32; }} /* never for this code */
+  else if (bad) u = out[1];
   else if ({fabs}(out[2]) <= ({T}){_lit(block.nn_limit)}) u = out[1] + out[2];
-  else {{ u = out[1]; status += 4; }}
-  if (u > ({T}){_lit(block.u_max)}) {{ u = ({T}){_lit(block.u_max)}; status += 2; }}
-  else if (u < ({T}){_lit(block.u_min)}) {{ u = ({T}){_lit(block.u_min)}; status += 2; }}
+  else {{ u = out[1]; status |= 4; }}
+  if (u > ({T}){_lit(block.u_max)}) {{ u = ({T}){_lit(block.u_max)}; status |= 2; }}
+  else if (u < ({T}){_lit(block.u_min)}) {{ u = ({T}){_lit(block.u_min)}; status |= 2; }}
   *u_ff_pct = u; *u_phy_pct = out[1]; *u_nn_pct = out[2];
   return status;
 }}
@@ -280,22 +334,34 @@ def generate_c(block: Block, *, real: CReal) -> CSources:
         f"(CasADi {ca.__version__}), {real.value} */\n"
         f"#define CASADI_CODEGEN_PREFIX\n#define CODEGEN_PREFIX {name}_\n"
     )
-    c_text = prefix + c_text + decl + body
+    c_text = silence_unused_parameters(prefix + c_text + decl + body)
     return CSources(name=name, real=real, files={f"{name}.c": c_text, f"{name}.h": h_text})
 
 
-def compile_shared(c_file: str | os.PathLike[str], out: str | os.PathLike[str], *, extra: tuple[str, ...] = ()) -> Path:
-    """Compile one generated ``.c`` file into a shared library with gcc (``-O2 -std=c99``).
+#: Flags every generated C file compiles warning-free with (gcc and clang).
+STRICT_CFLAGS: tuple[str, ...] = ("-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror")
+
+
+def compile_shared(
+    c_file: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    extra: tuple[str, ...] = (),
+    cc: str | None = None,
+) -> Path:
+    """Compile one generated ``.c`` file into a shared library (``-O2`` and :data:`STRICT_CFLAGS`).
+
+    ``cc`` is the compiler (default ``$CC`` or ``gcc``).
 
     Raises
     ------
     ExportError
         If no C compiler is found or compilation fails (the compiler's message is included).
     """
-    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    if cc is None:
-        raise ExportError("no C compiler found (set CC or install gcc) to compile the generated C")
-    cmd = [cc, "-O2", "-std=c99", "-fPIC", "-shared", "-Wall", "-o", str(out), str(c_file), "-lm", *extra]
+    exe = shutil.which(cc or os.environ.get("CC", "gcc")) or (None if cc else shutil.which("cc"))
+    if exe is None:
+        raise ExportError(f"no C compiler {cc or 'gcc'} found (set CC or install gcc) to compile the generated C")
+    cmd = [exe, "-O2", *STRICT_CFLAGS, "-fPIC", "-shared", "-o", str(out), str(c_file), "-lm", *extra]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
         raise ExportError(f"compiling {c_file} failed:\n{proc.stderr[-2000:]}")

@@ -40,11 +40,12 @@ __all__ = ["PLCOPEN_NS", "plcopen_to_st", "plcopen_xml", "validate_plcopen"]
 
 PLCOPEN_NS = "http://www.plcopen.org/xml/tc6_0201"
 XHTML_NS = "http://www.w3.org/1999/xhtml"
-_ELEMENTARY = ("REAL", "LREAL", "INT", "DINT", "BOOL")
+_ELEMENTARY = ("REAL", "LREAL", "INT", "DINT", "BOOL", "WORD")
 _SECTION_TAG = {
     "input": "inputVars",
     "output": "outputVars",
     "static": "localVars",
+    "work": "localVars",
     "constant": "localVars",
     "temp": "tempVars",
 }

@@ -6,10 +6,19 @@ ST (CODESYS, TwinCAT, any IEC 61131-3 system), as Siemens SCL external source
 ``@`` sigil that the renderer drops (ST) or turns into ``#`` (SCL).
 
 * :func:`feedforward_pou` -- the ``FUNCTION_BLOCK`` of a :class:`~._block.Block`: history,
-  input and output saturation, NaN/range guard with physics fallback and ``status``, tanh from
-  ``EXP`` with a clamp, weights as named arrays walked by ``FOR`` loops; REAL or LREAL.
+  input and output saturation, NaN/range guard and the ``status`` WORD, tanh from ``EXP`` with a
+  clamp, weights as named constant arrays walked by ``FOR`` loops over layers of two or more
+  units; REAL or LREAL.
 * :func:`test_program_pou` -- a ``PROGRAM`` that replays the manifest's test vectors through the
   block in one scan and counts mismatches.
+
+Everything generated stays inside a portable subset of IEC 61131-3 that MATIEC (the compiler of
+Beremiz and OpenPLC), CODESYS, TwinCAT and TIA Portal share (:func:`check_portable` enforces the
+parts a generator could get wrong): arrays only in ``VAR`` / ``VAR CONSTANT`` (MATIEC cannot
+translate an array in ``VAR_TEMP``), no ``FOR`` loop that runs fewer than two times (one MATIEC
+runs ``FOR i := 1 TO 1`` zero times), no unused variable, bit sets as ``WORD`` combined with ``OR``
+and typed literals (``WORD#16#0004``), NaN made by ``SQRT`` of a negative number rather than by
+``0.0 / 0.0``.
 * :func:`sx_function_pou` -- a ``FUNCTION_BLOCK`` transcribing the instruction list of any CasADi
   SX Function (``n_instructions``, ``instruction_id/input/output/constant``), e.g. the PI step of
   :class:`pgnn_casadi.sim.DiscretePI`.
@@ -28,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import re
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
@@ -36,15 +46,19 @@ from ..errors import ExportError
 from ._block import FINITE_MAX, STATUS_CODES, TANH_CLAMP, Block, Precision, real_literal
 
 __all__ = [
+    "ELEMENTARY_TYPES",
+    "SCL_CONSTANT_ARRAY_ATTRIBUTES",
     "Dialect",
     "PouSource",
     "VarDecl",
+    "check_portable",
     "feedforward_pou",
     "render",
     "render_body",
     "render_st",
     "sx_function_pou",
     "test_program_pou",
+    "word_literal",
 ]
 
 #: Words that cannot be used as identifiers in generated code.
@@ -83,9 +97,11 @@ class VarDecl:
 class PouSource:
     """A program organisation unit before rendering.
 
-    ``sections`` maps ``input``, ``output``, ``static``, ``constant``, ``temp`` to declarations;
+    ``sections`` maps ``input``, ``output``, ``static`` (state), ``work`` (work arrays, also ``VAR``),
+    ``constant``, ``temp`` (scalars only) to declarations;
     ``body`` holds statement lines (``@`` marks local variables, ``("REGION", title)`` and
-    ``("END_REGION",)`` tuples mark regions); ``kind`` is ``FUNCTION_BLOCK`` or ``PROGRAM``.
+    ``("END_REGION",)`` tuples mark regions); ``kind`` is ``FUNCTION_BLOCK`` or ``PROGRAM``;
+    ``scl_name`` is the block's name in SCL when it differs (the replay program).
     """
 
     name: str
@@ -94,6 +110,7 @@ class PouSource:
     header: tuple[str, ...]
     sections: tuple[tuple[str, tuple[VarDecl, ...]], ...]
     body: tuple[object, ...]
+    scl_name: str | None = None
 
     def declarations(self, section: str) -> tuple[VarDecl, ...]:
         """Declarations of one section (empty if absent)."""
@@ -108,9 +125,33 @@ _SECTION_KEYWORD = {
     "input": "VAR_INPUT",
     "output": "VAR_OUTPUT",
     "static": "VAR",
+    "work": "VAR",
     "constant": "VAR CONSTANT",
     "temp": "VAR_TEMP",
 }
+
+#: Elementary types of the generated code (anything else is a function-block type).
+ELEMENTARY_TYPES = ("REAL", "LREAL", "INT", "DINT", "BOOL", "WORD")
+
+#: TIA Portal attributes of the model's constant arrays in SCL (TIA has no ARRAY constants): hidden
+#: from and not writable by HMI, OPC UA and web server, no set-point.
+SCL_CONSTANT_ARRAY_ATTRIBUTES = (
+    "{ ExternalAccessible := 'False'; ExternalVisible := 'False'; ExternalWritable := 'False'; S7_SetPoint := 'False' }"
+)
+
+
+def word_literal(value: int) -> str:
+    """A typed IEC 61131-3 ``WORD`` literal (``WORD#16#000C``), accepted by ST compilers and SCL alike.
+
+    Examples
+    --------
+    >>> word_literal(12)
+    'WORD#16#000C'
+    """
+    v = int(value)
+    if not 0 <= v <= 0xFFFF:
+        raise ExportError(f"status value {v} does not fit a WORD")
+    return f"WORD#16#{v:04X}"
 
 
 def _fmt_value(v: object, base: str, precision: Precision) -> str:
@@ -118,13 +159,15 @@ def _fmt_value(v: object, base: str, precision: Precision) -> str:
         return "TRUE" if bool(v) else "FALSE"
     if base in ("INT", "DINT"):
         return str(int(v))
+    if base == "WORD":
+        return word_literal(int(v))
     p = Precision.REAL if base == "REAL" else Precision.LREAL if base == "LREAL" else precision
     return real_literal(float(v), p)
 
 
 def _type_text(d: VarDecl, dialect: Dialect) -> str:
     base = d.type
-    if dialect is Dialect.SCL and base not in ("REAL", "LREAL", "INT", "DINT", "BOOL"):
+    if dialect is Dialect.SCL and base not in ELEMENTARY_TYPES:
         base = f'"{base}"'
     if not d.dims:
         return base
@@ -132,8 +175,8 @@ def _type_text(d: VarDecl, dialect: Dialect) -> str:
     return f"ARRAY[{rng}] OF {base}"
 
 
-def _decl_lines(d: VarDecl, dialect: Dialect, precision: Precision, indent: str) -> list[str]:
-    head = f"{indent}{d.name} : {_type_text(d, dialect)}"
+def _decl_lines(d: VarDecl, dialect: Dialect, precision: Precision, indent: str, attributes: str = "") -> list[str]:
+    head = f"{indent}{d.name}{' ' + attributes if attributes else ''} : {_type_text(d, dialect)}"
     comment = f" (* {d.comment} *)" if d.comment else ""
     if d.init is None:
         return [head + ";" + comment]
@@ -192,12 +235,19 @@ def render_body(pou: PouSource, dialect: Dialect, *, indent: str = "") -> str:
 
 
 def render(pou: PouSource, dialect: Dialect) -> str:
-    """Complete source text of ``pou`` (plain ST or SCL external source)."""
+    """Complete source text of ``pou`` (plain ST or SCL external source).
+
+    SCL differences: the block name is quoted (``pou.scl_name`` if set: TIA has no ``PROGRAM``, the
+    replay program becomes a ``FUNCTION_BLOCK`` called from an OB), the optimized-access pragma and
+    ``VERSION``, ``BEGIN``, ``REGION`` blocks, ``#`` before local tags, scalar constants in ``VAR
+    CONSTANT`` and constant arrays (which TIA does not accept as constants) as static tags with
+    :data:`SCL_CONSTANT_ARRAY_ATTRIBUTES`, never written by the code.
+    """
     lines: list[str] = []
     kind = pou.kind
     if dialect is Dialect.SCL:
-        kind = "FUNCTION_BLOCK"  # TIA has no PROGRAM: the replay block is an FB called from an OB
-        lines.append(f'FUNCTION_BLOCK "{pou.name}"')
+        kind = "FUNCTION_BLOCK"
+        lines.append(f'FUNCTION_BLOCK "{pou.scl_name or pou.name}"')
         lines.append("{ S7_Optimized_Access := 'TRUE' }")
         lines.append("VERSION : 0.1")
     else:
@@ -207,10 +257,20 @@ def render(pou: PouSource, dialect: Dialect) -> str:
         if not decls:
             continue
         if dialect is Dialect.SCL and section == "constant":
-            # constant arrays are not accepted by every TIA version: static VAR with start values
-            lines.append("VAR (* constants of the model: start values, never written *)")
-        else:
-            lines.append(_SECTION_KEYWORD[section])
+            scalars = [d for d in decls if not d.dims]
+            arrays = [d for d in decls if d.dims]
+            if scalars:
+                lines.append("VAR CONSTANT")
+                for d in scalars:
+                    lines.extend(_decl_lines(d, dialect, pou.precision, "    "))
+                lines.append("END_VAR")
+            if arrays:
+                lines.append("VAR (* constant arrays of the model: never written, hidden from HMI / OPC UA *)")
+                for d in arrays:
+                    lines.extend(_decl_lines(d, dialect, pou.precision, "    ", SCL_CONSTANT_ARRAY_ATTRIBUTES))
+                lines.append("END_VAR")
+            continue
+        lines.append(_SECTION_KEYWORD[section])
         for d in decls:
             lines.extend(_decl_lines(d, dialect, pou.precision, "    "))
         lines.append("END_VAR")
@@ -228,6 +288,33 @@ def render_st(pou: PouSource) -> str:
     return render(pou, Dialect.ST)
 
 
+def check_portable(pou: PouSource) -> None:
+    """Refuse a POU outside the portable subset (see the PLC code guide): every declared variable
+    is used, no array in ``VAR_TEMP``, no ``FOR`` loop that runs fewer than two times.
+
+    Raises
+    ------
+    ExportError
+        Naming the variable or loop (a generator bug, never the user's input).
+    """
+    text = "\n".join(str(x) for x in pou.body if not isinstance(x, tuple))
+    text = re.sub(r"\(\*.*?\*\)", "", text)
+    used = {m.upper() for m in re.findall(r"[A-Za-z_]\w*", text)}
+    for section, decls in pou.sections:
+        for d in decls:
+            if section == "temp" and d.dims:
+                raise ExportError(f"{pou.name}.{d.name}: an ARRAY in VAR_TEMP (MATIEC cannot translate it)")
+            if section not in ("input", "output") and d.name.upper() not in used:
+                raise ExportError(f"{pou.name}.{d.name} is declared but never used")
+    for lo, hi in re.findall(r"\bFOR\s+@?\w+\s*:=\s*(-?\d+)\s+TO\s+(-?\d+)\s+DO", text):
+        if int(hi) - int(lo) < 1:
+            raise ExportError(f"{pou.name}: FOR loop {lo} TO {hi} runs fewer than two times (write it out)")
+    for m in re.finditer(r"\bFOR\s+@?\w+\s*:=\s*[^;]*?\bTO\s+([A-Za-z_]\w*)\s+DO", text):
+        decl = next((d for _, ds in pou.sections for d in ds if d.name == m.group(1)), None)
+        if decl is None or not isinstance(decl.init, int) or decl.init < 2:
+            raise ExportError(f"{pou.name}: FOR loop bound {m.group(1)} is not a constant of at least 2")
+
+
 # ------------------------------------------------------------------------------ feedforward block
 def _clamp_lines(var: str, lo: str, hi: str, *, flag: str | None = None) -> list[str]:
     add = f" {flag}" if flag else ""
@@ -240,29 +327,49 @@ def _clamp_lines(var: str, lo: str, hi: str, *, flag: str | None = None) -> list
     ]
 
 
-def _layer_lines(block: Block, precision: Precision) -> list[object]:
+def _indent(lines: list[object], n: int = 1) -> list[object]:
+    return [("    " * n + s) if isinstance(s, str) else s for s in lines]
+
+
+def _repeat(var: str, count: int, body: Callable[[str], list[object]]) -> list[object]:
+    """``FOR var := 1 TO count`` around ``body(var)``, or the body written out for each index when the
+    loop would run fewer than two times (a ``FOR`` with equal bounds runs zero times on one MATIEC)."""
+    if count >= 2:
+        return [f"FOR {var} := 1 TO {count} DO", *_indent(body(var)), "END_FOR;"]
+    return [line for k in range(1, count + 1) for line in body(str(k))]
+
+
+def _set_bits(value: int, comment: str) -> str:
+    return f"@status := @status OR {word_literal(value)}; (* {comment} *)"
+
+
+def _layer_lines(block: Block) -> list[object]:
+    """The network on ``@z0``: hidden layers into the work arrays ``@h1..``, the one-unit output layer
+    into ``@acc`` (straight-line code where a loop would run once)."""
     lines: list[object] = []
     src = "@z0"
-    for li, layer in enumerate(block.spec.layers, start=1):
+    layers = block.spec.layers
+    for li, layer in enumerate(layers, start=1):
         n_out, n_in = layer.W.shape
         act = layer.activation.value
+        last = li == len(layers)
         lines.append(("REGION", f"Layer {li}: {n_in} -> {n_out}, {act}"))
-        lines += [
-            f"FOR @i := 1 TO {n_out} DO",
-            f"    @acc := B{li}[@i];",
-            f"    FOR @j := 1 TO {n_in} DO",
-            f"        @acc := @acc + W{li}[@i, @j] * {src}[@j];",
-            "    END_FOR;",
-        ]
-        if act == "tanh":
-            lines += ["    (* tanh(acc) = 1 - 2 / (EXP(2 acc) + 1); the clamp keeps EXP finite in REAL *)"]
-            lines += ["    " + s for s in _clamp_lines("@acc", "-TANH_CLAMP", "TANH_CLAMP")]
-            lines += [f"    @h{li}[@i] := 1.0 - 2.0 / (EXP(2.0 * @acc) + 1.0);"]
-        elif act == "relu":
-            lines += ["    IF @acc < 0.0 THEN", "        @acc := 0.0;", "    END_IF;", f"    @h{li}[@i] := @acc;"]
-        else:
-            lines += [f"    @h{li}[@i] := @acc;"]
-        lines += ["END_FOR;", ("END_REGION",)]
+
+        def unit(i: str, li: int = li, n_in: int = n_in, src: str = src, act: str = act, last: bool = last) -> list:
+            out: list[object] = [f"@acc := B{li}[{i}];"]
+            out += _repeat("@j", n_in, lambda j: [f"@acc := @acc + W{li}[{i}, {j}] * {src}[{j}];"])
+            if act == "tanh":
+                out += ["(* tanh(acc) = 1 - 2 / (EXP(2 acc) + 1); the clamp keeps EXP finite in REAL *)"]
+                out += _clamp_lines("@acc", "-TANH_CLAMP", "TANH_CLAMP")
+                out += ["@acc := 1.0 - 2.0 / (EXP(2.0 * @acc) + 1.0);"]
+            elif act == "relu":
+                out += ["IF @acc < 0.0 THEN", "    @acc := 0.0;", "END_IF;"]
+            if not last:
+                out += [f"@h{li}[{i}] := @acc;"]
+            return out
+
+        lines += _repeat("@i", n_out, unit)
+        lines.append(("END_REGION",))
         src = f"@h{li}"
     return lines
 
@@ -272,7 +379,12 @@ def _const(name: str, value: object, t: str, comment: str = "", dims: tuple = ()
 
 
 def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
-    """The guarded, stateful ``FUNCTION_BLOCK`` of ``block`` (see :mod:`._block` for semantics)."""
+    """The guarded, stateful ``FUNCTION_BLOCK`` of ``block`` (see :mod:`._block` for semantics).
+
+    Written in the portable subset (:func:`check_portable`; the PLC code guide lists it): work
+    arrays in ``VAR`` (MATIEC cannot translate arrays in ``VAR_TEMP``), ``FOR`` loops only over
+    layers of two or more units, ``status`` a ``WORD`` of OR-ed bits.
+    """
     T = precision.st_type
     spec = block.spec
     n = block.n_regressor
@@ -280,27 +392,27 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
         f"{block.fb_name}: {spec.kind.value} feedforward generated by pgnn-casadi",
         f"Sampling period Ts = {spec.Ts:g} s: call once per period. Precision {T}.",
         "Units at the interface: "
-        + ", ".join(f"{p.name} [{p.unit}]" for p in block.inputs + block.outputs if p.kind != "bool"),
-        "status bits: " + "; ".join(f"{k} = {v}" for k, v in STATUS_CODES.items() if k),
+        + ", ".join(f"{p.name} [{p.unit}]" for p in block.inputs + block.outputs if p.kind == "real"),
+        "status (WORD) bits: " + "; ".join(f"16#{k:04X} = {v}" for k, v in STATUS_CODES.items() if k),
         "Weights are the trained values; arrays are row-major: W[i, j] = weight from input j to unit i.",
     )
     inputs = tuple(
         VarDecl(
             p.name,
-            "BOOL" if p.kind == "bool" else T,
+            block.iec_type(p, precision),
             (),
             None,
-            f"{p.description} [{p.unit}]" if p.kind != "bool" else p.description,
+            f"{p.description} [{p.unit}]" if p.kind == "real" else p.description,
         )
         for p in block.inputs
     )
     outputs = tuple(
         VarDecl(
             p.name,
-            "INT" if p.kind == "int" else T,
+            block.iec_type(p, precision),
             (),
             None,
-            f"{p.description} [{p.unit}]" if p.kind != "int" else p.description,
+            f"{p.description} [{p.unit}]" if p.kind == "real" else p.description,
         )
         for p in block.outputs
     )
@@ -308,9 +420,10 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
     consts: list[VarDecl] = [
         _const("U_MIN_PCT", block.u_min, T, "output saturation, low [%]"),
         _const("U_MAX_PCT", block.u_max, T, "output saturation, high [%]"),
-        _const("NN_LIMIT_PCT", block.nn_limit, T, "largest accepted |u_nn| [%]"),
         _const("FINITE_MAX", FINITE_MAX, T, "inputs beyond this (and NaN, Inf) are invalid"),
     ]
+    if block.has_nn:
+        consts.append(_const("NN_LIMIT_PCT", block.nn_limit, T, "largest accepted |u_nn| [%]"))
     if block.recurrent:
         consts += [
             _const("PL_MIN_BAR", float(block.in_min[0]), T, "admissible pL_next_bar, low [bar]"),
@@ -347,8 +460,9 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
             _const(
                 "IN_SCALE", block.in_scale.tolist(), T, "network input scale (z = (phi - OFFSET) / SCALE)", ((1, n),)
             ),
-            _const("TANH_CLAMP", TANH_CLAMP, T, "tanh(+-20) = +-1 to 1e-17"),
         ]
+        if any(ly.activation.value == "tanh" for ly in spec.layers):
+            consts.append(_const("TANH_CLAMP", TANH_CLAMP, T, "tanh(+-20) = +-1 to 1e-17"))
         for li, layer in enumerate(spec.layers, start=1):
             n_out, n_in = layer.W.shape
             consts.append(_const(f"W{li}", layer.W.ravel().tolist(), T, f"layer {li} weights", ((1, n_out), (1, n_in))))
@@ -374,17 +488,24 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
                 "last valid inputs (held when an input is invalid)",
             )
         ]
-    temp: list[VarDecl] = [
-        VarDecl("phi", T, ((1, n),), None, f"regressor: {units}"),
-        VarDecl("i", "INT"),
-        VarDecl("bad", "BOOL"),
-        VarDecl("clamped", "BOOL"),
-    ]
+    work: list[VarDecl] = [VarDecl("phi", T, ((1, n),), None, f"regressor: {units}")]
+    if block.has_nn:
+        work.append(VarDecl("z0", T, ((1, n),), None, "scaled network inputs"))
+        work += [
+            VarDecl(f"h{li}", T, ((1, ly.W.shape[0]),), None, f"layer {li} outputs")
+            for li, ly in enumerate(spec.layers[:-1], start=1)
+        ]
+    temp: list[VarDecl] = [VarDecl("bad", "BOOL", (), None, "an input is NaN/Inf/out of +-FINITE_MAX")]
     if block.recurrent:
         temp.append(VarDecl("p", T, (), None, "guarded pL_ref[k+1] [bar]"))
+    else:
+        temp.append(VarDecl("clamped", "BOOL", (), None, "an input was clamped"))
     if block.has_nn:
-        temp += [VarDecl("z0", T, ((1, n),), None, "scaled network inputs"), VarDecl("j", "INT"), VarDecl("acc", T)]
-        temp += [VarDecl(f"h{li}", T, ((1, ly.W.shape[0]),)) for li, ly in enumerate(spec.layers, start=1)]
+        temp.append(VarDecl("acc", T, (), None, "neuron accumulator"))
+        if any(ly.W.shape[0] >= 2 for ly in spec.layers):
+            temp.append(VarDecl("i", "INT", (), None, "unit index"))
+        if any(ly.W.shape[1] >= 2 for ly in spec.layers):
+            temp.append(VarDecl("j", "INT", (), None, "input index"))
 
     body: list[object] = []
     if block.recurrent:
@@ -397,108 +518,103 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
             "        @p := 0.0;",
             "    END_IF;",
         ]
-        body += ["    " + s for s in _clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR")]
+        body += _indent(_clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR"))
         body += [
-            "    FOR @i := 1 TO 3 DO",
-            "        @pL_hist_bar[@i] := @p;",
-            "    END_FOR;",
+            "    @pL_hist_bar[1] := @p;",
+            "    @pL_hist_bar[2] := @p;",
+            "    @pL_hist_bar[3] := @p;",
             "    IF ABS(@u0_pct) <= FINITE_MAX THEN",
             "        @u_prev_pct := @u0_pct;",
             "    ELSE",
             "        @u_prev_pct := 0.0;",
             "    END_IF;",
         ]
-        body += ["    " + s for s in _clamp_lines("@u_prev_pct", "U_MIN_PCT", "U_MAX_PCT")]
+        body += _indent(_clamp_lines("@u_prev_pct", "U_MIN_PCT", "U_MAX_PCT"))
         body += [
             "    @initialised := TRUE;",
             "END_IF;",
             ("END_REGION",),
             ("REGION", "Input guard: saturation, NaN/Inf hold"),
-            "@status := 0;",
-            "IF ABS(@pL_next_bar) <= FINITE_MAX THEN",
+            f"@status := {word_literal(0)};",
+            "@bad := NOT (ABS(@pL_next_bar) <= FINITE_MAX); (* TRUE for NaN too *)",
+            "IF @bad THEN",
+            "    @p := @pL_hist_bar[1]; (* hold the last valid reference *)",
+            "    " + _set_bits(12, "8: invalid input, 4: physics layer only"),
+            "ELSE",
             "    @p := @pL_next_bar;",
         ]
-        body += ["    " + s for s in _clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR", flag="@status := 1;")]
+        body += _indent(_clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR", flag=_set_bits(1, "input clamped")))
         body += [
-            "ELSE",
-            "    @p := @pL_hist_bar[1]; (* hold the last valid reference *)",
-            "    @status := 12; (* 8: invalid input, 4: physics layer only *)",
             "END_IF;",
             "@phi[1] := @p;",
-            "FOR @i := 1 TO 3 DO",
-            "    @phi[@i + 1] := @pL_hist_bar[@i];",
-            "END_FOR;",
+            "@phi[2] := @pL_hist_bar[1];",
+            "@phi[3] := @pL_hist_bar[2];",
+            "@phi[4] := @pL_hist_bar[3];",
             "@phi[5] := @u_prev_pct;",
             ("END_REGION",),
         ]
     else:
         body += [
             ("REGION", "Input guard: saturation, NaN/Inf hold"),
-            "@status := 0;",
+            f"@status := {word_literal(0)};",
             "@bad := FALSE;",
             "@clamped := FALSE;",
         ]
         for i, p in enumerate(block.inputs, start=1):
-            body.append(f"@phi[{i}] := @{p.name};")
-        body += [f"FOR @i := 1 TO {n} DO", "    IF ABS(@phi[@i]) <= FINITE_MAX THEN"]
-        body += ["        " + s for s in _clamp_lines("@phi[@i]", "IN_MIN[@i]", "IN_MAX[@i]", flag="@clamped := TRUE;")]
+            body += [f"IF ABS(@{p.name}) <= FINITE_MAX THEN", f"    @phi[{i}] := @{p.name};"]
+            body += _indent(_clamp_lines(f"@phi[{i}]", f"IN_MIN[{i}]", f"IN_MAX[{i}]", flag="@clamped := TRUE;"))
+            body += [
+                f"    @in_last[{i}] := @phi[{i}];",
+                "ELSE",
+                f"    @phi[{i}] := @in_last[{i}]; (* hold the last valid value *)",
+                "    @bad := TRUE;",
+                "END_IF;",
+            ]
         body += [
-            "        @in_last[@i] := @phi[@i];",
-            "    ELSE",
-            "        @phi[@i] := @in_last[@i]; (* hold the last valid value *)",
-            "        @bad := TRUE;",
-            "    END_IF;",
-            "END_FOR;",
             "IF @clamped THEN",
-            "    @status := 1;",
+            "    " + _set_bits(1, "input clamped"),
             "END_IF;",
             "IF @bad THEN",
-            "    @status := @status + 12; (* 8: invalid input, 4: physics layer only *)",
+            "    " + _set_bits(12, "8: invalid input, 4: physics layer only"),
             "END_IF;",
             ("END_REGION",),
         ]
     body.append(("REGION", "Physics layer"))
     if block.has_physics and block.recurrent:
         body += [
-            "@u_phy_pct := PHY_GAIN[1] * @phi[1] + PHY_U * @phi[5] + PHY_C;",
-            "FOR @i := 2 TO 4 DO",
-            "    @u_phy_pct := @u_phy_pct + PHY_GAIN[@i] * (@phi[@i] - @phi[@i - 1]);",
-            "END_FOR;",
+            "@u_phy_pct := PHY_GAIN[1] * @phi[1] + PHY_U * @phi[5] + PHY_C",
+            "    + PHY_GAIN[2] * (@phi[2] - @phi[1]) + PHY_GAIN[3] * (@phi[3] - @phi[2])",
+            "    + PHY_GAIN[4] * (@phi[4] - @phi[3]);",
         ]
     elif block.has_physics:
-        body += [
-            "@u_phy_pct := PHY_C;",
-            f"FOR @i := 1 TO {n} DO",
-            "    @u_phy_pct := @u_phy_pct + PHY_W[@i] * @phi[@i];",
-            "END_FOR;",
-        ]
+        terms = " + ".join(f"PHY_W[{i}] * @phi[{i}]" for i in range(1, n + 1))
+        body += [f"@u_phy_pct := PHY_C + {terms};"]
     else:
         body += ["@u_phy_pct := 0.0; (* this model has no physics layer *)"]
     body.append(("END_REGION",))
     if block.has_nn:
-        body += [
-            ("REGION", "Network input scaling"),
-            f"FOR @i := 1 TO {n} DO",
-            "    @z0[@i] := (@phi[@i] - IN_OFFSET[@i]) / IN_SCALE[@i];",
-            "END_FOR;",
-            ("END_REGION",),
-        ]
-        body += _layer_lines(block, precision)
-        body += [f"@u_nn_pct := OUT_OFFSET + OUT_SCALE * @h{len(spec.layers)}[1];"]
+        body += [("REGION", "Network input scaling")]
+        body += [f"@z0[{i}] := (@phi[{i}] - IN_OFFSET[{i}]) / IN_SCALE[{i}];" for i in range(1, n + 1)]
+        body += [("END_REGION",)]
+        body += _layer_lines(block)
+        body += ["@u_nn_pct := OUT_OFFSET + OUT_SCALE * @acc;"]
     else:
         body += ["@u_nn_pct := 0.0; (* this model has no network *)"]
-    body += [
-        ("REGION", "Output guard and saturation"),
-        "IF @status >= 8 THEN",
-        "    @u_ff_pct := @u_phy_pct;",
-        "ELSIF ABS(@u_nn_pct) <= NN_LIMIT_PCT THEN",
-        "    @u_ff_pct := @u_phy_pct + @u_nn_pct;",
-        "ELSE",
-        "    @u_ff_pct := @u_phy_pct; (* network rejected: physics layer only *)",
-        "    @status := @status + 4;",
-        "END_IF;",
-    ]
-    body += _clamp_lines("@u_ff_pct", "U_MIN_PCT", "U_MAX_PCT", flag="@status := @status + 2;")
+    body += [("REGION", "Output guard and saturation")]
+    if block.has_nn:
+        body += [
+            "IF @bad THEN",
+            "    @u_ff_pct := @u_phy_pct;",
+            "ELSIF ABS(@u_nn_pct) <= NN_LIMIT_PCT THEN",
+            "    @u_ff_pct := @u_phy_pct + @u_nn_pct;",
+            "ELSE",
+            "    @u_ff_pct := @u_phy_pct; (* network rejected: physics layer only *)",
+            "    " + _set_bits(4, "network rejected"),
+            "END_IF;",
+        ]
+    else:
+        body += ["@u_ff_pct := @u_phy_pct;"]
+    body += _clamp_lines("@u_ff_pct", "U_MIN_PCT", "U_MAX_PCT", flag=_set_bits(2, "output saturated"))
     body.append(("END_REGION",))
     if block.recurrent:
         body += [
@@ -509,7 +625,7 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
             "@u_prev_pct := @u_ff_pct;",
             ("END_REGION",),
         ]
-    return PouSource(
+    pou = PouSource(
         name=block.fb_name,
         kind="FUNCTION_BLOCK",
         precision=precision,
@@ -518,11 +634,14 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
             ("input", inputs),
             ("output", outputs),
             ("static", tuple(static)),
+            ("work", tuple(work)),
             ("constant", tuple(consts)),
             ("temp", tuple(temp)),
         ),
         body=tuple(body),
     )
+    check_portable(pou)
+    return pou
 
 
 # ------------------------------------------------------------------------------ replay program
@@ -531,32 +650,24 @@ def test_program_pou(block: Block, vectors: object, *, precision: Precision) -> 
 
     All vectors run in the first scan (``done`` then stays TRUE); ``mismatches`` counts rows
     whose ``u_ff_pct`` or ``u_phy_pct`` differ by more than ``TOL_ABS + TOL_REL * |expected|``
-    or whose ``status`` differs. Rows with a NaN input get ``0.0 / 0.0`` at run time, or the
-    invalid surrogate ``1.0E35`` (same expected result) when ``include_nan`` is FALSE.
+    or whose ``status`` differs. Rows with a NaN input get ``SQRT(-1.0)`` at run time (no division
+    by zero, which some runtimes trap), rows with an infinite one ``EXP(1000.0)`` (or its negative);
+    with ``include_nan`` FALSE both get the invalid surrogate ``1.0E35`` instead (same expected
+    result). In SCL the program is the function block ``FB_TEST_<NAME>`` (:attr:`PouSource.scl_name`).
     """
     T = precision.st_type
     N = vectors.n
     tol_abs, tol_rel = vectors.tolerance
     consts: list[VarDecl] = [
-        VarDecl("N_VECTORS", "INT", (), N),
+        VarDecl("N_VECTORS", "DINT", (), N),
         VarDecl("TOL_ABS", T, (), tol_abs, "absolute tolerance [%]"),
         VarDecl("TOL_REL", T, (), tol_rel, "relative tolerance"),
-        VarDecl("INVALID_SURROGATE", T, (), 1.0e35, "> FINITE_MAX: handled like NaN"),
     ]
-    body: list[object] = [
-        "IF NOT @done THEN",
-        "    @zero := 0.0;",
-        "    IF @include_nan THEN",
-        "        @nan_value := @zero / @zero;",
-        "    ELSE",
-        "        @nan_value := INVALID_SURROGATE;",
-        "    END_IF;",
-        "    @mismatches := 0;",
-        "    @first_mismatch := 0;",
-        "    @max_err := 0.0;",
-        "    FOR @k := 1 TO N_VECTORS DO",
-    ]
+    body: list[object] = ["IF NOT @done THEN"]
+    prep: list[object] = []
+    loop: list[object] = []
     call_args = []
+    kinds_needed: set[str] = set()
     for p in block.inputs:
         arr = f"IN_{p.name.upper()}"
         if p.kind == "bool":
@@ -564,23 +675,54 @@ def test_program_pou(block: Block, vectors: object, *, precision: Precision) -> 
             call_args.append(f"{p.name} := {arr}[@k]")
             continue
         vals = np.asarray(vectors.inputs[p.name], dtype=float)
-        nan = ~np.isfinite(vals)
-        consts.append(VarDecl(arr, T, ((1, N),), np.where(nan, 0.0, vals).tolist(), f"{p.name} [{p.unit}]"))
+        code = np.where(np.isnan(vals), 1, np.where(np.isposinf(vals), 2, np.where(np.isneginf(vals), 3, 0)))
+        consts.append(VarDecl(arr, T, ((1, N),), np.where(code > 0, 0.0, vals).tolist(), f"{p.name} [{p.unit}]"))
         var = f"@x_{p.name}"
-        if nan.any():
+        if code.any():
+            sel = f"SPECIAL_{p.name.upper()}"
             consts.append(
-                VarDecl(f"NAN_{p.name.upper()}", "BOOL", ((1, N),), nan.tolist(), f"rows where {p.name} is NaN")
+                VarDecl(sel, "DINT", ((1, N),), code.tolist(), f"rows where {p.name} is 1: NaN, 2: +Inf, 3: -Inf")
             )
-            body += [
-                f"        IF NAN_{p.name.upper()}[@k] THEN",
-                f"            {var} := @nan_value;",
-                "        ELSE",
-                f"            {var} := {arr}[@k];",
-                "        END_IF;",
+            branches = [
+                ("NaN", 1, "@nan_value"),
+                ("+Inf", 2, "@inf_value"),
+                ("-Inf", 3, "-@inf_value"),
             ]
+            used = [(lbl, c, v) for lbl, c, v in branches if (code == c).any()]
+            kinds_needed |= {"nan" if c == 1 else "inf" for _, c, _ in used}
+            first = True
+            for _lbl, c, v in used:
+                loop.append(f"    {'IF' if first else 'ELSIF'} {sel}[@k] = {c} THEN")
+                loop.append(f"        {var} := {v};")
+                first = False
+            loop += ["    ELSE", f"        {var} := {arr}[@k];", "    END_IF;"]
         else:
-            body.append(f"        {var} := {arr}[@k];")
+            loop.append(f"    {var} := {arr}[@k];")
         call_args.append(f"{p.name} := {var}")
+    if kinds_needed:
+        consts.append(VarDecl("INVALID_SURROGATE", T, (), 1.0e35, "> FINITE_MAX: handled like NaN and Inf"))
+        prep += ["    IF @include_nan THEN"]
+        if "nan" in kinds_needed:
+            prep += [
+                "        @minus_one := -1.0;",
+                "        @nan_value := SQRT(@minus_one); (* NaN without 0.0 / 0.0 *)",
+            ]
+        if "inf" in kinds_needed:
+            prep += ["        @thousand := 1000.0;", "        @inf_value := EXP(@thousand); (* +Inf *)"]
+        prep += ["    ELSE"]
+        if "nan" in kinds_needed:
+            prep += ["        @nan_value := INVALID_SURROGATE;"]
+        if "inf" in kinds_needed:
+            prep += ["        @inf_value := INVALID_SURROGATE;"]
+        prep += ["    END_IF;"]
+    body += prep
+    body += [
+        "    @mismatches := 0;",
+        "    @first_mismatch := 0;",
+        "    @max_err := 0.0;",
+        "    FOR @k := 1 TO N_VECTORS DO",
+    ]
+    body += _indent(loop)
     body.append(f"        @dut({', '.join(call_args)});")
     body.append("        @bad := FALSE;")
     for out in ("u_ff_pct", "u_phy_pct"):
@@ -594,7 +736,7 @@ def test_program_pou(block: Block, vectors: object, *, precision: Precision) -> 
         ]
         if out == "u_ff_pct":
             body += ["        IF @err > @max_err THEN", "            @max_err := @err;", "        END_IF;"]
-    consts.append(VarDecl("EXP_STATUS", "INT", ((1, N),), np.asarray(vectors.expected["status"]).tolist()))
+    consts.append(VarDecl("EXP_STATUS", "WORD", ((1, N),), np.asarray(vectors.expected["status"]).tolist()))
     body += [
         "        IF @dut.status <> EXP_STATUS[@k] THEN",
         "            @bad := TRUE;",
@@ -612,27 +754,35 @@ def test_program_pou(block: Block, vectors: object, *, precision: Precision) -> 
     ]
     static = [
         VarDecl("dut", block.fb_name, (), None, "device under test"),
-        VarDecl("include_nan", "BOOL", (), True, "FALSE if the runtime traps on 0.0 / 0.0"),
         VarDecl("done", "BOOL", (), False, "TRUE after the replay (set FALSE to run it again)"),
-        VarDecl("checked", "INT", (), 0, "number of vectors replayed"),
-        VarDecl("mismatches", "INT", (), 0, "vectors outside the tolerance (0 = pass)"),
-        VarDecl("first_mismatch", "INT", (), 0, "index of the first failing vector (0 = none)"),
+        VarDecl("checked", "DINT", (), 0, "number of vectors replayed"),
+        VarDecl("mismatches", "DINT", (), 0, "vectors outside the tolerance (0 = pass)"),
+        VarDecl("first_mismatch", "DINT", (), 0, "index of the first failing vector (0 = none)"),
         VarDecl("max_err", T, (), 0.0, "largest |u_ff_pct - expected| [%]"),
     ]
-    temp = [VarDecl("k", "INT"), VarDecl("bad", "BOOL"), VarDecl("err", T), VarDecl("zero", T), VarDecl("nan_value", T)]
-    temp += [VarDecl(f"x_{p.name}", T) for p in block.inputs if p.kind != "bool"]
+    if kinds_needed:
+        static.insert(1, VarDecl("include_nan", "BOOL", (), True, "FALSE if the runtime traps on NaN / Inf"))
+    temp = [VarDecl("k", "DINT"), VarDecl("bad", "BOOL"), VarDecl("err", T)]
+    if "nan" in kinds_needed:
+        temp += [VarDecl("minus_one", T), VarDecl("nan_value", T)]
+    if "inf" in kinds_needed:
+        temp += [VarDecl("thousand", T), VarDecl("inf_value", T)]
+    temp += [VarDecl(f"x_{p.name}", T) for p in block.inputs if p.kind == "real"]
     header = (
         f"Replays {N} test vectors of manifest.json through {block.fb_name} ({T}).",
         "Pass: done = TRUE and mismatches = 0 after the first scan.",
     )
-    return PouSource(
+    pou = PouSource(
         name=f"PRG_TEST_{block.base_name.upper()}",
         kind="PROGRAM",
         precision=precision,
         header=header,
         sections=(("static", tuple(static)), ("constant", tuple(consts)), ("temp", tuple(temp))),
         body=tuple(body),
+        scl_name=f"FB_TEST_{block.base_name.upper()}",
     )
+    check_portable(pou)
+    return pou
 
 
 # ------------------------------------------------------------------------------ generic SX emitter
@@ -802,15 +952,13 @@ def sx_function_pou(
     fb = name or f"FB_{f.name().upper()}"
     inputs = tuple(decl(nm, f.nnz_in(i), f"input {f.name_in(i)} of {f.name()}") for i, nm in enumerate(in_names))
     outputs = tuple(decl(nm, f.nnz_out(i), f"output {f.name_out(i)} of {f.name()}") for i, nm in enumerate(out_names))
-    temp = (
-        VarDecl("w", T, ((0, max(f.sz_w(), 1) - 1),), None, "CasADi work vector"),
-        VarDecl("t", T, (), None, "scratch"),
+    text = "\n".join(s for s in body if isinstance(s, str))
+    work = (
+        VarDecl("w", T, ((0, max(f.sz_w(), 1) - 1),), None, "CasADi work vector (VAR: MATIEC has no VAR_TEMP arrays)"),
     )
-    constant = (
-        (VarDecl("TANH_CLAMP", T, (), TANH_CLAMP),)
-        if "TANH_CLAMP" in "".join(s for s in body if isinstance(s, str))
-        else ()
-    )
+    work = work if "@w[" in text else ()
+    temp = (VarDecl("t", T, (), None, "scratch"),) if "@t " in text or "@t;" in text else ()
+    constant = (VarDecl("TANH_CLAMP", T, (), TANH_CLAMP),) if "TANH_CLAMP" in text else ()
     header = (
         f"{fb}: transcription of the CasADi SX Function {f} by pgnn-casadi",
         f"{f.n_instructions()} instructions; one call evaluates the Function once. Precision {T}.",
@@ -820,6 +968,6 @@ def sx_function_pou(
         kind="FUNCTION_BLOCK",
         precision=precision,
         header=header,
-        sections=(("input", inputs), ("output", outputs), ("constant", constant), ("temp", temp)),
+        sections=(("input", inputs), ("output", outputs), ("work", work), ("constant", constant), ("temp", temp)),
         body=tuple(body),
     )

@@ -5,10 +5,11 @@ It parses with `tree-sitter-iec61131-3-st <https://pypi.org/project/tree-sitter-
 on numpy arrays: every variable carries a leading *lane* axis, so one call runs thousands of
 independent block instances at once (``IF`` branches are executed under lane masks). REAL is
 emulated with float32 arithmetic (every operation rounds to float32, as on the PLC), LREAL with
-float64; INT/DINT with int64, BOOL with bool.
+float64; INT/DINT/WORD with int64, BOOL with bool.
 
 Supported: ``FUNCTION_BLOCK`` and ``PROGRAM`` with ``VAR_INPUT``, ``VAR_OUTPUT``, ``VAR``,
-``VAR CONSTANT``, ``VAR_TEMP``; elementary types REAL, LREAL, INT, DINT, BOOL, arrays of them
+``VAR CONSTANT``, ``VAR_TEMP``; elementary types REAL, LREAL, INT, DINT, BOOL and WORD (a bit string:
+``AND OR XOR NOT``, ``=``, ``<>``, typed literals ``WORD#16#0004`` only), arrays of them
 (any number of dimensions, row-major initialisers with ``n(v)`` repetitions) and function-block
 instances; assignments, ``IF/ELSIF/ELSE``, ``FOR .. BY``, function-block calls with named
 arguments and member access; ``+ - * / ** MOD``, comparisons, ``AND OR XOR NOT``; ``EXP LN SQRT
@@ -95,7 +96,14 @@ def parse_st(text: str, *, source: str = "ST source") -> Any:
 
 
 # ------------------------------------------------------------------------------ types
-_DTYPES = {"REAL": np.float32, "LREAL": np.float64, "INT": np.int64, "DINT": np.int64, "BOOL": np.bool_}
+_DTYPES = {
+    "REAL": np.float32,
+    "LREAL": np.float64,
+    "INT": np.int64,
+    "DINT": np.int64,
+    "BOOL": np.bool_,
+    "WORD": np.int64,  # 16-bit bit string, kept in 0..16#FFFF
+}
 _REALS = ("REAL", "LREAL")
 _INTS = ("INT", "DINT")
 
@@ -214,6 +222,13 @@ class _Pou:
             if kind != "int":
                 raise STRuntimeError(f"{self.source}: {name}: {t.base} initialised with {_text(node)}")
             return value
+        if t.base == "WORD":
+            typed = node.type == "typed_literal" and _text(node.child_by_field_name("type")).upper() == "WORD"
+            if kind != "int" or not typed or not 0 <= value <= 0xFFFF:
+                raise STRuntimeError(
+                    f"{self.source}: {name}: WORD initialised with {_text(node)} (write a typed literal: WORD#16#0004)"
+                )
+            return value
         if kind not in ("real", "int") or (kind == "int"):
             if kind != "real":
                 raise STRuntimeError(
@@ -277,7 +292,7 @@ def _literal_value(node: Any) -> tuple[str, Any]:
         kind, v = _literal_value(node.child_by_field_name("value"))
         if tname in _REALS:
             return "real", float(v)
-        if tname in _INTS:
+        if tname in _INTS or tname == "WORD":
             return "int", int(v)
         return kind, v
     if t == "unary_expression" and _text(node.child_by_field_name("operator")) == "-":
@@ -530,8 +545,10 @@ class _Compiler:
         op = _text(node.child_by_field_name("operator")).upper()
         f, t = self.expr(node.child_by_field_name("operand"))
         if op == "NOT":
+            if t.base == "WORD":
+                return (lambda inst: np.bitwise_and(np.bitwise_not(f(inst)), 0xFFFF)), t
             if t.base != "BOOL":
-                raise self.err(node, "NOT needs a BOOL")
+                raise self.err(node, "NOT needs a BOOL or WORD")
             return (lambda inst: ~f(inst)), _BOOL
         if op == "-":
             if t.base == "BOOL":
@@ -569,15 +586,19 @@ class _Compiler:
         op = _text(node.child_by_field_name("operator")).upper()
         a = self.expr(node.child_by_field_name("left"))
         b = self.expr(node.child_by_field_name("right"))
+        if op in ("AND", "&", "OR", "XOR") and a[1].base == "WORD" and b[1].base == "WORD":
+            fa, fb = a[0], b[0]
+            fn = {"AND": np.bitwise_and, "&": np.bitwise_and, "OR": np.bitwise_or, "XOR": np.bitwise_xor}[op]
+            return (lambda inst: fn(fa(inst), fb(inst))), a[1]
         if op in ("AND", "&", "OR", "XOR"):
             if a[1].base != "BOOL" or b[1].base != "BOOL":
-                raise self.err(node, f"{op} needs BOOL operands")
+                raise self.err(node, f"{op} needs two BOOL or two WORD operands")
             fa, fb = a[0], b[0]
             fn = {"AND": np.logical_and, "&": np.logical_and, "OR": np.logical_or, "XOR": np.logical_xor}[op]
             return (lambda inst: fn(fa(inst), fb(inst))), _BOOL
         fa, fb, t = self.unify(node, a, b)
-        if t.base == "BOOL" and op not in ("=", "<>"):
-            raise self.err(node, f"{op} on BOOL")
+        if t.base in ("BOOL", "WORD") and op not in ("=", "<>"):
+            raise self.err(node, f"{op} on {t.base}")
         real = t.base in _REALS
         if t.base in ("ANY_REAL", "ANY_INT"):
             raise self.err(node, "operations on two untyped literals are not generated (fold them)")
