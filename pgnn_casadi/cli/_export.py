@@ -58,13 +58,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--verify",
         action="store_true",
-        help="replay the test vectors through every written artefact (compiles the C with gcc)",
+        help="before publishing DIR, check every written file with every tool found (the ST interpreter, "
+        "iec2c, gcc and clang with -Werror, cppcheck, onnxruntime, the TC6 schema) and record each in "
+        "manifest.json; a failure exits 1 and leaves DIR as it was",
+    )
+    p.add_argument(
+        "--iec2c",
+        action="append",
+        default=None,
+        metavar="PATH",
+        help="MATIEC iec2c (Beremiz, OpenPLC) for --verify, the executable or its directory; repeat for "
+        "several (default: $PGNN_IEC2C, else iec2c on PATH)",
+    )
+    p.add_argument(
+        "--tc6-xsd",
+        default=None,
+        metavar="FILE",
+        help="the PLCopen schema tc6_xml_v201.xsd for --verify (default: $PGNN_TC6_XSD)",
     )
     p.set_defaults(handler=_handle)
 
 
+class _NotVerified(Exception):
+    """Leaves the output block without publishing (a failed --verify)."""
+
+
 def _handle(args: argparse.Namespace) -> int:
-    from ..codegen import ExportOptions, Format, Precision, export, replay
+    from ..codegen import ExportOptions, Format, Precision, export
     from ..errors import ContractionWarning
     from ..files import OutputDir
 
@@ -77,24 +97,37 @@ def _handle(args: argparse.Namespace) -> int:
         F_range_kN=_pair(args.F_range, "--F-range"),
         v_range_mm_s=_pair(args.v_range, "--v-range"),
     )
-    bad = 0
-    with OutputDir(args.out, force=args.force, inputs=[args.model_dir]) as od:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", ContractionWarning)
-            res = export(args.model_dir, formats=formats, out_dir=od, precision=precision, options=options)
-        for w in caught:
-            if issubclass(w.category, ContractionWarning):
-                print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
-            else:
-                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-        print(f"wrote {len(res['files'])} files to {res['out_dir']}: {', '.join(res['files'])}")
-        if args.verify:  # replayed before the directory is published
-            for r in replay(od.path):
-                prog = "" if r.program_mismatches is None else f", replay program mismatches {r.program_mismatches}"
-                print(f"  {r.artefact:28s} n={r.n} max|err|={r.max_abs_err:.3g} % mismatches={r.mismatches}{prog}")
-                bad += r.mismatches + (r.program_mismatches or 0)
-    if bad:
-        print("pgnn-fit: error: generated code does not reproduce the test vectors", file=sys.stderr)
+    try:
+        with OutputDir(args.out, force=args.force, inputs=[args.model_dir]) as od:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", ContractionWarning)
+                res = export(
+                    args.model_dir,
+                    formats=formats,
+                    out_dir=od,
+                    precision=precision,
+                    options=options,
+                    verify=args.verify,  # before the directory is published
+                    iec2c=args.iec2c,
+                    tc6_xsd=args.tc6_xsd,
+                )
+            for w in caught:
+                if issubclass(w.category, ContractionWarning):
+                    print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
+                else:
+                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+            if args.verify:
+                for r in res["verification"]:
+                    print(f"  {r.line()}")
+                if not res["verified"]:
+                    raise _NotVerified
+            print(f"wrote {len(res['files'])} files to {res['out_dir']}: {', '.join(res['files'])}")
+    except _NotVerified:
+        print(
+            f"pgnn-fit: error: verification failed (FAILED lines above); {args.out} was not written "
+            "(an earlier export there is unchanged)",
+            file=sys.stderr,
+        )
         return 1
     return 0
 

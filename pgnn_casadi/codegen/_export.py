@@ -24,18 +24,21 @@ from ..errors import ArtefactError, ConfigurationError, ContractionWarning, Expo
 from ..feedforward import FeedforwardSpec
 from ..files import OutputDir, output_dir
 from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
-from ._c import CReal, generate_c
+from ._c import STRICT_CFLAGS, CReal, generate_c
 from ._manifest import MANIFEST_FORMAT, sha256_file
 from ._plcopen import plcopen_xml, validate_plcopen
 from ._scl import render_scl
 from ._st import feedforward_pou, render_st, test_program_pou
 from ._vectors import make_vectors
+from ._verify import Verification, write_verification
+from ._verify import verify as run_verification
 
 __all__ = ["ExportResult", "export", "load_model_dir"]
 
 
 class ExportResult(dict):
-    """Summary of an export: ``out_dir``, ``manifest`` (the dict written), ``files``, ``warnings``."""
+    """Summary of an export: ``out_dir``, ``manifest`` (the dict written), ``files``, ``warnings``,
+    ``verification`` and ``verified`` (see :func:`export`), ``spec`` (the exported model)."""
 
 
 def load_model_dir(model: str | os.PathLike[str]) -> tuple[FeedforwardSpec, dict[str, Any] | None]:
@@ -131,6 +134,9 @@ def export(
     precision: Precision | str = Precision.LREAL,
     options: ExportOptions | None = None,
     force: bool = False,
+    verify: bool = False,
+    iec2c: Sequence[str | os.PathLike[str]] | None = None,
+    tc6_xsd: str | os.PathLike[str] | None = None,
 ) -> ExportResult:
     """Generate PLC code for a feedforward model and write ``out_dir/manifest.json``.
 
@@ -149,11 +155,21 @@ def export(
         REAL or LREAL for the ST/SCL/PLCopen code (C always gets double and float).
     options
         :class:`ExportOptions` (names, limits, number of test vectors).
+    verify
+        Run every available tool on the written files before publication (:func:`~._verify.verify`)
+        and record them in ``manifest.json`` (``verification``, ``verified``). With a path as
+        ``out_dir`` a failed verification raises :class:`ExportError` and nothing is published;
+        with an open :class:`~pgnn_casadi.files.OutputDir` the caller decides (``result["verified"]``).
+    iec2c
+        MATIEC compilers for the verification (default: ``PGNN_IEC2C``, else ``iec2c`` on ``PATH``).
+    tc6_xsd
+        The PLCopen schema ``tc6_xml_v201.xsd`` for the verification (default ``PGNN_TC6_XSD``).
 
     Returns
     -------
     ExportResult
-        ``out_dir``, ``files``, ``manifest`` and ``warnings``.
+        ``out_dir``, ``files``, ``manifest``, ``warnings``, ``verification`` (list of
+        :class:`~._verify.Verification`, empty without ``verify``) and ``verified``.
 
     Raises
     ------
@@ -222,6 +238,7 @@ def export(
                 src = generate_c(block, real=real)
                 for fname, text in src.files.items():
                     put(f"c_{real.value}_{'source' if fname.endswith('.c') else 'header'}", Format.C, fname, text)
+                tol = (Precision.LREAL if real is CReal.DOUBLE else Precision.REAL).tolerance
                 c_entries.append(
                     {
                         "real": real.value,
@@ -229,6 +246,8 @@ def export(
                         "source": f"{src.name}.c",
                         "header": f"{src.name}.h",
                         **_c_convention(block, src.name, real.value),
+                        "tolerance": {"abs": tol[0], "rel": tol[1]},
+                        "cflags": " ".join(STRICT_CFLAGS),
                     }
                 )
         if Format.ST in fmts:
@@ -236,7 +255,7 @@ def export(
             put("st_test", Format.ST, f"{tp.name}.st", render_st(tp))
         if Format.SCL in fmts:
             put("scl_block", Format.SCL, f"{block.fb_name}.scl", render_scl(fb))
-            put("scl_test", Format.SCL, f"FB_TEST_{block.base_name.upper()}.scl", render_scl(tp))
+            put("scl_test", Format.SCL, f"{tp.scl_name}.scl", render_scl(tp))
         if Format.PLCOPEN in fmts:
             xml = plcopen_xml([fb, tp], project_name=block.fb_name)
             try:
@@ -287,16 +306,16 @@ def export(
             "interface": {
                 "block": block.fb_name,
                 "test_program": tp.name,
-                "scl_test_block": f"FB_TEST_{block.base_name.upper()}",
+                "scl_test_block": tp.scl_name,
                 "calling_convention": (
                     "call the block once per sampling period Ts; recurrent models: pass the "
                     "reference one sample ahead (pL_next_bar = F_ref[k+1] / A_bar in bar), "
                     "use u_ff_pct as the valve feedforward; the history and u[k-1] live "
                     "inside the block"
                 ),
-                "inputs": [_port(p) for p in block.inputs],
-                "outputs": [_port(p) for p in block.outputs],
-                "regressor": [_port(p) for p in block.regressor],
+                "inputs": [_port(p, Block.iec_type(p, prec)) for p in block.inputs],
+                "outputs": [_port(p, Block.iec_type(p, prec)) for p in block.outputs],
+                "regressor": [_port(p, prec.st_type) for p in block.regressor],
                 "units_note": "SI value = value * si_factor (the generated code converts to the spec's SI "
                 "scaling internally)",
                 "limits": {
@@ -314,18 +333,33 @@ def export(
             "onnx": onnx_info,
             "files": files,
             "warnings": notes,
+            "verification": [],
+            "verified": False,
             "test_vectors": vectors.to_json(),
         }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1), encoding="utf-8")
+        records: list[Verification] = []
+        if verify:
+            records = run_verification(tmp, spec=spec, iec2c=iec2c, tc6_xsd=tc6_xsd)
+            manifest = write_verification(tmp, records)
+            if not manifest["verified"] and not isinstance(out_dir, OutputDir):
+                failed = "; ".join(f"{r.tool} {r.target}: {r.detail[:200]}" for r in records if r.passed is False)
+                raise ExportError(f"verification failed, nothing was published: {failed}")
     out = out_dir.target if isinstance(out_dir, OutputDir) else Path(out_dir)
     res = ExportResult(
-        out_dir=out, files=[f["path"] for f in files] + ["manifest.json"], manifest=manifest, warnings=notes
+        out_dir=out,
+        files=[f["path"] for f in files] + ["manifest.json"],
+        manifest=manifest,
+        warnings=notes,
+        verification=records,
+        verified=manifest["verified"],
+        spec=spec,
     )
     return res
 
 
-def _port(p: Any) -> dict[str, Any]:
-    return {"name": p.name, "unit": p.unit, "si_factor": p.si_factor, "type": p.kind, "description": p.description}
+def _port(p: Any, iec_type: str) -> dict[str, Any]:
+    return {"name": p.name, "unit": p.unit, "si_factor": p.si_factor, "type": iec_type, "description": p.description}
 
 
 def _spec_hash(spec: FeedforwardSpec) -> str:

@@ -87,7 +87,7 @@ def _compare(
     return ReplayResult(name, tv.n, abs_err, rel_err, int(bad.sum()), program)
 
 
-def _st_replay(m: dict, tv: TestVectors, texts: list[str], name: str) -> ReplayResult:
+def _st_replay(m: dict, tv: TestVectors, texts: list[str], name: str, program: str | None = None) -> ReplayResult:
     from ._st_interpreter import STProgram, run_block
 
     prog = STProgram(texts, names=[f"{name} {i}" for i in range(len(texts))])
@@ -95,7 +95,7 @@ def _st_replay(m: dict, tv: TestVectors, texts: list[str], name: str) -> ReplayR
     ins = {k: v[None, :] for k, v in tv.inputs.items()}
     out = run_block(prog, block, ins, outputs=["u_ff_pct", "u_phy_pct", "status"])
     got = {k: v[0] for k, v in out.items() if k != "ops"}
-    test = prog.instantiate(m["interface"]["test_program"])
+    test = prog.instantiate(program or m["interface"]["test_program"])
     test.call()
     return _compare(name, tv, got, tv.tolerance, int(test["mismatches"][0]))
 
@@ -171,6 +171,7 @@ def replay(out_dir: str | Path) -> list[ReplayResult]:
                 tv,
                 [scl_to_st((d / files[r]["path"]).read_text(encoding="utf-8")) for r in ("scl_block", "scl_test")],
                 "scl",
+                m["interface"]["scl_test_block"],
             )
         )
     if "plcopen" in files:
