@@ -32,13 +32,14 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import enum
 import json
 import os
 import platform
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +52,7 @@ from ._iec2c import Iec2c, find_iec2c, run_compiled
 from ._manifest import _compare, read_manifest
 from ._vectors import TestVectors
 
-__all__ = ["CPPCHECK_FLAGS", "TC6_XSD_ENV", "Verification", "passed", "verify", "write_verification"]
+__all__ = ["CPPCHECK_FLAGS", "TC6_XSD_ENV", "Tool", "Verification", "passed", "verify", "write_verification"]
 
 #: cppcheck options of the C check. ``unusedFunction`` is off (the API functions are called by the user's
 #: code, not by the file), ``missingIncludeSystem`` too (the system headers are not given to cppcheck).
@@ -65,6 +66,19 @@ CPPCHECK_FLAGS: tuple[str, ...] = (
 )
 #: Environment variable naming the PLCopen TC6 XML schema file (``tc6_xml_v201.xsd``).
 TC6_XSD_ENV = "PGNN_TC6_XSD"
+
+
+class Tool(enum.Enum):
+    """The tools of :func:`verify` (the value is the ``tool`` of a record)."""
+
+    PYTHON = "python"
+    ST_INTERPRETER = "st-interpreter"
+    IEC2C = "iec2c"
+    GCC = "gcc"
+    CLANG = "clang"
+    CPPCHECK = "cppcheck"
+    ONNXRUNTIME = "onnxruntime"
+    XSD = "xsd"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -538,7 +552,7 @@ def verify(
     spec: Any = None,
     iec2c: Sequence[str | os.PathLike[str]] | None = None,
     tc6_xsd: str | os.PathLike[str] | None = None,
-    c_compilers: Sequence[str] = ("gcc", "clang"),
+    tools: Iterable[Tool] | None = None,
 ) -> list[Verification]:
     """Run every available tool on the export in ``out_dir`` (see the module docstring).
 
@@ -553,8 +567,9 @@ def verify(
         MATIEC compilers (executables or directories); default from ``PGNN_IEC2C`` or ``PATH``.
     tc6_xsd
         The PLCopen schema file ``tc6_xml_v201.xsd`` (default ``PGNN_TC6_XSD``).
-    c_compilers
-        C compilers of the strict C check (``gcc`` is required, the others are used when found).
+    tools
+        The tools to run (default: all of :class:`Tool`); ``gcc`` and the interpreter must be
+        present when chosen, the others are used when found.
 
     Returns
     -------
@@ -572,20 +587,26 @@ def verify(
     m = read_manifest(d)
     tv = TestVectors.from_json(m["test_vectors"], n_regressor=len(m["interface"]["regressor"]))
     files = {f["role"]: f for f in m["files"]}
-    tools = find_iec2c(iec2c)
+    chosen = set(Tool) if tools is None else set(tools)
     records: list[Verification] = []
-    if spec is not None:
-        records.append(_python_check(m, tv, spec))
-    else:
-        records.append(
-            Verification("python", None, "manifest test vectors", 0, None, None, None, "not run: needs the model")
-        )
-    records += _st_checks(m, tv, d, files)
-    records += _iec2c_checks(m, tv, d, files, tools)
-    records += _c_checks(m, tv, d, c_compilers)
-    records += _cppcheck(m, d)
-    records += _onnx_check(m, tv, d, files)
-    records += _xsd_checks(d, files, tc6_xsd)
+    if Tool.PYTHON in chosen:
+        if spec is not None:
+            records.append(_python_check(m, tv, spec))
+        else:
+            records.append(
+                Verification("python", None, "manifest test vectors", 0, None, None, None, "not run: needs the model")
+            )
+    if Tool.ST_INTERPRETER in chosen:
+        records += _st_checks(m, tv, d, files)
+    if Tool.IEC2C in chosen:
+        records += _iec2c_checks(m, tv, d, files, find_iec2c(iec2c))
+    records += _c_checks(m, tv, d, [t.value for t in (Tool.GCC, Tool.CLANG) if t in chosen])
+    if Tool.CPPCHECK in chosen:
+        records += _cppcheck(m, d)
+    if Tool.ONNXRUNTIME in chosen:
+        records += _onnx_check(m, tv, d, files)
+    if Tool.XSD in chosen:
+        records += _xsd_checks(d, files, tc6_xsd)
     return records
 
 
