@@ -23,9 +23,10 @@ tool                      what is checked
                           given (``tc6_xsd=``, ``--tc6-xsd`` or ``PGNN_TC6_XSD``)
 ========================  ==============================================================================
 
-A tool that is not installed gives a record with ``passed: null`` and the reason (``gcc`` and the
-interpreter are required: their absence is a failure). :func:`passed` is true when every record
-that ran passed and none that must run was skipped.
+A tool that is not installed gives a record with ``passed: null`` and the reason; ``gcc`` is
+required (its absence is a failed record) and so is the ``plc`` extra (the interpreter and the
+``plcopen`` schema classes: without it :class:`~pgnn_casadi.errors.MissingDependencyError` names
+it). :func:`passed` is true when every record that ran passed.
 """
 
 from __future__ import annotations
@@ -179,20 +180,10 @@ def _st_checks(m: dict, tv: TestVectors, d: Path, files: dict[str, dict]) -> lis
     from ._manifest import _st_replay
     from ._plcopen import plcopen_to_st
     from ._scl import scl_to_st
+    from ._st_interpreter import _parser
 
-    try:
-        import tree_sitter_iec61131_3_st  # noqa: F401
-
-        from ._st_interpreter import _parser
-
-        _parser()
-        version = f"pgnn-casadi {__version__} ST interpreter, tree-sitter-iec61131-3-st"
-    except (ImportError, MissingDependencyError) as exc:
-        return [
-            Verification("st-interpreter", None, files[r]["path"], 0, None, None, None, f"not run: {exc}")
-            for r in ("st_block", "scl_block", "plcopen")
-            if r in files
-        ]
+    _parser()  # without the plc extra: MissingDependencyError naming it (the interpreter is required)
+    version = f"pgnn-casadi {__version__} ST interpreter, tree-sitter-iec61131-3-st"
     out = []
     jobs = []
     if "st_block" in files:
@@ -474,9 +465,7 @@ def _xsd_checks(d: Path, files: dict[str, dict], tc6_xsd: str | os.PathLike[str]
     try:
         from importlib.metadata import version as pkg_version
 
-        import plcopen  # noqa: F401
-
-        validate_plcopen(text)
+        validate_plcopen(text)  # without the plc extra: MissingDependencyError naming it
         out.append(
             Verification(
                 "xsd",
@@ -489,8 +478,8 @@ def _xsd_checks(d: Path, files: dict[str, dict], tc6_xsd: str | os.PathLike[str]
                 "TC6 0201 as encoded by the plcopen package: strict parse, required items present",
             )
         )
-    except (ImportError, MissingDependencyError) as exc:
-        out.append(Verification("xsd", None, files["plcopen"]["path"], 0, None, None, None, f"not run: {exc}"))
+    except MissingDependencyError:
+        raise
     except ExportError as exc:
         out.append(Verification("xsd", "plcopen (xsdata)", files["plcopen"]["path"], 0, None, False, None, str(exc)))
     xsd = tc6_xsd or os.environ.get(TC6_XSD_ENV)
