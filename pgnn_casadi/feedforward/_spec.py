@@ -51,6 +51,7 @@ from ..errors import ArtefactError, ExportError
 
 __all__ = [
     "BENCHMARK_INPUTS",
+    "FINITE_MAX",
     "RECURRENT_INPUTS",
     "SPEC_FORMAT",
     "Activation",
@@ -118,6 +119,19 @@ def _act_np(a: Activation, x: np.ndarray) -> np.ndarray:
     return x
 
 
+#: Inputs and states with ``|x| > FINITE_MAX`` (and NaN, Inf) are invalid for the guarded Functions.
+FINITE_MAX = 1.0e30
+
+
+def _finite_sx(x: ca.SX) -> ca.SX:
+    """1 for ``|x| <= FINITE_MAX``, 0 for NaN, Inf and larger values (the comparison is false for NaN)."""
+    return ca.fabs(x) <= FINITE_MAX
+
+
+def _clamp_sx(x: ca.SX, lo: float, hi: float) -> ca.SX:
+    return ca.fmin(ca.fmax(x, lo), hi)
+
+
 def _act_sx(a: Activation, x: ca.SX) -> ca.SX:
     if a is Activation.TANH:
         return ca.tanh(x)
@@ -147,9 +161,12 @@ class FeedforwardSpec:
     Ts
         Sampling period (s) the model was trained at.
     u_min, u_max
-        Saturation of ``u_ff`` in the stateful wrapper (the value fed back as ``u[k-1]``).
+        Widest saturation of ``u_ff`` (%); the guarded Functions clamp to :attr:`output_range`.
     metadata
         Free-form strings (training settings, data hash, package version).
+    u_range
+        Range of ``u`` seen in training (%), when recorded (see :meth:`training_range` for what
+        the code generators read from the scaling without it).
     """
 
     kind: FeedforwardKind
@@ -165,6 +182,7 @@ class FeedforwardSpec:
     u_min: float = -100.0
     u_max: float = 100.0
     metadata: dict[str, str] = dataclasses.field(default_factory=dict)
+    u_range: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.input_names)
@@ -201,6 +219,11 @@ class FeedforwardSpec:
         ]
         if not all(finite):
             raise ExportError("scaling, theta_phy or the output range holds NaN or inf; re-train the model")
+        if self.u_range is not None:
+            lo, hi = (float(v) for v in self.u_range)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ExportError(f"u_range = {self.u_range!r}: give the training range of u as LO < HI, finite")
+            object.__setattr__(self, "u_range", (lo, hi))
 
     # ------------------------------------------------------------- constructors
     @classmethod
@@ -233,6 +256,44 @@ class FeedforwardSpec:
     def recurrent(self) -> bool:
         """True when the last input is the model's own previous output ``u[k-1]``."""
         return self.input_names == RECURRENT_INPUTS
+
+    @property
+    def output_range(self) -> tuple[float, float]:
+        """What the guarded Functions clamp ``u_ff`` to (%): :attr:`u_range`, the range of u seen
+        in training, within ``[u_min, u_max]``; ``(u_min, u_max)`` when no range is recorded.
+
+        Examples
+        --------
+        >>> spec = FeedforwardSpec.physical(np.zeros(6), Ts=0.004, u_min=0.0, u_max=30.0)
+        >>> spec.output_range, dataclasses.replace(spec, u_range=(2.0, 40.0)).output_range
+        ((0.0, 30.0), (2.0, 30.0))
+        """
+        if self.u_range is None:
+            return float(self.u_min), float(self.u_max)
+        lo, hi = max(self.u_range[0], self.u_min), min(self.u_range[1], self.u_max)
+        if not lo < hi:  # a recorded range outside [u_min, u_max]: the saturation wins
+            return float(self.u_min), float(self.u_max)
+        return float(lo), float(hi)
+
+    def training_range(self) -> tuple[tuple[float, float], str]:
+        """The range of ``u`` seen in training (%) and where it comes from.
+
+        :attr:`u_range` when the trainer recorded it; otherwise the model's own scaling, which the
+        trainers fit on the training rows: the min-max scaling of ``u[k-1]`` of a recurrent network
+        (``[input_offset[4], input_offset[4] + input_scale[4]]``), the mapminmax of the benchmark
+        NN's target (``output_offset -+ output_scale``). A physics-only model without a record
+        gives ``(u_min, u_max)``. The code generators clamp ``u_ff`` to this range (a spec with
+        it as :attr:`u_range` is what they implement).
+        """
+        if self.u_range is not None:
+            return self.u_range, "u_range recorded in the model"
+        if self.layers and self.recurrent and self.input_scale[4] > 0:
+            lo = float(self.input_offset[4])
+            return (lo, lo + float(self.input_scale[4])), "min-max scaling of u[k-1] over the training rows"
+        if self.layers and not self.recurrent and self.output_scale != 0:
+            c, h = float(self.output_offset), abs(float(self.output_scale))
+            return (c - h, c + h), "mapminmax of the target over the training points"
+        return (float(self.u_min), float(self.u_max)), "u_min/u_max (no training range recorded)"
 
     # ------------------------------------------------------------- numpy
     def mlp(self, z: np.ndarray) -> np.ndarray:
@@ -280,7 +341,13 @@ class FeedforwardSpec:
         return u_phy + u_nn, u_phy, u_nn
 
     def step_function(self) -> ca.Function:
-        """The stateless step as a named SX Function.
+        """The stateless step as a named SX Function: the model itself, unguarded.
+
+        It is what the torch models are compared with (:func:`pgnn_casadi.learn.verify_export`)
+        and the building block of the guarded Functions; a NaN input gives NaN outputs and ``u_ff``
+        is not clamped. A controller deploys :meth:`guarded_step_function` (recurrent models:
+        :meth:`recurrent_step_function`), which cannot pass a NaN on and clamps ``u_ff`` to the
+        training range.
 
         Recurrent models: ``ff_step(pL_ref[4], u_prev) -> (u_ff, u_phy, u_nn)`` with ``pL_ref =
         [pL_ref[k+1], pL_ref[k], pL_ref[k-1], pL_ref[k-2]]`` in Pa and ``u_prev = u[k-1]`` in %.
@@ -296,23 +363,81 @@ class FeedforwardSpec:
         return ca.Function("ff_step", ins, list(outs), list(self.input_names), ["u_ff", "u_phy", "u_nn"])
 
     def recurrent_step_function(self) -> ca.Function:
-        """Stateful form for simulation: ``ff_update(s, pL_next) -> (u_ff, s_next, u_phy, u_nn)``.
+        """The guarded stateful step: ``ff_update(s, pL_next) -> (u_ff, s_next, u_phy, u_nn)``.
 
         The state ``s = [pL_ref[k], pL_ref[k-1], pL_ref[k-2], u[k-1]]`` holds the reference history
-        and the previous (saturated) output; ``pL_next = pL_ref[k+1]`` is the one-sample look-ahead
-        (the reference is known in advance). ``u_ff`` is clipped to ``[u_min, u_max]`` and that
-        value is fed back.
+        (Pa) and the previous output (%); ``pL_next = pL_ref[k+1]`` is the one-sample look-ahead
+        (the reference is known in advance). It is the block every generated target implements
+        (without the PLC's input range, reset and status) and it cannot latch:
+
+        * ``u_ff`` is clamped to :attr:`output_range` (:attr:`u_range`, the range of u seen in
+          training, when recorded; else ``[u_min, u_max]``) and fed back;
+        * a NaN, Inf or ``|x| > 1e30`` in ``pL_next`` holds the last output and the last reference
+          (``u_ff = u[k-1]``, ``s_next = [pL_ref[k], pL_ref[k], pL_ref[k-1], u[k-1]]``), and so does
+          a non-finite model output: the jump at the fallback is zero;
+        * a non-finite state is replaced before use: the history by ``pL_next`` (0 if that is
+          invalid too), ``u[k-1]`` by 0 clamped into :attr:`output_range`; a finite ``u[k-1]``
+          outside it is clamped into it;
+        * the first valid ``pL_next`` after invalid ones gives the model's own output again
+          (recovery in one sample); the held reference leaves the history after three samples.
+
+        ``u_phy`` and ``u_nn`` are the model's parts on the guarded regressor (0 if not finite).
+        For finite states and inputs the values are those of the plain model clamped to
+        :attr:`output_range`, bit for bit (without a recorded :attr:`u_range`: the unguarded
+        Function of earlier versions, exactly).
         """
         if not self.recurrent:
             raise ExportError(f"a {self.kind.value} feedforward is not recurrent")
+        lo, hi = self.output_range
         s = ca.SX.sym("s", 4)
         nxt = ca.SX.sym("pL_next")
-        x = ca.vertcat(nxt, s[0], s[1], s[2], s[3])
-        u_ff, u_phy, u_nn = self.expressions(x)
-        u_sat = ca.fmin(ca.fmax(u_ff, self.u_min), self.u_max)
-        s_next = ca.vertcat(nxt, s[0], s[1], u_sat)
+        p_ok = _finite_sx(nxt)
+        p_init = ca.if_else(p_ok, nxt, 0.0)
+        hist_ok = _finite_sx(s[0]) * _finite_sx(s[1]) * _finite_sx(s[2])
+        h = [ca.if_else(hist_ok, s[i], p_init) for i in range(3)]
+        u_prev = ca.if_else(_finite_sx(s[3]), _clamp_sx(s[3], lo, hi), _clamp_sx(ca.SX(0.0), lo, hi))
+        p = ca.if_else(p_ok, nxt, h[0])
+        u_ff, u_phy, u_nn = self.expressions(ca.vertcat(p, h[0], h[1], h[2], u_prev))
+        use = p_ok * _finite_sx(u_ff)
+        u_out = ca.if_else(use, _clamp_sx(u_ff, lo, hi), u_prev)
+        s_next = ca.vertcat(p, h[0], h[1], u_out)
+        u_phy, u_nn = (ca.if_else(_finite_sx(v), v, 0.0) for v in (u_phy, u_nn))
         return ca.Function(
-            "ff_update", [s, nxt], [u_sat, s_next, u_phy, u_nn], ["s", "pL_next"], ["u_ff", "s_next", "u_phy", "u_nn"]
+            "ff_update",
+            [s, nxt],
+            [u_out, s_next, u_phy, u_nn],
+            ["s", "pL_next"],
+            ["u_ff", "s_next", "u_phy", "u_nn"],
+        )
+
+    def guarded_step_function(self) -> ca.Function:
+        """The deployable guarded step of any kind, ``(s, inputs...) -> (u_ff, s_next, u_phy, u_nn)``.
+
+        Recurrent models: :meth:`recurrent_step_function`. The benchmark NN (no recurrence, so
+        :meth:`step_function` alone cannot hold anything): ``ff_guarded(s, v, F_ref)`` with the state
+        ``s = [u_prev]``, the previous output (%): ``u_ff`` is the model clamped to
+        :attr:`output_range`, or ``u_prev`` (clamped into it; 0 clamped if not finite) when an input
+        is NaN, Inf or beyond 1e30 or the model output is not finite; ``s_next = [u_ff]``.
+        """
+        if self.recurrent:
+            return self.recurrent_step_function()
+        lo, hi = self.output_range
+        s = ca.SX.sym("s", 1)
+        ins = [ca.SX.sym(n) for n in self.input_names]
+        ok = _finite_sx(ins[0])
+        for x in ins[1:]:
+            ok = ok * _finite_sx(x)
+        safe = [ca.if_else(ok, x, 0.0) for x in ins]
+        u_ff, u_phy, u_nn = self.expressions(ca.vertcat(*safe))
+        u_prev = ca.if_else(_finite_sx(s[0]), _clamp_sx(s[0], lo, hi), _clamp_sx(ca.SX(0.0), lo, hi))
+        u_out = ca.if_else(ok * _finite_sx(u_ff), _clamp_sx(u_ff, lo, hi), u_prev)
+        u_phy, u_nn = (ca.if_else(ok * _finite_sx(v), v, 0.0) for v in (u_phy, u_nn))
+        return ca.Function(
+            "ff_guarded",
+            [s, *ins],
+            [u_out, u_out, u_phy, u_nn],
+            ["s", *self.input_names],
+            ["u_ff", "s_next", "u_phy", "u_nn"],
         )
 
     def initial_state(self, pL0: float, u0: float) -> np.ndarray:
@@ -371,6 +496,7 @@ class FeedforwardSpec:
             "u_min": self.u_min,
             "u_max": self.u_max,
             "metadata": dict(self.metadata),
+            **({"u_range": list(self.u_range)} if self.u_range is not None else {}),
         }
 
     @classmethod
@@ -402,6 +528,7 @@ class FeedforwardSpec:
                 u_min=float(d["u_min"]),
                 u_max=float(d["u_max"]),
                 metadata={str(k): str(v) for k, v in d.get("metadata", {}).items()},
+                u_range=None if d.get("u_range") is None else tuple(float(v) for v in d["u_range"]),
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise ArtefactError(f"{source}: malformed feedforward spec ({exc!r})") from None
