@@ -78,14 +78,23 @@ def test_c_wrapper_guard_and_history(tmp_path):
     u, up, un = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()
     D = ctypes.c_double
     lib.physical_ff_init(st, D(20.0), D(14.0))
-    ps = [20.0, 20.2, float("nan"), 80.0, 20.0]
+    ps = [20.0, 20.2, float("nan"), float("inf"), 80.0, 20.0]
     hist, u_prev = [20.0, 20.0, 20.0], 14.0
     for p in ps:
         s = lib.physical_ff_step(st, D(p), ctypes.byref(u), ctypes.byref(up), ctypes.byref(un))
         valid = np.isfinite(p)
-        pc = min(max(p, -55.0), 55.0) if valid else hist[0]
+        pc = min(max(p, -55.0), 55.0) if valid else hist[0]  # an invalid input holds the reference ...
         exp = spec.evaluate(np.array([pc * 1e5, hist[0] * 1e5, hist[1] * 1e5, hist[2] * 1e5, u_prev]))
-        exp_sat = min(max(exp, 0.0), 30.0)
+        exp_sat = min(max(exp, 0.0), 30.0) if valid else u_prev  # ... and the output
         assert u.value == pytest.approx(exp_sat, abs=1e-12)
-        assert s == (0 if valid else 12) + (1 if valid and pc != p else 0) + (2 if exp_sat != exp else 0)
+        assert s == (8 if not valid else 0) + (1 if valid and pc != p else 0) + (2 if valid and exp_sat != exp else 0)
         hist, u_prev = [pc, hist[0], hist[1]], exp_sat
+    # a corrupted state is repaired, never passed on: NaN in u[k-1] and in the history
+    lib.physical_ff_init(st, D(20.0), D(14.0))
+    raw = (ctypes.c_double * 5).from_buffer(st)
+    raw[3] = float("nan")  # u_prev_pct
+    s = lib.physical_ff_step(st, D(20.0), ctypes.byref(u), ctypes.byref(up), ctypes.byref(un))
+    assert s & 16 and np.isfinite(u.value) and np.isfinite(raw[3])
+    raw[1] = float("inf")
+    s = lib.physical_ff_step(st, D(21.0), ctypes.byref(u), ctypes.byref(up), ctypes.byref(un))
+    assert s & 16 and all(np.isfinite(raw[i]) for i in range(4)) and raw[0] == 21.0

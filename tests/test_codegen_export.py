@@ -49,11 +49,20 @@ def test_export_all_and_replay_from_directory_alone(tmp_path):
     assert m["model"]["training_metrics"] == {"val_mse_pct2": 0.0233}
     assert m["model"]["contraction_warning"] is False and m["model"]["contraction_bound"] < 1
     assert [p["unit"] for p in m["interface"]["inputs"]] == ["bar", "%", "1"]
-    assert len(m["test_vectors"]["sequence"]["rows"]) >= 200 and len(m["files"]) == 10
+    assert len(m["test_vectors"]["sequence"]["rows"]) >= 200 and len(m["files"]) == 11
     assert all(len(f["sha256"]) == 64 for f in m["files"])
     validate_plcopen((moved / "pgnn_ff_plcopen.xml").read_text())
     results = {r.artefact: r for r in replay(moved)}
-    assert set(results) == {"st", "scl", "plcopen", "c:pgnn_ff", "c:pgnn_ff_f32", "casadi.external:pgnn_ff", "onnx"}
+    assert set(results) == {
+        "st",
+        "scl",
+        "plcopen",
+        "c:pgnn_ff",
+        "c:pgnn_ff_f32",
+        "casadi.external:pgnn_ff",
+        "onnx",
+        "onnx_block",
+    }
     for r in results.values():
         assert r.mismatches == 0, r
         assert r.program_mismatches in (None, 0), r

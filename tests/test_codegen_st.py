@@ -31,21 +31,27 @@ LIMIT = 1e30
 
 
 def _ref_recurrent(spec: FeedforwardSpec, pn, hist, u_prev, pl_range=(-55.0, 55.0)):
-    """Independent reference of one guarded step (bar/%, float64)."""
-    u_min, u_max, nn_lim = spec.u_min, spec.u_max, spec.u_max - spec.u_min
+    """Independent reference of one guarded step (bar/%, float64; a valid, initialised state).
+
+    The docs' semantics: the input clamped, the model in SI, its output clamped to the range of u
+    seen in training (the min-max scaling of u[k-1]; the saturation for the physics-only model);
+    an invalid input or a rejected correction holds u[k-1]."""
+    (lo, hi), _ = spec.training_range()
+    nn_lim = spec.u_max - spec.u_min
     with np.errstate(invalid="ignore"):
         ok = np.abs(pn) <= LIMIT
     p = np.where(ok, np.clip(np.where(ok, pn, 0.0), *pl_range), hist[:, 0])
-    status = np.where(ok, ((pn > pl_range[1]) | (pn < pl_range[0])).astype(int), 12)
+    status = np.where(ok, ((pn > pl_range[1]) | (pn < pl_range[0])).astype(int), 8)
     x = np.column_stack([p * 1e5, hist * 1e5, u_prev])
     _, u_phy, u_nn = spec.evaluate_parts(x)
     with np.errstate(invalid="ignore"):
         nn_ok = np.abs(u_nn) <= nn_lim
-    use = nn_ok & (status < 8)
-    status = status + np.where(~nn_ok & (status < 8), 4, 0)
-    u = np.where(use, u_phy + u_nn, u_phy)
-    status = status + ((u > u_max) | (u < u_min)).astype(int) * 2
-    return np.clip(u, u_min, u_max), u_phy, u_nn, status
+    use = nn_ok & ok
+    status = status + np.where(~nn_ok & ok, 4, 0)
+    raw = u_phy + u_nn
+    status = status + (use & ((raw > hi) | (raw < lo))).astype(int) * 2
+    u = np.where(use, np.clip(raw, lo, hi), u_prev)
+    return u, np.where(ok, u_phy, 0.0), np.where(ok, u_nn, 0.0), status
 
 
 def _draw(rng, n, precision):
@@ -87,8 +93,10 @@ def test_recurrent_block_matches_python_on_1e4_inputs(kind, precision):
     # status may differ only where a value sits within float error of a threshold
     near = (np.abs(u_phy + u_nn - spec.u_max) < 1e-3) | (np.abs(u_phy + u_nn - spec.u_min) < 1e-3)
     assert np.all((inst["status"] == status) | near)
-    # every guard branch was exercised
-    assert {0, 12}.issubset(set(status.tolist())) and np.any(status & 1)
+    # every guard branch was exercised; NaN/Inf never reach an output
+    assert {0, 8}.issubset(set(status.tolist())) and np.any(status & 1)
+    for o in ("u_ff_pct", "u_phy_pct", "u_nn_pct", "u_prev_pct"):
+        assert np.all(np.isfinite(inst[o]))
     assert np.any(status & 2) or spec.theta_phy is None  # no physics: the NN output stays in range
     # the state update: history shifted, u_prev = saturated output
     np.testing.assert_array_equal(inst["u_prev_pct"], inst["u_ff_pct"])
@@ -108,16 +116,19 @@ def test_benchmark_block_matches_python(precision):
     if precision is Precision.REAL:
         v, F = v.astype(np.float32).astype(float), F.astype(np.float32).astype(float)
     inst = STProgram([text]).instantiate(block.fb_name, lanes=n)
+    u_prev = rng.uniform(8.0, 20.0, n)  # the output held on a fallback
+    inst.set("u_prev_pct", u_prev)
     inst.call(v_mm_s=v, F_ref_kN=F)
     ok = np.isfinite(F)
-    Fc = np.where(ok, np.clip(np.nan_to_num(F), -7, 7), 0.0)  # last valid value: the start value 0
+    Fc = np.where(ok, np.clip(np.nan_to_num(F), -7, 7), 0.0)
     _, u_phy, u_nn = spec.evaluate_parts(np.column_stack([v * 1e-3, Fc * 1e3]))
     use = ok & (np.abs(u_nn) <= 30.0)
-    u = np.clip(np.where(use, u_phy + u_nn, u_phy), 0.0, 30.0)
+    lo, hi = spec.output_offset - spec.output_scale, spec.output_offset + spec.output_scale  # mapminmax range
+    u = np.where(use, np.clip(u_phy + u_nn, lo, hi), u_prev)
     tol = 1e-12 if precision is Precision.LREAL else 1e-5
     assert (np.abs(inst["u_ff_pct"] - u) / np.maximum(1, np.abs(u))).max() <= tol
-    assert np.all(inst["status"][~ok] >= 12)
-    assert np.all(inst["u_ff_pct"][~ok] == 0.0)  # no physics layer: fallback is 0 %
+    assert np.all(inst["status"][~ok] & 8)
+    assert np.all(inst["u_ff_pct"][~ok] == u_prev[~ok].astype(inst["u_ff_pct"].dtype))  # held, bumpless
 
 
 def test_reset_initialisation_and_sequence_by_hand():
@@ -129,13 +140,15 @@ def test_reset_initialisation_and_sequence_by_hand():
     assert inst["u_ff_pct"][0] == pytest.approx(1.0, abs=1e-12) and inst["status"][0] == 0
     inst.call(pL_next_bar=21.0, u0_pct=0.0, reset=False)
     assert inst["u_ff_pct"][0] == pytest.approx(2.5, abs=1e-12)
-    inst.call(pL_next_bar=float("nan"), u0_pct=0.0, reset=False)  # held at 21 bar: 0 + 1.25 + 1
-    assert inst["u_ff_pct"][0] == pytest.approx(2.25, abs=1e-12) and inst["status"][0] == 12
+    inst.call(pL_next_bar=float("nan"), u0_pct=0.0, reset=False)  # output and reference (21 bar) held
+    assert inst["u_ff_pct"][0] == 2.5 and inst["status"][0] == 8 and inst["u_phy_pct"][0] == 0.0
+    inst.call(pL_next_bar=21.0, u0_pct=0.0, reset=False)  # the model again: 0 + 1.25 + 1
+    assert inst["u_ff_pct"][0] == pytest.approx(2.25, abs=1e-12) and inst["status"][0] == 0
     inst.call(pL_next_bar=100.0, u0_pct=0.0, reset=False)  # clamped to 55 bar: 34 + 1.125 + 1 -> 30
     assert inst["u_ff_pct"][0] == 30.0 and inst["status"][0] == 1 + 2
 
 
-def test_network_fallback_sets_status_4():
+def test_network_fallback_sets_status_4_and_holds():
     spec = example_spec(ExampleKind.PGNN, seed=1)
     big = FeedforwardSpec(**{**spec.__dict__, "output_scale": 1e4})  # |u_nn| >> NN_LIMIT
     block = Block.from_spec(big)
@@ -143,7 +156,7 @@ def test_network_fallback_sets_status_4():
         inst = STProgram([render_st(feedforward_pou(block, precision=precision))]).instantiate(block.fb_name)
         inst.call(pL_next_bar=20.0, u0_pct=14.0, reset=True)
         assert inst["status"][0] & 4
-        assert inst["u_ff_pct"][0] == pytest.approx(np.clip(inst["u_phy_pct"][0], 0, 30), rel=1e-6)
+        assert inst["u_ff_pct"][0] == 14.0  # the output before (u0) is held: no jump
 
 
 def test_tanh_clamp_keeps_real_finite():

@@ -6,22 +6,33 @@ force in kN), the saturation limits, the guard and the constants of the model co
 units. :meth:`Block.reference_run` is the Python model of the generated stateful block (float64,
 vectorised over independent instances); the test vectors of the manifest come from it.
 
-Semantics of one call of the recurrent block (PGNN, standalone NN, physical model)::
+Semantics of one call of the recurrent block (PGNN, standalone NN, physical model); every target
+(C, ST, SCL, PLCopen, the ONNX block, and the spec's own ``recurrent_step_function``) implements it::
 
-    if reset or not initialised:
-        p0 = pL_next_bar if finite else 0, clamped to [PL_MIN, PL_MAX]
-        hist = [p0, p0, p0]; u_prev = u0_pct if finite else 0, clamped to [U_MIN, U_MAX]
     status = 0
-    p = pL_next_bar clamped to [PL_MIN, PL_MAX]           (status += 1 if clamped)
-        or, if pL_next_bar is NaN/Inf/|.|>1e30: p = hist[0] (status += 8 + 4: physics only)
+    if reset or not initialised:                              (the state reset)
+        p0 = pL_next_bar if valid else 0, clamped to [PL_MIN, PL_MAX]
+        hist = [p0, p0, p0]; u_prev = u0_pct if valid else 0, clamped to [U_MIN, U_MAX]
+    elif hist is not finite within [PL_MIN, PL_MAX]:  hist = [p0, p0, p0]          (status |= 16)
+    elif u_prev is not finite within [U_MIN, U_MAX]:  u_prev = as at reset         (status |= 16)
+    if pL_next_bar is valid (finite, |x| <= 1e30):
+        p = pL_next_bar clamped to [PL_MIN, PL_MAX]                               (status |= 1)
+    else:
+        p = hist[0]: the last reference is held                                   (status |= 8)
     phi = [p, hist[0], hist[1], hist[2], u_prev]              (bar, bar, bar, bar, %)
     u_phy, u_nn = the spec's physics layer and network on phi (converted to SI)
-    u = u_phy + u_nn, or u_phy if status >= 8 or not |u_nn| <= NN_LIMIT (status += 4)
-    u_ff = u clamped to [U_MIN, U_MAX]                        (status += 2 if clamped)
+    if status & 8:                         u_ff = u_prev (held); u_phy = u_nn = 0
+    elif not |u_nn| <= NN_LIMIT or u not finite:  u_ff = u_prev (held)            (status |= 4)
+    else:                                  u_ff = u_phy + u_nn clamped to [U_MIN, U_MAX] (status |= 2)
     hist = [p, hist[0], hist[1]]; u_prev = u_ff
 
-The benchmark NN block is the same without history: each input is clamped to its range, and
-a non-finite input is replaced by its last valid value (status += 8 + 4).
+``[U_MIN, U_MAX]`` is the range of u seen in training (``FeedforwardSpec.training_range``, or the
+certificate's box), so the recursion never leaves the data it was trained on; NaN or Inf can
+neither reach an output nor the state; the fallback holds the last output (a jump of zero) and the
+first valid input gives the model's output again (recovery in one sample; the held reference
+leaves the history after three). The benchmark NN block is the same without the history: each
+input is clamped to its range, an invalid one holds the last output (``u_prev``, start value 0
+clamped into ``[U_MIN, U_MAX]``).
 
 Examples
 --------
@@ -35,6 +46,10 @@ Examples
 ...                            "u0_pct": np.zeros((1, 2)), "reset": np.array([[True, False]])})
 >>> np.round(out["u_ff_pct"][0], 12).tolist(), out["status"][0].tolist()
 ([1.0, 2.5], [0, 0])
+>>> out = block.reference_run({"pL_next_bar": np.array([[20.0, np.nan, 21.0]]),
+...                            "u0_pct": np.zeros((1, 3)), "reset": np.array([[True, False, False]])})
+>>> np.round(out["u_ff_pct"][0], 12).tolist(), out["status"][0].tolist()  # NaN: 1.0 held
+([1.0, 1.0, 2.5], [0, 8, 0])
 """
 
 from __future__ import annotations
@@ -70,9 +85,10 @@ TANH_CLAMP = 20.0
 STATUS_CODES: dict[int, str] = {
     0: "normal: physics layer + network, no limit active",
     1: "an input was outside its admissible range and was clamped",
-    2: "the output was saturated at U_MIN or U_MAX",
-    4: "network correction rejected (non-finite or |u_nn| > NN_LIMIT): output = physics layer",
-    8: "an input was NaN/Inf/|x|>1e30: last valid value held, physics layer only (always with 4)",
+    2: "the output was clamped to the range of u seen in training [U_MIN, U_MAX]",
+    4: "model output rejected (|u_nn| > NN_LIMIT or not finite): the last output is held",
+    8: "an input was NaN/Inf/|x|>1e30: the last output (and reference) is held, u_phy = u_nn = 0",
+    16: "the state held NaN/Inf or left its range: replaced as at reset (history and/or u[k-1])",
     32: "C only: the CasADi function returned an error code (never for this generated code): output held",
 }
 
@@ -201,7 +217,11 @@ class ExportOptions:
         and ``[-p_S A_B, p_S A_A]`` of the training parameter set (the paper's ``[-7, 7]`` kN
         without a record).
     nn_limit_pct
-        Largest accepted network correction ``|u_nn|`` (%); default ``u_max - u_min``.
+        Largest accepted network correction ``|u_nn|`` (%); default the spec's ``u_max - u_min``.
+    u_range_pct
+        Output range ``[U_MIN, U_MAX]`` (%). Default ``None``: the range of u seen in training
+        (:meth:`~pgnn_casadi.feedforward.FeedforwardSpec.training_range`), within the spec's
+        ``[u_min, u_max]``.
     n_vectors
         Number of test vectors written into the manifest (at least 200).
     seed
@@ -213,11 +233,12 @@ class ExportOptions:
     v_range_mm_s: tuple[float, float] | None = None
     F_range_kN: tuple[float, float] | None = None
     nn_limit_pct: float | None = None
+    u_range_pct: tuple[float, float] | None = None
     n_vectors: int = 256
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for nm in ("pL_range_bar", "v_range_mm_s", "F_range_kN"):
+        for nm in ("pL_range_bar", "v_range_mm_s", "F_range_kN", "u_range_pct"):
             if getattr(self, nm) is None:
                 continue
             lo, hi = getattr(self, nm)
@@ -293,7 +314,8 @@ class Block:
     ``base_name`` (``pgnn_ff``), ``fb_name`` (``FB_PGNN_FF``), ``recurrent``, ``inputs`` /
     ``outputs`` (:class:`Port` of the block), ``regressor`` (:class:`Port` of the model inputs in
     engineering units), ``in_min`` / ``in_max`` (admissible range of each regressor entry that
-    comes from an input), ``u_min`` / ``u_max``, ``nn_limit``, and the model constants in
+    comes from an input), ``u_min`` / ``u_max`` (the output range: the range of u seen in
+    training, ``u_range_source`` says where it comes from), ``nn_limit``, and the model constants in
     engineering units: ``in_offset`` / ``in_scale`` (network input scaling), ``phy_gain``
     (physics layer on ``phi`` in Abel-summed form for recurrent models, plain weights otherwise),
     ``phy_u`` and ``phy_c`` (``u[k-1]`` coefficient and constant; 0 without a physics layer).
@@ -317,6 +339,7 @@ class Block:
     phy_gain: np.ndarray | None
     phy_u: float
     phy_c: float
+    u_range_source: str = ""
 
     @classmethod
     def from_spec(cls, spec: FeedforwardSpec, options: ExportOptions | None = None) -> Block:
@@ -389,6 +412,18 @@ class Block:
             else:
                 phy_gain = w
         nn_limit = options.nn_limit_pct if options.nn_limit_pct is not None else spec.u_max - spec.u_min
+        if options.u_range_pct is not None:
+            (u_lo, u_hi), u_src = options.u_range_pct, "given (ExportOptions.u_range_pct)"
+        else:
+            (u_lo, u_hi), u_src = spec.training_range()
+        u_lo, u_hi = max(float(u_lo), float(spec.u_min)), min(float(u_hi), float(spec.u_max))
+        if not u_lo < u_hi:
+            raise ExportError(
+                f"the output range [{u_lo:g}, {u_hi:g}] % ({u_src}) is empty within the spec's saturation "
+                f"[{spec.u_min:g}, {spec.u_max:g}] %; give ExportOptions(u_range_pct=(LO, HI))"
+            )
+        # the spec the block implements: its guarded CasADi Functions clamp to the same range
+        spec = dataclasses.replace(spec, u_range=(u_lo, u_hi))
         arrays = {"in_min": in_min, "in_max": in_max, "in_offset": in_offset, "in_scale": in_scale}
         for a in arrays.values():
             a.setflags(write=False)
@@ -403,8 +438,9 @@ class Block:
             inputs=inputs,
             outputs=outputs,
             regressor=regressor,
-            u_min=float(spec.u_min),
-            u_max=float(spec.u_max),
+            u_min=u_lo,
+            u_max=u_hi,
+            u_range_source=u_src,
             nn_limit=float(nn_limit),
             phy_gain=phy_gain,
             phy_u=phy_u,
@@ -439,8 +475,14 @@ class Block:
         return {"real": precision.st_type, "bool": "BOOL", "word": "WORD"}[port.kind]
 
     def zero_state_value(self) -> np.ndarray:
-        """Start value of the 'last valid input' memory: 0 clamped into the admissible range."""
+        """Placeholder of an invalid input while the output is held: 0 clamped into its range."""
         return np.clip(np.zeros(self.n_external), self.in_min, self.in_max)
+
+    @property
+    def u_start(self) -> float:
+        """Output assumed before the first call when no valid ``u0_pct`` is given: 0 clamped into
+        ``[u_min, u_max]``."""
+        return float(min(max(0.0, self.u_min), self.u_max))
 
     # ------------------------------------------------------------- the Python model
     def model_parts(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -458,8 +500,8 @@ class Block:
         inputs
             Block input name -> array of shape ``(n_lanes, n_steps)``.
         state
-            Optional start state (``hist`` (n_lanes, 3), ``u_prev``, ``last`` (n_lanes,
-            n_external), ``initialised``), e.g. to evaluate arbitrary regressors in one step.
+            Optional start state (``hist`` (n_lanes, 3), ``u_prev``, ``initialised``), e.g. to
+            evaluate arbitrary regressors in one step or to start from a corrupted state.
 
         Returns
         -------
@@ -485,50 +527,61 @@ class Block:
         """State of ``n_lanes`` fresh (not yet initialised) instances."""
         return {
             "hist": np.zeros((n_lanes, 3)),
-            "u_prev": np.zeros(n_lanes),
-            "last": np.tile(self.zero_state_value(), (n_lanes, 1)),
+            "u_prev": np.full(n_lanes, self.u_start),
             "initialised": np.zeros(n_lanes, dtype=bool),
         }
 
     def _step(self, st: dict[str, np.ndarray], x: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         L = st["u_prev"].shape[0]
         status = np.zeros(L, dtype=int)
+        u_lo, u_hi = self.u_min, self.u_max
+        with np.errstate(invalid="ignore"):
+            u_ok = (st["u_prev"] >= u_lo) & (st["u_prev"] <= u_hi)
         if self.recurrent:
             pn = np.asarray(x["pL_next_bar"], dtype=float)
             u0 = np.asarray(x["u0_pct"], dtype=float)
             init = np.asarray(x["reset"], dtype=bool) | ~st["initialised"]
             p0 = _clamp(np.where(_finite(pn), pn, 0.0), self.in_min[0], self.in_max[0])[0]
-            u0c = _clamp(np.where(_finite(u0), u0, 0.0), self.u_min, self.u_max)[0]
-            st["hist"] = np.where(init[:, None], p0[:, None], st["hist"])
-            st["u_prev"] = np.where(init, u0c, st["u_prev"])
+            u0c = _clamp(np.where(_finite(u0), u0, 0.0), u_lo, u_hi)[0]
+            with np.errstate(invalid="ignore"):
+                h_ok = np.all((st["hist"] >= self.in_min[0]) & (st["hist"] <= self.in_max[0]), axis=1)
+            bad_h = ~init & ~h_ok
+            bad_u = ~init & ~u_ok
+            status |= np.where(bad_h | bad_u, 16, 0)
+            st["hist"] = np.where((init | bad_h)[:, None], p0[:, None], st["hist"])
+            st["u_prev"] = np.where(init | bad_u, u0c, st["u_prev"])
             st["initialised"] = st["initialised"] | init
             ok = _finite(pn)
             p, clamped = _clamp(np.where(ok, pn, st["hist"][:, 0]), self.in_min[0], self.in_max[0])
-            status += np.where(ok & clamped, 1, 0) + np.where(ok, 0, 12)
+            status |= np.where(ok & clamped, 1, 0) | np.where(ok, 0, 8)
             phi = np.column_stack([p, st["hist"], st["u_prev"]])
         else:
-            cols, bad = [], np.zeros(L, dtype=bool)
+            status |= np.where(u_ok, 0, 16)
+            st["u_prev"] = np.where(u_ok, st["u_prev"], self.u_start)
+            cols, ok = [], np.ones(L, dtype=bool)
             any_clamped = np.zeros(L, dtype=bool)
             for i, port in enumerate(self.inputs):
                 xi = np.asarray(x[port.name], dtype=float)
-                ok = _finite(xi)
-                xc, clamped = _clamp(np.where(ok, xi, 0.0), self.in_min[i], self.in_max[i])
-                xi = np.where(ok, xc, st["last"][:, i])
-                st["last"][:, i] = xi
-                any_clamped |= ok & clamped
-                bad |= ~ok
-                cols.append(xi)
-            status += np.where(any_clamped, 1, 0) + np.where(bad, 12, 0)
+                oki = _finite(xi)
+                xc, clamped = _clamp(np.where(oki, xi, 0.0), self.in_min[i], self.in_max[i])
+                any_clamped |= oki & clamped
+                ok &= oki
+                cols.append(xc)
+            status |= np.where(any_clamped, 1, 0) | np.where(ok, 0, 8)
             phi = np.column_stack(cols)
         _, u_phy, u_nn = self.model_parts(phi)
         with np.errstate(invalid="ignore"):
-            nn_ok = np.abs(u_nn) <= self.nn_limit
-        use_nn = nn_ok & (status < 8)
-        status += np.where(~nn_ok & (status < 8), 4, 0)
-        u_pre = np.where(use_nn, u_phy + u_nn, u_phy)
-        u_ff, sat = _clamp(u_pre, self.u_min, self.u_max)
-        status += np.where(sat, 2, 0)
+            u_pre = u_phy + u_nn
+            model_ok = _finite(u_pre) & (np.abs(u_nn) <= self.nn_limit) if self.has_nn else _finite(u_pre)
+        rejected = ok & ~model_ok
+        status |= np.where(rejected, 4, 0)
+        u_sat, sat = _clamp(u_pre, u_lo, u_hi)
+        use = ok & model_ok
+        status |= np.where(use & sat, 2, 0)
+        u_ff = np.where(use, u_sat, st["u_prev"])
+        u_phy = np.where(ok & _finite(u_phy), u_phy, 0.0)
+        u_nn = np.where(ok & _finite(u_nn), u_nn, 0.0)
         if self.recurrent:
             st["hist"] = np.column_stack([p, st["hist"][:, 0], st["hist"][:, 1]])
-            st["u_prev"] = u_ff
+        st["u_prev"] = u_ff
         return {"u_ff_pct": u_ff, "u_phy_pct": u_phy, "u_nn_pct": u_nn, "status": status, "u_pre": u_pre, "phi": phi}

@@ -264,10 +264,12 @@ def export(
                 notes.append(f"PLCopen XML not validated against TC6 0201 ({exc})")
             put("plcopen", Format.PLCOPEN, f"{block.base_name}_plcopen.xml", xml)
         if Format.ONNX in fmts:
-            from ._onnx import export_onnx
+            from ._onnx import BLOCK_INPUTS, BLOCK_OUTPUTS, block_initial_state, export_onnx, export_onnx_block
 
             rep = export_onnx(block, tmp / f"{block.base_name}.onnx", check_inputs=vectors.step_inputs)
             files.append({"role": "onnx", "format": Format.ONNX.value, "path": f"{block.base_name}.onnx"})
+            export_onnx_block(block, tmp / f"{block.base_name}_block.onnx")
+            files.append({"role": "onnx_block", "format": Format.ONNX.value, "path": f"{block.base_name}_block.onnx"})
             onnx_info = {
                 "opset": rep.opset,
                 "input": "phi",
@@ -282,6 +284,21 @@ def export(
                 "tolerance_rel": 1e-4,
                 "note": "stateless step only (no history, guard or saturation); float16 error is a "
                 "hint of NPU accuracy",
+                "block": {
+                    "file": f"{block.base_name}_block.onnx",
+                    "inputs": list(BLOCK_INPUTS[block.recurrent]),
+                    "outputs": list(BLOCK_OUTPUTS),
+                    "state": (
+                        ["pL_ref[k]_bar", "pL_ref[k-1]_bar", "pL_ref[k-2]_bar", "u[k-1]_pct", "initialised"]
+                        if block.recurrent
+                        else ["u_prev_pct"]
+                    ),
+                    "initial_state": block_initial_state(block),
+                    "dtype": "float32",
+                    "tolerance": {"abs": Precision.REAL.tolerance[0], "rel": Precision.REAL.tolerance[1]},
+                    "note": "the whole guarded block (history, clamps, NaN hold, status): shapes (batch, 1) and "
+                    "(batch, len(state)); feed state_next back as the next call's state; reset = 1.0 for TRUE",
+                },
             }
         for f in files:
             f["sha256"] = sha256_file(tmp / f["path"])

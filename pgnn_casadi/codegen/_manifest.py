@@ -4,7 +4,8 @@
 manifest's vectors through each artefact present -- the ST and SCL function blocks and their
 replay programs in the interpreter (float32 emulation for REAL), the PLCopen XML rebuilt into ST,
 the C variants compiled with gcc (``ctypes``; ``casadi.external`` for the double stateless
-function) and the ONNX file in onnxruntime -- and reports the largest error and the mismatches.
+function) and the ONNX step and block in onnxruntime -- and reports the largest error and the
+mismatches. :func:`~._verify.verify` adds the external tools (iec2c, clang, cppcheck, the schema).
 """
 
 from __future__ import annotations
@@ -192,4 +193,15 @@ def replay(out_dir: str | Path) -> list[ReplayResult]:
                 "onnx", tv.step_inputs.shape[0], float(e.max()), float(rel.max()), int(np.sum(rel.max(axis=1) > tol))
             )
         )
+    if "onnx_block" in files:
+        from ._onnx import run_onnx_block
+
+        info = m["onnx"]["block"]
+        got = run_onnx_block(
+            d / files["onnx_block"]["path"],
+            tv.inputs,
+            recurrent=m["model"]["recurrent"],
+            initial_state=info["initial_state"],
+        )
+        results.append(_compare("onnx_block", tv, got, (info["tolerance"]["abs"], info["tolerance"]["rel"])))
     return results

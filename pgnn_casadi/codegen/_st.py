@@ -393,7 +393,21 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
         f"Sampling period Ts = {spec.Ts:g} s: call once per period. Precision {T}.",
         "Units at the interface: "
         + ", ".join(f"{p.name} [{p.unit}]" for p in block.inputs + block.outputs if p.kind == "real"),
-        "status (WORD) bits: " + "; ".join(f"16#{k:04X} = {v}" for k, v in STATUS_CODES.items() if k),
+        "status (WORD) bits: " + "; ".join(f"16#{k:04X} = {v}" for k, v in STATUS_CODES.items() if 0 < k < 32),
+        f"Output range U_MIN_PCT..U_MAX_PCT = {block.u_min:.6g}..{block.u_max:.6g} %: the range of u seen in "
+        f"training ({block.u_range_source}).",
+        "Fallback: a NaN, Inf or |x| > FINITE_MAX input holds the last output (no jump); the first valid input "
+        "gives the model's output again (recovery in 1 call; the held reference leaves the history after 3).",
+        (
+            "State reset: reset := TRUE for one call (or the first call) restarts the history at pL_next_bar "
+            "and u[k-1] at u0_pct (0 if invalid), clamped; a state holding NaN/Inf or out of range is "
+            "repaired the same way at the next call (status 16#0010)."
+        )
+        if block.recurrent
+        else (
+            "State reset: u_prev_pct starts at U_START_PCT; a u_prev_pct holding NaN/Inf or out of range is "
+            "reset to it at the next call (status 16#0010). The block keeps no history."
+        ),
         "Weights are the trained values; arrays are row-major: W[i, j] = weight from input j to unit i.",
     )
     inputs = tuple(
@@ -418,8 +432,8 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
     )
     units = ", ".join(f"{p.name} [{p.unit}]" for p in block.regressor)
     consts: list[VarDecl] = [
-        _const("U_MIN_PCT", block.u_min, T, "output saturation, low [%]"),
-        _const("U_MAX_PCT", block.u_max, T, "output saturation, high [%]"),
+        _const("U_MIN_PCT", block.u_min, T, "output range, low: the lowest u seen in training [%]"),
+        _const("U_MAX_PCT", block.u_max, T, "output range, high: the highest u seen in training [%]"),
         _const("FINITE_MAX", FINITE_MAX, T, "inputs beyond this (and NaN, Inf) are invalid"),
     ]
     if block.has_nn:
@@ -471,23 +485,14 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
             _const("OUT_OFFSET", spec.output_offset, T, "u_nn = OUT_OFFSET + OUT_SCALE * y [%]"),
             _const("OUT_SCALE", spec.output_scale, T, "output scale [%]"),
         ]
+    consts.append(_const("U_START_PCT", block.u_start, T, "output before the first call without a valid u0 [%]"))
     static: list[VarDecl] = []
     if block.recurrent:
         static += [
             VarDecl("initialised", "BOOL", (), False, "FALSE until the first call"),
             VarDecl("pL_hist_bar", T, ((1, 3),), None, "pL_ref[k], pL_ref[k-1], pL_ref[k-2] [bar]"),
-            VarDecl("u_prev_pct", T, (), None, "u[k-1], the previous saturated output [%]"),
         ]
-    else:
-        static += [
-            VarDecl(
-                "in_last",
-                T,
-                ((1, n),),
-                block.zero_state_value().tolist(),
-                "last valid inputs (held when an input is invalid)",
-            )
-        ]
+    static.append(VarDecl("u_prev_pct", T, (), block.u_start, "u[k-1], the previous output (held on a fallback) [%]"))
     work: list[VarDecl] = [VarDecl("phi", T, ((1, n),), None, f"regressor: {units}")]
     if block.has_nn:
         work.append(VarDecl("z0", T, ((1, n),), None, "scaled network inputs"))
@@ -495,11 +500,15 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
             VarDecl(f"h{li}", T, ((1, ly.W.shape[0]),), None, f"layer {li} outputs")
             for li, ly in enumerate(spec.layers[:-1], start=1)
         ]
-    temp: list[VarDecl] = [VarDecl("bad", "BOOL", (), None, "an input is NaN/Inf/out of +-FINITE_MAX")]
+    temp: list[VarDecl] = [
+        VarDecl("valid", "BOOL", (), None, "every input finite and within +-FINITE_MAX"),
+        VarDecl("clamped", "BOOL", (), None, "an input was clamped to its range"),
+    ]
     if block.recurrent:
-        temp.append(VarDecl("p", T, (), None, "guarded pL_ref[k+1] [bar]"))
-    else:
-        temp.append(VarDecl("clamped", "BOOL", (), None, "an input was clamped"))
+        temp += [
+            VarDecl("p", T, (), None, "guarded pL_ref[k+1] [bar]"),
+            VarDecl("u_start", T, (), None, "u[k-1] after a reset [%]"),
+        ]
     if block.has_nn:
         temp.append(VarDecl("acc", T, (), None, "neuron accumulator"))
         if any(ly.W.shape[0] >= 2 for ly in spec.layers):
@@ -507,44 +516,55 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
         if any(ly.W.shape[1] >= 2 for ly in spec.layers):
             temp.append(VarDecl("j", "INT", (), None, "input index"))
 
-    body: list[object] = []
+    body: list[object] = [f"@status := {word_literal(0)};", "@clamped := FALSE;"]
     if block.recurrent:
+        hist_ok = " AND ".join(
+            f"@pL_hist_bar[{i}] >= PL_MIN_BAR AND @pL_hist_bar[{i}] <= PL_MAX_BAR" for i in (1, 2, 3)
+        )
         body += [
-            ("REGION", "Initialisation (first call or reset)"),
-            "IF @reset OR NOT @initialised THEN",
-            "    IF ABS(@pL_next_bar) <= FINITE_MAX THEN",
-            "        @p := @pL_next_bar;",
-            "    ELSE",
-            "        @p := 0.0;",
-            "    END_IF;",
+            ("REGION", "Input guard"),
+            "@valid := ABS(@pL_next_bar) <= FINITE_MAX; (* FALSE for NaN and Inf too *)",
+            "IF @valid THEN",
+            "    @p := @pL_next_bar;",
+            "ELSE",
+            "    @p := 0.0;",
+            "END_IF;",
         ]
-        body += _indent(_clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR"))
+        body += _clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR", flag="@clamped := TRUE;")
         body += [
+            "IF @valid AND @clamped THEN",
+            "    " + _set_bits(1, "input clamped"),
+            "END_IF;",
+            "IF ABS(@u0_pct) <= FINITE_MAX THEN",
+            "    @u_start := @u0_pct;",
+            "ELSE",
+            "    @u_start := U_START_PCT;",
+            "END_IF;",
+        ]
+        body += _clamp_lines("@u_start", "U_MIN_PCT", "U_MAX_PCT")
+        body += [
+            ("END_REGION",),
+            ("REGION", "State reset (first call, reset) and repair (NaN, Inf or out of range)"),
+            "IF @reset OR NOT @initialised THEN",
             "    @pL_hist_bar[1] := @p;",
             "    @pL_hist_bar[2] := @p;",
             "    @pL_hist_bar[3] := @p;",
-            "    IF ABS(@u0_pct) <= FINITE_MAX THEN",
-            "        @u_prev_pct := @u0_pct;",
-            "    ELSE",
-            "        @u_prev_pct := 0.0;",
-            "    END_IF;",
-        ]
-        body += _indent(_clamp_lines("@u_prev_pct", "U_MIN_PCT", "U_MAX_PCT"))
-        body += [
+            "    @u_prev_pct := @u_start;",
             "    @initialised := TRUE;",
-            "END_IF;",
-            ("END_REGION",),
-            ("REGION", "Input guard: saturation, NaN/Inf hold"),
-            f"@status := {word_literal(0)};",
-            "@bad := NOT (ABS(@pL_next_bar) <= FINITE_MAX); (* TRUE for NaN too *)",
-            "IF @bad THEN",
-            "    @p := @pL_hist_bar[1]; (* hold the last valid reference *)",
-            "    " + _set_bits(12, "8: invalid input, 4: physics layer only"),
             "ELSE",
-            "    @p := @pL_next_bar;",
-        ]
-        body += _indent(_clamp_lines("@p", "PL_MIN_BAR", "PL_MAX_BAR", flag=_set_bits(1, "input clamped")))
-        body += [
+            f"    IF NOT ({hist_ok}) THEN",
+            "        @pL_hist_bar[1] := @p;",
+            "        @pL_hist_bar[2] := @p;",
+            "        @pL_hist_bar[3] := @p;",
+            "        " + _set_bits(16, "state repaired"),
+            "    END_IF;",
+            "    IF NOT (@u_prev_pct >= U_MIN_PCT AND @u_prev_pct <= U_MAX_PCT) THEN",
+            "        @u_prev_pct := @u_start;",
+            "        " + _set_bits(16, "state repaired"),
+            "    END_IF;",
+            "END_IF;",
+            "IF NOT @valid THEN",
+            "    @p := @pL_hist_bar[1]; (* hold the last reference *)",
             "END_IF;",
             "@phi[1] := @p;",
             "@phi[2] := @pL_hist_bar[1];",
@@ -555,27 +575,25 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
         ]
     else:
         body += [
-            ("REGION", "Input guard: saturation, NaN/Inf hold"),
-            f"@status := {word_literal(0)};",
-            "@bad := FALSE;",
-            "@clamped := FALSE;",
+            ("REGION", "State repair and input guard"),
+            "IF NOT (@u_prev_pct >= U_MIN_PCT AND @u_prev_pct <= U_MAX_PCT) THEN",
+            "    @u_prev_pct := U_START_PCT;",
+            "    " + _set_bits(16, "state repaired"),
+            "END_IF;",
+            "@valid := TRUE;",
         ]
         for i, p in enumerate(block.inputs, start=1):
             body += [f"IF ABS(@{p.name}) <= FINITE_MAX THEN", f"    @phi[{i}] := @{p.name};"]
             body += _indent(_clamp_lines(f"@phi[{i}]", f"IN_MIN[{i}]", f"IN_MAX[{i}]", flag="@clamped := TRUE;"))
             body += [
-                f"    @in_last[{i}] := @phi[{i}];",
                 "ELSE",
-                f"    @phi[{i}] := @in_last[{i}]; (* hold the last valid value *)",
-                "    @bad := TRUE;",
-                "END_IF;",
+                f"    @phi[{i}] := 0.0; (* placeholder: the output is held *)",
             ]
+            body += _indent(_clamp_lines(f"@phi[{i}]", f"IN_MIN[{i}]", f"IN_MAX[{i}]"))
+            body += ["    @valid := FALSE;", "END_IF;"]
         body += [
             "IF @clamped THEN",
             "    " + _set_bits(1, "input clamped"),
-            "END_IF;",
-            "IF @bad THEN",
-            "    " + _set_bits(12, "8: invalid input, 4: physics layer only"),
             "END_IF;",
             ("END_REGION",),
         ]
@@ -600,29 +618,38 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
         body += ["@u_nn_pct := OUT_OFFSET + OUT_SCALE * @acc;"]
     else:
         body += ["@u_nn_pct := 0.0; (* this model has no network *)"]
-    body += [("REGION", "Output guard and saturation")]
-    if block.has_nn:
-        body += [
-            "IF @bad THEN",
-            "    @u_ff_pct := @u_phy_pct;",
-            "ELSIF ABS(@u_nn_pct) <= NN_LIMIT_PCT THEN",
-            "    @u_ff_pct := @u_phy_pct + @u_nn_pct;",
-            "ELSE",
-            "    @u_ff_pct := @u_phy_pct; (* network rejected: physics layer only *)",
-            "    " + _set_bits(4, "network rejected"),
-            "END_IF;",
-        ]
-    else:
-        body += ["@u_ff_pct := @u_phy_pct;"]
-    body += _clamp_lines("@u_ff_pct", "U_MIN_PCT", "U_MAX_PCT", flag=_set_bits(2, "output saturated"))
-    body.append(("END_REGION",))
+    accept = (
+        "ABS(@u_nn_pct) <= NN_LIMIT_PCT AND ABS(@u_ff_pct) <= FINITE_MAX"
+        if block.has_nn
+        else ("ABS(@u_ff_pct) <= FINITE_MAX")
+    )
+    body += [
+        ("REGION", "Output: the model within the training range, or the last output held"),
+        "@u_ff_pct := @u_phy_pct + @u_nn_pct;",
+        "IF NOT @valid THEN",
+        "    @u_ff_pct := @u_prev_pct; (* bumpless: hold the last output *)",
+        "    @u_phy_pct := 0.0;",
+        "    @u_nn_pct := 0.0;",
+        "    " + _set_bits(8, "invalid input: output held"),
+        f"ELSIF NOT ({accept}) THEN",
+        "    @u_ff_pct := @u_prev_pct; (* model output rejected: hold the last output *)",
+        "    IF NOT (ABS(@u_phy_pct) <= FINITE_MAX) THEN",
+        "        @u_phy_pct := 0.0;",
+        "    END_IF;",
+        "    IF NOT (ABS(@u_nn_pct) <= FINITE_MAX) THEN",
+        "        @u_nn_pct := 0.0;",
+        "    END_IF;",
+        "    " + _set_bits(4, "model output rejected: output held"),
+        "ELSE",
+    ]
+    body += _indent(_clamp_lines("@u_ff_pct", "U_MIN_PCT", "U_MAX_PCT", flag=_set_bits(2, "output clamped")))
+    body += ["END_IF;", "@u_prev_pct := @u_ff_pct;", ("END_REGION",)]
     if block.recurrent:
         body += [
             ("REGION", "History"),
             "@pL_hist_bar[3] := @pL_hist_bar[2];",
             "@pL_hist_bar[2] := @pL_hist_bar[1];",
             "@pL_hist_bar[1] := @p;",
-            "@u_prev_pct := @u_ff_pct;",
             ("END_REGION",),
         ]
     pou = PouSource(

@@ -2,10 +2,10 @@
 
 Two sets are produced from the float64 :meth:`~._block.Block.reference_run`:
 
-* ``sequence`` vectors for the stateful block (C wrapper, ST/SCL/PLCopen function block): rows
-  of block inputs (episodes that start with ``reset``; ramps, jumps beyond the admissible range,
-  NaN and ``1e35`` inputs, saturating outputs) and the expected ``u_ff_pct``, ``u_phy_pct``,
-  ``u_nn_pct``, ``status``;
+* ``sequence`` vectors for the stateful block (C wrapper, ST/SCL/PLCopen function block, the
+  ONNX block): rows of block inputs (episodes that start with ``reset``; ramps, jumps beyond the
+  admissible range, NaN, +-Inf and ``1e35`` inputs, outages of several samples, saturating
+  outputs) and the expected ``u_ff_pct``, ``u_phy_pct``, ``u_nn_pct``, ``status``;
 * ``step`` vectors for the stateless step (CasADi C function, ONNX): regressor rows in
   engineering units and the unguarded ``(u_ff, u_phy, u_nn)``.
 
@@ -18,7 +18,7 @@ Examples
 >>> from pgnn_casadi.codegen._examples import ExampleKind, example_spec
 >>> from pgnn_casadi.codegen._block import Block, Precision
 >>> tv = make_vectors(Block.from_spec(example_spec(ExampleKind.PGNN)), precision=Precision.LREAL, n=256)
->>> tv.n, sorted(set(tv.expected["status"].tolist())) == [0, 1, 2, 3, 12, 14]
+>>> tv.n, sorted(set(tv.expected["status"].tolist())) == [0, 1, 2, 3, 8]
 (256, True)
 """
 
@@ -177,6 +177,11 @@ def _episode_recurrent(block: Block, rng: np.random.Generator, n: int, precision
     special = rng.random(n)
     p[special < 0.04] = np.nan
     p[(special >= 0.04) & (special < 0.055)] = 1.0e35
+    p[(special >= 0.055) & (special < 0.065)] = np.inf
+    p[(special >= 0.065) & (special < 0.07)] = -np.inf
+    if rng.random() < 0.3:  # an outage of several samples: the output and the reference are held
+        k0 = int(rng.integers(1, max(2, n - 6)))
+        p[k0 : k0 + 5] = np.nan
     u0 = np.full(n, rng.uniform(block.u_min, block.u_max))
     if rng.random() < 0.15:
         u0[:] = np.nan
@@ -196,6 +201,7 @@ def _episode_benchmark(block: Block, rng: np.random.Generator, n: int, precision
         wild = rng.random(n)
         x[wild < 0.05] = rng.uniform(lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo), int((wild < 0.05).sum()))
         x[(wild >= 0.05) & (wild < 0.08)] = np.nan
+        x[(wild >= 0.08) & (wild < 0.09)] = np.inf if port.name == "v_mm_s" else -np.inf
         cols[port.name] = _round(x, precision)
     return cols
 
@@ -205,17 +211,19 @@ def make_vectors(block: Block, *, precision: Precision, n: int = 256, seed: int 
     rng = np.random.default_rng(seed)
     parts: list[tuple[dict, dict]] = []
     total = 0
+    state = None  # the block runs through all episodes (the recurrent ones start with a reset)
     while total < n:
         m = min(episode, n - total)
         for _attempt in range(200):
             ep = (_episode_recurrent if block.recurrent else _episode_benchmark)(block, rng, m, precision)
-            ref = block.reference_run({k: v[None, :] for k, v in ep.items()})
+            ref = block.reference_run({k: v[None, :] for k, v in ep.items()}, state=state)
             raw = ep["pL_next_bar"][:, None] if block.recurrent else np.column_stack([ep[p.name] for p in block.inputs])
             if _margins_ok(block, ref, raw):
                 break
         else:  # pragma: no cover - only with pathological limits
             raise ArtefactError("could not draw test vectors away from the decision thresholds")
         parts.append((ep, ref))
+        state = ref["state"]
         total += m
     inputs = {k: np.concatenate([ep[k] for ep, _ in parts]) for k in parts[0][0]}
     expected = {

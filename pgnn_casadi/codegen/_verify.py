@@ -7,7 +7,8 @@ whichever of these tools are present and records one :class:`Verification` per t
 tool                      what is checked
 ========================  ==============================================================================
 ``python``                the manifest's expected outputs (the Python block model) against the spec's own
-                          CasADi step Function, evaluated in SI units (needs the model: ``spec=``)
+                          CasADi Functions in SI units: the step vectors against ``step_function``, the
+                          sequence against the guarded ``guarded_step_function`` (needs ``spec=``)
 ``st-interpreter``        the ST and SCL blocks with their test programs and the PLCopen XML rebuilt into
                           ST, run by the package's interpreter (float32 arithmetic for REAL)
 ``iec2c``                 each MATIEC compiler found (:func:`~._iec2c.find_iec2c`): the ``.st`` files
@@ -17,7 +18,7 @@ tool                      what is checked
                           alone), then the vectors through ``<name>_step`` (``ctypes``); gcc also loads
                           the double stateless function with ``casadi.external``
 ``cppcheck``              static analysis of each C variant (:data:`CPPCHECK_FLAGS`: nothing reported)
-``onnxruntime``           the ONNX step on the step vectors
+``onnxruntime``           the ONNX step on the step vectors, the ONNX block on the sequence
 ``xsd``                   the PLCopen XML against TC6 0201: the ``plcopen`` package's schema classes, and
                           the schema file ``tc6_xml_v201.xsd`` itself (lxml, else ``xmllint``) when one is
                           given (``tc6_xsd=``, ``--tc6-xsd`` or ``PGNN_TC6_XSD``)
@@ -48,6 +49,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ExportError, MissingDependencyError
+from ._block import FINITE_MAX
 from ._c import STRICT_CFLAGS
 from ._iec2c import Iec2c, find_iec2c, run_compiled
 from ._manifest import _compare, read_manifest
@@ -149,9 +151,10 @@ def _cc_version(cc: str) -> str | None:
 
 
 # ------------------------------------------------------------------------------ individual checks
-def _python_check(m: dict, tv: TestVectors, spec: Any) -> Verification:
+def _python_check(m: dict, tv: TestVectors, spec: Any) -> list[Verification]:
     import casadi as ca
 
+    version = f"pgnn-casadi {__version__}, casadi {ca.__version__}"
     factor = np.array([p["si_factor"] for p in m["interface"]["regressor"]])
     X = tv.step_inputs * factor
     f = spec.step_function()
@@ -163,17 +166,81 @@ def _python_check(m: dict, tv: TestVectors, spec: Any) -> Verification:
     got = np.column_stack([np.array(r).ravel() for r in res])
     err = np.abs(got - tv.step_expected)
     bad = int(np.sum(np.any(err > 1e-9 * np.maximum(1.0, np.abs(tv.step_expected)), axis=1)))
-    return Verification(
-        "python",
-        f"pgnn-casadi {__version__}, casadi {ca.__version__}",
-        "manifest test vectors",
-        n,
-        float(err[:, :2].max()),
-        bad == 0,
-        bad,
-        "expected outputs (Block.reference_run, numpy) against FeedforwardSpec.step_function (CasADi, SI) "
-        "to 1e-9 relative",
+    records = [
+        Verification(
+            "python",
+            version,
+            "manifest step vectors",
+            n,
+            float(err[:, :2].max()),
+            bad == 0,
+            bad,
+            "expected outputs (Block, numpy) against FeedforwardSpec.step_function (CasADi, SI) to 1e-9 relative",
+        )
+    ]
+    lim = m["interface"]["limits"]
+    guarded = dataclasses.replace(spec, u_range=(lim["u_min_pct"], lim["u_max_pct"])).guarded_step_function()
+    u, compared = _casadi_sequence(guarded, m, tv, spec.recurrent)
+    e = np.abs(u - tv.expected["u_ff_pct"])[compared]
+    bad = int(np.sum(e > 1e-9 * np.maximum(1.0, np.abs(tv.expected["u_ff_pct"][compared]))))
+    records.append(
+        Verification(
+            "python",
+            version,
+            "manifest sequence vectors",
+            int(compared.sum()),
+            float(e.max()) if e.size else 0.0,
+            bad == 0,
+            bad,
+            f"the block's u_ff_pct against the spec's guarded CasADi step ({guarded.name()}, SI, the same "
+            "training range) over the sequence, to 1e-9 relative (rows whose network correction the block "
+            "rejected, a limit the CasADi step does not have, are skipped; the held output is carried on)",
+        )
     )
+    return records
+
+
+def _casadi_sequence(f: Any, m: dict, tv: TestVectors, recurrent: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Run the spec's guarded CasADi step over the sequence vectors (the PLC's input range and reset applied
+    outside it, as the block does); return its u_ff and the rows it is comparable on."""
+    lim = m["interface"]["limits"]
+    lo, hi = np.array(lim["input_min"]), np.array(lim["input_max"])
+    u_lo, u_hi = lim["u_min_pct"], lim["u_max_pct"]
+    u_start = min(max(0.0, u_lo), u_hi)
+    status = tv.expected["status"]
+    u = np.zeros(tv.n)
+    compared = np.zeros(tv.n, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        if recurrent:
+            pn, u0, reset = tv.inputs["pL_next_bar"], tv.inputs["u0_pct"], tv.inputs["reset"]
+            s = np.zeros(4)
+            for k in range(tv.n):
+                valid = abs(pn[k]) <= FINITE_MAX
+                if reset[k] or k == 0:
+                    p0 = float(np.clip(pn[k] if valid else 0.0, lo[0], hi[0]))
+                    uc = float(np.clip(u0[k] if abs(u0[k]) <= FINITE_MAX else u_start, u_lo, u_hi))
+                    s = np.array([p0 * 1e5, p0 * 1e5, p0 * 1e5, uc])
+                x = float(np.clip(pn[k], lo[0], hi[0])) * 1e5 if valid else float(pn[k])
+                out = f(s, x)
+                u[k], s = float(out[0]), np.array(out[1]).ravel()
+                compared[k] = not status[k] & 4
+                if status[k] & 4:  # the block held its output: continue from it
+                    s[3] = tv.expected["u_ff_pct"][k]
+        else:
+            names = [p["name"] for p in m["interface"]["inputs"]]
+            si = [p["si_factor"] for p in m["interface"]["inputs"]]
+            s = np.array([u_start])
+            for k in range(tv.n):
+                xs = []
+                for i, nm in enumerate(names):
+                    v = tv.inputs[nm][k]
+                    xs.append(float(np.clip(v, lo[i], hi[i])) * si[i] if abs(v) <= FINITE_MAX else float(v))
+                out = f(s, *xs)
+                u[k], s = float(out[0]), np.array(out[1]).ravel()
+                compared[k] = not status[k] & 4
+                if status[k] & 4:  # the block held its output: continue from it
+                    s[0] = tv.expected["u_ff_pct"][k]
+    return u, compared
 
 
 def _st_checks(m: dict, tv: TestVectors, d: Path, files: dict[str, dict]) -> list[Verification]:
@@ -433,17 +500,18 @@ def _onnx_check(m: dict, tv: TestVectors, d: Path, files: dict[str, dict]) -> li
         return []
     import onnxruntime as ort
 
-    from ._onnx import run_onnx
+    from ._onnx import run_onnx, run_onnx_block
 
+    version = f"onnxruntime {ort.__version__}"
     out = run_onnx(d / files["onnx"]["path"], tv.step_inputs)
     e = np.abs(out - tv.step_expected)
     rel = e / np.maximum(1.0, np.abs(tv.step_expected))
     tol = m["onnx"]["tolerance_rel"]
     bad = int(np.sum(rel.max(axis=1) > tol))
-    return [
+    records = [
         Verification(
             "onnxruntime",
-            f"onnxruntime {ort.__version__}",
+            version,
             files["onnx"]["path"],
             tv.step_inputs.shape[0],
             float(e[:, :2].max()),
@@ -452,6 +520,28 @@ def _onnx_check(m: dict, tv: TestVectors, d: Path, files: dict[str, dict]) -> li
             f"float32 step on the step vectors, {tol:g} relative to max(1, |u|)",
         )
     ]
+    if "onnx_block" in files:
+        info = m["onnx"]["block"]
+        got = run_onnx_block(
+            d / files["onnx_block"]["path"],
+            tv.inputs,
+            recurrent=m["model"]["recurrent"],
+            initial_state=info["initial_state"],
+        )
+        r = _compare("onnx_block", tv, got, (info["tolerance"]["abs"], info["tolerance"]["rel"]))
+        records.append(
+            Verification(
+                "onnxruntime",
+                version,
+                files["onnx_block"]["path"],
+                tv.n,
+                r.max_abs_err,
+                r.mismatches == 0,
+                r.mismatches,
+                "the guarded block, one call per vector with its state fed back (float32 bound)",
+            )
+        )
+    return records
 
 
 def _xsd_checks(d: Path, files: dict[str, dict], tc6_xsd: str | os.PathLike[str] | None) -> list[Verification]:
@@ -580,7 +670,7 @@ def verify(
     records: list[Verification] = []
     if Tool.PYTHON in chosen:
         if spec is not None:
-            records.append(_python_check(m, tv, spec))
+            records += _python_check(m, tv, spec)
         else:
             records.append(
                 Verification("python", None, "manifest test vectors", 0, None, None, None, "not run: needs the model")
