@@ -10,8 +10,10 @@ Layout of ``DIR``::
     ff_step.casadi    the feedforward as a CasADi Function (ff_update.casadi: its stateful form)
     loss.png          the loss curves (when written by ``pgnn-fit train``)
 
-Loading checks the format tag and the kind and fails with :class:`~pgnn_casadi.errors.ArtefactError`
-naming the file and the fix.
+Loading checks the format tag, the kind (also against ``feedforward.json``), the ``plant`` record
+(empty, or complete and consistent: a partial one would silently narrow the PLC block's input
+range) and the ``certificate`` (``bound``, ``sampled_max``, ``box``, ``method``) when there is one,
+and fails with :class:`~pgnn_casadi.errors.ArtefactError` naming the file and the fix.
 """
 
 from __future__ import annotations
@@ -31,7 +33,15 @@ from ..files import OutputDir, output_dir
 from ..plant import ParameterSet
 from ._train import TrainedModel
 
-__all__ = ["ARTEFACT_FORMAT", "plant_record", "save_model", "load_model"]
+__all__ = [
+    "ARTEFACT_FORMAT",
+    "PLANT_KEYS",
+    "check_certificate",
+    "check_plant_record",
+    "plant_record",
+    "save_model",
+    "load_model",
+]
 
 #: Format tag of model directories.
 ARTEFACT_FORMAT = "pgnn-casadi/model/1"
@@ -74,6 +84,95 @@ def plant_record(params: ParameterSet, **physics: Any) -> dict[str, Any]:
         "p_T_Pa": params.p_T,
         **physics,
     }
+
+
+#: Keys of a ``plant`` record that every consumer relies on (SI), see :func:`plant_record`.
+PLANT_KEYS: tuple[str, ...] = ("A_A_m2", "A_B_m2", "A_bar_m2", "p_S_Pa", "p_T_Pa")
+
+
+def _number(v: object) -> float | None:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def check_plant_record(plant: object, source: str) -> dict[str, Any]:
+    """The ``plant`` record of ``artefact.json``, checked: empty, or every :data:`PLANT_KEYS` a finite
+    number with positive areas, ``A_bar = (A_A + A_B) / 2`` and ``0 <= p_T < p_S``.
+
+    Raises
+    ------
+    ArtefactError
+        Naming the missing or wrong entries and the fix.
+
+    Examples
+    --------
+    >>> check_plant_record({}, "artefact.json")
+    {}
+    >>> try:
+    ...     check_plant_record({"p_S_Pa": 5.5e6}, "m/artefact.json")
+    ... except ArtefactError as exc:
+    ...     print(str(exc)[:90])
+    m/artefact.json: the plant record is incomplete (missing A_A_m2, A_B_m2, A_bar_m2, p_T_Pa)
+    """
+    if plant is None or plant == {}:
+        return {}
+    if not isinstance(plant, dict):
+        raise ArtefactError(f"{source}: 'plant' must be an object (the record of plant_record), got {plant!r}")
+    fix = (
+        "; it would change the exported input ranges. Retrain the model, or write the complete record of "
+        "pgnn_casadi.learn.plant_record(params) (or remove 'plant' to export with the documented defaults)"
+    )
+    missing = [k for k in PLANT_KEYS if k not in plant]
+    if missing:
+        raise ArtefactError(f"{source}: the plant record is incomplete (missing {', '.join(missing)}){fix}")
+    vals = {k: _number(plant[k]) for k in PLANT_KEYS}
+    bad = [k for k, v in vals.items() if v is None or (k != "p_T_Pa" and v <= 0) or (k == "p_T_Pa" and v < 0)]
+    if bad:
+        raise ArtefactError(
+            f"{source}: plant record entries {', '.join(f'{k}={plant[k]!r}' for k in bad)} are not "
+            f"positive finite numbers (p_T_Pa may be 0){fix}"
+        )
+    a_bar = 0.5 * (vals["A_A_m2"] + vals["A_B_m2"])
+    if abs(vals["A_bar_m2"] - a_bar) > 1e-9 * a_bar:
+        raise ArtefactError(
+            f"{source}: plant record A_bar_m2 = {vals['A_bar_m2']!r} is not (A_A_m2 + A_B_m2) / 2 = {a_bar!r}{fix}"
+        )
+    if not vals["p_T_Pa"] < vals["p_S_Pa"]:
+        raise ArtefactError(f"{source}: plant record p_T_Pa = {vals['p_T_Pa']!r} is not below p_S_Pa{fix}")
+    return dict(plant)
+
+
+def check_certificate(cert: object, source: str) -> dict[str, Any] | None:
+    """The ``certificate`` of ``artefact.json``, checked: ``None``, or ``bound`` (a finite number >= 0:
+    the certified contraction bound over ``box``), ``sampled_max`` (a number <= ``bound``, or null),
+    ``box`` (the input box it holds over) and ``method`` (text).
+
+    Raises
+    ------
+    ArtefactError
+        Naming the wrong entry.
+    """
+    if cert is None:
+        return None
+    if not isinstance(cert, dict):
+        raise ArtefactError(f"{source}: 'certificate' must be an object with bound, sampled_max, box, method")
+    missing = [k for k in ("bound", "sampled_max", "box", "method") if k not in cert]
+    if missing:
+        raise ArtefactError(f"{source}: the certificate lacks {', '.join(missing)}; retrain the model")
+    bound = _number(cert["bound"])
+    if bound is None or bound < 0:
+        raise ArtefactError(f"{source}: certificate bound {cert['bound']!r} is not a finite number >= 0; retrain")
+    sampled = cert["sampled_max"]
+    if sampled is not None and (_number(sampled) is None or _number(sampled) > bound * (1 + 1e-9) + 1e-12):
+        raise ArtefactError(
+            f"{source}: certificate sampled_max {sampled!r} is not a number at most the bound {bound!r} (a sampled "
+            "maximum above a certified bound means the bound is wrong); retrain"
+        )
+    if not isinstance(cert["method"], str) or not cert["method"]:
+        raise ArtefactError(f"{source}: certificate method {cert['method']!r} must name the method")
+    return dict(cert)
 
 
 def save_model(
@@ -131,8 +230,10 @@ def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = N
     Raises
     ------
     ArtefactError
-        If the directory or a file is missing, the format tag is not :data:`ARTEFACT_FORMAT`, or the
-        kind differs from ``kind``.
+        If the directory or a file is missing, the format tag is not :data:`ARTEFACT_FORMAT`, the kind
+        is missing, unknown, differs from ``kind`` or from ``feedforward.json``'s, the ``plant`` record
+        is partial or inconsistent (:func:`check_plant_record`), or the ``certificate`` is malformed
+        (:func:`check_certificate`).
     """
     path = Path(path)
     meta_path = path / "artefact.json"
@@ -145,20 +246,35 @@ def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = N
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise ArtefactError(f"{meta_path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise ArtefactError(f"{meta_path}: not an artefact record (a JSON object); retrain the model")
     if meta.get("format") != ARTEFACT_FORMAT:
+        found = "no format tag" if "format" not in meta else f"model format {meta.get('format')!r}"
         raise ArtefactError(
-            f"{meta_path}: model format {meta.get('format')!r}, this pgnn-casadi ({__version__}) reads "
-            f"{ARTEFACT_FORMAT!r}; retrain the model with this version"
+            f"{meta_path}: {found}, this pgnn-casadi ({__version__}) reads {ARTEFACT_FORMAT!r}; retrain the model "
+            "with this version"
+        )
+    if "kind" not in meta:
+        raise ArtefactError(
+            f"{meta_path}: no model kind (one of {', '.join(k.value for k in FeedforwardKind)}); retrain the model"
         )
     try:
         k = FeedforwardKind(meta["kind"])
-    except (KeyError, ValueError):
-        raise ArtefactError(f"{meta_path}: unknown model kind {meta.get('kind')!r}") from None
+    except (TypeError, ValueError):
+        raise ArtefactError(
+            f"{meta_path}: unknown model kind {meta.get('kind')!r} (one of "
+            f"{', '.join(k.value for k in FeedforwardKind)}); retrain the model"
+        ) from None
     if kind is not None and k is not kind:
         raise ArtefactError(f"{path}: holds a {k.value} model, expected {kind.value}")
     spec = FeedforwardSpec.load(path / "feedforward.json")
     if spec.kind is not k:
-        raise ArtefactError(f"{path}: artefact.json says {k.value}, feedforward.json {spec.kind.value}")
+        raise ArtefactError(
+            f"{path}: artefact.json says kind {k.value!r}, feedforward.json holds a {spec.kind.value!r} model; the "
+            "directory mixes two models: retrain it (or restore the matching artefact.json)"
+        )
+    plant = check_plant_record(meta.get("plant"), str(meta_path))
+    check_certificate(meta.get("certificate"), str(meta_path))
     state = {}
     wpath = path / "weights.npz"
     if wpath.is_file():
@@ -166,6 +282,4 @@ def load_model(path: str | os.PathLike[str], *, kind: FeedforwardKind | None = N
             state = {n: z[n] for n in z.files}
     hist_path = path / "history.json"
     history = json.loads(hist_path.read_text(encoding="utf-8")) if hist_path.is_file() else {}
-    return TrainedModel(
-        k, spec, state, history, meta.get("metrics", {}), meta.get("settings", {}), dict(meta.get("plant") or {})
-    )
+    return TrainedModel(k, spec, state, history, meta.get("metrics", {}), meta.get("settings", {}), plant)
