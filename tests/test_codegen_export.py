@@ -20,7 +20,7 @@ from pgnn_casadi.codegen import (
     replay,
     validate_plcopen,
 )
-from pgnn_casadi.errors import ArtefactError, ContractionWarning, ExportError, OutputExistsError
+from pgnn_casadi.errors import ArtefactError, ContractionWarning, ExportError, OutputExistsError, StabilityError
 
 
 def _model_dir(tmp_path, spec, name="model"):
@@ -88,18 +88,28 @@ def test_lreal_st_export_replays_at_1e_12(tmp_path):
     assert r_st.program_mismatches == 0 and r_scl.program_mismatches == 0
 
 
-def test_contraction_warning_python_cli_and_manifest(tmp_path, capsys):
+def test_uncertified_model_is_refused_unless_allowed(tmp_path, capsys):
+    """Issue 15, check 4 (in-memory spec and a directory without artefact.json: the spec's global bound)."""
     spec = example_spec(ExampleKind.PGNN, seed=1, nn_gain=3.0)
     assert spec.contraction_bound() >= 1
-    with pytest.warns(ContractionWarning, match="contraction_bound"):
-        res = export(spec, formats="st", out_dir=tmp_path / "a")
-    assert res["manifest"]["model"]["contraction_warning"] is True and res["manifest"]["warnings"]
+    with pytest.raises(StabilityError, match=r"not certified.*--allow-uncertified"):
+        export(spec, formats="st", out_dir=tmp_path / "a")
+    assert not (tmp_path / "a").exists()
+    with pytest.warns(ContractionWarning, match="not certified"):
+        res = export(spec, formats="st", out_dir=tmp_path / "a", allow_uncertified=True)
+    m = res["manifest"]
+    assert m["model"]["contraction_warning"] is True and m["warnings"]
+    assert m["certificate"]["certified"] is False and m["certificate"]["bound"] == pytest.approx(
+        spec.contraction_bound()
+    )
     model = _model_dir(tmp_path, spec)
+    assert main(["export", str(model), "--format", "st", "--out", str(tmp_path / "b")]) == 2
+    assert "--allow-uncertified" in capsys.readouterr().err and not (tmp_path / "b").exists()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        status = main(["export", str(model), "--format", "st", "--out", str(tmp_path / "b")])
+        status = main(["export", str(model), "--format", "st", "--out", str(tmp_path / "b"), "--allow-uncertified"])
     assert status == 0
-    assert "WARNING: contraction_bound()" in capsys.readouterr().err
+    assert "WARNING: the pgnn model is not certified" in capsys.readouterr().err
 
 
 def test_bad_inputs_leave_directory_untouched(tmp_path, capsys, monkeypatch):

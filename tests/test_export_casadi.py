@@ -213,3 +213,55 @@ def test_benchmark_has_no_ff_update_and_errors_name_the_fix(models, tmp_path) ->
         write_casadi_functions(m.spec, tmp_path / "missing")
     with pytest.raises(ArtefactError, match="export the model first"):
         load_casadi_functions(tmp_path / "empty_dir_that_does_not_exist")
+
+
+def test_guarded_functions_are_bitwise_the_model_for_finite_inputs(models) -> None:
+    """The closed loop's Functions: for finite inputs without a recorded u_range they are the plain
+    model clipped to [u_min, u_max], bit for bit (the NaN guard only adds exact zeros)."""
+    for kind in (FeedforwardKind.PGNN, FeedforwardKind.STANDALONE_NN, FeedforwardKind.PHYSICAL):
+        spec = models[kind].spec
+        assert spec.u_range is None and spec.output_range == (spec.u_min, spec.u_max)
+        X = random_inputs(spec, 300, seed=7)
+        # the unguarded Function of earlier versions, written out here
+        s_sym, nxt = ca.SX.sym("s", 4), ca.SX.sym("pL_next")
+        u_raw = spec.expressions(ca.vertcat(nxt, s_sym))[0]
+        old = ca.Function("old", [s_sym, nxt], [ca.fmin(ca.fmax(u_raw, spec.u_min), spec.u_max)])
+        args = (np.column_stack([X[:, 1:4], X[:, 4]]).T, X[:, 0][None, :])
+        res = spec.recurrent_step_function().map(300)(*args)
+        expect = np.array(old.map(300)(*args)).ravel()
+        np.testing.assert_array_equal(np.array(res[0]).ravel(), expect)
+        np.testing.assert_array_equal(np.array(res[1])[3], expect)
+        np.testing.assert_allclose(expect, np.clip(spec.evaluate(X), spec.u_min, spec.u_max), rtol=1e-13, atol=1e-12)
+
+
+def test_guarded_functions_hold_on_nan_and_clamp_to_the_training_range(models, tmp_path) -> None:
+    import dataclasses
+
+    m = models[FeedforwardKind.PGNN]
+    (lo, hi), source = m.spec.training_range()
+    assert "u[k-1]" in source and lo < hi
+    spec = dataclasses.replace(m.spec, u_range=(lo, hi))
+    upd = spec.recurrent_step_function()
+    s = np.array([30e5, 29e5, 28e5, 0.5 * (lo + hi)])
+    for bad in (np.nan, np.inf, -np.inf, 1e35):
+        u, s_next, u_phy, u_nn = (np.array(o).ravel() for o in upd(s, bad))
+        assert u[0] == s[3] and np.array_equal(s_next, [s[0], s[0], s[1], s[3]])  # held, jump 0
+        assert np.isfinite(u_phy[0]) and np.isfinite(u_nn[0])
+    u = np.array(upd.map(50)(np.tile(s, (50, 1)).T, np.linspace(-90e5, 90e5, 50)[None])[0]).ravel()
+    assert np.all((u >= lo) & (u <= hi))
+    for bad_state in ([np.nan, 29e5, 28e5, 10.0], [30e5, 29e5, 28e5, np.nan], [30e5, np.inf, 28e5, 1e9]):
+        u, s_next, *_ = (np.array(o).ravel() for o in upd(np.array(bad_state), 31e5))
+        assert np.isfinite(u[0]) and np.all(np.isfinite(s_next)) and lo <= u[0] <= hi
+    # u_range is part of the spec's file (and only when set: older files keep their hash)
+    spec.save(tmp_path / "ff.json")
+    assert type(spec).load(tmp_path / "ff.json").u_range == (lo, hi)
+    assert "u_range" not in m.spec.to_dict()
+    # the benchmark's guarded step holds its previous output
+    b = models[FeedforwardKind.BENCHMARK_NN].spec
+    g = b.guarded_step_function()
+    assert g.name_in() == ["s", "v", "F_ref"]
+    u, s_next, *_ = (float(o) for o in g(12.0, np.nan, 3000.0))
+    assert u == s_next == min(max(12.0, b.output_range[0]), b.output_range[1])
+    assert float(g(12.0, 0.02, 3000.0)[0]) == pytest.approx(
+        float(np.clip(b.evaluate(np.array([0.02, 3000.0])), *b.output_range)), abs=1e-12
+    )

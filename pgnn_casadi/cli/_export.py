@@ -56,6 +56,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="benchmark block: admissible speed in mm/s (default -500,500); write --v-range=-300,300",
     )
     p.add_argument(
+        "--allow-uncertified",
+        action="store_true",
+        help="export a recurrent model whose certified contraction bound is 1 or more (refused by "
+        "default: an error in u[k-1] may not die out on the PLC); the manifest records it as uncertified",
+    )
+    p.add_argument(
         "--verify",
         action="store_true",
         help="before publishing DIR, check every written file with every tool found (the ST interpreter, "
@@ -107,6 +113,7 @@ def _handle(args: argparse.Namespace) -> int:
                     out_dir=od,
                     precision=precision,
                     options=options,
+                    allow_uncertified=args.allow_uncertified,
                     verify=args.verify,  # before the directory is published
                     iec2c=args.iec2c,
                     tc6_xsd=args.tc6_xsd,

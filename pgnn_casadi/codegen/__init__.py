@@ -9,9 +9,10 @@ and clang with strict flags, cppcheck, onnxruntime, the TC6 schema) and records 
 from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
 from ._c import CReal, compile_shared, generate_c, step_function_eng
 from ._examples import ExampleKind, example_spec
-from ._export import ExportResult, export, load_model_dir
+from ._export import ExportResult, export
 from ._iec2c import IEC2C_ENV, Iec2c, find_iec2c
 from ._manifest import MANIFEST_FORMAT, ReplayResult, read_manifest, replay
+from ._model import ModelRecord, load_model_dir
 from ._plcopen import plcopen_to_st, plcopen_xml, validate_plcopen
 from ._scl import render_scl, scl_to_st
 from ._st import Dialect, PouSource, feedforward_pou, render, render_st, sx_function_pou, test_program_pou
@@ -29,6 +30,7 @@ __all__ = [
     "ExampleKind",
     "ExportOptions",
     "ExportResult",
+    "ModelRecord",
     "Format",
     "PouSource",
     "Precision",

@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import datetime
 import json
+import math
 import os
 import warnings
 from collections.abc import Sequence
@@ -20,12 +21,13 @@ from typing import Any
 import casadi as ca
 
 from .. import __version__
-from ..errors import ArtefactError, ConfigurationError, ContractionWarning, ExportError, MissingDependencyError
+from ..errors import ConfigurationError, ContractionWarning, ExportError, MissingDependencyError, StabilityError
 from ..feedforward import FeedforwardSpec
 from ..files import OutputDir, output_dir
 from ._block import STATUS_CODES, Block, ExportOptions, Format, Precision
 from ._c import STRICT_CFLAGS, CReal, generate_c
 from ._manifest import MANIFEST_FORMAT, sha256_file
+from ._model import ModelRecord, box_ranges, certificate_of, load_model_dir
 from ._plcopen import plcopen_xml, validate_plcopen
 from ._scl import render_scl
 from ._st import feedforward_pou, render_st, test_program_pou
@@ -33,7 +35,7 @@ from ._vectors import make_vectors
 from ._verify import Verification, write_verification
 from ._verify import verify as run_verification
 
-__all__ = ["ExportResult", "export", "load_model_dir"]
+__all__ = ["ExportResult", "export"]
 
 
 class ExportResult(dict):
@@ -41,48 +43,18 @@ class ExportResult(dict):
     ``verification`` and ``verified`` (see :func:`export`), ``spec`` (the exported model)."""
 
 
-def load_model_dir(model: str | os.PathLike[str]) -> tuple[FeedforwardSpec, dict[str, Any] | None]:
-    """Load ``MODEL_DIR/feedforward.json`` (and ``metrics.json`` if present).
-
-    Raises
-    ------
-    ArtefactError
-        If the directory or spec is missing or of another format/version.
-    """
-    d = Path(model)
-    if not d.is_dir():
-        raise ArtefactError(f"{d}: model directory not found (expected a folder with feedforward.json)")
-    spec = FeedforwardSpec.load(d / "feedforward.json")
-    metrics = None
-    mp = d / "metrics.json"
-    if mp.is_file():
-        try:
-            metrics = json.loads(mp.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise ArtefactError(f"{mp}: not JSON ({exc}); fix or remove it") from None
-    return spec, metrics
-
-
-def _ranges_from_plant(options: ExportOptions, model_dir: Path) -> tuple[ExportOptions, str]:
-    """Fill unset input ranges from ``artefact.json``'s ``"plant"`` (the training parameter set)."""
-    ap = model_dir / "artefact.json"
-    try:
-        plant = json.loads(ap.read_text(encoding="utf-8")).get("plant") or {} if ap.is_file() else {}
-    except json.JSONDecodeError as exc:
-        raise ArtefactError(f"{ap}: not valid JSON ({exc}); fix or remove it") from None
-    p_S = plant.get("p_S_Pa")
-    if not isinstance(p_S, int | float) or not p_S > 0:
+def _ranges_from_plant(options: ExportOptions, plant: dict[str, Any]) -> tuple[ExportOptions, str]:
+    """Fill unset input ranges from the checked ``plant`` record (the training parameter set; complete
+    or empty, see :func:`pgnn_casadi.learn.load_model`)."""
+    if not plant:
         return options, ""
+    p_S, A_A, A_B, A_bar = (float(plant[k]) for k in ("p_S_Pa", "A_A_m2", "A_B_m2", "A_bar_m2"))
     changes: dict[str, tuple[float, float]] = {}
-    A_A, A_B, A_bar = plant.get("A_A_m2"), plant.get("A_B_m2"), plant.get("A_bar_m2")
     if options.pL_range_bar is None:
         # pL_ref = F_ref / A_bar reaches p_S A_A / A_bar (> p_S on a differential cylinder) at the
         # largest push; a measured p_A - p_B stays within +-p_S
-        areas = all(isinstance(a, int | float) and a > 0 for a in (A_A, A_B, A_bar))
-        hi = p_S * max(1.0, A_A / A_bar) if areas else p_S
-        lo = -p_S * max(1.0, A_B / A_bar) if areas else -p_S
-        changes["pL_range_bar"] = (lo / 1e5, hi / 1e5)
-    if options.F_range_kN is None and isinstance(A_A, int | float) and isinstance(A_B, int | float):
+        changes["pL_range_bar"] = (-p_S * max(1.0, A_B / A_bar) / 1e5, p_S * max(1.0, A_A / A_bar) / 1e5)
+    if options.F_range_kN is None:
         changes["F_range_kN"] = (-p_S * A_B / 1e3, p_S * A_A / 1e3)
     if not changes:
         return options, ""
@@ -134,6 +106,7 @@ def export(
     precision: Precision | str = Precision.LREAL,
     options: ExportOptions | None = None,
     force: bool = False,
+    allow_uncertified: bool = False,
     verify: bool = False,
     iec2c: Sequence[str | os.PathLike[str]] | None = None,
     tc6_xsd: str | os.PathLike[str] | None = None,
@@ -155,6 +128,12 @@ def export(
         REAL or LREAL for the ST/SCL/PLCopen code (C always gets double and float).
     options
         :class:`ExportOptions` (names, limits, number of test vectors).
+    force
+        Replace a non-empty ``out_dir``.
+    allow_uncertified
+        Export a recurrent model whose certificate (``artefact.json``'s, else the spec's global
+        ``contraction_bound()``) is 1 or more; without it such a model is refused. The manifest's
+        ``certificate`` says ``certified: false`` and a :class:`ContractionWarning` is raised.
     verify
         Run every available tool on the written files before publication (:func:`~._verify.verify`)
         and record them in ``manifest.json`` (``verification``, ``verified``). With a path as
@@ -175,42 +154,70 @@ def export(
     ------
     ExportError
         Unknown format, unwritable or invalid output directory, or a failed self-check.
+    StabilityError
+        For an uncertified recurrent model (bound >= 1) without ``allow_uncertified``.
     ArtefactError
-        If the model directory or its ``feedforward.json`` is missing or of another format.
+        If the model directory is missing or malformed: ``feedforward.json`` or ``artefact.json`` of
+        another format, no or another kind, a partial ``plant`` record, a malformed certificate.
     OutputExistsError
         If ``out_dir`` is not empty and ``force`` is false.
 
     Warns
     -----
     ContractionWarning
-        For a recurrent model whose ``contraction_bound()`` is 1 or more.
+        For an uncertified model exported with ``allow_uncertified``, and when the certificate's box
+        does not cover the block's input and output ranges.
     """
     fmts = _parse_formats(formats)
     prec = Precision.parse(precision)
-    metrics = None
-    source = "in-memory FeedforwardSpec"
     if isinstance(model, FeedforwardSpec):
-        spec = model
+        record = ModelRecord(model, None, {}, None, False)
+        source = "in-memory FeedforwardSpec"
     else:
-        spec, metrics = load_model_dir(model)
+        record = load_model_dir(model)
         source = str(Path(model).resolve())
+    spec, metrics = record.spec, record.metrics
     options = options or ExportOptions()
     limits_source = "options or the defaults without a training record (paper: p_S = 55 bar)"
-    if not isinstance(model, FeedforwardSpec):
-        options, note = _ranges_from_plant(options, Path(model))
-        limits_source = note or limits_source
-    block = Block.from_spec(spec, options)
+    options, note = _ranges_from_plant(options, record.plant)
+    limits_source = note or limits_source
     notes: list[str] = []
+    if not record.artefact and not isinstance(model, FeedforwardSpec):
+        notes.append("no artefact.json: exported from feedforward.json alone (no training record, no certificate)")
+    cert = certificate_of(spec, record.certificate)
+    box = box_ranges(cert["box"], spec) if cert is not None else None
+    if box is not None and options.u_range_pct is None:  # keep the recursion inside the certified box
+        (t_lo, t_hi), t_src = spec.training_range()
+        lo, hi = max(t_lo, box[-1][0]), min(t_hi, box[-1][1])
+        if lo < hi and (lo, hi) != (t_lo, t_hi):
+            options = dataclasses.replace(options, u_range_pct=(lo, hi))
+            notes.append(
+                f"output range [{lo:.6g}, {hi:.6g}] %: the training range ({t_src}) within the certificate's box"
+            )
+    block = Block.from_spec(spec, options)
     bound = spec.contraction_bound() if spec.recurrent else None
-    unstable = bound is not None and bound >= 1.0
-    if unstable:
+    if cert is not None and not cert["certified"]:
         msg = (
-            f"contraction_bound() = {bound:.4g} >= 1: the recursion in u[k-1] of this "
-            f"{spec.kind.value} model is not certified stable; an error in u[k-1] may not die "
-            "out on the PLC. Check the model (regularise the network) before using it."
+            f"the {spec.kind.value} model is not certified: its contraction bound is {cert['bound']:.4g} >= 1 "
+            f"({cert['source']}), so an error in u[k-1] may not die out on the PLC"
         )
-        warnings.warn(msg, ContractionWarning, stacklevel=2)
-        notes.append(msg)
+        if not allow_uncertified:
+            raise StabilityError(
+                f"{msg}. Retrain it certified (pgnn-fit train certifies recurrent models), or export it anyway "
+                "with --allow-uncertified (allow_uncertified=True): the manifest then says certified: false"
+            )
+        warnings.warn(msg + " (exported with --allow-uncertified)", ContractionWarning, stacklevel=2)
+        notes.append(msg + " (exported with --allow-uncertified)")
+    if cert is not None:
+        cert["covers_block"] = _covers(box, block) if box is not None else None
+        if cert["covers_block"] is False:
+            msg = (
+                f"the certificate's box {cert['box']} does not cover the block's ranges (pL_ref "
+                f"[{block.in_min[0]:.6g}, {block.in_max[0]:.6g}] bar, u [{block.u_min:.6g}, {block.u_max:.6g}] %): "
+                "outside it the bound is not certified; give --pL-range within the box"
+            )
+            warnings.warn(msg, ContractionWarning, stacklevel=2)
+            notes.append(msg)
     vectors = make_vectors(block, precision=prec, n=options.n_vectors, seed=options.seed)
 
     inputs = [] if isinstance(model, FeedforwardSpec) else [model]
@@ -316,7 +323,7 @@ def export(
                 "Ts_s": spec.Ts,
                 "spec_sha256": _spec_hash(spec),
                 "contraction_bound": bound,
-                "contraction_warning": unstable,
+                "contraction_warning": bool(cert is not None and not cert["certified"]),
                 "metadata": dict(spec.metadata),
                 "training_metrics": metrics,
             },
@@ -340,12 +347,17 @@ def export(
                     "input_max": block.in_max.tolist(),
                     "u_min_pct": block.u_min,
                     "u_max_pct": block.u_max,
+                    "u_range_source": block.u_range_source,
+                    "spec_u_min_pct": spec.u_min,
+                    "spec_u_max_pct": spec.u_max,
                     "nn_limit_pct": block.nn_limit,
                     "finite_max": 1e30,
                     "input_range_source": limits_source,
                 },
                 "status_codes": {str(k): v for k, v in STATUS_CODES.items()},
             },
+            "certificate": cert,
+            "guard": _guard_record(block, cert),
             "c": c_entries,
             "onnx": onnx_info,
             "files": files,
@@ -373,6 +385,44 @@ def export(
         spec=spec,
     )
     return res
+
+
+def _guard_record(block: Block, cert: dict[str, Any] | None) -> dict[str, Any]:
+    """The fallback and its recovery, in figures (manifest ``guard``)."""
+    rho = float(cert["bound"]) if cert is not None else 0.0
+    span = block.u_max - block.u_min
+    within = None
+    if block.recurrent and rho < 1:
+        within = 3 + (0 if rho == 0 or span <= 0.1 else math.ceil(math.log(0.1 / span) / math.log(rho)))
+    return {
+        "fallback": "an invalid input (NaN, Inf, |x| > 1e30) or a rejected model output holds the last output"
+        + (" and the last reference" if block.recurrent else ""),
+        "jump_at_fallback_pct": 0.0,
+        "output_range_pct": [block.u_min, block.u_max],
+        "recovery": {
+            "status_normal_after_samples": 1,
+            "history_clean_after_samples": 3 if block.recurrent else 0,
+            "contraction_per_sample": rho if block.recurrent else None,
+            "samples_to_within_0.1_pct": within if block.recurrent else 1,
+            "note": (
+                "from the first valid input the output is the model's; after 3 more samples the history holds "
+                "only true references and the deviation from an uninterrupted run shrinks at least by "
+                "contraction_per_sample each sample (the certified bound), from at most the output range"
+            )
+            if block.recurrent
+            else "the benchmark block has no recursion: the first valid input gives the uninterrupted output",
+        },
+    }
+
+
+def _covers(box: list[tuple[float, float]], block: Block) -> bool:
+    """Whether the certificate's box (SI) holds every regressor the block can form."""
+    if not block.recurrent:
+        return True
+    pl = (float(block.in_min[0]) * 1e5, float(block.in_max[0]) * 1e5)
+    tol = 1e-9
+    ok = all(lo <= pl[0] * (1 + tol) + tol and hi >= pl[1] * (1 - tol) - tol for lo, hi in box[:4])
+    return ok and box[4][0] <= block.u_min + tol and box[4][1] >= block.u_max - tol
 
 
 def _port(p: Any, iec_type: str) -> dict[str, Any]:
