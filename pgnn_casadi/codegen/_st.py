@@ -400,7 +400,7 @@ def feedforward_pou(block: Block, *, precision: Precision) -> PouSource:
         "gives the model's output again (recovery in 1 call; the held reference leaves the history after 3).",
         (
             "State reset: reset := TRUE for one call (or the first call) restarts the history at pL_next_bar "
-            "and u[k-1] at u0_pct (0 if invalid), clamped; a state holding NaN/Inf or out of range is "
+            "and u[k-1] at u0_pct (U_START_PCT if invalid), clamped; a state holding NaN/Inf or out of range is "
             "repaired the same way at the next call (status 16#0010)."
         )
         if block.recurrent
