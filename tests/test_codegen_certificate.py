@@ -73,11 +73,19 @@ def test_the_artefact_certificate_decides_and_lands_in_the_manifest(tmp_path, ca
     assert res["manifest"]["certificate"]["covers_block"] is False
 
 
-def test_the_output_range_stays_inside_the_certified_box(tmp_path):
+def test_the_output_range_is_the_u_interval_of_the_certified_box(tmp_path):
+    """The trainer's format (learn.InputBox.to_dict: pL_Pa, u_pct): the clip of the output is the box's
+    u interval (within the spec's u_min/u_max), so the block stays where the bound holds."""
     d = _saved(tmp_path)
-    _edit(d, certificate={"bound": 0.6, "sampled_max": None, "box": {**BOX, "u_prev": [2.0, 25.0]}, "method": "m"})
-    lim = export(d, formats="st", out_dir=tmp_path / "o")["manifest"]["interface"]["limits"]
-    assert (lim["u_min_pct"], lim["u_max_pct"]) == (2.0, 25.0)
+    box = {"pL_Pa": BOX["pL_ref"], "u_pct": [2.0, 25.0]}
+    _edit(d, certificate={"bound": 0.6, "sampled_max": 0.3, "box": box, "method": "ibp-bisection (12 boxes)"})
+    res = export(d, formats="st", out_dir=tmp_path / "o")
+    lim = res["manifest"]["interface"]["limits"]
+    assert (lim["u_min_pct"], lim["u_max_pct"]) == (2.0, 25.0) and "certificate" in lim["u_range_source"]
+    assert res["manifest"]["certificate"]["covers_block"] is True
+    _edit(d, certificate={"bound": 0.6, "sampled_max": 0.3, "box": {**box, "u_pct": [-5.0, 40.0]}, "method": "m"})
+    lim = export(d, formats="st", out_dir=tmp_path / "o2")["manifest"]["interface"]["limits"]
+    assert (lim["u_min_pct"], lim["u_max_pct"]) == (0.0, 30.0)  # the example's u_min/u_max
 
 
 def test_benchmark_and_certified_models_need_no_flag(tmp_path):

@@ -413,7 +413,7 @@ class Block:
                 phy_gain = w
         nn_limit = options.nn_limit_pct if options.nn_limit_pct is not None else spec.u_max - spec.u_min
         if options.u_range_pct is not None:
-            (u_lo, u_hi), u_src = options.u_range_pct, "given (ExportOptions.u_range_pct)"
+            (u_lo, u_hi), u_src = options.u_range_pct, "ExportOptions.u_range_pct or the certificate's box"
         else:
             (u_lo, u_hi), u_src = spec.training_range()
         u_lo, u_hi = max(float(u_lo), float(spec.u_min)), min(float(u_hi), float(spec.u_max))

@@ -186,14 +186,13 @@ def export(
         notes.append("no artefact.json: exported from feedforward.json alone (no training record, no certificate)")
     cert = certificate_of(spec, record.certificate)
     box = box_ranges(cert["box"], spec) if cert is not None else None
-    if box is not None and options.u_range_pct is None:  # keep the recursion inside the certified box
-        (t_lo, t_hi), t_src = spec.training_range()
-        lo, hi = max(t_lo, box[-1][0]), min(t_hi, box[-1][1])
-        if lo < hi and (lo, hi) != (t_lo, t_hi):
+    if box is not None and options.u_range_pct is None:
+        # the certificate holds over its box: its u interval (the range of u seen in training with the
+        # trainer's margin) is the clip of the output, so the recursion never leaves the certified box
+        lo, hi = max(box[-1][0], spec.u_min), min(box[-1][1], spec.u_max)
+        if lo < hi:
             options = dataclasses.replace(options, u_range_pct=(lo, hi))
-            notes.append(
-                f"output range [{lo:.6g}, {hi:.6g}] %: the training range ({t_src}) within the certificate's box"
-            )
+            notes.append(f"output range [{lo:.6g}, {hi:.6g}] %: the u interval of the certificate's box")
     block = Block.from_spec(spec, options)
     bound = spec.contraction_bound() if spec.recurrent else None
     if cert is not None and not cert["certified"]:
