@@ -30,6 +30,7 @@ __all__ = [
     "OutputBusyError",
     "OutputExistsError",
     "ParameterError",
+    "PhysicsLayerWarning",
     "PgnnError",
     "StabilityError",
     "UnitError",
@@ -123,6 +124,14 @@ class ContractionWarning(UserWarning):
     """A recurrent feedforward is not certified contractive: its certified bound is >= 1.
 
     Raised by training (the trained model's bound) and by export (the exported model's bound).
+    """
+
+
+class PhysicsLayerWarning(UserWarning):
+    """A PGNN's physics layer alone predicts the data worse than a constant opening does.
+
+    The correction branch then has to undo the layer rather than refine it; choose a layer that
+    describes the data (``--physics rig`` for a rig whose second cylinder imposes the speed).
     """
 
 

@@ -222,6 +222,7 @@ def test_guarded_functions_are_bitwise_the_model_for_finite_inputs(models) -> No
         spec = models[kind].spec
         assert spec.u_range is None and spec.output_range == (spec.u_min, spec.u_max)
         X = random_inputs(spec, 300, seed=7)
+        X[:, 4] = np.clip(X[:, 4], spec.u_min, spec.u_max)  # a state u[k-1] the block can hold (it clamps others)
         # the unguarded Function of earlier versions, written out here
         s_sym, nxt = ca.SX.sym("s", 4), ca.SX.sym("pL_next")
         u_raw = spec.expressions(ca.vertcat(nxt, s_sym))[0]

@@ -160,8 +160,10 @@ def test_metrics_report_mse_in_percent_and_contraction(pgnn_model, data):
     assert m["val_mse"] == pytest.approx(np.mean((u_hat - data.target[data.val]) ** 2))
     assert "%" in m["mse_unit"]
     c = m["contraction"]
-    assert set(c) == {"sampled", "bound", "physics_layer"}
+    assert set(c) == {"sampled", "bound", "physics_layer", "certified_bound"}
     assert c["sampled"] <= c["bound"] + 1e-12
+    assert c["sampled"] <= c["certified_bound"] + 1e-12
+    assert c["certified_bound"] == m["certificate"]["bound"]
     assert c["physics_layer"] == pytest.approx(pgnn_model.spec.theta_phy[4])
 
 
@@ -207,13 +209,37 @@ def test_unstable_bound_warns(pgnn_model):
 
 
 def test_physical_model_is_least_squares(data):
-    m = fit_physical_model(data, Ts=TS)
+    m = fit_physical_model(data, Ts=TS, contracting=False)
     A, y = data.phi[data.train], data.target[data.train]
     ref = np.linalg.lstsq(A / np.abs(A).max(axis=0), y, rcond=None)[0] / np.abs(A).max(axis=0)
     assert np.allclose(m.spec.theta_phy, ref, rtol=1e-8)
     # normal equations hold: the residual is orthogonal to every regressor column
     r = y - A @ m.spec.theta_phy
     assert np.all(np.abs(A.T @ r) <= 1e-6 * np.abs(A).sum(axis=0) * np.abs(r).max())
+
+
+def test_contracting_physical_model_is_the_constrained_least_squares(data):
+    """The default keeps |theta[u[k-1]]| <= 0.98: with the bound active, the other coefficients are the
+    least-squares solution given it (KKT: residual orthogonal to the free columns, and the bound's
+    multiplier pushes towards the unconstrained optimum)."""
+    from pgnn_casadi.learn import CONTRACTION_TARGET
+
+    free = fit_physical_model(data, Ts=TS, contracting=False).spec.theta_phy
+    m = fit_physical_model(data, Ts=TS)
+    th = m.spec.theta_phy
+    assert abs(th[4]) <= CONTRACTION_TARGET + 1e-15
+    A, y = data.phi[data.train], data.target[data.train]
+    r = y - A @ th
+    keep = [0, 1, 2, 3, 5]
+    assert np.all(np.abs(A[:, keep].T @ r) <= 1e-6 * np.abs(A[:, keep]).sum(axis=0) * np.abs(r).max())
+    if abs(free[4]) > CONTRACTION_TARGET:
+        assert th[4] == pytest.approx(np.sign(free[4]) * CONTRACTION_TARGET)
+        # the gradient of the squared error in theta[4] points back towards the unconstrained side
+        assert np.sign(A[:, 4] @ r) == np.sign(free[4])
+    else:
+        assert np.allclose(th, free)
+    assert m.metrics["certificate"]["method"] == "affine"
+    assert m.metrics["certificate"]["bound"] == pytest.approx(abs(th[4]))
 
 
 def test_eq44_option_trains_theta(data, theta):
@@ -364,8 +390,14 @@ def test_data_sampled_at_another_rate_than_ts_is_refused(pgnn_log, tmp_path, cap
         (["pgnn", "--eq44", "nan"], "--eq44 nan"),
         (["pgnn", "--eq44", "-1"], "--eq44 -1.0"),
         (["benchmark", "--seed", "-1"], "--seed -1: give a non-negative integer"),
-        (["nn", "--physics", "rig"], "--physics does not apply to 'train nn'"),
-        (["pgnn", "--speed", "30 mm/s"], "--speed does not apply to 'train pgnn' without --physics rig"),
+        (["nn", "--physics", "paper"], "--physics does not apply to 'train nn'"),
+        (
+            ["pgnn", "--physics", "paper", "--speed", "30 mm/s"],
+            "--speed does not apply to 'train pgnn' without --physics rig",
+        ),
+        (["physical", "--objective", "one_step"], "--objective does not apply to 'train physical'"),
+        (["pgnn", "--horizon", "0"], "--horizon 0: give at least 1 sample"),
+        (["pgnn", "--speed", "-3 mm/s"], "--speed '-3 mm/s': give a positive speed"),
     ],
 )
 def test_cli_train_refuses_options_that_would_mislabel_the_model(pgnn_log, tmp_path, capsys, argv, message):

@@ -20,8 +20,15 @@ if TYPE_CHECKING:
 
 __all__ = ["register"]
 
-#: ``--physics`` choices: the sources a user picks (the yield-offset variant is the pipeline's).
-_PHYSICS_CHOICES = (PhysicsSource.DERIVED, PhysicsSource.IDENTIFIED, PhysicsSource.RIG)
+#: ``--physics`` choices: the sources a user picks (the yield-offset variant is the pipeline's);
+#: ``derived`` is the old name of ``paper`` and still accepted.
+_PHYSICS_CHOICES = (
+    PhysicsSource.RIG,
+    PhysicsSource.PAPER,
+    PhysicsSource.PAPER_CONSISTENT_TAU,
+    PhysicsSource.IDENTIFIED,
+)
+_PHYSICS_ALIASES = ("derived",)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,8 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
             "(artefact.json, feedforward.json, weights.npz, metrics.json, history.json, loss.png). "
             "pgnn / nn / physical read a PGNN data set (pgnn-fit dataset pgnn); benchmark reads a "
             "benchmark table (pgnn-fit dataset benchmark). The PGNN's physics layer is theta_phy of "
-            "the discrete inverse of the reduced model of --params. Validation MSE is reported with "
-            "u in % (unit %%^2) on the last 30 %% of the rows (chronological split)."
+            "the first-order reduction of the rig of --params whose second cylinder imposes the speed "
+            "(--physics rig, the default). pgnn and nn are trained on free runs (each step fed the "
+            "model's own previous output, as on the PLC), keep the epoch with the best free run on "
+            "the validation rows (the last 30 %% of the rows, chronological split) and are certified "
+            "contracting over their admissible input box; errors are reported with u in %% (%%^2)."
         ),
     )
     p.add_argument("kind", choices=[k.value for k in FeedforwardKind], help="which model")
@@ -71,19 +81,42 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--physics",
-        choices=[ps.value for ps in _PHYSICS_CHOICES],
-        default=PhysicsSource.DERIVED.value,
-        help="pgnn: physics layer from the reduced model of --params (derived: the paper's "
-        "Eq. 48, the cylinder pushing the material), from the first-order model of the "
-        "rig whose speed cylinder 2 imposes (rig: see --speed), or theta identified by "
-        "linear least squares on the training rows (identified)",
+        choices=[ps.value for ps in _PHYSICS_CHOICES] + list(_PHYSICS_ALIASES),
+        default=PhysicsSource.RIG.value,
+        help="pgnn: the fixed physics layer. rig (default): the first-order model of the rig whose "
+        "second cylinder imposes the speed (see --speed); paper: the discrete inverse of the paper's "
+        "reduced model of --params (Eq. 48, the cylinder pushing the material, tau_ext of the set; "
+        "'derived' is its old name); paper_consistent_tau: the same with tau_ext chosen so that "
+        "Table 3's operating point is an equilibrium; identified: theta by linear least squares on "
+        "the training rows",
     )
     p.add_argument(
         "--speed",
-        default="40 mm/s",
+        default=None,
         metavar="SPEED",
-        help="pgnn --physics rig: the speed cylinder 2 imposes, with unit (default '40 mm/s', "
-        "the data set's stroke speed)",
+        help="pgnn --physics rig: the speed cylinder 2 imposes, with unit ('40 mm/s'); default: the "
+        "mean |v_mm_s| of the data set's rows moving at more than half the top speed, else "
+        "40 mm/s with a warning",
+    )
+    p.add_argument(
+        "--objective",
+        choices=["free_run", "one_step"],
+        default="free_run",
+        help="pgnn/nn: train on free-run windows (default) or on the paper's one-step (teacher-forced) error",
+    )
+    p.add_argument(
+        "--selection",
+        choices=["free_run", "one_step", "last"],
+        default="free_run",
+        help="pgnn/nn: keep the epoch with the best free run (default) or one-step error on the "
+        "validation rows, or the last epoch (the paper)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=50,
+        metavar="N",
+        help="pgnn/nn --objective free_run: samples per free-run window (default 50, 0.2 s at 4 ms)",
     )
     p.add_argument(
         "--eq44",
@@ -95,9 +128,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--contraction-target",
         type=float,
-        default=None,
+        default=0.9,
         metavar="X",
-        help="pgnn/nn: penalise the certified contraction bound above X (e.g. 0.9)",
+        help="pgnn/nn: the training penalty pushes |du[k]/du[k-1]| below X (default 0.9); the "
+        "model is then certified below 0.98 over its box",
+    )
+    p.add_argument(
+        "--no-contraction-guard",
+        action="store_true",
+        help="pgnn/nn: train without the contraction guard (the model may be uncertified; "
+        "export refuses it without --allow-uncertified)",
     )
     p.add_argument(
         "--adam-epochs",
@@ -160,45 +200,79 @@ def _run(args: argparse.Namespace) -> int:
                 if kind is FeedforwardKind.PHYSICAL:
                     model = fit_physical_model(data, Ts=args.Ts)
                 elif kind is FeedforwardKind.PGNN:
+                    source = PhysicsSource(args.physics)
+                    speed = _speed(args, tr) if source is PhysicsSource.RIG else None
                     layer = physics_layer(
-                        PhysicsSource(args.physics),
-                        params,
-                        Ts=args.Ts,
-                        data=data,
-                        scheme=InverseScheme(args.scheme),
-                        speed=args.speed_m_s,
+                        source, params, Ts=args.Ts, data=data, scheme=InverseScheme(args.scheme), speed=speed
                     )
-                    settings = TrainingSettings(
-                        epochs=args.epochs or 70,
-                        seed=args.seed,
-                        regularizer=Eq44Regularizer(lambda_phy=args.eq44) if args.eq44 is not None else None,
-                        contraction=_guard(args.contraction_target),
+                    settings = _settings(
+                        args, TrainingSettings, Eq44Regularizer(lambda_phy=args.eq44) if args.eq44 is not None else None
                     )
                     model = train_pgnn(data, layer.theta_phy, Ts=args.Ts, settings=settings, progress=progress)
                     plant = plant_record(params, Ts_s=args.Ts, signal=args.signal, **layer.record())
                 else:
-                    settings = TrainingSettings(
-                        hidden=STANDALONE_SETTINGS.hidden,
-                        epochs=args.epochs or 70,
-                        seed=args.seed,
-                        contraction=_guard(args.contraction_target),
-                    )
+                    settings = _settings(args, TrainingSettings, None, hidden=STANDALONE_SETTINGS.hidden)
                     model = train_standalone_nn(data, Ts=args.Ts, settings=settings, progress=progress)
         for w in caught:
             print(f"pgnn-fit: WARNING: {w.message}", file=sys.stderr)
         save_model(model, od, data_hash=data_hash(args.data), data_file=str(args.data), plant=plant, figures=_loss_plot)
-    print(
-        json.dumps(
-            {
-                "kind": kind.value,
-                "val_mse": model.metrics.get("val_mse"),
-                "mse_unit": model.metrics.get("mse_unit"),
-                "contraction": model.metrics.get("contraction"),
-            },
-            indent=1,
-        )
+    keys = (
+        "val_mse",
+        "free_run_mse",
+        "persistence_mse",
+        "hold_mse",
+        "skill_one_step",
+        "skill_free_run",
+        "mse_unit",
+        "certificate",
+        "physics_layer",
+        "contraction",
     )
+    print(json.dumps({"kind": kind.value, **{k: model.metrics[k] for k in keys if k in model.metrics}}, indent=1))
     return 0
+
+
+def _settings(args: argparse.Namespace, cls: type, regularizer: object, **extra: object) -> object:
+    """The :class:`~pgnn_casadi.learn.TrainingSettings` of the command line (pgnn and nn)."""
+    from ..learn import Objective, Selection
+
+    return cls(
+        epochs=args.epochs or 70,
+        seed=args.seed,
+        regularizer=regularizer,
+        contraction=None if args.no_contraction_guard else _guard(args.contraction_target),
+        objective=Objective(args.objective),
+        selection=Selection(args.selection),
+        horizon=args.horizon,
+        **extra,
+    )
+
+
+def _speed(args: argparse.Namespace, tr: object) -> float:
+    """The imposed speed of ``--physics rig`` (m/s): ``--speed``, else from the log's ``v_mm_s``."""
+    if args.speed_m_s is not None:
+        return args.speed_m_s
+    import numpy as np
+
+    if "v_mm_s" in tr:
+        v = np.abs(np.asarray(tr["v_mm_s"], dtype=float))
+        v = v[np.isfinite(v)]
+        if v.size and v.max() > 0:
+            moving = v[v > 0.5 * v.max()]
+            speed = float(np.mean(moving)) * 1e-3
+            print(
+                f"pgnn-fit: --physics rig at {speed * 1e3:.4g} mm/s "
+                "(mean |v_mm_s| of the rows above half the top speed)",
+                file=sys.stderr,
+            )
+            return speed
+    warnings.warn(
+        "--physics rig: the data set has no v_mm_s column; using 40 mm/s (the paper's stroke speed). "
+        "Give --speed with the speed cylinder 2 imposed",
+        UserWarning,
+        stacklevel=2,
+    )
+    return 0.040
 
 
 def _loss_plot(model: TrainedModel, directory: Path) -> None:
@@ -230,7 +304,13 @@ def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
     args.Ts = quantity_option(str(args.Ts), "time", "s", name="--Ts")  # a number in s, or "4 ms"
     from ..plant import parse_quantity
 
-    args.speed_m_s = parse_quantity(args.speed, "velocity", name="--speed")
+    args.speed_m_s = None if args.speed is None else parse_quantity(args.speed, "velocity", name="--speed")
+    if args.speed_m_s is not None and not (math.isfinite(args.speed_m_s) and args.speed_m_s > 0):
+        raise ConfigurationError(f"--speed {args.speed!r}: give a positive speed with its unit ('40 mm/s')")
+    if args.horizon < 1:
+        raise ConfigurationError(f"--horizon {args.horizon}: give at least 1 sample")
+    if not args.no_contraction_guard and not 0 < args.contraction_target < 1:
+        raise ConfigurationError(f"--contraction-target {args.contraction_target}: give a number in (0, 1), e.g. 0.9")
     if not (math.isfinite(args.Ts) and args.Ts > 0):
         raise ConfigurationError(f"--Ts {args.Ts!r}: the sampling period must be a positive number of seconds")
     if args.epochs is not None and args.epochs < 1:
@@ -243,14 +323,26 @@ def _check_options(args: argparse.Namespace, kind: FeedforwardKind) -> None:
         raise ConfigurationError(f"--adam-epochs {args.adam_epochs}: give 0 or more")
     ignored = []
     if kind is not FeedforwardKind.PGNN:
-        if args.physics != PhysicsSource.DERIVED.value:
+        if args.physics != PhysicsSource.RIG.value:
             ignored.append("--physics")
         if args.eq44 is not None:
             ignored.append("--eq44")
-    if args.speed != "40 mm/s" and not (kind is FeedforwardKind.PGNN and args.physics == PhysicsSource.RIG.value):
+    rig_layer = kind is FeedforwardKind.PGNN and PhysicsSource(args.physics) is PhysicsSource.RIG
+    if args.speed is not None and not rig_layer:
         ignored.append("--speed")
+    if kind in (FeedforwardKind.PHYSICAL, FeedforwardKind.BENCHMARK_NN):
+        for flag, changed in (
+            ("--objective", args.objective != "free_run"),
+            ("--selection", args.selection != "free_run"),
+            ("--horizon", args.horizon != 50),
+            ("--no-contraction-guard", args.no_contraction_guard),
+            ("--contraction-target", args.contraction_target != 0.9),
+        ):
+            if changed:
+                ignored.append(flag)
     if ignored:
         raise ConfigurationError(
             f"{', '.join(ignored)} {'does' if len(ignored) == 1 else 'do'} not apply to "
-            f"'train {kind.value}'" + ("" if kind is not FeedforwardKind.PGNN else " without --physics rig")
+            f"'train {kind.value}'"
+            + ("" if kind is not FeedforwardKind.PGNN or "--speed" not in ignored else " without --physics rig")
         )

@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from ._certificate import CONTRACTION_TARGET, Certificate, InputBox, admissible_pL, certify, derivative_interval
 from ._data import BenchmarkData, RegressionData, SplitMode, benchmark_data, recurrent_data, regression_rows
 from ._datasets import (
     BenchmarkProtocol,
@@ -26,6 +27,7 @@ from ._datasets import (
     read_benchmark_table,
     steady_opening,
 )
+from ._freerun import free_run, prediction_scores, runs
 from ._physics import PhysicsLayer, PhysicsSource, physics_layer
 from ._scaling import RegressorScaling, physics_layer_scaled
 
@@ -37,11 +39,14 @@ if TYPE_CHECKING:
         ContractionGuard,
         Eq44Regularizer,
         LMSettings,
+        Objective,
+        Selection,
         TrainedModel,
         TrainingSettings,
         build_mlp,
         contraction_metrics,
         fit_physical_model,
+        physics_layer_check,
         train_benchmark_nn,
         train_pgnn,
         train_standalone_nn,
@@ -52,6 +57,8 @@ if TYPE_CHECKING:
 #: Torch-backed names and their private module, imported on first attribute access.
 _LAZY: dict[str, str] = {
     "ContractionGuard": "_train",
+    "Selection": "_train",
+    "Objective": "_train",
     "Eq44Regularizer": "_train",
     "LMSettings": "_train",
     "STANDALONE_SETTINGS": "_train",
@@ -67,6 +74,7 @@ _LAZY: dict[str, str] = {
     "fit_physical_model": "_train",
     "train_benchmark_nn": "_train",
     "train_pgnn": "_train",
+    "physics_layer_check": "_train",
     "train_standalone_nn": "_train",
     "warn_if_not_contracting": "_train",
     "ARTEFACT_FORMAT": "_artefact",
@@ -76,6 +84,17 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
+    "Selection",
+    "Objective",
+    "runs",
+    "prediction_scores",
+    "free_run",
+    "derivative_interval",
+    "certify",
+    "admissible_pL",
+    "InputBox",
+    "Certificate",
+    "CONTRACTION_TARGET",
     "PAPER_TABLE6_MSE",
     "PhysicsLayer",
     "PhysicsSource",
@@ -118,6 +137,7 @@ __all__ = [
     "steady_opening",
     "train_benchmark_nn",
     "train_pgnn",
+    "physics_layer_check",
     "train_standalone_nn",
     "warn_if_not_contracting",
 ]

@@ -2,7 +2,8 @@
 
 Layout of ``DIR``::
 
-    artefact.json     format tag, kind, package version, training settings, data hash, metrics
+    artefact.json     format tag, kind, package version, training settings, data hash, metrics, the
+                      training record ("plant") and, for recurrent models, the "certificate"
     feedforward.json  the FeedforwardSpec (what simulation and code generation use)
     weights.npz       the torch state (float32 as trained), to rebuild the torch model
     metrics.json      the metrics alone (validation MSE with u in %, contraction figures, ...)
@@ -220,6 +221,8 @@ def save_model(
             "metrics": model.metrics,
             "plant": plant if plant is not None else model.plant,
         }
+        if "certificate" in model.metrics:  # recurrent models: the certified contraction bound over their box
+            meta["certificate"] = model.metrics["certificate"]
         (tmp / "artefact.json").write_text(_json(meta), encoding="utf-8")
     return out.target if isinstance(out, OutputDir) else Path(out)
 

@@ -30,7 +30,6 @@ Examples
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import math
 from typing import Any
 
@@ -230,40 +229,57 @@ def certify(
     box: InputBox,
     *,
     target: float = 1.0,
-    max_boxes: int = 4096,
+    tighten: float | None = 1.25,
+    max_boxes: int = 100_000,
     samples: int = 20_000,
     seed: int = 0,
 ) -> Certificate:
     """Certified ``sup |du/du[k-1]|`` over ``box`` (branch and bound on IBP; see the module docstring).
 
-    Splitting stops when the largest piece's bound is below ``target`` or ``max_boxes`` pieces were
-    evaluated; the bound returned is then the largest over the pieces (still guaranteed, only less
-    tight).
+    Every piece whose bound is not below the current threshold is split at once (each along its
+    widest scaled dimension) and the halves bounded in one vectorised pass. The threshold is first
+    ``target``; once every piece is below it, splitting goes on (``tighten``) down to ``tighten``
+    times the sampled maximum, so that the reported bound says how far from 1 the model is, not only
+    that it is below ``target``. Splitting stops when no piece is above the threshold or the next
+    round would pass ``max_boxes`` pieces evaluated; the bound returned is the largest over all
+    pieces (guaranteed; only less tight when the budget ran out; a split never loosens it). When the
+    sampled maximum already reaches 1, no split can certify the model and the bound is refined only
+    to a 64th of the budget.
     """
     if not spec.recurrent:
         raise ConfigurationError(f"a {spec.kind.value} feedforward has no recurrence to certify")
     sampled = _sampled(spec, box, samples, seed)
     if not spec.layers:
-        b = abs(float(spec.theta_phy[4]))
-        return Certificate(b, sampled, box, "affine")
-    scale = np.abs(spec.input_scale)
+        return Certificate(abs(float(spec.theta_phy[4])), sampled, box, "affine")
+    budget = max_boxes if sampled < 1.0 else max(max_boxes // 64, 64)
+    scale = np.abs(np.asarray(spec.input_scale, dtype=float))
+    lo, hi = box.lower[None, :], box.upper[None, :]
 
-    def bound(lo: np.ndarray, hi: np.ndarray) -> float:
+    def bounds(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         d_lo, d_hi = derivative_interval(spec, lo, hi)
-        return float(max(abs(d_lo[0]), abs(d_hi[0])))
+        return np.maximum(np.abs(d_lo), np.abs(d_hi))
 
-    lo0, hi0 = box.lower, box.upper
-    heap = [(-bound(lo0, hi0), 0, lo0, hi0)]
-    count, tick = 1, 1
-    while heap and -heap[0][0] >= target and count < max_boxes:
-        _, _, lo, hi = heapq.heappop(heap)
-        dim = int(np.argmax((hi - lo) / scale))
-        mid = 0.5 * (lo[dim] + hi[dim])
-        for a, b in ((lo[dim], mid), (mid, hi[dim])):
-            l2, h2 = lo.copy(), hi.copy()
-            l2[dim], h2[dim] = a, b
-            heapq.heappush(heap, (-bound(l2, h2), tick, l2, h2))
-            tick += 1
-            count += 1
-    worst = -heap[0][0] if heap else 0.0
-    return Certificate(worst * (1.0 + 1e-9), sampled, box, f"ibp-bisection ({count} boxes)")
+    b = bounds(lo, hi)
+    count = 1
+    thresholds = [target] + ([tighten * sampled] if tighten is not None and tighten * sampled < target else [])
+    for thr in thresholds:
+        while True:
+            split = b >= thr
+            n = int(split.sum())
+            if not n or count + 2 * n > budget:
+                break
+            lo_s, hi_s = lo[split], hi[split]
+            dim = np.argmax((hi_s - lo_s) / scale, axis=1)
+            rows = np.arange(n)
+            mid = 0.5 * (lo_s[rows, dim] + hi_s[rows, dim])
+            hi_left, lo_right = hi_s.copy(), lo_s.copy()
+            hi_left[rows, dim] = mid
+            lo_right[rows, dim] = mid
+            lo_c, hi_c = np.vstack([lo_s, lo_right]), np.vstack([hi_left, hi_s])
+            b_c = bounds(lo_c, hi_c)
+            keep = ~split
+            lo, hi, b = np.vstack([lo[keep], lo_c]), np.vstack([hi[keep], hi_c]), np.concatenate([b[keep], b_c])
+            count += 2 * n
+        if b.max() >= target:  # not certified: no point tightening
+            break
+    return Certificate(float(b.max()) * (1.0 + 1e-9), sampled, box, f"ibp-bisection ({count} boxes)")

@@ -21,6 +21,7 @@ from ..errors import ConfigurationError, LogFormatError
 from ..plant import ParameterSet
 from ..reduce import regressor_matrix
 from ..sim import Trajectory
+from ._certificate import admissible_pL
 from ._datasets import BenchmarkTable, PressureSignal, load_pressure
 
 __all__ = [
@@ -56,6 +57,9 @@ class RegressionData:
         ``(N,)`` time of sample ``k``.
     train, val
         Index arrays of the two parts.
+    pL_range
+        ``(lo, hi)`` (Pa) the recurrent models admit for every ``pL`` input (the plant's range,
+        :func:`~pgnn_casadi.learn.admissible_pL`); ``None``: the range of the rows.
     """
 
     phi: np.ndarray
@@ -64,6 +68,7 @@ class RegressionData:
     time: np.ndarray
     train: np.ndarray
     val: np.ndarray
+    pL_range: tuple[float, float] | None = None
 
     @property
     def n(self) -> int:
@@ -161,7 +166,9 @@ def recurrent_data(
         idx = np.arange(n)
     else:
         idx = np.random.default_rng(seed).permutation(n)
-    return RegressionData(phi, target, segment, time, np.sort(idx[:n_train]), np.sort(idx[n_train:]))
+    return RegressionData(
+        phi, target, segment, time, np.sort(idx[:n_train]), np.sort(idx[n_train:]), pL_range=admissible_pL(params)
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -22,16 +22,28 @@ __all__ = ["PhysicsLayer", "PhysicsSource", "physics_layer"]
 
 
 class PhysicsSource(enum.Enum):
-    """Where the PGNN's fixed physics layer θ* comes from (values are the CLI and artefact names)."""
+    """Where the PGNN's fixed physics layer θ* comes from (values are the CLI and artefact names).
 
-    #: the discrete inverse of the paper's reduced model (Eqs. 35, 46-50): the cylinder pushing the material
-    DERIVED = "derived"
-    #: the same with Eq. 25's integration constant kept (the material's yield offset)
+    ``"derived"``, the earlier name of :attr:`PAPER`, is still accepted.
+    """
+
+    #: the rig's own first-order reduction: the speed is imposed by cylinder 2 (:class:`ImposedSpeedModel`;
+    #: the default: it describes data recorded on a rig whose second cylinder moves at a set speed)
+    RIG = "rig"
+    #: the discrete inverse of the paper's reduced model (Eqs. 35, 46-50): the cylinder pushing the
+    #: material, with the parameter set's ``tau_ext`` (Fig. 4's 2 ms in the ``paper`` set)
+    PAPER = "paper"
+    #: the same with ``tau_ext`` chosen so that Table 3's operating point is an equilibrium of Eq. 35
+    #: (:meth:`~pgnn_casadi.reduce.ReducedModel.consistent_tau_ext`, 0.443 ms for the ``paper`` set)
+    PAPER_CONSISTENT_TAU = "paper_consistent_tau"
+    #: the paper's layer with Eq. 25's integration constant kept (the material's yield offset)
     DERIVED_YIELD_OFFSET = "derived_yield_offset"
     #: linear least squares on the training rows (the LS physical model's θ)
     IDENTIFIED = "identified"
-    #: the rig's own first-order reduction: the speed is imposed by cylinder 2 (:class:`ImposedSpeedModel`)
-    RIG = "rig"
+
+    @classmethod
+    def _missing_(cls, value: object) -> PhysicsSource | None:
+        return cls.PAPER if value == "derived" else None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +62,8 @@ class PhysicsLayer:
         Discretisation of a derived layer (``None`` for an identified one).
     speed_m_s
         The imposed speed of a rig layer (``None`` otherwise).
+    tau_ext_s
+        The material time constant of a layer from the paper's reduction (``None`` otherwise).
     """
 
     source: PhysicsSource
@@ -57,6 +71,24 @@ class PhysicsLayer:
     Ts: float
     scheme: InverseScheme | None = None
     speed_m_s: float | None = None
+    tau_ext_s: float | None = None
+
+    @property
+    def steady_slope_pct_per_bar(self) -> float:
+        """Steady-state sensitivity of the layer's opening to the load pressure (%/bar).
+
+        At a constant ``pL`` the recursion settles at ``u = (sum(theta[:4]) pL + theta[5]) / (1 -
+        theta[4])``; this is its slope (``inf`` for a layer with ``theta[4] = 1``).
+
+        Examples
+        --------
+        >>> layer = PhysicsLayer(PhysicsSource.RIG, np.array([1e-6, 0, 0, 0, 0.5, 0.0]), 0.004)
+        >>> round(layer.steady_slope_pct_per_bar, 6)
+        0.2
+        """
+        th = np.asarray(self.theta_phy, dtype=float)
+        den = 1.0 - float(th[4])
+        return float(th[:4].sum()) * 1e5 / den if den != 0 else float("inf")
 
     def record(self, *, trainable: bool = False) -> dict[str, Any]:
         """The physics entries of the model's ``plant`` record (``trainable``: Eq. 44 frees θ).
@@ -72,6 +104,8 @@ class PhysicsLayer:
             out["scheme"] = self.scheme.value
         if self.speed_m_s is not None:
             out["speed_m_s"] = self.speed_m_s
+        if self.tau_ext_s is not None:
+            out["tau_ext_s"] = self.tau_ext_s
         return out
 
 
@@ -110,9 +144,9 @@ def physics_layer(
     Examples
     --------
     >>> from pgnn_casadi.plant import paper_parameters
-    >>> layer = physics_layer(PhysicsSource.DERIVED, paper_parameters(), Ts=0.004)
+    >>> layer = physics_layer(PhysicsSource.PAPER, paper_parameters(), Ts=0.004)
     >>> layer.theta_phy.shape, layer.record()["physics"]
-    ((6,), 'derived')
+    ((6,), 'paper')
     """
     if source is PhysicsSource.IDENTIFIED:
         if data is None:
@@ -135,5 +169,9 @@ def physics_layer(
         if relation is None
         else ReducedModel.from_parameters(params, velocity_relation=relation)
     )
+    tau = None
+    if source is PhysicsSource.PAPER_CONSISTENT_TAU:
+        tau = reduced.consistent_tau_ext()
+        reduced = ReducedModel.from_parameters(dataclasses.replace(params, tau_ext=tau))
     inv = DiscreteInverse.from_reduced(reduced, Ts=Ts, scheme=scheme)
-    return PhysicsLayer(source, inv.theta_phy, Ts, scheme)
+    return PhysicsLayer(source, inv.theta_phy, Ts, scheme, tau_ext_s=tau if tau is not None else params.tau_ext)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import enum
 import math
 import time
 import warnings
@@ -31,7 +32,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import torch
 
-from ..errors import ConfigurationError, ContractionWarning
+from ..errors import ConfigurationError, ContractionWarning, PhysicsLayerWarning
 from ..feedforward import (
     BENCHMARK_INPUTS,
     RECURRENT_INPUTS,
@@ -40,17 +41,22 @@ from ..feedforward import (
     FeedforwardKind,
     FeedforwardSpec,
 )
+from ._certificate import CONTRACTION_TARGET, Certificate, InputBox, certify
 from ._data import BenchmarkData, RegressionData
+from ._freerun import free_run, prediction_scores, runs
 from ._scaling import RegressorScaling, physics_layer_scaled
 
 __all__ = [
     "PAPER_TABLE6_MSE",
     "Eq44Regularizer",
     "ContractionGuard",
+    "Objective",
+    "Selection",
     "TrainingSettings",
     "LMSettings",
     "TrainedModel",
     "train_pgnn",
+    "physics_layer_check",
     "train_standalone_nn",
     "train_benchmark_nn",
     "fit_physical_model",
@@ -77,10 +83,43 @@ class Eq44Regularizer:
 
 @dataclasses.dataclass(frozen=True)
 class ContractionGuard:
-    """Penalty ``weight * max(0, bound - target)^2`` on the certified bound during training."""
+    """Keeps a recurrent model contracting: a training penalty and a certificate with a fallback.
+
+    During training, ``weight * mean(max(0, |du[k]/du[k-1]| - target)^2)`` over a batch of points of
+    the admissible input box (and training rows) is added to the loss (exact slopes by autograd).
+    After training the model is certified over the whole box (:func:`~pgnn_casadi.learn.certify`);
+    if the certified bound is not below :data:`~pgnn_casadi.learn.CONTRACTION_TARGET`, the network's
+    weights on ``u[k-1]`` are scaled down (bisection) until it is. The penalty keeps that fallback
+    rare and small; the fallback makes the guarantee unconditional.
+
+    Attributes
+    ----------
+    target
+        Slope the training penalty pushes below (a margin under the certificate's target).
+    weight
+        Weight of the penalty.
+    """
 
     target: float = 0.9
     weight: float = 10.0
+
+
+class Objective(enum.Enum):
+    """What the recurrent models are trained to predict."""
+
+    #: each row with the *logged* u[k-1] (teacher forcing, series-parallel; the paper's Eq. 54)
+    ONE_STEP = "one_step"
+    #: windows of consecutive rows run freely: each step fed the model's own previous output, as on
+    #: the PLC (output error, parallel; the default)
+    FREE_RUN = "free_run"
+
+
+class Selection(enum.Enum):
+    """Which epoch's weights a trained recurrent model keeps."""
+
+    FREE_RUN = "free_run"  #: the lowest free-run MSE on the validation rows (the default)
+    ONE_STEP = "one_step"  #: the lowest one-step (teacher-forced) MSE on the validation rows
+    LAST = "last"  #: the last epoch's (the paper's)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,7 +139,18 @@ class TrainingSettings:
     regularizer
         ``None`` for Eq. 54 (physics fixed) or an :class:`Eq44Regularizer`.
     contraction
-        ``None`` or a :class:`ContractionGuard`.
+        The :class:`ContractionGuard` (default on); ``None`` trains without it (the model may then be
+        uncertified, and ``pgnn-fit export`` refuses it without ``--allow-uncertified``).
+    selection
+        Which epoch's weights are kept (:class:`Selection`; default the best free run on the
+        validation rows).
+    objective
+        :attr:`Objective.FREE_RUN` (default): the loss is the error of free runs over windows of
+        ``horizon`` consecutive training rows, each started from the logged ``u[k-1]``;
+        :attr:`Objective.ONE_STEP`: the paper's teacher-forced one-step loss.
+    horizon, windows
+        Length (samples) of a free-run window and windows per batch (free-run objective); an epoch
+        draws as many windows as cover the training rows once, and at least 10 batches.
     """
 
     epochs: int = 70
@@ -111,11 +161,17 @@ class TrainingSettings:
     activation: Activation = Activation.TANH
     seed: int = 0
     regularizer: Eq44Regularizer | None = None
-    contraction: ContractionGuard | None = None
+    contraction: ContractionGuard | None = ContractionGuard()
+    selection: Selection = Selection.FREE_RUN
+    objective: Objective = Objective.FREE_RUN
+    horizon: int = 50
+    windows: int = 8
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
             raise ConfigurationError("epochs and batch_size must be >= 1 and lr > 0")
+        if self.horizon < 1 or self.windows < 1:
+            raise ConfigurationError("horizon and windows must be >= 1")
 
 
 #: The paper's standalone NN: 2 x 32 tanh, otherwise the PGNN's settings.
@@ -198,12 +254,30 @@ def _weight_l2(net: torch.nn.Module) -> torch.Tensor:
     return sum((m.weight**2).sum() for m in net.modules() if isinstance(m, torch.nn.Linear))
 
 
-def _torch_bound(net: torch.nn.Sequential, gain: float, phys: torch.Tensor) -> torch.Tensor:
-    lin = [m for m in net if isinstance(m, torch.nn.Linear)]
-    b = torch.linalg.vector_norm(lin[0].weight[:, 4])
-    for m in lin[1:]:
-        b = b * torch.linalg.matrix_norm(m.weight, ord=2)
-    return phys.abs() + gain * b
+def _box_points(
+    box: InputBox, sc: RegressorScaling, phi_train: np.ndarray, n: int = 4096, seed: int = 0
+) -> torch.Tensor:
+    """Scaled points where the slope penalty looks: uniform in the admissible box, and the training rows."""
+    rng = np.random.default_rng(seed)
+    X = box.lower + (box.upper - box.lower) * rng.random((n, 5))
+    X = np.vstack([X, phi_train[:, :5]])
+    Z = sc.x(np.column_stack([X, np.ones(len(X))]))
+    return torch.tensor(Z, dtype=torch.float32)
+
+
+def _slope_penalty(
+    model: torch.nn.Module, pool: torch.Tensor, gen: torch.Generator, guard: ContractionGuard
+) -> torch.Tensor:
+    """``weight * mean(relu(|dy/dz_u| - target)^2)`` on 64 points of the pool (exact slopes, autograd).
+
+    The targets are min-max scaled like ``u[k-1]`` (same offset and range), so ``dy/dz_u`` is
+    ``du[k]/du[k-1]`` itself.
+    """
+    idx = torch.randint(0, pool.shape[0], (64,), generator=gen)
+    z = pool[idx].clone().requires_grad_(True)
+    y = model(z)
+    (g,) = torch.autograd.grad(y.sum(), z, create_graph=True)
+    return guard.weight * torch.mean(torch.relu(g[:, 4].abs() - guard.target) ** 2)
 
 
 class _PGNN(torch.nn.Module):
@@ -237,6 +311,57 @@ class _NN(torch.nn.Module):
         return self.net(z6[:, :5])[:, 0]
 
 
+#: Fewest free-run batches per epoch (a small data set still gets this many updates an epoch).
+MIN_BATCHES = 10
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Unroll:
+    """Free-run windows of the training rows for :attr:`Objective.FREE_RUN`.
+
+    ``starts`` are the rows where a window of ``horizon`` consecutive training rows (one run of one
+    segment) begins; along a window the scaled ``u[k-1]`` input is the model's previous output
+    mapped from the target's scaling to the input's (``z_u = a y + b``), the first from the log.
+    """
+
+    starts: torch.Tensor
+    horizon: int
+    windows: int
+    n_batches: int
+    a: float
+    b: float
+
+    @classmethod
+    def of(cls, data: RegressionData, sc: RegressorScaling, settings: TrainingSettings) -> _Unroll:
+        h = settings.horizon
+        starts = [c[: len(c) - h + 1] for c in runs(data, data.train) if len(c) >= h]
+        if not starts:
+            raise ConfigurationError(
+                f"free-run training: no run of {h} consecutive training rows; lower the horizon "
+                f"(--horizon) or use the one-step objective"
+            )
+        st = torch.tensor(np.concatenate(starts))
+        n_batches = max(MIN_BATCHES, math.ceil(data.train.size / (h * settings.windows)))
+        a = float(sc.u_range / sc.S[4])
+        b = float((sc.u_min - sc.m[4]) / sc.S[4])
+        return cls(st, h, settings.windows, n_batches, a, b)
+
+    def batches(self, gen: torch.Generator) -> list[torch.Tensor]:
+        pick = torch.randint(0, self.starts.numel(), (self.n_batches, self.windows), generator=gen)
+        return list(self.starts[pick])
+
+    def loss(self, model: torch.nn.Module, Zt: torch.Tensor, Yt: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        zu = Zt[s, 4]
+        total = torch.zeros(())
+        for k in range(self.horizon):
+            z = Zt[s + k].clone()
+            z[:, 4] = zu
+            y = model(z)
+            total = total + torch.mean((y - Yt[s + k]) ** 2)
+            zu = self.a * y + self.b
+        return total / self.horizon
+
+
 def _adam(
     model: torch.nn.Module,
     Z: np.ndarray,
@@ -246,22 +371,36 @@ def _adam(
     settings: TrainingSettings,
     penalty: Callable[[], torch.Tensor],
     progress: Callable | None,
+    free_run: Callable[[], float] | None = None,
+    unroll: _Unroll | None = None,
 ) -> dict[str, list[float]]:
+    """Adam over the epochs; keeps the weights of the epoch :attr:`TrainingSettings.selection` picks.
+
+    With ``unroll`` the loss of a batch is the free-run error over its windows (see :class:`_Unroll`),
+    else the one-step error of its rows.
+    """
     Zt = torch.tensor(Z, dtype=torch.float32)
     Yt = torch.tensor(Y, dtype=torch.float32)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=settings.lr)
     gen = torch.Generator().manual_seed(settings.seed)
     tr_idx = torch.tensor(train)
     hist: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
+    if free_run is not None:
+        hist["free_run_val_mse"] = []
     epochs = range(settings.epochs)
     bar = progress(epochs) if progress else epochs
-    for _ in bar:
+    best, best_state = math.inf, None
+    for epoch in bar:
         model.train()
-        perm = tr_idx[torch.randperm(tr_idx.numel(), generator=gen)]
-        for i in range(0, perm.numel(), settings.batch_size):
-            b = perm[i : i + settings.batch_size]
+        if unroll is None:
+            perm = tr_idx[torch.randperm(tr_idx.numel(), generator=gen)]
+            batches = [perm[i : i + settings.batch_size] for i in range(0, perm.numel(), settings.batch_size)]
+        else:
+            batches = unroll.batches(gen)
+        for b in batches:
             opt.zero_grad()
-            loss = torch.mean((model(Zt[b]) - Yt[b]) ** 2) + penalty()
+            fit = torch.mean((model(Zt[b]) - Yt[b]) ** 2) if unroll is None else unroll.loss(model, Zt, Yt, b)
+            loss = fit + penalty()
             loss.backward()
             opt.step()
         model.eval()
@@ -270,9 +409,34 @@ def _adam(
             vl = float(torch.mean((model(Zt[val]) - Yt[val]) ** 2)) if len(val) else math.nan
         hist["train_loss"].append(tl)
         hist["val_loss"].append(vl)
+        score = vl
+        if free_run is not None:
+            fr = free_run()
+            hist["free_run_val_mse"].append(fr)
+            score = fr if settings.selection is Selection.FREE_RUN else vl
+        if settings.selection is not Selection.LAST and math.isfinite(score) and score < best:
+            best = score
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            hist["selected_epoch"] = [float(epoch + 1)]
         if progress and hasattr(bar, "set_postfix"):
             bar.set_postfix(train=f"{tl:.3e}", val=f"{vl:.3e}")
+    if best_state is not None:
+        model.load_state_dict(best_state)
     return hist
+
+
+def _free_run_score(make_spec: Callable[[], FeedforwardSpec], data: RegressionData) -> Callable[[], float]:
+    """Free-run MSE (%^2) on the validation rows of the spec the model has now (``make_spec()``)."""
+    val = np.asarray(data.val)
+
+    def score() -> float:
+        if not val.size:
+            return math.nan
+        pred = free_run(make_spec(), data, val)
+        err = pred - data.target[val]
+        return float(np.mean(err**2)) if np.all(np.isfinite(err)) else math.inf
+
+    return score
 
 
 def _dense_sample(phi: np.ndarray, n: int = 20000, seed: int = 0) -> np.ndarray:
@@ -302,6 +466,7 @@ def _finish(
     hist: dict,
     settings: dict,
     seconds: float,
+    certificate: Certificate | None = None,
 ) -> TrainedModel:
     metrics: dict[str, object] = {
         "kind": kind.value,
@@ -313,8 +478,68 @@ def _finish(
         "seconds": round(seconds, 3),
         "contraction": contraction_metrics(spec, data.phi[data.train]),
     }
-    warn_if_not_contracting(spec, stacklevel=4)
+    if spec.recurrent:
+        scores = prediction_scores(spec, data)
+        metrics.update(
+            free_run_mse=scores["free_run_mse"],
+            persistence_mse=scores["persistence_mse"],
+            hold_mse=scores["hold_mse"],
+            skill_one_step=scores["skill_one_step"],
+            skill_free_run=scores["skill_free_run"],
+        )
+        cert = certificate or certify(spec, _box(data))
+        metrics["certificate"] = cert.to_dict()
+        metrics["contraction"]["certified_bound"] = cert.bound
+        if not cert.certified:
+            warnings.warn(
+                f"{spec.kind.value}: certified contraction bound {cert.bound:.3g} >= 1 over the admissible box: the "
+                "recursion in u[k-1] is not certified stable and pgnn-fit export refuses the model; train with "
+                "the contraction guard (the default)",
+                ContractionWarning,
+                stacklevel=4,
+            )
     return TrainedModel(kind, spec, state, hist, metrics, settings)
+
+
+def _box(data: RegressionData) -> InputBox:
+    """The admissible input box of a model trained on ``data``."""
+    pL = data.pL_range or (float(data.phi[:, :4].min()), float(data.phi[:, :4].max()))
+    return InputBox.for_training(pL, data.target[data.train])
+
+
+def _certified(
+    build: Callable[[float], FeedforwardSpec], box: InputBox, guard: ContractionGuard | None
+) -> tuple[FeedforwardSpec, Certificate, float]:
+    """The spec of ``build(1.0)``, certified; with a guard, its ``u[k-1]`` weights scaled by the largest
+    factor ``s`` in (0, 1] (bisection, 12 steps) whose certificate is below the target.
+
+    The bisection only asks "below the target?" (no tightening); the certificate returned is then
+    recomputed tightly for the chosen spec.
+    """
+    spec = build(1.0)
+    cert = certify(spec, box, target=CONTRACTION_TARGET)
+    if guard is None or cert.bound < CONTRACTION_TARGET:
+        return spec, cert, 1.0
+    floor = certify(build(0.0), box, target=CONTRACTION_TARGET, tighten=None)
+    if floor.bound >= CONTRACTION_TARGET:  # the physics layer alone is not contracting enough
+        if floor.bound >= 1.0:
+            return spec, cert, 1.0
+        zero = build(0.0)
+        return zero, certify(zero, box, target=CONTRACTION_TARGET), 0.0
+    lo, hi, best = 0.0, 1.0, 0.0
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        if certify(build(mid), box, target=CONTRACTION_TARGET, tighten=None).bound < CONTRACTION_TARGET:
+            lo, best = mid, mid
+        else:
+            hi = mid
+    spec = build(best)
+    cert = certify(spec, box, target=CONTRACTION_TARGET)
+    return (
+        spec,
+        dataclasses.replace(cert, method=cert.method + f"; u[k-1] weights scaled by {best:.4g} to certify"),
+        best,
+    )
 
 
 def warn_if_not_contracting(spec: FeedforwardSpec, *, stacklevel: int = 2) -> float:
@@ -335,6 +560,25 @@ def _state(model: torch.nn.Module) -> dict[str, np.ndarray]:
     return {k: v.detach().cpu().numpy().copy() for k, v in model.state_dict().items()}
 
 
+def _scale_u_column(layers: tuple[DenseLayer, ...], s: float) -> tuple[DenseLayer, ...]:
+    """The layers with the first layer's weights on ``u[k-1]`` (input 4) scaled by ``s``."""
+    if not layers or s == 1.0:
+        return layers
+    W = layers[0].W.copy()
+    W[:, 4] *= s
+    return (dataclasses.replace(layers[0], W=W), *layers[1:])
+
+
+def _scaled_state(state: dict[str, np.ndarray], key: str, s: float) -> dict[str, np.ndarray]:
+    if s == 1.0:
+        return state
+    out = dict(state)
+    W = out[key].copy()
+    W[:, 4] *= s
+    out[key] = W.astype(state[key].dtype)
+    return out
+
+
 def train_pgnn(
     data: RegressionData,
     theta_phy: np.ndarray,
@@ -343,16 +587,26 @@ def train_pgnn(
     settings: TrainingSettings | None = None,
     progress: Callable | None = None,
 ) -> TrainedModel:
-    """Train the PGNN on ``data`` with the fixed physics layer ``theta_phy`` (physical units, Eq. 49)."""
+    """Train the PGNN on ``data`` with the fixed physics layer ``theta_phy`` (physical units, Eq. 49).
+
+    With the default settings the result is certified contracting over its admissible box
+    (:class:`ContractionGuard`) and keeps the epoch with the best free run on the validation rows
+    (:class:`Selection`); its output is clipped to the box's ``u`` range (the training range of the
+    openings, widened by a quarter of it on each side).
+    """
     settings = settings or TrainingSettings()
     t0 = time.perf_counter()
+    layer_check = physics_layer_check(theta_phy, data, Ts=Ts)
     sc = RegressorScaling.fit(data.phi[data.train], data.target[data.train])
     theta_adj, b_phy = physics_layer_scaled(theta_phy, sc)
     Z = sc.x(data.phi)
     Y = sc.y(data.target)
+    box = _box(data)
     with _deterministic(settings.seed):
         model = _PGNN(theta_adj, b_phy, settings)
-        gain = sc.u_range / sc.S[4]
+        guard = settings.contraction
+        pool = _box_points(box, sc, data.phi[data.train]) if guard is not None else None
+        gen = torch.Generator().manual_seed(settings.seed + 1)
 
         def penalty() -> torch.Tensor:
             reg = settings.regularizer
@@ -360,35 +614,78 @@ def train_pgnn(
             p = lam * _weight_l2(model.net)
             if reg is not None:
                 p = p + reg.lambda_phy * torch.sum((model.theta - model.theta_star) ** 2)
-            if settings.contraction is not None:
-                g = settings.contraction
-                bound = _torch_bound(model.net, gain, model.theta[4] * gain)
-                p = p + g.weight * torch.relu(bound - g.target) ** 2
+            if guard is not None:
+                p = p + _slope_penalty(model, pool, gen, guard)
             return p
 
-        hist = _adam(model, Z, Y, data.train, data.val, settings, penalty, progress)
-    # the float32 parameters as trained (theta_adj and b_phy), exactly, in float64
-    theta_sc = model.theta.detach().double().numpy()
-    theta_out = _theta_physical(theta_sc, float(model.b_phy.detach().double()), sc)
-    spec = FeedforwardSpec(
-        kind=FeedforwardKind.PGNN,
-        input_names=RECURRENT_INPUTS,
-        input_units=("Pa",) * 4 + ("%",),
-        input_offset=sc.m[:5],
-        input_scale=sc.S[:5],
-        theta_phy=theta_out,
-        layers=_dense_layers(model.net, settings.activation),
-        output_offset=0.0,
-        output_scale=sc.u_range,
-        Ts=Ts,
-        metadata={
-            "theta_star": ",".join(repr(float(v)) for v in theta_phy),
-            "regularizer": "Eq. 44" if settings.regularizer else "Eq. 54",
-        },
+        def build(s: float = 1.0) -> FeedforwardSpec:
+            # the float32 parameters as trained (theta_adj and b_phy), exactly, in float64
+            theta_sc = model.theta.detach().double().numpy()
+            return FeedforwardSpec(
+                kind=FeedforwardKind.PGNN,
+                input_names=RECURRENT_INPUTS,
+                input_units=("Pa",) * 4 + ("%",),
+                input_offset=sc.m[:5],
+                input_scale=sc.S[:5],
+                theta_phy=_theta_physical(theta_sc, float(model.b_phy.detach().double()), sc),
+                layers=_scale_u_column(_dense_layers(model.net, settings.activation), s),
+                output_offset=0.0,
+                output_scale=sc.u_range,
+                Ts=Ts,
+                u_min=box.u[0],
+                u_max=box.u[1],
+                metadata={
+                    "theta_star": ",".join(repr(float(v)) for v in theta_phy),
+                    "regularizer": "Eq. 44" if settings.regularizer else "Eq. 54",
+                },
+            )
+
+        hist = _adam(
+            model,
+            Z,
+            Y,
+            data.train,
+            data.val,
+            settings,
+            penalty,
+            progress,
+            free_run=_free_run_score(build, data),
+            unroll=_Unroll.of(data, sc, settings) if settings.objective is Objective.FREE_RUN else None,
+        )
+
+    spec, cert, s = _certified(build, box, settings.contraction)
+    state = _scaled_state(_state(model), "net.0.weight", s)
+    out = _finish(
+        FeedforwardKind.PGNN, spec, data, state, hist, _settings_dict(settings), time.perf_counter() - t0, cert
     )
-    return _finish(
-        FeedforwardKind.PGNN, spec, data, _state(model), hist, _settings_dict(settings), time.perf_counter() - t0
-    )
+    out.metrics["physics_layer"] = layer_check
+    return out
+
+
+def physics_layer_check(theta_phy: np.ndarray, data: RegressionData, *, Ts: float) -> dict[str, float]:
+    """How well the physics layer alone predicts the validation rows, against a constant opening.
+
+    Returns ``{"free_run_mse", "one_step_mse", "constant_mse"}`` (%^2): the layer run freely (its
+    own ``u[k-1]`` fed back, output within +-100 %), teacher-forced, and the training rows' mean
+    opening held. Warns (:class:`~pgnn_casadi.errors.PhysicsLayerWarning`) when the free run is
+    worse than the constant: the network then has to undo the layer instead of refining it.
+    """
+    idx = data.val if data.val.size else data.train
+    spec = FeedforwardSpec.physical(np.asarray(theta_phy, dtype=float), Ts=Ts)
+    y = data.target[idx]
+    free = float(np.mean((free_run(spec, data, idx) - y) ** 2))
+    one = float(np.mean((spec.evaluate(data.phi[idx, :5]) - y) ** 2))
+    const = float(np.mean((float(np.mean(data.target[data.train])) - y) ** 2))
+    if not free <= const:
+        warnings.warn(
+            f"the physics layer alone predicts the data worse than a constant opening (free-run MSE "
+            f"{free:.3g} against {const:.3g} %^2 for the mean opening held): the network has to undo it "
+            "rather than refine it. Choose a layer that describes the data (--physics rig for a rig "
+            "whose second cylinder imposes the speed; --physics identified)",
+            PhysicsLayerWarning,
+            stacklevel=3,
+        )
+    return {"free_run_mse": free, "one_step_mse": one, "constant_mse": const}
 
 
 def _theta_physical(theta_adj: np.ndarray, b_phy: float, sc: RegressorScaling) -> np.ndarray:
@@ -409,59 +706,98 @@ def train_standalone_nn(
     settings: TrainingSettings | None = None,
     progress: Callable | None = None,
 ) -> TrainedModel:
-    """The standalone NN: same regressor and training, no physics layer (2 x 32 tanh by default)."""
+    """The standalone NN: same regressor and training, no physics layer (2 x 32 tanh by default).
+
+    Certified, selected and clipped as :func:`train_pgnn`.
+    """
     settings = settings or STANDALONE_SETTINGS
     t0 = time.perf_counter()
     sc = RegressorScaling.fit(data.phi[data.train], data.target[data.train])
     Z, Y = sc.x(data.phi), sc.y(data.target)
+    box = _box(data)
     with _deterministic(settings.seed):
         model = _NN(settings)
-        gain = sc.u_range / sc.S[4]
+        guard = settings.contraction
+        pool = _box_points(box, sc, data.phi[data.train]) if guard is not None else None
+        gen = torch.Generator().manual_seed(settings.seed + 1)
 
         def penalty() -> torch.Tensor:
             p = settings.lambda_nn * _weight_l2(model.net)
-            if settings.contraction is not None:
-                g = settings.contraction
-                p = p + g.weight * torch.relu(_torch_bound(model.net, gain, torch.zeros(())) - g.target) ** 2
+            if guard is not None:
+                p = p + _slope_penalty(model, pool, gen, guard)
             return p
 
-        hist = _adam(model, Z, Y, data.train, data.val, settings, penalty, progress)
-    spec = FeedforwardSpec(
-        kind=FeedforwardKind.STANDALONE_NN,
-        input_names=RECURRENT_INPUTS,
-        input_units=("Pa",) * 4 + ("%",),
-        input_offset=sc.m[:5],
-        input_scale=sc.S[:5],
-        theta_phy=None,
-        layers=_dense_layers(model.net, settings.activation),
-        output_offset=sc.u_min,
-        output_scale=sc.u_range,
-        Ts=Ts,
-    )
+        def build(s: float = 1.0) -> FeedforwardSpec:
+            return FeedforwardSpec(
+                kind=FeedforwardKind.STANDALONE_NN,
+                input_names=RECURRENT_INPUTS,
+                input_units=("Pa",) * 4 + ("%",),
+                input_offset=sc.m[:5],
+                input_scale=sc.S[:5],
+                theta_phy=None,
+                layers=_scale_u_column(_dense_layers(model.net, settings.activation), s),
+                output_offset=sc.u_min,
+                output_scale=sc.u_range,
+                Ts=Ts,
+                u_min=box.u[0],
+                u_max=box.u[1],
+            )
+
+        hist = _adam(
+            model,
+            Z,
+            Y,
+            data.train,
+            data.val,
+            settings,
+            penalty,
+            progress,
+            free_run=_free_run_score(build, data),
+            unroll=_Unroll.of(data, sc, settings) if settings.objective is Objective.FREE_RUN else None,
+        )
+    spec, cert, s = _certified(build, box, settings.contraction)
+    state = _scaled_state(_state(model), "net.0.weight", s)
     return _finish(
         FeedforwardKind.STANDALONE_NN,
         spec,
         data,
-        _state(model),
+        state,
         hist,
         _settings_dict(settings),
         time.perf_counter() - t0,
+        cert,
     )
 
 
-def fit_physical_model(data: RegressionData, *, Ts: float) -> TrainedModel:
-    """theta_phy by linear least squares on the training rows (Table 6's "Physical Model (ID)")."""
+def fit_physical_model(data: RegressionData, *, Ts: float, contracting: bool = True) -> TrainedModel:
+    """theta_phy by linear least squares on the training rows (Table 6's "Physical Model (ID)").
+
+    With ``contracting`` (the default) the weight on ``u[k-1]`` is constrained to
+    ``|theta[u]| <= CONTRACTION_TARGET``: when the unconstrained solution exceeds it, the weight is
+    fixed at the bound and the other coefficients refitted (the constrained optimum of a one-variable
+    bound). The model's output is clipped to its box's ``u`` range.
+    """
     t0 = time.perf_counter()
     A = data.phi[data.train]
+    y = data.target[data.train]
     # column scaling for conditioning (pressures ~1e6 Pa next to u ~10 % and 1)
     col = np.abs(A).max(axis=0)
     col[col == 0] = 1.0
-    theta, *_ = np.linalg.lstsq(A / col, data.target[data.train], rcond=None)
+    theta, *_ = np.linalg.lstsq(A / col, y, rcond=None)
     theta = theta / col
-    spec = FeedforwardSpec.physical(theta, Ts=Ts)
-    res = TrainedModel(FeedforwardKind.PHYSICAL, spec, {}, {}, {}, {"method": "linear least squares"})
-    m = _finish(FeedforwardKind.PHYSICAL, spec, data, {}, {}, res.settings, time.perf_counter() - t0)
-    return m
+    method = "linear least squares"
+    if contracting and abs(theta[4]) > CONTRACTION_TARGET:
+        fixed = math.copysign(CONTRACTION_TARGET, float(theta[4]))
+        keep = [0, 1, 2, 3, 5]
+        rest, *_ = np.linalg.lstsq(A[:, keep] / col[keep], y - fixed * A[:, 4], rcond=None)
+        theta = np.zeros(6)
+        theta[keep] = rest / col[keep]
+        theta[4] = fixed
+        method += f" with |theta[u]| <= {CONTRACTION_TARGET:g} (active)"
+    box = _box(data)
+    spec = FeedforwardSpec.physical(theta, Ts=Ts, u_min=box.u[0], u_max=box.u[1])
+    cert = certify(spec, box, target=CONTRACTION_TARGET)
+    return _finish(FeedforwardKind.PHYSICAL, spec, data, {}, {}, {"method": method}, time.perf_counter() - t0, cert)
 
 
 # ----------------------------------------------------------------------------- benchmark NN
@@ -643,5 +979,7 @@ def _levenberg_marquardt(
 
 def _settings_dict(s: TrainingSettings) -> dict[str, object]:
     d = dataclasses.asdict(s)
-    d["activation"] = s.activation.value
+    for k, v in d.items():
+        if isinstance(v, enum.Enum):
+            d[k] = v.value
     return d

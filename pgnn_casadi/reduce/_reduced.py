@@ -497,6 +497,41 @@ class ReducedModel:
         x = -np.linalg.solve(A, b)
         return float(x[0]), float(x[1])
 
+    def consistent_tau_ext(self) -> float:
+        """The ``tau_ext`` (s) that makes the operating point an equilibrium of Eq. 35.
+
+        The paper gives ``tau_ext`` only for Fig. 4's material (2 ms); with it, ``u_hat`` of Table 3
+        does not settle at ``pL_hat`` (14 % gives about 9 bar, not 20). With the equilibrium
+        conditions of Eqs. 29-30, ``F_ext = (A_bar pL_hat - F_c0) / (1 + sigma tau / m)`` and
+        ``k A_bar tau / m F_ext = C2 u_hat + C7 - C1 pL_hat =: R`` (``k = 4 beta / V_t``), so
+        ``tau = R / (a - R sigma / m)`` with ``a = k A_bar (A_bar pL_hat - F_c0) / m``.
+
+        Raises
+        ------
+        OperatingPointError
+            If no positive ``tau_ext`` makes the point an equilibrium.
+
+        Examples
+        --------
+        >>> from pgnn_casadi.plant import paper_parameters
+        >>> round(ReducedModel.from_parameters(paper_parameters()).consistent_tau_ext() * 1e3, 3)
+        0.443
+        """
+        op = self.operating_point
+        k = 4.0 * self.beta / self.V_t
+        R = self.C2 * op.u_hat + self.C7 - self.C1 * op.pL_hat
+        if self.velocity_relation is VelocityRelation.YIELD_OFFSET:
+            raise OperatingPointError("consistent_tau_ext: only for Eq. 25 as printed (VelocityRelation.PAPER)")
+        a = k * self.A_bar * (self.A_bar * op.pL_hat - self.F_c0) / self.m
+        den = a - R * self.sigma / self.m
+        tau = R / den if den != 0 else math.inf
+        if not (math.isfinite(tau) and tau > 0):
+            raise OperatingPointError(
+                f"no positive tau_ext makes u_hat = {op.u_hat:g} % an equilibrium at pL_hat = {op.pL_hat / BAR:g} bar "
+                f"(R = {R:.4g}, a = {a:.4g}); check the operating point and F_c0"
+            )
+        return float(tau)
+
     def velocity(self, F_ext: np.ndarray | float) -> np.ndarray | float:
         """Piston speed of the reduction (Eq. 25, or with the yield offset), m/s."""
         off = self.F_yield if self.velocity_relation is VelocityRelation.YIELD_OFFSET else 0.0
