@@ -347,6 +347,35 @@ def test_ood_study_table(models, rig) -> None:
     assert json.loads(json.dumps(o.to_dict()))["conditions"][2]["force_range_N"] == [5000.0, 6000.0]
 
 
+def test_ood_over_draws_is_the_median_of_single_runs(models, rig) -> None:
+    ffs = {"PI": None, "PI + PGNN": models[FeedforwardKind.PGNN].spec}
+    base = RandomForceRamps(duration=0.6, settle=0.2)
+    o = ood_study(ffs, rig, speeds=(0.04,), force_ranges=(), base=base, seeds=(1, 2, 3))
+    runs = np.array(
+        [list(run_experiment(dataclasses.replace(base, seed=sd), ffs, rig).ise.values()) for sd in (1, 2, 3)]
+    )
+    np.testing.assert_allclose(o.samples[0], runs, rtol=1e-12)
+    np.testing.assert_allclose(o.ise[0], np.median(runs, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(o.ise_p95[0], np.quantile(runs, 0.95, axis=0), rtol=1e-12)
+    row = o.to_dict()["conditions"][0]
+    assert row["ise_p95"]["PI + PGNN"] >= row["ise"]["PI + PGNN"]
+    r = runs[:, 1] / runs[:, 0]
+    assert row["ratio_to_pi_summary"]["PI + PGNN"]["median"] == pytest.approx(np.median(r), rel=1e-12)
+    assert row["ratio_to_pi_summary"]["PI + PGNN"]["max"] == pytest.approx(r.max(), rel=1e-12)
+
+
+def test_ratio_summary_by_hand() -> None:
+    from pgnn_casadi.closed_loop import ratio_summary
+
+    ise = np.array([[2.0, 1.0], [4.0, 1.0], [1.0, 1.0], [8.0, 2.0], [5.0, np.nan]])
+    q = ratio_summary(ise, ("PI", "ff"))
+    r = np.array([0.5, 0.25, 1.0, 0.25])  # the NaN draw left out
+    assert q["ff"] == pytest.approx(
+        {"median": 0.375, "p05": np.quantile(r, 0.05), "p95": np.quantile(r, 0.95), "max": 1.0}
+    )
+    assert q["PI"] == {"median": 1.0, "p05": 1.0, "p95": 1.0, "max": 1.0}
+
+
 def test_seed_study_equals_single_runs_and_pools(models, rig) -> None:
     ffs = {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec}
     base = RandomForceRamps(duration=0.6, settle=0.2)
@@ -422,6 +451,23 @@ def test_cli_closed_loop(models, rig, tmp_path, capsys) -> None:
     assert d["ise"] == pytest.approx(direct.ise, rel=1e-12)
     assert "ratio to PI" in capsys.readouterr().out
     assert main(args) == 2  # exists: refuses without --force
+    # --draws: the same rows over ramp seeds 11.., summarised as ratios to the PI
+    rows = args[:8]  # closed-loop force-ramps --ff none --ff physical --model DIR
+    assert rows[-1] == str(mdir)
+    assert main([*rows, "--duration", "0.6", "--rig", "ideal", "--draws", "3", "--out", str(tmp_path / "draws")]) == 0
+    dr = json.loads((tmp_path / "draws" / "draws.json").read_text())
+    assert dr["seeds"] == [11, 12, 13] and dr["variation"] == "ramps"
+    st = seed_study(
+        RandomForceRamps(duration=0.6),
+        {"PI": None, "PI + physical model": models[FeedforwardKind.PHYSICAL].spec},
+        rig,
+        seeds=(11, 12, 13),
+        settings=SimulationSettings(fs=250.0),
+    )
+    assert dr["ise"]["PI + physical model"] == pytest.approx(st.ise[:, 1].tolist(), rel=1e-12)
+    assert set(dr["ratio_to_pi_summary"]["PI + physical model"]) == {"median", "p05", "p95", "max"}
+    assert "over 3 draws of the ramps" in capsys.readouterr().out
+    assert main([*rows, "--draws", "1", "--out", str(tmp_path / "d1")]) == 2
     assert main(["closed-loop", "force-ramps", "--ff", "pgnn", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
     assert main(["closed-loop", "3.2.7", "--out", str(tmp_path / "y")]) == 2
@@ -622,3 +668,27 @@ def test_pressure_sensors_saturate_at_zero_absolute(rig) -> None:
     assert out[names.index("pB2")] == 0.0  # 0.05 bar - 0.2 bar noise: reads 0, not -0.15
     assert out[names.index("pA")] == pytest.approx(29.8e5, rel=1e-15)
     assert out[names.index("F")] == 2007.0
+
+
+def test_feedforward_floor_learns_an_opening_the_pi_no_longer_has_to_find(rig) -> None:
+    """ILC on the noise-free rig: the scored ISE falls well below the PI's, the best iterate is kept, and
+    replaying it through the same loop gives the same ISE (an independent run)."""
+    from pgnn_casadi.closed_loop import feedforward_floor
+    from pgnn_casadi.closed_loop._experiments import Runner, default_settings, ise
+    from pgnn_casadi.closed_loop._floor import _external_controller
+
+    nominal = rig.nominal()
+    exp = RandomForceRamps(duration=0.8, settle=0.2)
+    f = feedforward_floor(exp, nominal, iterations=6, noise_seed=None, learn_noise_seed=None)
+    assert f.ise_per_iteration[0] == pytest.approx(f.pi_ise)
+    assert f.ratio_to_pi < 0.3 and f.ise == min(f.ise_per_iteration)
+    pi_only = run_experiment(exp, {"PI": None}, nominal, noise_seed=None)
+    assert f.pi_ise == pytest.approx(pi_only.ise["PI"], rel=1e-9)
+    runner = Runner(nominal, default_settings(None, FORCE_PI_GAINS, nominal), FORCE_PI_GAINS)
+    prof = exp.profile(nominal.params.stroke, fs=runner.fs, period=runner.period)
+    loop = nominal.loop(_external_controller(FORCE_PI_GAINS, nominal.params.A_bar, runner.period), runner.settings)
+    R0, W = runner.arrays(prof)
+    res = loop.run(np.vstack([R0, f.u_ff[None, :]]), W, x0=runner.start(None, prof)[0], c0=np.zeros(1))
+    a, b = prof.window
+    again = ise(prof.F_ref_samples()[a:b], res.Y_true[loop.config.output_index("F"), a:b], dt=1 / prof.fs)
+    assert again == pytest.approx(f.ise, rel=1e-9)

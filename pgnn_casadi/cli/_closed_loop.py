@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
+import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -120,6 +121,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "ms, or give a unit ('0.02 s')",
     )
     p.add_argument(
+        "--draws",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also repeat the experiment over N draws (force-ramps: ramp seeds SEED..SEED+N-1; constant-force: "
+        "noise seeds NOISE_SEED..NOISE_SEED+N-1) and write draws.json with each controller's ratio to the PI "
+        "(median, 5 %%, 95 %%, max); default 0: the one run only",
+    )
+    p.add_argument(
         "--jit", action="store_true", help="compile the closed loop with the C compiler (faster for long runs)"
     )
     p.set_defaults(handler=_run)
@@ -157,9 +167,11 @@ def _run(args: argparse.Namespace) -> int:
     from ..plant import load_parameters
     from ..plots.closed_loop import plot_experiment
 
-    for opt in ("seed", "noise_seed"):
+    for opt in ("seed", "noise_seed", "draws"):
         if getattr(args, opt) is not None and getattr(args, opt) < 0:
             raise ConfigurationError(f"--{opt.replace('_', '-')} {getattr(args, opt)}: give a non-negative integer")
+    if args.draws == 1:
+        raise ConfigurationError("--draws 1: the one run is already made; give 2 or more draws (10 for a judgement)")
     exp = _experiment(args)
     kinds = [_FF(k) for k in (args.ff or ["none"])]
     need = [k for k in kinds if k is not _FF.NONE]
@@ -192,9 +204,11 @@ def _run(args: argparse.Namespace) -> int:
     with OutputDir(
         out, force=args.force, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])]
     ) as od:
-        result = _simulate(args, exp, ffs, trained_for, load_parameters(args.params))
+        result, draws = _simulate(args, exp, ffs, trained_for, load_parameters(args.params))
         write_experiment(result, od.path)
         plot_experiment(result, od.path, prefix=exp.kind.value)
+        if draws is not None:
+            (od.path / "draws.json").write_text(json.dumps(draws, indent=1) + "\n", encoding="utf-8")
     d = result.to_dict()
     print(
         f"experiment {exp.section} ({exp.kind.value}); ISE [kN^2 s] over "
@@ -206,6 +220,11 @@ def _run(args: argparse.Namespace) -> int:
         extra = f"  ratio to PI {ratio:.3f}" if ratio is not None else ""
         extra += f"  (paper: {paper[name]:g})" if name in paper else ""
         print(f"  {name:22s} {value:.4g}{extra}")
+    if draws is not None:
+        what = "ramps" if draws["variation"] == "ramps" else "sensor noise"
+        print(f"ratio to the PI over {args.draws} draws of the {what}: median [5 %, 95 %], max")
+        for name, q in draws["ratio_to_pi_summary"].items():
+            print(f"  {name:22s} {q['median']:.3f} [{q['p05']:.3f}, {q['p95']:.3f}], {q['max']:.3f}")
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
@@ -216,8 +235,8 @@ def _simulate(
     ffs: dict[str, FeedforwardSpec | None],
     trained_for: list[tuple[str, dict]],
     params: ParameterSet,
-) -> ExperimentResult:
-    """Check the models against the rig of ``params`` and run the experiment."""
+) -> tuple[ExperimentResult, dict | None]:
+    """Check the models against the rig of ``params``, run the experiment, and the draws of ``--draws``."""
     from ..closed_loop import run_experiment
     from ..errors import ConfigurationError
     from ..sim import RigPreset, SimulationSettings, VirtualRig
@@ -256,6 +275,18 @@ def _simulate(
         if args.speed_filter is None
         else quantity_option(args.speed_filter, "time", "ms", name="--speed-filter")
     )
-    return run_experiment(
-        exp, ffs, rig, settings=settings, noise_seed=None if args.ideal_rig else args.noise_seed, speed_filter=tau
-    )
+    noise_seed = None if args.ideal_rig else args.noise_seed
+    result = run_experiment(exp, ffs, rig, settings=settings, noise_seed=noise_seed, speed_filter=tau)
+    if not args.draws:
+        return result, None
+    from ..closed_loop import RandomForceRamps, SeedVariation, seed_study
+
+    if isinstance(exp, RandomForceRamps):
+        seeds = tuple(range(exp.seed, exp.seed + args.draws))
+        st = seed_study(exp, ffs, rig, seeds=seeds, settings=settings, noise_seed=args.noise_seed, speed_filter=tau)
+    else:
+        if args.ideal_rig:
+            raise ConfigurationError("--draws on constant-force varies the sensor noise: the nominal rig has none")
+        seeds = tuple(range(args.noise_seed, args.noise_seed + args.draws))
+        st = seed_study(exp, ffs, rig, seeds=seeds, variation=SeedVariation.NOISE, settings=settings, speed_filter=tau)
+    return result, st.to_dict()

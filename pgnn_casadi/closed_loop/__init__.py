@@ -20,6 +20,7 @@ from ._experiments import (
     run_slugs,
     write_experiment,
 )
+from ._floor import FeedforwardFloor, feedforward_floor
 from ._studies import (
     OOD_FORCE_RANGES,
     OOD_SPEEDS,
@@ -31,10 +32,13 @@ from ._studies import (
     SeedVariation,
     monte_carlo,
     ood_study,
+    ratio_summary,
     seed_study,
 )
 
 __all__ = [
+    "FeedforwardFloor",
+    "feedforward_floor",
     "DEFAULT_SPEED_FILTER",
     "ISE_UNIT",
     "OOD_FORCE_RANGES",
@@ -63,6 +67,7 @@ __all__ = [
     "ood_study",
     "run_experiment",
     "run_slugs",
+    "ratio_summary",
     "seed_study",
     "write_experiment",
 ]

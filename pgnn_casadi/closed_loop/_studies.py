@@ -38,8 +38,34 @@ __all__ = [
     "SeedVariation",
     "monte_carlo",
     "ood_study",
+    "ratio_summary",
     "seed_study",
 ]
+
+
+def ratio_summary(ise: np.ndarray, controllers: tuple[str, ...], reference: str = "PI") -> dict[str, dict[str, float]]:
+    """Median, 5 %, 95 % and max of each controller's ISE ratio to ``reference`` over the rows of ``ise``.
+
+    ``ise`` is ``(n_draws, n_controllers)``; each draw's ratio uses the reference's ISE of the same
+    draw (common random numbers). Draws where either value is not finite are left out.
+
+    Examples
+    --------
+    >>> s = ratio_summary(np.array([[1.0, 0.5], [2.0, 0.2], [4.0, 4.0]]), ("PI", "ff"))
+    >>> s["ff"]["median"], s["ff"]["max"]
+    (0.5, 1.0)
+    """
+    j = controllers.index(reference)
+    out: dict[str, dict[str, float]] = {}
+    for i, c in enumerate(controllers):
+        r = ise[:, i] / ise[:, j]
+        r = r[np.isfinite(r)]
+        if not r.size:
+            out[c] = {"median": math.nan, "p05": math.nan, "p95": math.nan, "max": math.nan}
+            continue
+        q05, q50, q95 = np.quantile(r, [0.05, 0.5, 0.95])
+        out[c] = {"median": float(q50), "p05": float(q05), "p95": float(q95), "max": float(r.max())}
+    return out
 
 
 # ----------------------------------------------------------------------------- seed study
@@ -85,6 +111,13 @@ class SeedStudy:
         j = self.controllers.index(reference)
         return {c: float(tot[i] / tot[j]) for i, c in enumerate(self.controllers)}
 
+    def ratio_summary(self, reference: str = "PI") -> dict[str, dict[str, float]]:
+        """Per controller, the distribution of its per-seed ISE ratio to ``reference``.
+
+        ``{controller: {"median", "p05", "p95", "max"}}`` (linear-interpolated quantiles over the seeds).
+        """
+        return ratio_summary(self.ise, self.controllers, reference)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict: per-seed ISE, ratios per seed, pooled ratios, means."""
         d: dict[str, Any] = {
@@ -100,6 +133,7 @@ class SeedStudy:
             j = self.controllers.index("PI")
             d["ratio_to_pi"] = {c: (self.ise[:, i] / self.ise[:, j]).tolist() for i, c in enumerate(self.controllers)}
             d["pooled_ratio_to_pi"] = self.pooled_ratio_to("PI")
+            d["ratio_to_pi_summary"] = self.ratio_summary("PI")
         return d
 
 
@@ -151,7 +185,7 @@ class OodCondition:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class OodResult:
-    """Closed-loop ISE per condition and controller (kN^2 s).
+    """Closed-loop ISE per condition and controller (kN^2 s), over several ramp draws.
 
     Attributes
     ----------
@@ -159,55 +193,76 @@ class OodResult:
         The conditions, in order.
     controllers
         Controller names, in order.
-    ise
-        ``(n_conditions, n_controllers)`` ISE values.
+    samples
+        ``(n_conditions, n_seeds, n_controllers)`` ISE of every draw.
     training
         Description of the training data of the recurrent models.
     base
         The :class:`RandomForceRamps` settings every condition starts from.
+    seeds
+        The ramp seeds (one draw each; every controller sees the same draws).
     """
 
     conditions: tuple[OodCondition, ...]
     controllers: tuple[str, ...]
-    ise: np.ndarray
+    samples: np.ndarray
     training: str
     base: dict[str, Any]
+    seeds: tuple[int, ...] = (11,)
 
     def __post_init__(self) -> None:
-        a = np.array(self.ise, dtype=float, copy=True)
+        a = np.array(self.samples, dtype=float, copy=True)
+        if a.ndim == 2:  # one draw
+            a = a[:, None, :]
         a.setflags(write=False)
-        object.__setattr__(self, "ise", a)
+        object.__setattr__(self, "samples", a)
+
+    @property
+    def ise(self) -> np.ndarray:
+        """``(n_conditions, n_controllers)`` median ISE over the draws."""
+        return np.median(self.samples, axis=1)
+
+    @property
+    def ise_p95(self) -> np.ndarray:
+        """``(n_conditions, n_controllers)`` 95 % quantile of the ISE over the draws."""
+        return np.quantile(self.samples, 0.95, axis=1)
 
     def ratio_to(self, reference: str = "PI") -> np.ndarray:
-        """ISE divided by the reference controller's ISE in the same condition."""
+        """Median over the draws of each draw's ISE divided by the reference's ISE of the same draw."""
         j = self.controllers.index(reference)
-        return self.ise / self.ise[:, j : j + 1]
+        return np.median(self.samples / self.samples[:, :, j : j + 1], axis=1)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
+        """JSON-ready dict: per condition the median ISE (``ise``), its 95 % quantile (``ise_p95``),
+        every draw (``ise_per_seed``) and the ratio summary to the PI."""
         rows = []
         ratio = self.ratio_to("PI") if "PI" in self.controllers else None
+        med, p95 = self.ise, self.ise_p95
         for i, c in enumerate(self.conditions):
             row = {
                 "label": c.label,
                 "speed_mm_s": c.speed * 1e3,
                 "force_range_N": list(c.force_range),
                 "in_distribution": c.in_distribution,
-                "ise": dict(zip(self.controllers, map(float, self.ise[i]), strict=True)),
+                "ise": dict(zip(self.controllers, map(float, med[i]), strict=True)),
+                "ise_p95": dict(zip(self.controllers, map(float, p95[i]), strict=True)),
+                "ise_per_seed": {c: self.samples[i, :, j].tolist() for j, c in enumerate(self.controllers)},
             }
             if ratio is not None:
                 row["ise_ratio_to_pi"] = dict(zip(self.controllers, map(float, ratio[i]), strict=True))
+                row["ratio_to_pi_summary"] = ratio_summary(self.samples[i], self.controllers, "PI")
             rows.append(row)
         return {
             "ise_unit": ISE_UNIT,
             "training": self.training,
             "base_experiment": self.base,
+            "seeds": list(self.seeds),
             "controllers": list(self.controllers),
             "conditions": rows,
         }
 
     def markdown(self) -> str:
-        """The table as Markdown (ISE in kN^2 s, ratio to the PI in brackets)."""
+        """The table as Markdown (median ISE in kN^2 s over the draws, median ratio to the PI in brackets)."""
         head = "| condition | speed [mm/s] | forces [N] | " + " | ".join(self.controllers) + " |"
         lines = [head, "|" + "---|" * (3 + len(self.controllers))]
         ratio = self.ratio_to("PI") if "PI" in self.controllers else None
@@ -245,30 +300,35 @@ def ood_study(
     settings: SimulationSettings | None = None,
     noise_seed: int | None = 5,
     speed_filter: float = DEFAULT_SPEED_FILTER,
+    seeds: tuple[int, ...] = (11,),
 ) -> OodResult:
     """Closed-loop ISE of every controller at other speeds and force ranges than the training data.
 
     Conditions: each speed of ``speeds`` with ramps over ``training_forces``, then each force range
-    of ``force_ranges`` at ``training_speed``. The recurrent models are meant to be trained only on
-    the paper's limited data (``training_speed``, ``training_forces``), the benchmark NN on its full
-    grid; the function only runs what it is given.
+    of ``force_ranges`` at ``training_speed``; each condition is run for every ramp seed of
+    ``seeds`` (one draw of the ramps each, the sensor noise of ``noise_seed``). The recurrent
+    models are meant to be trained only on the paper's limited data (``training_speed``,
+    ``training_forces``), the benchmark NN on its full grid; the function only runs what it is given.
     """
     base = base or RandomForceRamps(duration=5.0)
+    if not seeds:
+        raise ConfigurationError("ood_study: give at least one ramp seed")
     runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
     conds = [OodCondition(f"{s * 1e3:g} mm/s", s, training_forces, abs(s - training_speed) < 1e-12) for s in speeds]
     conds += [OodCondition(label, training_speed, fr, False) for label, fr in force_ranges]
     names = tuple(feedforwards)
-    table = np.zeros((len(conds), len(names)))
+    table = np.zeros((len(conds), len(seeds), len(names)))
     for i, c in enumerate(conds):
-        exp = dataclasses.replace(base, speed=c.speed, force_range=c.force_range)
-        prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
-        for j, (name, ff) in enumerate(feedforwards.items()):
-            table[i, j] = runner.run(name, ff, prof, noise_seed).ise
+        for k, sd in enumerate(seeds):
+            exp = dataclasses.replace(base, speed=c.speed, force_range=c.force_range, seed=sd)
+            prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
+            for j, (name, ff) in enumerate(feedforwards.items()):
+                table[i, k, j] = runner.run(name, ff, prof, noise_seed).ise
     training = (
         f"recurrent models: {training_speed * 1e3:g} mm/s, forces {training_forces[0]:g}.."
         f"{training_forces[1]:g} N; benchmark NN: its full speed x force grid"
     )
-    return OodResult(tuple(conds), names, table, training, base.describe())
+    return OodResult(tuple(conds), names, table, training, base.describe(), tuple(seeds))
 
 
 # ----------------------------------------------------------------------------- Monte Carlo

@@ -17,6 +17,7 @@ from .closed_loop import (
     plot_force_tracking,
     plot_monte_carlo,
     plot_ood,
+    plot_ratio_summary,
     plot_valve_opening,
     plot_velocities,
 )
@@ -51,6 +52,7 @@ __all__ = [
     "plot_model_comparison",
     "plot_monte_carlo",
     "plot_ood",
+    "plot_ratio_summary",
     "plot_pgnn_dataset",
     "plot_step_comparison",
     "plot_step_responses",

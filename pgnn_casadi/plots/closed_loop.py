@@ -7,12 +7,13 @@ one small PNG and returns the path.
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ..closed_loop import ControllerRun, ExperimentResult, MonteCarloResult, OodResult, run_slugs
+from ..closed_loop import ControllerRun, ExperimentResult, MonteCarloResult, OodResult, ratio_summary, run_slugs
 from ._figure import save_figure
 
 __all__ = [
@@ -20,6 +21,7 @@ __all__ = [
     "plot_valve_opening",
     "plot_velocities",
     "plot_ood",
+    "plot_ratio_summary",
     "plot_monte_carlo",
     "plot_experiment",
 ]
@@ -111,34 +113,77 @@ def plot_experiment(result: ExperimentResult, out: str | os.PathLike[str], *, pr
 
 
 def plot_ood(result: OodResult, path: str | os.PathLike[str]) -> Path:
-    """OOD study: ISE per condition (log scale) and controller, grouped bars."""
-    n_c, n_k = result.ise.shape
-    fig, ax = plt.subplots(figsize=(8.0, 3.6))
+    """OOD study: per condition, each controller's ISE ratio to the PI over the ramp draws.
+
+    Bars are the median ratio, whiskers the 5-95 % range over the draws (log scale; the PI is 1).
+    """
+    groups = {}
+    for i, c in enumerate(result.conditions):
+        label = c.label + ("\n(training)" if c.in_distribution else "")
+        groups[label] = ratio_summary(result.samples[i], result.controllers, "PI")
+    title = (
+        f"ISE ratio to the PI outside the training data, median and 5-95 % over {len(result.seeds)} ramp draws "
+        "(recurrent models trained at 40 mm/s, 1-5 kN)"
+    )
+    return plot_ratio_summary(groups, path, title=title)
+
+
+def plot_ratio_summary(
+    groups: Mapping[str, Mapping[str, Mapping[str, float]]],
+    path: str | os.PathLike[str],
+    *,
+    title: str,
+    reference: str = "PI",
+) -> Path:
+    """Grouped bars of the median ISE ratio to the reference with 5-95 % whiskers.
+
+    ``groups`` maps a group label (an experiment, a condition) to a :func:`ratio_summary`-style
+    ``{controller: {"median", "p05", "p95", ...}}``; the reference controller is left out.
+    """
+    names = [c for c in next(iter(groups.values())) if c != reference]
+    n_g, n_k = len(groups), max(len(names), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * n_g + 3.0), 3.6))
     width = 0.8 / n_k
-    x = np.arange(n_c)
-    for j, name in enumerate(result.controllers):
-        ax.bar(x + (j - (n_k - 1) / 2) * width, result.ise[:, j], width, label=name)
-    labels = [c.label + ("\n(training)" if c.in_distribution else "") for c in result.conditions]
-    ax.set_xticks(x, labels, fontsize=7)
+    x = np.arange(n_g)
+    for j, name in enumerate(names):
+        med = np.array([g[name]["median"] for g in groups.values()])
+        lo = np.array([g[name]["p05"] for g in groups.values()])
+        hi = np.array([g[name]["p95"] for g in groups.values()])
+        pos = x + (j - (n_k - 1) / 2) * width
+        ax.bar(pos, med, width, label=name)
+        ax.errorbar(pos, med, yerr=[med - lo, hi - med], fmt="none", ecolor="k", elinewidth=0.8, capsize=2)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax.set_xticks(x, list(groups), fontsize=7)
     ax.set_yscale("log")
-    ax.set_ylabel("ISE [kN^2 s]")
+    ax.set_ylabel(f"ISE / ISE of the {reference}")
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7, ncol=min(n_k, 3))
-    ax.set_title("closed-loop ISE outside the training data (recurrent models trained at 40 mm/s, 1-5 kN)", fontsize=8)
+    ax.set_title(title, fontsize=8)
     return save_figure(fig, path)
 
 
 def plot_monte_carlo(result: MonteCarloResult, path: str | os.PathLike[str]) -> Path:
-    """Monte-Carlo robustness: box plot of the ISE per controller over the perturbed plants."""
+    """Monte-Carlo robustness: box plot of each controller's ISE ratio to the PI over the perturbed plants.
+
+    Member ``i`` is the same plant for every controller, so the ratio is taken member by member;
+    boxes are the quartiles, whiskers the 5-95 % range; stars the nominal rig.
+    """
+    j_pi = result.controllers.index("PI")
+    names = [c for c in result.controllers if c != "PI"]
     fig, ax = plt.subplots(figsize=(7.0, 3.4))
-    data = [result.ise[np.isfinite(result.ise[:, j]), j] for j in range(len(result.controllers))]
+    data = []
+    for name in names:
+        r = result.ise[:, result.controllers.index(name)] / result.ise[:, j_pi]
+        data.append(r[np.isfinite(r)])
     ax.boxplot(data, whis=(5, 95), showfliers=True)
-    ax.set_xticks(np.arange(1, len(data) + 1), result.controllers, fontsize=7)
-    for j, name in enumerate(result.controllers):
-        ax.plot(j + 1, result.nominal_ise[name], "k*", ms=7, label="nominal rig" if j == 0 else None)
+    ax.set_xticks(np.arange(1, len(data) + 1), names, fontsize=7)
+    for j, name in enumerate(names):
+        nominal = result.nominal_ise[name] / result.nominal_ise["PI"]
+        ax.plot(j + 1, nominal, "k*", ms=7, label="nominal rig" if j == 0 else None)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
     ax.set_yscale("log")
-    ax.set_ylabel("ISE [kN^2 s]")
+    ax.set_ylabel("ISE / ISE of the PI")
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7)
-    ax.set_title(f"ISE over {result.ise.shape[0]} perturbed plants (whiskers 5-95 %)", fontsize=8)
+    ax.set_title(f"ISE ratio to the PI over {result.ise.shape[0]} perturbed plants (whiskers 5-95 %)", fontsize=8)
     return save_figure(fig, path)
