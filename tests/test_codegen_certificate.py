@@ -141,3 +141,17 @@ def test_refusal_needs_no_model_file_other_than_the_spec(tmp_path):
     bad = example_spec(ExampleKind.PGNN, seed=1, nn_gain=3.0)
     with pytest.raises(StabilityError):
         export(bad, formats="c", out_dir=tmp_path / "c")
+
+
+def test_the_trainers_exact_box_covers_the_block(tmp_path):
+    """The trainer's box is exactly the block's clamp (learn.admissible_pL, in Pa); the block's limits
+    are in bar: the comparison must not fail on the unit's rounding (a negative lower end included)."""
+    from pgnn_casadi.learn import admissible_pL
+
+    d = _saved(tmp_path)
+    box = {"pL_Pa": list(admissible_pL(PA)), "u_pct": [2.0, 25.0]}
+    _edit(d, certificate={"bound": 0.6, "sampled_max": 0.3, "box": box, "method": "ibp-bisection (1 boxes)"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ContractionWarning)
+        res = export(d, formats="st", out_dir=tmp_path / "o")
+    assert res["manifest"]["certificate"]["covers_block"] is True

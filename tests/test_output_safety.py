@@ -95,10 +95,12 @@ def kill_at_random_moments(
 @pytest.fixture(scope="module")
 def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A campaign, a data set and a model, made once (in a directory that is also the cwd of every run)."""
-    from pgnn_casadi.identify import make_identification_campaign
+    from pgnn_casadi.identify import PAPER_RIG_CAMPAIGN, make_identification_campaign
 
     d = tmp_path_factory.mktemp("safety")
-    make_identification_campaign(d / "camp", quick=True, seed=3)
+    # the paper-rig campaign (ideal preset, as committed): the tests are about the output, not the fit, and
+    # a fit that does not converge exits 1
+    make_identification_campaign(d / "camp", quick=True, seed=3, rig=PAPER_RIG_CAMPAIGN)
     assert run(["dataset", "pgnn", "--out", "data.csv"], d).returncode == 0
     assert run(["train", "physical", "--data", "data.csv", "--out", "model", "--no-progress"], d).returncode == 0
     return d

@@ -38,12 +38,24 @@ def test_summary_has_every_documented_key(summary: dict):
     assert inv["scheme"] == "consistent" and len(inv["theta_phy"]) == 6 and abs(inv["u_pole"]) < 1
     assert set(summary["training"]["val_mse"]) >= {"physical_id", "standalone_nn", "pgnn"}
     assert set(summary["training"]["contraction"]["pgnn"]) >= {"sampled", "bound"}
+    # issue 15: free-run errors beside the one-step ones, the certificates, ratio summaries over the draws
+    tr = summary["training"]
+    assert set(tr["free_run_mse"]) == {"physical_id", "standalone_nn", "pgnn"}
+    for k in ("physical_id", "standalone_nn", "pgnn"):
+        assert set(tr["certificate"][k]) == {"bound", "sampled_max", "box", "method"}
+        assert tr["certificate"][k]["bound"] < 1.0
+    assert set(tr["tau_ext_readings"]) == {"pgnn_paper_physics", "pgnn_paper_consistent_tau"}
     cl = summary["closed_loop"]
     for key in ("constant_setpoint", "varying_setpoint"):
         assert set(cl[key]["ise"]) >= {"pi", "benchmark_nn", "pgnn"}
+        q = cl[key]["ratio_to_pi_summary"]
+        assert set(q) >= {"pi", "benchmark_nn", "pgnn", "standalone_nn", "physical_id"}
+        assert all(set(v) == {"median", "p05", "p95", "max"} for v in q.values())
+        assert q["pi"]["median"] == 1.0
     assert cl["generalization"]
     for row in cl["generalization"]:
-        assert set(row) >= {"speed_mm_s", "force_range_N", "ise"}
+        assert set(row) >= {"speed_mm_s", "force_range_N", "ise", "ise_p95"}
+        assert all(row["ise_p95"][k] >= row["ise"][k] for k in row["ise"])
         assert len(row["force_range_N"]) == 2
         assert set(row["ise"]) >= {"pi", "standalone_nn", "benchmark_nn", "pgnn"}
     # issue 14: the realistic rig (the default) is described, and the ideal preset beside it

@@ -419,9 +419,12 @@ def _covers(box: list[tuple[float, float]], block: Block) -> bool:
     if not block.recurrent:
         return True
     pl = (float(block.in_min[0]) * 1e5, float(block.in_max[0]) * 1e5)
-    tol = 1e-9
-    ok = all(lo <= pl[0] * (1 + tol) + tol and hi >= pl[1] * (1 - tol) - tol for lo, hi in box[:4])
-    return ok and box[4][0] <= block.u_min + tol and box[4][1] >= block.u_max - tol
+
+    def slack(v: float) -> float:  # the block's bar limits are the box's Pa ones, rounded through the unit
+        return 1e-9 * max(1.0, abs(v))
+
+    ok = all(lo <= pl[0] + slack(pl[0]) and hi >= pl[1] - slack(pl[1]) for lo, hi in box[:4])
+    return ok and box[4][0] <= block.u_min + slack(block.u_min) and box[4][1] >= block.u_max - slack(block.u_max)
 
 
 def _port(p: Any, iec_type: str) -> dict[str, Any]:

@@ -111,31 +111,42 @@ def paper_vs_ours(
         "Sec. 3.1.1, Table 5",
     )
     vm = training.summary.get("val_mse", {})
+    fr = training.summary.get("free_run_mse", {})
     add(
         "training MSE (%): physical (ID) / standalone NN / PGNN",
         "2.49e-2 / 2.42e-2 / 2.33e-2",
         " / ".join(f"{vm.get(k, _NAN):.3g}" for k in ("physical_id", "standalone_nn", "pgnn"))
-        + " %^2 (validation, u in %)",
+        + " %^2 one step (validation, u in %); free run "
+        + " / ".join(f"{fr.get(k, _NAN):.3g}" for k in ("physical_id", "standalone_nn", "pgnn"))
+        + " %^2",
         "Table 6",
     )
     cl = closed_loop.summary
     c1 = cl.get("constant_setpoint", {}).get("ise", {})
+    q1 = cl.get("constant_setpoint", {}).get("ratio_to_pi_summary", {})
     add(
         "ISE 3.2.1: PI / benchmark NN",
         "150.44 / 134.75 (ratio 0.896)",
         f"{c1.get('pi', _NAN):.4g} / {c1.get('benchmark_nn', _NAN):.4g} kN^2 s (ratio "
-        f"{_ratio(c1.get('benchmark_nn', _NAN), c1.get('pi', _NAN)):.3f})",
+        f"{_ratio(c1.get('benchmark_nn', _NAN), c1.get('pi', _NAN)):.3f}; median over the noise seeds "
+        f"{q1.get('benchmark_nn', {}).get('median', _NAN):.3f})",
         "Sec. 3.2.1",
     )
     c2 = cl.get("varying_setpoint", {}).get("ise", {})
+    q2 = cl.get("varying_setpoint", {}).get("ratio_to_pi_summary", {})
     pi2 = c2.get("pi", _NAN)
+
+    def med(name: str) -> str:
+        q = q2.get(name)
+        return f"{q['median']:.3f} [{q['p05']:.3f}, {q['p95']:.3f}]" if q else "n/a"
+
     add(
         "ISE 3.2.2: PI / benchmark NN / PGNN",
         "20.3985 / 3.9848 / 3.6953 (ratios 0.195 / 0.181)",
-        f"{pi2:.4g} / {c2.get('benchmark_nn', _NAN):.4g} / {c2.get('pgnn', _NAN):.4g} kN^2 s "
-        f"(ratios {_ratio(c2.get('benchmark_nn', _NAN), pi2):.3f} / {_ratio(c2.get('pgnn', _NAN), pi2):.3f}; "
-        f"PGNN with rig physics {_ratio(c2.get('pgnn_rig_physics', _NAN), pi2):.3f}, "
-        f"with identified physics {_ratio(c2.get('pgnn_identified_physics', _NAN), pi2):.3f})",
+        f"{pi2:.4g} / {c2.get('benchmark_nn', _NAN):.4g} / {c2.get('pgnn', _NAN):.4g} kN^2 s in one draw; "
+        f"ratio to the PI over the ramp draws, median [5 %, 95 %]: benchmark NN {med('benchmark_nn')}, "
+        f"PGNN {med('pgnn')}, standalone NN {med('standalone_nn')}, PGNN with the paper's physics "
+        f"{med('pgnn_paper_physics')}",
         "Sec. 3.2.2",
     )
     add(
@@ -233,25 +244,42 @@ def side_by_side(
         lines.append(f"| {n} | " + " | ".join(cells) + " |")
     lines.append("| converged | " + " | ".join(str(identification[c].summary.get("converged")) for c in cols) + " |")
     lines += ["", "### Training (validation rows, u in %)", "", head, sep]
+    naive = (("persistence_mse", "persistence u[k] = u[k-1], one step"), ("hold_mse", "opening held, free run"))
+    for key, label in naive:
+        lines.append(f"| {label} [%^2] | " + " | ".join(_f(training[c].summary.get(key), ".3e") for c in cols) + " |")
+    for metric, what in (("val_mse", "one-step"), ("free_run_mse", "free-run")):
+        for k, label in (("physical_id", "LS physical model"), ("standalone_nn", "standalone NN"), ("pgnn", "PGNN")):
+            lines.append(
+                f"| {what} MSE, {label} [%^2] | "
+                + " | ".join(_f(training[c].summary.get(metric, {}).get(k), ".3e") for c in cols)
+                + " |"
+            )
     lines.append(
-        "| persistence MSE u[k] = u[k-1] [%^2] | "
-        + " | ".join(_f(training[c].summary.get("persistence_mse"), ".3e") for c in cols)
+        "| certified bound, PGNN | "
+        + " | ".join(_f(training[c].summary.get("certificate", {}).get("pgnn", {}).get("bound"), ".3f") for c in cols)
         + " |"
     )
-    for k, label in (("physical_id", "LS physical model"), ("standalone_nn", "standalone NN"), ("pgnn", "PGNN")):
-        lines.append(
-            f"| one-step MSE, {label} [%^2] | "
-            + " | ".join(_f(training[c].summary["val_mse"].get(k), ".3e") for c in cols)
-            + " |"
-        )
     for key, title in (("constant_setpoint", "3.2.1"), ("varying_setpoint", "3.2.2")):
-        lines += ["", f"### Experiment {title}: ISE ratio to the PI (PI's ISE in kN^2 s)", "", head, sep]
+        lines += [
+            "",
+            f"### Experiment {title}: ISE ratio to the PI over the draws, median [5 %, 95 %] (PI's ISE of one draw "
+            "in kN^2 s)",
+            "",
+            head,
+            sep,
+        ]
         first = closed_loop[cols[0]].summary[key]
         for name in first["ise"]:
             cells = []
             for c in cols:
                 d = closed_loop[c].summary[key]
-                cells.append(_f(d["ise"][name]) if name == "pi" else _f(d["ise_ratio_to_pi"].get(name)))
+                q = d.get("ratio_to_pi_summary", {}).get(name)
+                if name == "pi":
+                    cells.append(_f(d["ise"][name]))
+                elif q:
+                    cells.append(f"{q['median']:.3g} [{q['p05']:.3g}, {q['p95']:.3g}]")
+                else:
+                    cells.append(_f(d["ise_ratio_to_pi"].get(name)) + " (one draw)")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         if "ise_from_6_mm_s" in first:
             for name in first["ise_from_6_mm_s"]:
@@ -259,8 +287,8 @@ def side_by_side(
                 for c in cols:
                     d = closed_loop[c].summary[key]["ise_from_6_mm_s"]
                     cells.append(_f(d[name]) if name == "pi" else _f(d[name] / d["pi"] if d["pi"] else None))
-                lines.append(f"| {name}, from 6 mm/s on | " + " | ".join(cells) + " |")
-    lines += ["", "### Out of distribution: ISE ratio to the PI", "", head, sep]
+                lines.append(f"| {name}, from 6 mm/s on (one draw) | " + " | ".join(cells) + " |")
+    lines += ["", "### Out of distribution: median ISE ratio to the PI over the ramp draws", "", head, sep]
     gen = {c: closed_loop[c].summary.get("generalization", []) for c in cols}
     for i, cond in enumerate(gen[cols[0]]):
         for name in cond["ise"]:
@@ -268,12 +296,16 @@ def side_by_side(
                 continue
             cells = []
             for c in cols:
-                g = gen[c][i]["ise"] if i < len(gen[c]) else {}
-                cells.append(_f(g.get(name) / g["pi"] if g.get("pi") else None))
+                q = gen[c][i].get("ratio_to_pi_summary", {}).get(name, {}) if i < len(gen[c]) else {}
+                cells.append(_f(q.get("median")))
             lines.append(f"| {cond['label']}: {name} | " + " | ".join(cells) + " |")
-    lines += ["", "### Monte Carlo over plant perturbations: median ISE [kN^2 s]", "", head, sep]
-    rob = {c: closed_loop[c].summary.get("robustness", {}).get("ise", {}) for c in cols}
+    lines += ["", "### Monte Carlo over plant perturbations: ISE ratio to the PI, median [5 %, 95 %]", "", head, sep]
+    rob = {c: closed_loop[c].summary.get("robustness", {}).get("ratio_to_pi_summary", {}) for c in cols}
     for name in rob[cols[0]]:
-        lines.append(f"| {name} | " + " | ".join(_f(rob[c].get(name, {}).get("median")) for c in cols) + " |")
+        cells = []
+        for c in cols:
+            q = rob[c].get(name, {})
+            cells.append(f"{q['median']:.3g} [{q['p05']:.3g}, {q['p95']:.3g}]" if q else "")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append("")
     return lines

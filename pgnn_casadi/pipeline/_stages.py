@@ -10,6 +10,7 @@ the objects that own them (the PI gains from :data:`~pgnn_casadi.sim.FORCE_PI_GA
 from __future__ import annotations
 
 import dataclasses
+import math
 import shutil
 import warnings
 from collections.abc import Mapping
@@ -57,9 +58,15 @@ _CL_NAMES = {
     "PI + PGNN": "pgnn",
     "PI + standalone NN": "standalone_nn",
     "PI + physical model": "physical_id",
-    "PI + PGNN (rig physics)": "pgnn_rig_physics",
+    "PI + PGNN (paper physics)": "pgnn_paper_physics",
+    "PI + PGNN (paper physics, consistent tau_ext)": "pgnn_paper_consistent_tau",
     "PI + PGNN (identified physics)": "pgnn_identified_physics",
+    "PI + PGNN (one-step training)": "pgnn_one_step",
 }
+
+#: Seeds of the closed-loop studies (at least 10 draws each in a full run; 3 in a quick one).
+NOISE_SEEDS, RAMP_SEEDS = tuple(range(5, 15)), tuple(range(11, 21))
+QUICK_NOISE_SEEDS, QUICK_RAMP_SEEDS = (5, 6, 7), (11, 12, 13)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -386,15 +393,53 @@ class TrainingStage(StageResult):
     variants: Mapping[str, TrainedModel] = dataclasses.field(default_factory=dict)
 
 
+#: Table 6's models and the variants beside them: key -> label in the report.
+_MODEL_LABELS = {
+    "physical_id": "Physical model (ID)",
+    "standalone_nn": "Standalone NN",
+    "pgnn": "PGNN (rig physics, the default)",
+}
+_VARIANT_LABELS = {
+    "pgnn_paper_physics": "PGNN, the paper's physics layer (Eq. 35, tau_ext 2 ms)",
+    "pgnn_paper_consistent_tau": "PGNN, the paper's physics layer with the Table-3-consistent tau_ext",
+    "pgnn_identified_physics": "PGNN, identified (LS) physics layer",
+    "pgnn_one_step": "PGNN, rig physics, the paper's training (one-step loss, last epoch)",
+    "pgnn_yield_offset_physics": "PGNN, the paper's layer with Eq. 25's yield offset",
+    "pgnn_eq44": "PGNN, rig physics trainable (Eq. 44)",
+}
+
+
+def _model_row(m: TrainedModel) -> dict[str, Any]:
+    """The Table 6 figures of one recurrent model."""
+    mt = m.metrics
+    cert = mt.get("certificate", {})
+    return {
+        "val_mse": float(mt["val_mse"]),
+        "free_run_mse": float(mt["free_run_mse"]),
+        "skill_one_step": float(mt["skill_one_step"]),
+        "skill_free_run": float(mt["skill_free_run"]),
+        "certified_bound": float(cert.get("bound", math.nan)),
+        "sampled_max": float(cert.get("sampled_max", math.nan)),
+        "certified": bool(cert.get("bound", math.inf) < 1.0),
+    }
+
+
 def training_stage(run: Run, reduction: ReductionStage, data: DataStage) -> TrainingStage:
-    """Train the LS physical model, the standalone NN, the PGNN, the benchmark NN and the PGNN variants."""
+    """Train the LS physical model, the standalone NN, the PGNN, the benchmark NN and the PGNN variants.
+
+    The recurrent models are trained on free runs, selected by the free run on the validation rows
+    and certified contracting (the defaults of :class:`~pgnn_casadi.learn.TrainingSettings`); the
+    PGNN's physics layer is the rig's imposed-speed reduction. The variants show the paper's physics
+    layer (both readings of tau_ext), the identified one and the paper's one-step training.
+    """
     from ..learn import (
         PAPER_TABLE6_MSE,
         STANDALONE_SETTINGS,
-        ContractionGuard,
         Eq44Regularizer,
         LMSettings,
+        Objective,
         PhysicsSource,
+        Selection,
         TrainingSettings,
         benchmark_data,
         fit_physical_model,
@@ -411,21 +456,24 @@ def training_stage(run: Run, reduction: ReductionStage, data: DataStage) -> Trai
     inv = reduction.inverse
     Ts = inv.Ts
     rows = recurrent_data(data.pgnn_log, run.params, Ts=Ts)
-    epochs = 70  # the paper's; with fewer the PGNN's correction cannot undo its physics layer yet
+    epochs = 15 if run.quick else 70  # the paper's 70; a quick run (tests, CI) checks the chain, not the figures
     base = TrainingSettings(epochs=epochs, seed=run.seed)
+    speed = data.protocol.speed
     layers = {
-        "pgnn": physics_layer(PhysicsSource.DERIVED, run.params, Ts=Ts, scheme=inv.scheme),
-        "pgnn_rig_physics": physics_layer(
-            PhysicsSource.RIG, run.params, Ts=Ts, scheme=inv.scheme, speed=data.protocol.speed
+        "pgnn": physics_layer(PhysicsSource.RIG, run.params, Ts=Ts, scheme=inv.scheme, speed=speed),
+        "pgnn_paper_physics": physics_layer(PhysicsSource.PAPER, run.params, Ts=Ts, scheme=inv.scheme),
+        "pgnn_paper_consistent_tau": physics_layer(
+            PhysicsSource.PAPER_CONSISTENT_TAU, run.params, Ts=Ts, scheme=inv.scheme
         ),
-        "pgnn_identified_physics": physics_layer(PhysicsSource.IDENTIFIED, run.params, Ts=Ts, data=rows),
     }
-    if not run.quick:
+    if not run.quick:  # a quick run (tests, CI) keeps the variants its checks and the report's tables need
+        layers["pgnn_identified_physics"] = physics_layer(PhysicsSource.IDENTIFIED, run.params, Ts=Ts, data=rows)
         layers["pgnn_yield_offset_physics"] = physics_layer(
             PhysicsSource.DERIVED_YIELD_OFFSET, run.params, Ts=Ts, scheme=inv.scheme
         )
     models: dict[str, TrainedModel] = {}
     variants: dict[str, TrainedModel] = {}
+    records = {name: layer.record() for name, layer in layers.items()}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         models["physical_id"] = fit_physical_model(rows, Ts=Ts)
@@ -438,25 +486,20 @@ def training_stage(run: Run, reduction: ReductionStage, data: DataStage) -> Trai
             settings=LMSettings(epochs=60 if run.quick else 500, seed=run.seed),
             adam_epochs=200 if run.quick else 2000,
         )
-        for name in ("pgnn_rig_physics", "pgnn_identified_physics", "pgnn_yield_offset_physics"):
-            if name in layers:
+        for name in layers:
+            if name != "pgnn":
                 variants[name] = train_pgnn(rows, layers[name].theta_phy, Ts=Ts, settings=base)
+        paper_training = dataclasses.replace(base, objective=Objective.ONE_STEP, selection=Selection.LAST)
+        variants["pgnn_one_step"] = train_pgnn(rows, layers["pgnn"].theta_phy, Ts=Ts, settings=paper_training)
+        records["pgnn_one_step"] = layers["pgnn"].record()
         if not run.quick:
             variants["pgnn_eq44"] = train_pgnn(
                 rows,
                 layers["pgnn"].theta_phy,
                 Ts=Ts,
-                settings=TrainingSettings(epochs=epochs, seed=run.seed, regularizer=Eq44Regularizer(lambda_phy=1e-2)),
+                settings=dataclasses.replace(base, regularizer=Eq44Regularizer(lambda_phy=1e-2)),
             )
-            variants["pgnn_contraction_guard"] = train_pgnn(
-                rows,
-                layers["pgnn"].theta_phy,
-                Ts=Ts,
-                settings=TrainingSettings(epochs=epochs, seed=run.seed, contraction=ContractionGuard(target=0.9)),
-            )
-    records = {name: layer.record() for name, layer in layers.items()}
-    records["pgnn_eq44"] = layers["pgnn"].record(trainable=True)
-    records["pgnn_contraction_guard"] = layers["pgnn"].record()
+            records["pgnn_eq44"] = layers["pgnn"].record(trainable=True)
     mdir = run.art / "models"
     for name, m in {**models, **variants}.items():
         extra = {} if name == "benchmark_nn" else {"Ts_s": Ts, "signal": "force_equivalent"}
@@ -474,55 +517,112 @@ def training_stage(run: Run, reduction: ReductionStage, data: DataStage) -> Trai
     val = rows.val
     _, u_phy, u_nn = models["pgnn"].spec.evaluate_parts(rows.phi[val, :5])
     plot_decomposition(rows.time[val], rows.target[val], u_phy, u_nn, run.out / "fig17_pgnn_decomposition.png")
-    preds = {k: models[k].spec.evaluate(rows.phi[val, :5]) for k in ("physical_id", "standalone_nn", "pgnn")}
+    from ..learn import free_run
+
+    preds = {k: free_run(models[k].spec, rows, val) for k in ("physical_id", "standalone_nn", "pgnn")}
     plot_model_comparison(rows.time[val], rows.target[val], preds, run.out / "fig18_model_comparison.png")
-    val_mse = {k: float(models[k].metrics["val_mse"]) for k in ("physical_id", "standalone_nn", "pgnn")}
-    persistence = float(np.mean((rows.target[val] - rows.phi[val, 4]) ** 2))
-    contraction = {k: models[k].metrics["contraction"] for k in ("physical_id", "standalone_nn", "pgnn")}
+    table = {k: _model_row(models[k]) for k in _MODEL_LABELS}
+    vtable = {k: _model_row(v) for k, v in variants.items()}
+    persistence = float(models["pgnn"].metrics["persistence_mse"])
+    hold = float(models["pgnn"].metrics["hold_mse"])
+    contraction = {k: models[k].metrics["contraction"] for k in _MODEL_LABELS}
     bm = models["benchmark_nn"].metrics
+    val_mse = {k: table[k]["val_mse"] for k in _MODEL_LABELS}
+    free = {k: table[k]["free_run_mse"] for k in _MODEL_LABELS}
     ordering = bool(val_mse["pgnn"] <= val_mse["standalone_nn"] and val_mse["pgnn"] <= val_mse["physical_id"])
+    free_ordering = bool(free["pgnn"] <= free["standalone_nn"] and free["pgnn"] <= free["physical_id"])
+    tau_readings = {}
+    for key in ("pgnn_paper_physics", "pgnn_paper_consistent_tau"):
+        layer = layers[key]
+        m = variants[key]
+        tau_readings[key] = {
+            "tau_ext_s": layer.tau_ext_s,
+            "layer_slope_pct_per_bar": layer.steady_slope_pct_per_bar,
+            "layer_free_run_mse": float(m.metrics["physics_layer"]["free_run_mse"]),
+            "pgnn_free_run_mse": float(m.metrics["free_run_mse"]),
+        }
+    trained = {**models, **variants}
+    physics = {k: {**records[k], **m.metrics["physics_layer"]} for k, m in trained.items() if k in records}
+    physics["pgnn"]["layer_slope_pct_per_bar"] = layers["pgnn"].steady_slope_pct_per_bar
     summary = {
         "val_mse": val_mse,
+        "free_run_mse": free,
+        "skill_one_step": {k: table[k]["skill_one_step"] for k in _MODEL_LABELS},
+        "skill_free_run": {k: table[k]["skill_free_run"] for k in _MODEL_LABELS},
         "persistence_mse": persistence,
-        "mse_unit": "%^2 (u in %), one-step prediction on the last 30 % of the rows",
+        "hold_mse": hold,
+        "mse_unit": "%^2 (u in %) on the validation rows (the last 30 %): one-step (val_mse, the logged u[k-1] "
+        "fed in) and free run (free_run_mse, each model fed its own u[k-1] from the first row's logged value)",
+        "certificate": {k: models[k].metrics["certificate"] for k in _MODEL_LABELS},
         "contraction": contraction,
+        "physics_layers": physics,
+        "tau_ext_readings": tau_readings,
         "benchmark_nn": {
             k: bm[k]
             for k in ("train_mse", "val_mse", "test_mse", "epochs", "best_epoch", "stop_reason", "adam")
             if k in bm
         },
         "variants": {
-            k: {"val_mse": float(v.metrics["val_mse"]), "contraction": v.metrics["contraction"]}
+            k: {**vtable[k], "contraction": v.metrics["contraction"], "physics_layer": v.metrics["physics_layer"]}
             for k, v in variants.items()
         },
         "ordering_holds": ordering,
+        "free_run_ordering_holds": free_ordering,
     }
     lines = [
         "## Training (Table 6)",
         "",
-        "| model | val MSE ours [%^2] | paper [%^2] | contraction sampled | bound |",
-        "|---|---|---|---|---|",
+        "Every recurrent model on the same validation rows (the last 30 % of the data set). One step: each row "
+        "gets the logged u[k-1] (Table 6's metric; persistence u[k] = u[k-1] already scores well on it). Free "
+        "run: each model is fed its own u[k-1], as the feedforward runs in the loop; skill = 1 - MSE / MSE of "
+        "the naive forecast (persistence for one step, the first opening held for the free run). The bound is "
+        "the certified sup |du[k]/du[k-1]| over the model's admissible input box (below 1: the recursion is a "
+        "contraction).",
+        "",
+        "| model | one-step MSE [%^2] | paper [%^2] | free-run MSE [%^2] | skill one step | skill free run "
+        "| certified bound | sampled max |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for k, label in (("physical_id", "Physical model (ID)"), ("standalone_nn", "Standalone NN"), ("pgnn", "PGNN")):
-        c = contraction[k]
-        lines.append(
-            f"| {label} | {val_mse[k]:.3e} | {PAPER_TABLE6_MSE[k]:.2e} | {c['sampled']:.3f} | {c['bound']:.3f} |"
+
+    def row(label: str, r: dict[str, Any], paper: str = "") -> str:
+        return (
+            f"| {label} | {r['val_mse']:.3e} | {paper} | {r['free_run_mse']:.3e} | {r['skill_one_step']:.3g} | "
+            f"{r['skill_free_run']:.3g} | {r['certified_bound']:.3f} | {r['sampled_max']:.3f} |"
         )
-    for k, v in variants.items():
-        c = v.metrics["contraction"]
-        lines.append(f"| {k} (variant) | {v.metrics['val_mse']:.3e} | | {c['sampled']:.3f} | {c['bound']:.3f} |")
-    lines.append(f"| persistence u[k] = u[k-1] (reference) | {persistence:.3e} | | | |")
+
+    for k, label in _MODEL_LABELS.items():
+        lines.append(row(label, table[k], f"{PAPER_TABLE6_MSE[k]:.2e}"))
+    for k in variants:
+        lines.append(row(_VARIANT_LABELS.get(k, k) + " (variant)", vtable[k]))
+    lines.append(
+        f"| persistence u[k] = u[k-1] / first opening held (references) | {persistence:.3e} | | {hold:.3e} "
+        "| 0 | 0 | | |"
+    )
+    pp, pc = tau_readings["pgnn_paper_physics"], tau_readings["pgnn_paper_consistent_tau"]
     lines += [
         "",
-        "Table 6's ordering (PGNN best) "
+        "Table 6's ordering by one-step MSE (PGNN best) "
         + ("holds" if ordering else "does NOT hold")
-        + " with the physics layer derived from the paper's reduced model. "
-        f"That physics layer describes the cylinder pushing the material (tau_ext = {run.params.tau_ext * 1e3:g} ms), "
-        "not the rig's velocity-controlled second cylinder, and predicts openings far from the rig's (see Fig. 17), "
-        "so the correction branch has to undo most of it. The variants show what was tried; "
-        "`pgnn_rig_physics` derives its physics layer from the rig's own first-order reduction "
-        "(speed imposed by cylinder 2, `ImposedSpeedModel`, no fitting), `pgnn_identified_physics` "
-        "uses the least-squares theta.",
+        + "; by free-run MSE, the metric of the feedforward, it "
+        + ("holds." if free_ordering else "does NOT hold."),
+        "",
+        "The physics layer. The default PGNN uses the rig's own first-order reduction (cylinder 2 imposes the "
+        f"speed, {speed * 1e3:g} mm/s; steady sensitivity {layers['pgnn'].steady_slope_pct_per_bar:.3g} %/bar). "
+        "The paper's Eq. 35 layer describes the cylinder pushing the material; the paper gives tau_ext only for "
+        "Fig. 4's material, and the two readings differ:",
+        "",
+        "| reading | tau_ext | layer's steady slope [%/bar] | layer alone, free-run MSE [%^2] | PGNN free-run "
+        "MSE [%^2] |",
+        "|---|---|---|---|---|",
+        f"| Fig. 4's material (the parameter set) | {pp['tau_ext_s'] * 1e3:.3g} ms | "
+        f"{pp['layer_slope_pct_per_bar']:.3g} | {pp['layer_free_run_mse']:.3g} | {pp['pgnn_free_run_mse']:.3g} |",
+        f"| Table 3's operating point an equilibrium of Eq. 35 | {pc['tau_ext_s'] * 1e3:.3g} ms | "
+        f"{pc['layer_slope_pct_per_bar']:.3g} | {pc['layer_free_run_mse']:.3g} | {pc['pgnn_free_run_mse']:.3g} |",
+        f"| (the rig's layer, for comparison) | | {layers['pgnn'].steady_slope_pct_per_bar:.3g} | "
+        f"{physics['pgnn']['free_run_mse']:.3g} | {free['pgnn']:.3g} |",
+        "",
+        f"A constant opening (the training mean) scores {physics['pgnn']['constant_mse']:.3g} %^2 on these rows; "
+        "a layer worse than that is flagged when it is trained on (PhysicsLayerWarning).",
         "",
         f"Benchmark NN (LM, Table 5 schedule with trainlm early stopping): train {bm['train_mse']:.3e}, "
         f"validation {bm['val_mse']:.3e}, test {bm['test_mse']:.3e} %^2 after {bm['epochs']} epochs "
@@ -532,7 +632,7 @@ def training_stage(run: Run, reduction: ReductionStage, data: DataStage) -> Trai
         "![Fig. 11](fig11_benchmark_training.png)",
         "![Fig. 16](fig16_loss_curves.png)",
         "![Fig. 17](fig17_pgnn_decomposition.png)",
-        "![Fig. 18](fig18_model_comparison.png)",
+        "![Fig. 18 (free run)](fig18_model_comparison.png)",
         "",
     ]
     return TrainingStage(
@@ -554,7 +654,12 @@ class ClosedLoopStage(StageResult):
 def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, studies: bool = True) -> ClosedLoopStage:
     """Every controller on the data's rig, with the same PI gains; ISE over the same window.
 
-    ``studies``: also the seed studies and the benchmark NN's speed-filter sweep (full runs only).
+    Each experiment runs once for its figures (Figs. 19-23), then over many draws: 3.2.1 over ten
+    sensor-noise seeds, 3.2.2 over ten ramp seeds (``NOISE_SEEDS``, ``RAMP_SEEDS``; three each in a
+    quick run), the OOD conditions over the same ramp seeds (one in a quick run), the Monte Carlo
+    over 32 perturbed plants (4); the report gives the median and the 5-95 % range of each
+    controller's ratio to the PI.
+    ``studies``: also the benchmark NN's speed-filter sweep (full runs only).
     """
     from ..closed_loop import (
         DEFAULT_SPEED_FILTER,
@@ -562,14 +667,16 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
         ConstantForceSpeedSteps,
         RandomForceRamps,
         SeedVariation,
+        feedforward_floor,
         ise_by_level,
         monte_carlo,
         ood_study,
+        ratio_summary,
         run_experiment,
         seed_study,
         write_experiment,
     )
-    from ..plots import plot_experiment, plot_monte_carlo, plot_ood
+    from ..plots import plot_experiment, plot_monte_carlo, plot_ood, plot_ratio_summary
     from ..sim import FORCE_PI_GAINS
 
     rig = data.rig
@@ -580,12 +687,18 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
         "PI + PGNN": models["pgnn"].spec,
         "PI + standalone NN": models["standalone_nn"].spec,
         "PI + physical model": models["physical_id"].spec,
-        "PI + PGNN (rig physics)": variants["pgnn_rig_physics"].spec,
-        "PI + PGNN (identified physics)": variants["pgnn_identified_physics"].spec,
+        "PI + PGNN (paper physics)": variants["pgnn_paper_physics"].spec,
+        "PI + PGNN (paper physics, consistent tau_ext)": variants["pgnn_paper_consistent_tau"].spec,
+        "PI + PGNN (identified physics)": (
+            variants["pgnn_identified_physics"].spec if "pgnn_identified_physics" in variants else None
+        ),
+        "PI + PGNN (one-step training)": variants["pgnn_one_step"].spec,
     }
+    ffs = {k: v for k, v in ffs.items() if k == "PI" or v is not None}  # a quick run trains fewer variants
     # the studies of a quick run keep the headline controllers only (tests and CI)
-    core = ("PI", "PI + benchmark NN", "PI + PGNN", "PI + standalone NN")
+    core = ("PI", "PI + benchmark NN", "PI + PGNN", "PI + standalone NN", "PI + physical model")
     study_ffs = {k: v for k, v in ffs.items() if k in core} if run.quick else ffs
+    noise_seeds, ramp_seeds = (QUICK_NOISE_SEEDS, QUICK_RAMP_SEEDS) if run.quick else (NOISE_SEEDS, RAMP_SEEDS)
     cl_dir = run.art / "closed_loop"
     cl_dir.mkdir(exist_ok=True)
     g = FORCE_PI_GAINS
@@ -596,9 +709,13 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
         f"Same PI gains for every variant (kp {g.kp:g} %/N, ki {g.ki:g} %/(N s), Ts {g.Ts * 1e3:g} ms). ISE = "
         "integral of (F_ref - F)^2 dt over the same window for every controller, in kN^2 s (the paper gives no "
         "unit; compare the ratios to the PI). The benchmark NN gets the measured speed through a first-order "
-        f"low-pass of {DEFAULT_SPEED_FILTER * 1e3:g} ms (the sweep below shows the raw speed too).",
+        f"low-pass of {DEFAULT_SPEED_FILTER * 1e3:g} ms (the sweep below shows the raw speed too). Each "
+        f"experiment is shown for one draw (the figures) and then over {len(noise_seeds)} sensor-noise seeds "
+        f"(3.2.1) and {len(ramp_seeds)} ramp draws (3.2.2): the median and the 5-95 % range of each "
+        "controller's ratio to the PI of the same draw.",
         "",
     ]
+    summaries: dict[str, dict[str, dict[str, float]]] = {}
     for key, exp, pre in (
         ("constant_setpoint", ConstantForceSpeedSteps(), "fig19-21_"),
         ("varying_setpoint", RandomForceRamps(), "fig22-23_"),
@@ -620,6 +737,18 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
             out[key]["ise_from_6_mm_s"] = {
                 _CL_NAMES[name]: sum(row[name] for s, row in levels.items() if float(s) >= 6.0) for name in r.ise
             }
+            st = seed_study(exp, study_ffs, rig, seeds=noise_seeds, variation=SeedVariation.NOISE)
+            what = "noise"
+        else:
+            st = seed_study(exp, study_ffs, rig, seeds=ramp_seeds)
+            what = "ramp"
+        sd = st.to_dict()
+        summary = {_CL_NAMES[k]: v for k, v in st.ratio_summary().items()}
+        summaries[f"{exp.section} ({len(st.seeds)} {what} seeds)"] = st.ratio_summary()
+        out[key]["ratio_to_pi_summary"] = summary
+        out[key]["seeds"] = {"variation": what, "seeds": list(st.seeds)}
+        out[key][f"pooled_ratio_over_{what}_seeds"] = {_CL_NAMES[k]: v for k, v in st.pooled_ratio_to().items()}
+        out[key][f"ratio_to_pi_per_{what}_seed"] = {_CL_NAMES[k]: v for k, v in sd["ratio_to_pi"].items()}
         nominal = run_experiment(exp, study_ffs, rig.nominal(), noise_seed=None)
         out[key]["ideal_rig_ise_ratio_to_pi"] = {
             _CL_NAMES[k]: v / nominal.ise["PI"] for k, v in nominal.ise.items()
@@ -628,45 +757,38 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
         lines += [
             f"### Experiment {exp.section} ({exp.title()})",
             "",
-            "| controller | ISE ours [kN^2 s] | ratio to PI | nominal plant ratio | paper ISE | paper ratio |",
-            "|---|---|---|---|---|---|",
+            f"| controller | ISE, one draw [kN^2 s] | ratio to PI, one draw | ratio to PI over {len(st.seeds)} {what} "
+            "seeds: median [5 %, 95 %], max | nominal plant ratio | paper ISE | paper ratio |",
+            "|---|---|---|---|---|---|---|",
         ]
         for name, v in r.ise.items():
             pv = paper.get(name)
             pr = f"{pv / paper['PI']:.3f}" if pv is not None and "PI" in paper else ""
+            q = summary.get(_CL_NAMES[name])
+            qs = f"{q['median']:.3f} [{q['p05']:.3f}, {q['p95']:.3f}], {q['max']:.3f}" if q else "(full run only)"
             lines.append(
-                f"| {name} | {v:.4g} | {v / r.ise['PI']:.3f} | "
+                f"| {name} | {v:.4g} | {v / r.ise['PI']:.3f} | {qs} | "
                 f"{out[key]['ideal_rig_ise_ratio_to_pi'].get(_CL_NAMES[name], float('nan')):.3f} | "
                 f"{'' if pv is None else f'{pv:g}'} | {pr} |"
             )
         lines += ["", f"![force]({pre}{exp.kind.value}_force.png) ![speed]({pre}{exp.kind.value}_speed.png)", ""]
+    plot_ratio_summary(
+        summaries,
+        run.out / "fig_closed_loop_ratio_over_seeds.png",
+        title="ISE ratio to the PI over the draws: median, whiskers 5-95 %",
+    )
+    lines += [
+        "Over the draws (bars: median ratio to the PI, whiskers: 5-95 %):",
+        "",
+        "![ratio over seeds](fig_closed_loop_ratio_over_seeds.png)",
+        "",
+        "Every recurrent model here is certified contracting over its input box (see the training section). "
+        "The PGNN with the paper's physics layer is stable but predicts openings the rig does not need (its "
+        "layer alone is worse than a constant opening): its correction cannot undo the layer along references "
+        "it was not trained on.",
+        "",
+    ]
     if studies and not run.quick:
-        noise_seeds, ramp_seeds = (5, 6, 7, 8, 9), (11, 12, 13, 14, 15)
-        s1 = seed_study(ConstantForceSpeedSteps(), ffs, rig, seeds=noise_seeds, variation=SeedVariation.NOISE)
-        s2 = seed_study(RandomForceRamps(), ffs, rig, seeds=ramp_seeds)
-        for key, st, what in (("constant_setpoint", s1, "noise"), ("varying_setpoint", s2, "ramp")):
-            d = st.to_dict()
-            out[key][f"pooled_ratio_over_{what}_seeds"] = {_CL_NAMES[k]: v for k, v in st.pooled_ratio_to().items()}
-            out[key][f"ratio_to_pi_per_{what}_seed"] = {_CL_NAMES[k]: v for k, v in d["ratio_to_pi"].items()}
-        lines += [
-            f"Repeated with other seeds (ratio to the PI per seed; 3.2.1 over sensor-noise seeds "
-            f"{noise_seeds[0]}-{noise_seeds[-1]}, 3.2.2 over ramp seeds {ramp_seeds[0]}-{ramp_seeds[-1]}):",
-            "",
-            "| controller | 3.2.1 per noise seed | 3.2.2 per ramp seed |",
-            "|---|---|---|",
-        ]
-        r1, r2 = s1.to_dict()["ratio_to_pi"], s2.to_dict()["ratio_to_pi"]
-        for name in r1:
-            lines.append(
-                f"| {name} | {', '.join(f'{v:.3g}' for v in r1[name])} | {', '.join(f'{v:.3g}' for v in r2[name])} |"
-            )
-        lines += [
-            "",
-            "The PGNN with the paper's physics layer is not certified contracting (see the training "
-            "section); where its ratio is far above 1, its recursion runs away from the rig's opening and "
-            "the PI has to fight it.",
-            "",
-        ]
         sweep = {}
         pair = {"PI": None, "PI + benchmark NN": ffs["PI + benchmark NN"]}
         for tau in SPEED_FILTER_SWEEP:
@@ -684,27 +806,55 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
             "ratios": sweep,
         }
         lines += [
-            "Benchmark NN: ISE ratio to the PI against the time constant of its speed low-pass "
-            "(0 = raw measured speed; the same seeds as above):",
+            "Benchmark NN: median ISE ratio to the PI [5 %, 95 %] against the time constant of its speed "
+            "low-pass (0 = raw measured speed; the same seeds as above):",
             "",
-            "| speed filter [ms] | 3.2.1 per noise seed | 3.2.2 per ramp seed |",
+            "| speed filter [ms] | 3.2.1 over noise seeds | 3.2.2 over ramp seeds |",
             "|---|---|---|",
         ]
+
+        def q(v: list[float]) -> str:
+            a = np.asarray(v, dtype=float)
+            return f"{np.median(a):.3g} [{np.quantile(a, 0.05):.3g}, {np.quantile(a, 0.95):.3g}]"
+
         for k, v in sweep.items():
             lines.append(
                 f"| {k}{' (default)' if float(k) == DEFAULT_SPEED_FILTER * 1e3 else ''} | "
-                f"{', '.join(f'{x:.3g}' for x in v['constant_setpoint'])} | "
-                f"{', '.join(f'{x:.3g}' for x in v['varying_setpoint'])} |"
+                f"{q(v['constant_setpoint'])} | {q(v['varying_setpoint'])} |"
             )
         lines += [
             "",
             "Fed the raw speed, the benchmark NN's opening follows every sample of the speed "
             "measurement into the valve; on the rig's stick-slip at a few mm/s this excites the limit "
-            "cycle. Filtered, it is better than the PI above about 5 mm/s in 3.2.1, and worse in the "
-            "stick-slip of the first two speed levels, which dominates that experiment's ISE.",
+            "cycle.",
             "",
         ]
-    ood = ood_study(study_ffs, rig, speeds=(0.010, 0.040) if run.quick else OOD_SPEEDS)
+    if not run.quick:  # what any feedforward could reach on these draws (iterative learning control)
+        floors = [feedforward_floor(RandomForceRamps(seed=sd), rig) for sd in ramp_seeds]
+        ratios = np.array([f.ratio_to_pi for f in floors])
+        q05, q50, q95 = np.quantile(ratios, [0.05, 0.5, 0.95])
+        floor = {"median": float(q50), "p05": float(q05), "p95": float(q95), "max": float(ratios.max())}
+        out["varying_setpoint"]["feedforward_floor"] = {
+            "method": "iterative learning control of a time-indexed u_ff per draw (closed_loop.feedforward_floor): "
+            "25 iterations learned on sensor-noise seed 7, scored on the experiments' noise",
+            "ratio_to_pi_per_ramp_seed": ratios.tolist(),
+            "ratio_to_pi_summary": floor,
+        }
+        pg = out["varying_setpoint"]["ratio_to_pi_summary"]["pgnn"]
+        lines += [
+            "How much room is left: the best time-indexed feedforward that iterative learning control finds for "
+            "each of the same ramp draws (learned on another noise realisation, knowing the whole future reference) "
+            f"gives a ratio to the PI of {floor['median']:.3f} [{floor['p05']:.3f}, {floor['p95']:.3f}] (median "
+            f"[5 %, 95 %]), max {floor['max']:.3f}; the default PGNN gives {pg['median']:.3f} [{pg['p05']:.3f}, "
+            f"{pg['p95']:.3f}], max {pg['max']:.3f}.",
+            "",
+        ]
+    ood = ood_study(
+        study_ffs,
+        rig,
+        speeds=(0.010, 0.040) if run.quick else OOD_SPEEDS,
+        seeds=ramp_seeds[:1] if run.quick else ramp_seeds,
+    )
     plot_ood(ood, run.out / "fig_ood_ise.png")
     od = ood.to_dict()
     out["generalization"] = [
@@ -714,16 +864,27 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
             "force_range_N": c["force_range_N"],
             "in_distribution": c["in_distribution"],
             "ise": {_CL_NAMES[k]: v for k, v in c["ise"].items()},
+            "ise_p95": {_CL_NAMES[k]: v for k, v in c["ise_p95"].items()},
+            "ratio_to_pi_summary": {_CL_NAMES[k]: v for k, v in c["ratio_to_pi_summary"].items()},
         }
         for c in od["conditions"]
     ]
     (run.out / "table_ood.md").write_text(ood.markdown() + "\n", encoding="utf-8")
+    pg, nn = "PI + PGNN", "PI + standalone NN"
+    fails = [c["label"] for c in od["conditions"] if not c["in_distribution"] and c["ise"][pg] > c["ise"][nn]]
     lines += [
         "### Out of distribution (beyond the paper)",
         "",
-        od["training"] + ". ISE [kN^2 s] (ratio to PI):",
+        od["training"] + f". Median ISE [kN^2 s] over {len(ood.seeds)} ramp draws (median ratio to the PI):",
         "",
         ood.markdown(),
+        "",
+        "The PGNN's median ISE is "
+        + (
+            "at most the standalone NN's in every condition."
+            if not fails
+            else f"above the standalone NN's in: {', '.join(fails)}."
+        ),
         "",
         "![OOD](fig_ood_ise.png)",
         "",
@@ -732,21 +893,29 @@ def closed_loop_stage(run: Run, data: DataStage, training: TrainingStage, *, stu
     mc = monte_carlo(study_ffs, rig, n=n_mc)
     plot_monte_carlo(mc, run.out / "fig_monte_carlo_ise.png")
     stats = mc.stats()
+    mc_ratio = ratio_summary(mc.ise, mc.controllers, "PI")
     out["robustness"] = {
         "n": n_mc,
         "perturbation": dataclasses.asdict(mc.perturbation)
         if dataclasses.is_dataclass(mc.perturbation)
         else str(mc.perturbation),
         "ise": {_CL_NAMES[k]: v for k, v in stats.items()},
+        "ratio_to_pi_summary": {_CL_NAMES[k]: v for k, v in mc_ratio.items()},
     }
     lines += [
         "### Robustness: Monte Carlo over plant perturbations (beta, friction, leakage, valve gain)",
         "",
-        "| controller | median ISE | 5 % | 95 % | failed |",
-        "|---|---|---|---|---|",
+        f"{n_mc} perturbed plants, the same for every controller:",
+        "",
+        "| controller | median ISE | 5 % | 95 % | failed | ratio to PI: median [5 %, 95 %] |",
+        "|---|---|---|---|---|---|",
     ]
     for k, v in stats.items():
-        lines.append(f"| {k} | {v['median']:.3g} | {v['q05']:.3g} | {v['q95']:.3g} | {v['n_failed']} |")
+        rq = mc_ratio[k]
+        lines.append(
+            f"| {k} | {v['median']:.3g} | {v['q05']:.3g} | {v['q95']:.3g} | {v['n_failed']} | "
+            f"{rq['median']:.3g} [{rq['p05']:.3g}, {rq['p95']:.3g}] |"
+        )
     lines += ["", "![Monte Carlo](fig_monte_carlo_ise.png)", ""]
     return ClosedLoopStage(summary=out, report=tuple(lines))
 
@@ -794,6 +963,11 @@ def export_stage(run: Run, training: TrainingStage) -> ExportStage:
         "max_abs_error_other": {k: v for k, v in errors.items() if k not in headline},
         "unit": "% valve opening, against the manifest's test vectors",
     }
+    import json
+
+    manifest = json.loads((root / f"pgnn_{Precision.LREAL.value}" / "manifest.json").read_text(encoding="utf-8"))
+    cert = manifest.get("certificate")
+    summary["certificate"] = cert
     lines = [
         "## PLC code generation",
         "",
@@ -804,6 +978,13 @@ def export_stage(run: Run, training: TrainingStage) -> ExportStage:
         "|---|---|",
     ]
     lines += [f"| {k} | {v:.3g} |" for k, v in sorted(errors.items()) if v is not None]
+    if cert:
+        lines += [
+            "",
+            f"The exported PGNN is certified contracting: bound {cert.get('bound', float('nan')):.3f} over its box "
+            f"(sampled maximum {cert.get('sampled_max', float('nan')):.3f}; {cert.get('method', '')}), recorded "
+            "in the manifest; export refuses a model whose bound is 1 or more without --allow-uncertified.",
+        ]
     lines += [
         "",
         "Files: `artefacts/export/pgnn_lreal/`, `artefacts/export/pgnn_real/` (see each `manifest.json`; "

@@ -227,8 +227,6 @@ class InstrumentChain:
         The plant configuration (its output and input names).
     instruments
         The I/O effects.
-    noise_channels
-        Channels that get additive noise (the :class:`SensorNoise` sample's keys).
     fs
         Output (sensor) rate (Hz).
     commands
