@@ -131,6 +131,12 @@ def test_cli_reference_matches_the_parser():
     )
 
 
+def test_help_texts_show_no_argparse_escapes():
+    # argparse %-formats option help but not descriptions: a "%%" there reaches the user verbatim
+    text = cli_reference()
+    assert "%%" not in text, [line for line in text.splitlines() if "%%" in line]
+
+
 def test_every_subcommand_and_option_is_in_the_cli_reference():
     page = (ROOT / DEFAULT_PAGE).read_text(encoding="utf-8")
     parser = build_parser()

@@ -10,8 +10,9 @@ run the real command line (``python -m pgnn_casadi``) in subprocesses:
 * under umask 022 every file is world-readable and every directory 0755;
 * no CasADi JIT temporaries land in the working directory.
 
-The number of kills per command is 20 (``PGNN_SAFETY_KILLS`` overrides it); ``reproduce --quick``
-lives in ``test_reproduce.py`` beside the run it compares with.
+The number of kills per command is 5 in the suite (``PGNN_SAFETY_KILLS`` overrides it; the acceptance
+run of issue 12 used ``PGNN_SAFETY_KILLS=20``, which costs about four minutes more on two cores);
+``reproduce --quick`` lives in ``test_reproduce.py`` beside the run it compares with.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-KILLS = int(os.environ.get("PGNN_SAFETY_KILLS", "20"))
+KILLS = int(os.environ.get("PGNN_SAFETY_KILLS", "5"))
 
 
 # ----------------------------------------------------------------------------- helpers

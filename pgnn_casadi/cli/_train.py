@@ -44,8 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "the first-order reduction of the rig of --params whose second cylinder imposes the speed "
             "(--physics rig, the default). pgnn and nn are trained on free runs (each step fed the "
             "model's own previous output, as on the PLC), keep the epoch with the best free run on "
-            "the validation rows (the last 30 %% of the rows, chronological split) and are certified "
-            "contracting over their admissible input box; errors are reported with u in %% (%%^2)."
+            "the validation rows (the last 30 % of the rows, chronological split) and are certified "
+            "contracting over their admissible input box; errors are reported with u in % (%^2)."
         ),
     )
     p.add_argument("kind", choices=[k.value for k in FeedforwardKind], help="which model")
