@@ -1,9 +1,10 @@
 """Simulation: the fixed-step simulator, the experiment-log format, the rig's PLC controllers and
 instrumentation, the experiment protocols and the virtual two-cylinder rig.
 
-:class:`Simulator` integrates a configuration of :mod:`pgnn_casadi.plant` with RK4 under a CasADi
-``mapaccum`` and returns a :class:`Trajectory`, the in-memory form of the CSV log format
-(:func:`read_log`, :func:`write_log`). :class:`VirtualRig` is the one true plant of every
+:class:`Simulator` integrates a configuration of :mod:`pgnn_casadi.plant` with a fixed-step
+:class:`Integrator` (RK4 by default, or stiff-aware: ETDRK4, Rosenbrock) under a CasADi ``mapaccum``
+and returns a :class:`Trajectory`, the in-memory form of the CSV log format (:func:`read_log`,
+:func:`write_log`). :class:`VirtualRig` is the one true plant of every
 experiment, with the presets ``realistic`` (default) and ``ideal`` (:class:`RigPreset`).
 """
 
@@ -22,7 +23,7 @@ from ._protocols import (
     stroke_velocity_schedule,
 )
 from ._rig import DEFAULT_SPOOL, LoopRun, RigLoop, RigPreset, VirtualRig
-from ._simulator import Controller, SimulationSettings, Simulator, jit_options, rk4_step
+from ._simulator import Controller, Integrator, SimulationSettings, Simulator, jit_options, rk4_step
 
 __all__ = [
     "with_velocity_loop",
@@ -40,6 +41,7 @@ __all__ = [
     "FORCE_PI_GAINS",
     "Channel",
     "Controller",
+    "Integrator",
     "DiscretePI",
     "PIGains",
     "SensorNoise",

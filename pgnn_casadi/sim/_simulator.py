@@ -1,6 +1,7 @@
-"""Fixed-step RK4 simulation composed with ``mapaccum`` (the idiom of CasADi's ``sysid.py``).
+"""Fixed-step simulation composed with ``mapaccum`` (the idiom of CasADi's ``sysid.py``).
 
-Each output sample (``1/fs``) holds the inputs constant and takes ``substeps`` RK4 steps; the
+Each output sample (``1/fs``) holds the inputs constant and takes ``substeps`` steps of the chosen
+:class:`Integrator` (classical RK4 by default; ETDRK4 for the stiff pressures at the stroke ends); the
 sample step is an ``SX`` Function, repeated with ``mapaccum`` over the whole horizon. Closed-loop
 simulation puts a controller (a CasADi Function) in the loop at a multiple of the sample period.
 With ``jit=True`` the horizon Function is compiled to machine code with the system C compiler
@@ -32,10 +33,12 @@ from ..errors import ConfigurationError
 from ..files import private_temp_dir
 from ..plant import Configuration
 from ._instruments import InstrumentChain
+from ._integrators import Integrator, one_step, rk4_step
 from ._logs import Trajectory
 
 __all__ = [
     "Controller",
+    "Integrator",
     "SimulationSettings",
     "Simulator",
     "jit_options",
@@ -58,6 +61,10 @@ def jit_options() -> dict:
     }
 
 
+#: States whose own decay :attr:`Integrator.ETDRK4` integrates exactly (see :attr:`Simulator.substep`).
+PRESSURE_STATES = ("pA", "pB", "pA2", "pB2", "p_S")
+
+
 @dataclasses.dataclass(frozen=True)
 class SimulationSettings:
     """How finely and how fast to simulate.
@@ -67,19 +74,30 @@ class SimulationSettings:
     fs
         Output (logging) rate in Hz; inputs are held constant over each output sample.
     max_step
-        Largest RK4 step (s); each output sample takes ``ceil(1 / (fs max_step))`` equal steps.
-        The default 0.125 ms resolves the paper's cylinder (hydraulic natural frequency about
-        290 Hz at mid-stroke, Stribeck break-away) to 0.2 % of each channel's range on a valve
-        step from rest; 0.25 ms is stable and about twice as fast with roughly 1 % error there.
+        Largest integrator step (s); each output sample takes ``ceil(1 / (fs max_step))`` equal
+        steps. The default 0.125 ms resolves the paper's cylinder (hydraulic natural frequency
+        about 290 Hz at mid-stroke, Stribeck break-away) to 0.2 % of each channel's range on a
+        valve step from rest, with RK4 and with ETDRK4 alike; 0.25 ms is about twice as fast with
+        roughly 1 % error there.
     jit
         Compile the horizon Function to machine code (takes a few seconds once; runs ~10x faster).
+    integrator
+        The one-step method (:class:`Integrator`): classical RK4 (the default); ``ETDRK4``,
+        RK4 on the mechanics with the pressures' own decay integrated exactly, is as accurate and
+        stays stable at the stroke ends, where a chamber of a few cm³ behind an open valve edge
+        makes RK4 at 0.125 ms unstable (about 1.6x the SX operations of RK4 per step).
     """
 
     fs: float = 1000.0
     max_step: float = 1.25e-4
     jit: bool = False
+    integrator: Integrator = Integrator.RK4
 
     def __post_init__(self) -> None:
+        if not isinstance(self.integrator, Integrator):
+            raise ConfigurationError(
+                f"integrator must be an Integrator ({', '.join(m.name for m in Integrator)}), got {self.integrator!r}"
+            )
         if not self.fs > 0:
             raise ConfigurationError(f"sampling rate fs must be positive, got {self.fs!r} Hz")
         if not self.max_step > 0:
@@ -87,22 +105,13 @@ class SimulationSettings:
 
     @property
     def substeps(self) -> int:
-        """RK4 steps per output sample."""
+        """Integrator steps per output sample."""
         return max(1, math.ceil(1.0 / (self.fs * self.max_step) - 1e-9))
 
     @property
     def dt(self) -> float:
         """Output sample period (s)."""
         return 1.0 / self.fs
-
-
-def rk4_step(f: ca.Function, x: ca.SX, w: ca.SX, p: ca.SX, h: float) -> ca.SX:
-    """One classical Runge-Kutta step of ``xdot = f(x, w, p)`` with ``w`` held."""
-    k1 = f(x, w, p)
-    k2 = f(x + 0.5 * h * k1, w, p)
-    k3 = f(x + 0.5 * h * k2, w, p)
-    k4 = f(x + h * k3, w, p)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -142,7 +151,7 @@ class Simulator:
     config
         The plant configuration.
     settings
-        Rate, RK4 sub-steps and JIT; see :class:`SimulationSettings`.
+        Rate, integrator, its sub-steps and JIT; see :class:`SimulationSettings`.
     """
 
     def __init__(self, config: Configuration, settings: SimulationSettings | None = None) -> None:
@@ -150,17 +159,24 @@ class Simulator:
         self.settings = settings if settings is not None else SimulationSettings()
 
     # ------------------------------------------------------------- functions
+    @property
+    def _exponential_states(self) -> tuple[int, ...]:
+        """States whose own decay :attr:`Integrator.ETDRK4` integrates exactly: the pressures."""
+        names = self.config.state_names
+        return tuple(i for i, k in enumerate(names) if k in PRESSURE_STATES)
+
     @functools.cached_property
     def step(self) -> ca.Function:
-        """``sample_step(x, w, p) -> x_next``: one output sample of ``substeps`` RK4 steps (SX)."""
+        """``sample_step(x, w, p) -> x_next``: one output sample of ``substeps`` integrator steps (SX)."""
         cfg = self.config
         x = ca.SX.sym("x", cfg.nx)
         w = ca.SX.sym("w", cfg.nw)
         p = ca.SX.sym("p", cfg.rhs.size1_in(2))
         h = self.settings.dt / self.settings.substeps
+        method = self.settings.integrator
         xk = x
         for _ in range(int(self.settings.substeps)):
-            xk = rk4_step(cfg.rhs, xk, w, p, h)
+            xk = one_step(method, cfg.rhs, xk, w, p, h, exponential=self._exponential_states)
         xk = ca.cse(xk)  # hoist what depends only on (w, p) out of the sub-steps
         return ca.Function("sample_step", [x, w, p], [xk], ["x", "w", "p"], ["x_next"])
 
@@ -178,15 +194,34 @@ class Simulator:
         return ca.Function("rk4", [x, w, p], [step], ["x", "w", "p"], ["x_next"])
 
     @functools.cached_property
+    def substep(self) -> ca.Function:
+        """``substep(x, w, p) -> x_next``: one step of the settings' integrator (SX).
+
+        :attr:`rk4` for RK4; for the other methods their step (with the exact Jacobian where they
+        use one), its common subexpressions merged.
+        """
+        if self.settings.integrator is Integrator.RK4:
+            return self.rk4
+        cfg = self.config
+        x = ca.SX.sym("x", cfg.nx)
+        w = ca.SX.sym("w", cfg.nw)
+        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
+        h = self.settings.dt / self.settings.substeps
+        name = self.settings.integrator.value
+        step = one_step(self.settings.integrator, cfg.rhs, x, w, p, h, exponential=self._exponential_states)
+        inner = ca.Function(name, [x, w, p], [step]).expand()
+        return ca.Function(name, [x, w, p], [ca.cse(inner(x, w, p))], ["x", "w", "p"], ["x_next"])
+
+    @functools.cached_property
     def _sample_loop(self) -> ca.Function:
-        """Same map as :attr:`step`, as a loop over :attr:`rk4` (MX): compact generated code, so
+        """Same map as :attr:`step`, as a loop over :attr:`substep` (MX): compact generated code, so
         JIT compilation takes about a second instead of tens of seconds for long sub-step counts."""
         cfg = self.config
         m = int(self.settings.substeps)
         x = ca.MX.sym("x", cfg.nx)
         w = ca.MX.sym("w", cfg.nw)
         p = ca.MX.sym("p", cfg.rhs.size1_in(2))
-        X = self.rk4.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
+        X = self.substep.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
         return ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
 
     @functools.lru_cache(maxsize=8)  # noqa: B019 - simulators are few and long-lived
