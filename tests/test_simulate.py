@@ -8,9 +8,17 @@
   equalises the pressures exponentially, conserving V_A p_A + V_B p_B; monotone step responses.
 * Plumbing: the sample step is ``substeps`` classical RK4 steps (checked against an RK4 written
   here), the horizon composes them, the closed loop equals a Python loop with an independent PI.
+* Integrators: every :class:`Integrator` converges at its order; ETDRK4 is RK4 where no state is
+  exponential and exact on a linear decay; the Rosenbrock methods are L-stable; against Radau on
+  the step, the closed loop and a stiff blocked piston at the stroke end, RK4 and ETDRK4 at the
+  default step stay within 0.5 % of range where they are claimed to; at the stroke end with an
+  open valve ETDRK4 rests at the stop at the default step, RK4 does not (strict xfail).
 """
 
 from __future__ import annotations
+
+import math
+from fractions import Fraction
 
 import casadi as ca
 import numpy as np
@@ -19,7 +27,8 @@ from scipy.integrate import solve_ivp
 
 from pgnn_casadi.errors import ConfigurationError
 from pgnn_casadi.plant import BAR, FreeCylinder, ParameterSet, PrescribedMotion, Process
-from pgnn_casadi.sim import FORCE_PI_GAINS, SimulationSettings, Simulator, force_pi_controller
+from pgnn_casadi.sim import FORCE_PI_GAINS, Integrator, SimulationSettings, Simulator, force_pi_controller
+from pgnn_casadi.sim._integrators import _phi, one_step
 
 FS = 1000.0
 
@@ -35,40 +44,113 @@ def _free_inputs(n: int, u: float) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ check 5
-def test_agrees_with_scipy_radau(free_sim: Simulator) -> None:
-    """2 s step to 14 % from rest at x = -100 mm, default settings vs Radau (rtol 1e-9)."""
-    cfg = free_sim.config
-    assert free_sim.settings == SimulationSettings()  # the defaults, as the check demands
-    n = 2000
-    x0 = cfg.state(x=-0.10)
-    W = _free_inputs(n, 14.0)
-    tr = free_sim.run(W, x0=x0)
-
-    p = cfg.p_nominal()
-    x = ca.SX.sym("x", cfg.nx)
-    f = cfg.rhs(x, ca.DM([14.0, 0.0]), p)
+def _radau(rhs: ca.Function, x0: np.ndarray, w: np.ndarray, p: np.ndarray, t_end: float, t_eval, atol) -> np.ndarray:
+    """scipy Radau, rtol 1e-9, exact Jacobian from CasADi, inputs ``w`` held; states at ``t_eval``."""
+    x = ca.SX.sym("x", x0.size)
+    f = rhs(x, ca.DM(w), p)
     F = ca.Function("rhs_and_jac", [x], [f, ca.jacobian(f, x)], ["x"], ["xdot", "J"])
-    t_eval = np.arange(n) / FS
     sol = solve_ivp(
         lambda _t, y: np.array(F(y)[0]).ravel(),
-        (0.0, t_eval[-1]),
+        (0.0, t_end),
         x0,
         method="Radau",
         rtol=1e-9,
-        atol=[1e-10, 1e-10, 1e-3, 1e-3],
+        atol=atol,
         jac=lambda _t, y: np.array(F(y)[1]),
         t_eval=t_eval,
     )
     assert sol.status == 0, sol.message
-    ref = {"x": sol.y[0], "v": sol.y[1], "pA": sol.y[2], "pB": sol.y[3]}
+    return sol.y
+
+
+@pytest.fixture(scope="module")
+def free_step_reference(free_paper: FreeCylinder) -> dict[str, np.ndarray]:
+    """2 s step to 14 % from rest at x = -100 mm, Radau (rtol 1e-9)."""
+    cfg = free_paper
+    n = 2000
+    t_eval = np.arange(n) / FS
+    y = _radau(cfg.rhs, cfg.state(x=-0.10), np.array([14.0, 0.0]), cfg.p_nominal(), t_eval[-1], t_eval, _FREE_ATOL)
+    ref = {"x": y[0], "v": y[1], "pA": y[2], "pB": y[3]}
     ref["F"] = ref["pA"] * cfg.params.A_A - ref["pB"] * cfg.params.A_B
+    return ref
+
+
+_FREE_ATOL = [1e-10, 1e-10, 1e-3, 1e-3]
+
+
+@pytest.mark.parametrize("method", [Integrator.RK4, Integrator.ETDRK4])
+def test_agrees_with_scipy_radau(
+    free_sim: Simulator, free_step_reference: dict[str, np.ndarray], method: Integrator
+) -> None:
+    """2 s step to 14 % from rest at x = -100 mm, default settings (RK4; and ETDRK4 at the default
+    step) vs Radau (rtol 1e-9): every channel within 0.5 % of its range."""
+    cfg = free_sim.config
+    assert free_sim.settings == SimulationSettings()  # the defaults, as the check demands
+    sim = free_sim if method is Integrator.RK4 else Simulator(cfg, SimulationSettings(integrator=method))
+    tr = sim.run(_free_inputs(2000, 14.0), x0=cfg.state(x=-0.10))
+    ref = free_step_reference
     errors = {}
     for name, r in ref.items():
         err = np.abs(tr.si(name) - r).max() / np.ptp(r)
         errors[name] = float(err)
         assert err <= 5e-3, f"{name}: max error {err:.3%} of its range"
     assert ref["x"][-1] - ref["x"][0] > 0.1  # the piston really travelled (>100 mm)
-    print(f"max error / range vs Radau: {errors}")
+    print(f"{method.name}: max error / range vs Radau: {errors}")
+
+
+_CL_F_REF = np.concatenate([np.full(15, 1e5), np.full(45, 3000.0)])  # the closed-loop case of the plumbing tests
+
+
+@pytest.fixture(scope="module")
+def closed_loop_reference(process_orifice: Process) -> np.ndarray:
+    """The force PI around Radau (rtol 1e-9), control period by control period: outputs per sample."""
+    cfg = process_orifice
+    g = FORCE_PI_GAINS
+    p = cfg.p_nominal()
+    iF = cfg.output_index("F")
+    x, integ, ref = cfg.default_state(), 0.0, []
+    for F_ref in _CL_F_REF:
+        e = F_ref - float(cfg.output(x, [0.0], p)[iF])
+        v = g.kp * e + g.ki * integ
+        u = min(max(v, g.u_min), g.u_max)
+        if not ((v >= g.u_max and e > 0) or (v <= g.u_min and e < 0)):
+            integ += g.Ts * e
+        y = _radau(cfg.rhs, x, np.array([u]), p, 4 / FS, np.arange(5) / FS, [1e-10, 1e-10, 1e-3, 1e-3, 1e-6])
+        ref.extend(np.array(cfg.output(y[:, j], [u], p)).ravel() for j in range(4))
+        x = y[:, 4]
+    return np.array(ref)
+
+
+_CAVITATION = (
+    "known limit at the default step: when the saturated PI reverses the valve at 0.22 m/s chamber A "
+    "cavitates (p_A ~ 100 Pa, the outflow fade); both methods are ~1 % of p_A's and F's range off "
+    "there at 0.125 ms; at 62.5 us ETDRK4 is within 0.004 %, RK4 within 0.4 %"
+)
+
+
+@pytest.mark.parametrize(
+    ("method", "max_step"),
+    [
+        pytest.param(Integrator.RK4, 1.25e-4, marks=pytest.mark.xfail(strict=True, reason=_CAVITATION)),
+        pytest.param(Integrator.ETDRK4, 1.25e-4, marks=pytest.mark.xfail(strict=True, reason=_CAVITATION)),
+        (Integrator.RK4, 6.25e-5),
+        (Integrator.ETDRK4, 6.25e-5),
+    ],
+)
+def test_closed_loop_agrees_with_scipy_radau(
+    process_orifice: Process, closed_loop_reference: np.ndarray, method: Integrator, max_step: float
+) -> None:
+    """The force PI on the process (the closed-loop case below: 100 kN saturating the valve, then 3 kN)
+    against the same PI around Radau (rtol 1e-9): v, pA and F within 0.5 % of their range."""
+    cfg = process_orifice
+    sim = Simulator(cfg, SimulationSettings(integrator=method, max_step=max_step))
+    tr = sim.run_closed_loop(force_pi_controller(), _CL_F_REF[:, None], x0=cfg.default_state())
+    errors = {}
+    for name in ("v", "pA", "F"):
+        r = closed_loop_reference[:, cfg.output_index(name)]
+        errors[name] = float(np.abs(tr.si(name) - r).max() / np.ptp(r))
+    print(f"{method.name} at {max_step:g} s: closed loop, max error / range vs Radau: {errors}")
+    assert max(errors.values()) <= 5e-3, errors
 
 
 # ------------------------------------------------------------------------------ check 3
@@ -218,17 +300,43 @@ def test_end_stop_holds_the_piston_fine_step(free_paper: FreeCylinder) -> None:
     _assert_resting_at_stop(X[-1], free_paper.params)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "known bug: with the default 0.125 ms RK4 step the rod chamber's pressure mode at the stroke "
-        "end (V_B ~ 4 cm^3, open B->T edge: time constant ~7 us) is unstable; the simulation settles "
-        "into a limit cycle (v sampled at 6-8 mm/s, p_B ~ 17.6 bar) instead of rest at p_T"
-    ),
+_RK4_STROKE_END = (
+    "known limit of RK4: with the default 0.125 ms step the rod chamber's pressure mode at the stroke "
+    "end (V_B ~ 4 cm^3, open B->T edge: time constant ~7 us) is unstable; the simulation settles "
+    "into a limit cycle (v sampled at 6-8 mm/s, p_B ~ 17.6 bar) instead of rest at p_T; ETDRK4 is stable there"
 )
-def test_end_stop_holds_the_piston_default_step(free_sim: Simulator) -> None:
-    X, _ = free_sim.run_arrays(_free_inputs(300, 30.0), x0=free_sim.config.state(x=0.16))
+
+
+@pytest.mark.parametrize(
+    "method",
+    [pytest.param(Integrator.RK4, marks=pytest.mark.xfail(strict=True, reason=_RK4_STROKE_END)), Integrator.ETDRK4],
+)
+def test_end_stop_holds_the_piston_default_step(free_sim: Simulator, method: Integrator) -> None:
+    sim = free_sim if method is Integrator.RK4 else Simulator(free_sim.config, SimulationSettings(integrator=method))
+    X, _ = sim.run_arrays(_free_inputs(300, 30.0), x0=free_sim.config.state(x=0.16))
     _assert_resting_at_stop(X[-1], free_sim.config.params)
+
+
+def test_stiff_blocked_piston_at_the_stroke_end_agrees_with_radau(prescribed_paper: PrescribedMotion) -> None:
+    """Piston blocked at x = 165 mm (V_B ~ 7 cm^3), valve +-20 %: the rod chamber's own time constant
+    is micro-seconds. ETDRK4 at the default step stays within 0.5 % of each pressure's range of
+    Radau (rtol 1e-9, per sample); RK4 is reported beside it (several % on p_B)."""
+    cfg = prescribed_paper
+    n = 300
+    u = np.where(np.arange(n) < 150, 20.0, -20.0)
+    W = np.column_stack([u, np.full(n, 0.165), np.zeros(n)])
+    p = cfg.p_nominal()
+    x, ref = cfg.state(), [cfg.state()]
+    for k in range(n - 1):
+        x = _radau(cfg.rhs, x, W[k], p, 1 / FS, [1 / FS], [1e-3, 1e-3])[:, -1]
+        ref.append(x)
+    ref = np.array(ref)
+    errors = {}
+    for method in (Integrator.RK4, Integrator.ETDRK4):
+        X, _ = Simulator(cfg, SimulationSettings(integrator=method)).run_arrays(W, x0=cfg.state())
+        errors[method.name] = (np.abs(X - ref).max(axis=0) / np.ptp(ref, axis=0)).tolist()
+    print(f"blocked piston at the stroke end, max error / range (pA, pB) vs Radau: {errors}")
+    assert max(errors["ETDRK4"]) <= 5e-3, errors
 
 
 def _assert_resting_at_stop(x_end: np.ndarray, ps: ParameterSet) -> None:
@@ -264,8 +372,11 @@ def test_sample_step_is_substeps_of_classical_rk4(free_sim: Simulator) -> None:
     assert free_sim.step.name_in() == ["x", "w", "p"] and free_sim.step.name_out() == ["x_next"]
 
 
-def test_horizon_composes_sample_steps(free_sim: Simulator, rng: np.random.Generator) -> None:
+@pytest.mark.parametrize("method", [Integrator.RK4, Integrator.ETDRK4])
+def test_horizon_composes_sample_steps(free_sim: Simulator, rng: np.random.Generator, method: Integrator) -> None:
     cfg = free_sim.config
+    if method is not Integrator.RK4:
+        free_sim = Simulator(cfg, SimulationSettings(integrator=method))
     n = 30
     W = np.column_stack([rng.uniform(-30, 30, n), rng.uniform(-500, 500, n)])
     x0 = cfg.state(x=0.02, pA=20e5, pB=15e5)
@@ -304,6 +415,8 @@ def test_bad_simulation_requests_are_refused(free_sim: Simulator) -> None:
         free_sim.run(np.zeros((5, 2)), x0=np.zeros(3))
     with pytest.raises(ConfigurationError, match="fs must be positive"):
         SimulationSettings(fs=0.0)
+    with pytest.raises(ConfigurationError, match="integrator must be an Integrator"):
+        SimulationSettings(integrator="etdrk4")  # type: ignore[arg-type]
 
 
 def test_closed_loop_equals_python_loop_with_independent_pi(process_orifice: Process) -> None:
@@ -335,3 +448,72 @@ def test_closed_loop_equals_python_loop_with_independent_pi(process_orifice: Pro
     np.testing.assert_allclose(tr["u_fb_pct"], ufb_log, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(tr["F_ref_N"], np.repeat(F_ref, 4))
     assert max(u_log) == g.u_max and min(u_log) < 0  # saturation and anti-windup exercised
+
+
+# ------------------------------------------------------------------------------ integrators
+def _van_der_pol() -> tuple[ca.Function, ca.SX]:
+    x = ca.SX.sym("x", 2)
+    xdot = ca.vertcat(x[1], -x[0] - 0.5 * (x[0] ** 2 - 1) * x[1])
+    return ca.Function("vdp", [x, ca.SX.sym("w", 0), ca.SX.sym("p", 0)], [xdot]), x
+
+
+def _integrate(method: Integrator, n: int, exponential: tuple[int, ...] = ()) -> np.ndarray:
+    f, x = _van_der_pol()
+    none = ca.SX(0, 1)
+    step = ca.Function("step", [x], [one_step(method, f, x, none, none, 1.0 / n, exponential=exponential)])
+    xs = np.array([2.0, 0.0])
+    for _ in range(n):
+        xs = np.array(step(xs)).ravel()
+    return xs
+
+
+@pytest.mark.parametrize("method", list(Integrator))
+def test_each_integrator_converges_at_its_order(method: Integrator) -> None:
+    """Van der Pol (mu = 0.5) over 1 s: the error falls as h^order (observed order within 0.15)."""
+    ref = _integrate(Integrator.RK4, 4096)
+    exp = (1,) if method is Integrator.ETDRK4 else ()  # a non-zero L: the exponential path is exercised
+    errs = [np.linalg.norm(_integrate(method, n, exp) - ref) for n in (40, 80, 160)]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(orders - method.order) < 0.15), (method, orders)
+
+
+def test_etdrk4_is_rk4_without_exponential_states(free_sim: Simulator) -> None:
+    cfg = free_sim.config
+    x, w, p = ca.SX.sym("x", cfg.nx), ca.SX.sym("w", cfg.nw), ca.SX.sym("p", cfg.rhs.size1_in(2))
+    both = ca.Function(
+        "both", [x, w, p], [one_step(m, cfg.rhs, x, w, p, 1.25e-4) for m in (Integrator.RK4, Integrator.ETDRK4)]
+    )
+    for x0, w0 in (([-0.05, 0.03, 30e5, 12e5], [20.0, 500.0]), ([0.1, -0.2, 8e5, 40e5], [-50.0, 0.0])):
+        a, b = both(x0, w0, cfg.p_nominal())
+        np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-13)
+
+
+@pytest.mark.parametrize("z", [-1e-6, -0.05, -1.0, -20.0, -1e4, 0.5])
+def test_etdrk4_is_exact_on_a_linear_decay(z: float) -> None:
+    """``x' = lambda (x - 1)`` with lambda the exponential state's own rate: one step is exact for
+    any ``z = h lambda`` (RK4 is unstable below -2.79)."""
+    x = ca.SX.sym("x")
+    f = ca.Function("f", [x, ca.SX.sym("w", 0), ca.SX.sym("p", 0)], [z * (x - 1.0)])
+    none = ca.SX(0, 1)
+    step = ca.Function("step", [x], [one_step(Integrator.ETDRK4, f, x, none, none, 1.0, exponential=[0])])
+    assert float(step(0.0)) == pytest.approx(1.0 - np.exp(z), rel=1e-12, abs=1e-15)
+
+
+def test_phi_functions_are_accurate_on_both_sides_of_the_switch() -> None:
+    z = ca.SX.sym("z")
+    phi = ca.Function("phi", [z], _phi(z, ca.exp(z), (1, 2, 3)))
+    for v in (0.0, 1e-9, 0.05, 0.1 - 1e-12, 0.1 + 1e-12, -0.3, -7.0, 3.0):
+        q = Fraction(v)  # the series in exact rational arithmetic (truncated after 60 terms: < 1e-30)
+        series = [float(sum(q**j / math.factorial(j + k) for j in range(60))) for k in (1, 2, 3)]
+        np.testing.assert_allclose([float(a) for a in phi(v)], series, rtol=1e-12)
+    d = ca.Function("dphi", [z], [ca.jacobian(ca.vertcat(*_phi(z, ca.exp(z), (1, 2, 3))), z)])
+    assert np.all(np.isfinite(np.array(d(0.0))))  # AD through the switch: no 0/0
+
+
+@pytest.mark.parametrize("method", [Integrator.ROS2, Integrator.ROS34PW2])
+def test_rosenbrock_methods_are_l_stable(method: Integrator) -> None:
+    tab = method.tableau
+    assert abs(tab.stability_function(-1e12)) < 1e-9
+    y = np.linspace(0.0, 1e4, 2001)
+    assert np.all(np.abs(tab.stability_function(1j * y)) <= 1.0 + 1e-12)  # A-stable: the imaginary axis
+    assert np.all(np.abs(tab.stability_function(-np.logspace(-3, 8, 200))) <= 1.0)

@@ -203,6 +203,17 @@ class Integrator(enum.Enum):
         return self is not Integrator.RK4
 
 
+def _jacobian(f: ca.Function, cols: Sequence[int]) -> ca.Function:
+    """``(x, w, p) -> df/dx[:, cols]`` by AD on fresh symbols (the step's ``x`` may be an expression:
+    the ``k``-th sub-step of an unrolled sample)."""
+    x = ca.SX.sym("x", f.size1_in(0))
+    w = ca.SX.sym("w", f.size1_in(1))
+    p = ca.SX.sym("p", f.size1_in(2))
+    cols = list(cols)
+    J = ca.jacobian(f(x, w, p), ca.vertcat(*[x[j] for j in cols]))
+    return ca.Function("jac_f", [x, w, p], [J], ["x", "w", "p"], ["J"])
+
+
 def rosenbrock_step(tableau: RosenbrockTableau, f: ca.Function, x: ca.SX, w: ca.SX, p: ca.SX, h: float) -> ca.SX:
     """One step of the Rosenbrock method ``tableau`` for ``xdot = f(x, w, p)`` with ``w`` held.
 
@@ -211,7 +222,7 @@ def rosenbrock_step(tableau: RosenbrockTableau, f: ca.Function, x: ca.SX, w: ca.
     """
     n = x.numel()
     f0 = f(x, w, p)
-    J = ca.jacobian(f0, x)
+    J = _jacobian(f, range(n))(x, w, p)
     lu = _LU(ca.SX.eye(n) - (tableau.gamma * h) * J)
     ks: list[ca.SX] = []
     evaluated: dict[tuple[float, ...], ca.SX] = {(): f0}  # stages with the same argument share f
@@ -308,7 +319,7 @@ def etdrk4_step(f: ca.Function, x: ca.SX, w: ca.SX, p: ca.SX, h: float, *, expon
     idx = sorted(set(exponential))
     f0 = f(x, w, p)
     if idx:
-        lam = ca.diag(ca.jacobian(ca.vertcat(*[f0[i] for i in idx]), ca.vertcat(*[x[i] for i in idx])))
+        lam = ca.diag(_jacobian(f, idx)(x, w, p)[idx, :])
     half: list[tuple[ca.SX | float, ...]] = [(1.0, 1.0)] * n  # (exp, phi1) at h L / 2; L = 0: RK4
     full: list[tuple[ca.SX | float, ...]] = [(1.0, 1.0, 0.5, 1.0 / 6.0)] * n  # (exp, phi1..3) at h L
     Lv = [ca.SX(0)] * n
