@@ -31,6 +31,12 @@ valve instead of the table) and ``speedup_vs_scipy_plain_call``: the same scipy 
 the CasADi Functions (DM conversion, ~5-10x slower per call than ``buffer()``) on the first 2.5 s,
 extrapolated -- the ratio depends that much on how the baseline evaluates the right-hand side.
 
+Accuracy: ``accuracy_percent_of_range`` ``{scenario: {v, pA, F}}`` is the worst error of the timed
+toolkit run against the same loop around scipy's Radau (rtol 1e-9, exact CasADi Jacobian) over the
+first ``ACCURACY_S`` seconds, in % of each channel's range there. ``by_integrator`` repeats the timed
+run, the scipy ratio and the accuracy for every integrator compared (``rk4``, the default whose
+figures the top-level keys carry, and ``etdrk4``), in the same process.
+
 Goals (reported, not asserted): >= 1000x real time, >= 100x faster than scipy.
 """
 
@@ -50,6 +56,7 @@ from scipy.integrate import solve_ivp
 from pgnn_casadi.plant import BAR, LPM, Configuration, ParameterSet, Process, Rig, ValveCharacteristic, paper_parameters
 from pgnn_casadi.sim import (
     FORCE_PI_GAINS,
+    Integrator,
     SimulationSettings,
     Simulator,
     force_pi_controller,
@@ -64,6 +71,12 @@ SCIPY_METHOD = "RK45"
 SCIPY_RTOL = 1e-6
 #: simulated seconds of the second scipy variant (plain Function calls), extrapolated
 PLAIN_CALL_S = 2.5
+#: simulated seconds of the Radau reference (rtol 1e-9) the accuracy is measured over
+ACCURACY_S = 2.5
+#: integrators timed side by side (the first is the default, the top-level figures)
+INTEGRATORS = (Integrator.RK4, Integrator.ETDRK4)
+#: channels whose accuracy is reported
+ACCURACY_CHANNELS = ("v", "pA", "F")
 #: scale of each state; scipy's atol is 1e-6 of it
 _STATE_SCALE = {"x": 0.1, "v": 0.1, "pA": 1e6, "pB": 1e6, "pA2": 1e6, "pB2": 1e6, "F_lag": 1e3, "I_v": 1e-3}
 
@@ -134,19 +147,32 @@ def _toolkit(scn: Scenario, settings: SimulationSettings, *, warm_runs: int = 3)
         "realtime_factor": duration / warm[0],
         "realtime_factor_best": duration / min(warm),
         "F": np.asarray(tr["F_N"]),
+        "Y": {k: tr.si(k) for k in ACCURACY_CHANNELS},
         "x_mm": (float(tr["x_mm"].min()), float(tr["x_mm"].max())),
     }
 
 
 # ---------------------------------------------------------------------------------- scipy
-def _scipy(scn: Scenario, n_periods: int, period: int, *, plain_call: bool = False) -> dict[str, Any]:
+def _scipy(
+    scn: Scenario,
+    n_periods: int,
+    period: int,
+    *,
+    plain_call: bool = False,
+    method: str = SCIPY_METHOD,
+    rtol: float = SCIPY_RTOL,
+) -> dict[str, Any]:
+    """The loop around ``solve_ivp``; ``method="Radau"`` passes the exact CasADi Jacobian."""
     cfg = scn.config
     p = cfg.p_nominal()
     x_s = ca.SX.sym("x", cfg.nx)
     w_s = ca.SX.sym("w", cfg.nw)
     rhs_fn = ca.Function("rhs_p", [x_s, w_s], [cfg.rhs(x_s, w_s, p)], ["x", "w"], ["xdot"])
+    jac_fn = ca.Function("jac_p", [x_s, w_s], [ca.densify(ca.jacobian(cfg.rhs(x_s, w_s, p), x_s))], ["x", "w"], ["J"])
     i_F = cfg.output_index("F")
     force_fn = ca.Function("force", [x_s, w_s], [cfg.output(x_s, w_s, p)[i_F]], ["x", "w"], ["F"])
+    i_acc = [cfg.output_index(k) for k in ACCURACY_CHANNELS]
+    acc_fn = ca.Function("y_acc", [x_s, w_s], [cfg.output(x_s, w_s, p)[i_acc]], ["x", "w"], ["y"])
     if plain_call:  # the ordinary Python call of a CasADi Function (DM in, DM out)
 
         def rhs(x: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -168,7 +194,9 @@ def _scipy(scn: Scenario, n_periods: int, period: int, *, plain_call: bool = Fal
     x = np.array(scn.x0, dtype=float)
     integ = 0.0
     F_log = np.empty(n)
+    Y_log = np.empty((n, len(ACCURACY_CHANNELS)))
     nfev = 0
+    implicit = method in ("Radau", "BDF", "LSODA")
     t0 = time.perf_counter()
     for k in range(n_periods):
         j0 = k * period
@@ -185,23 +213,37 @@ def _scipy(scn: Scenario, n_periods: int, period: int, *, plain_call: bool = Fal
         for a, b in itertools.pairwise(starts):
             wk = Wk[a]
             ta, tb = (j0 + a) * dt, (j0 + b) * dt
+            extra = {"jac": lambda _t, y, wk=wk: np.array(jac_fn(y, wk))} if implicit else {}
             sol = solve_ivp(
                 lambda _t, y, wk=wk: rhs(y, wk),
                 (ta, tb),
                 x,
-                method=SCIPY_METHOD,
-                rtol=SCIPY_RTOL,
-                atol=atol,
+                method=method,
+                rtol=rtol,
+                atol=atol * 1e-3 if implicit else atol,
                 t_eval=(j0 + np.arange(a, b + 1)) * dt,
+                **extra,
             )
             if sol.status != 0:
                 raise RuntimeError(f"solve_ivp failed in the {scn.name} scenario: {sol.message}")
             nfev += sol.nfev
             for j in range(a, b):
                 F_log[j0 + j] = force(sol.y[:, j - a], Wk[j])[0]
+                if implicit:
+                    Y_log[j0 + j] = np.array(acc_fn(sol.y[:, j - a], Wk[j])).ravel()
             x = sol.y[:, -1]
     wall = time.perf_counter() - t0
-    return {"wall_s": wall, "per_sim_second_s": wall / (n * dt), "nfev": nfev, "F": F_log}
+    return {"wall_s": wall, "per_sim_second_s": wall / (n * dt), "nfev": nfev, "F": F_log, "Y": Y_log}
+
+
+def _accuracy(tk: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:
+    """Worst error of the toolkit's channels over the reference window, % of the reference's range."""
+    m = ref["Y"].shape[0]
+    out = {}
+    for i, k in enumerate(ACCURACY_CHANNELS):
+        r = ref["Y"][:, i]
+        out[k] = float(np.abs(tk["Y"][k][:m] - r).max() / (np.ptp(r) or 1.0) * 100.0)
+    return out
 
 
 # ---------------------------------------------------------------------------------- driver
@@ -227,9 +269,28 @@ def run(quick: bool) -> dict[str, Any]:
     rows = []
     for make in (_process_scenario, _rig_scenario):
         scn = make(params, duration, period)
-        tk = _toolkit(scn, settings)
         n_sp = round(scipy_duration * FS / period)
         sp = _scipy(scn, n_sp, period)
+        radau = _scipy(scn, round(min(duration, ACCURACY_S) * FS / period), period, method="Radau", rtol=1e-9)
+        per_method = {}
+        for method in INTEGRATORS:
+            run_m = _toolkit(scn, dataclasses.replace(settings, integrator=method))
+            per_method[method.value] = {
+                "realtime_factor": run_m["realtime_factor"],
+                "realtime_factor_best": run_m["realtime_factor_best"],
+                "speedup_vs_scipy": sp["per_sim_second_s"] / (run_m["warm_s"] / duration),
+                "accuracy_percent_of_range": _accuracy(run_m, radau),
+                "compile_s": run_m["compile_s"],
+                "_run": run_m,
+            }
+        tk = per_method[INTEGRATORS[0].value].pop("_run")
+        for v in per_method.values():
+            v.pop("_run", None)
+        result.setdefault("by_integrator", {})[scn.name] = per_method
+        result.setdefault("accuracy_percent_of_range", {})[scn.name] = per_method[INTEGRATORS[0].value][
+            "accuracy_percent_of_range"
+        ]
+        result.setdefault("radau_wall_s", {})[scn.name] = radau["wall_s"]
         toolkit_per_second = tk["warm_s"] / duration
         speedup = sp["per_sim_second_s"] / toolkit_per_second
         m = n_sp * period
@@ -286,6 +347,13 @@ def run(quick: bool) -> dict[str, Any]:
         "control_period_s": period / FS,
         "max_step_s": settings.max_step,
         "rk4_substeps": settings.substeps,
+        "integrator": settings.integrator.value,
+        "integrators_compared": [m.value for m in INTEGRATORS],
+        "accuracy": {
+            "reference": "same loop around solve_ivp Radau, rtol 1e-9, atol 1e-9 x state scale, exact Jacobian",
+            "simulated_s": min(duration, ACCURACY_S),
+            "channels": list(ACCURACY_CHANNELS),
+        },
         "jit": True,
         "valve": params.valve.describe(),
         "scipy": {
@@ -313,6 +381,13 @@ def run(quick: bool) -> dict[str, Any]:
             f"{r[0]:8} {r[1]:7.2f}s {r[2] * 1e3:7.1f}ms {r[3]:8.0f} {r[4]:7.2f}s {r[5]:5.1f}s "
             f"{r[6]:7.3f}s {r[7]:8.1f} {r[8]:7.2f}N {r[9]:8.3f}N {r[10]:8d}"
         )
+    for name, per in result["by_integrator"].items():
+        for m, v in per.items():
+            acc = ", ".join(f"{k} {x:.3f} %" for k, x in v["accuracy_percent_of_range"].items())
+            print(
+                f"{name:8} {m:7}: {v['realtime_factor']:.0f}x real time (best {v['realtime_factor_best']:.0f}x), "
+                f"{v['speedup_vs_scipy']:.1f}x scipy, worst error vs Radau over {min(duration, ACCURACY_S):g} s: {acc}"
+            )
     for name, v in result["realtime_factor_variants"].items():
         print(
             f"variants {name}: "
