@@ -30,6 +30,7 @@ Goals (reported, not asserted): >= 1000x real time, >= 100x faster than scipy. L
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from typing import Any
@@ -45,6 +46,7 @@ from pgnn_casadi.plant import paper_parameters
 from pgnn_casadi.reduce import DiscreteInverse, ReducedModel
 from pgnn_casadi.sim import (
     FORCE_PI_GAINS,
+    Integrator,
     SimulationSettings,
     Simulator,
     VirtualRig,
@@ -56,6 +58,11 @@ __all__ = ["run"]
 
 FS = 250.0  #: logging rate = control rate (Hz)
 SCIPY_RTOL = 1e-6
+#: simulated seconds of the Radau reference (rtol 1e-9) the accuracy is measured over (2 s with --quick)
+ACCURACY_S = 10.0
+#: integrators timed side by side (the first is the default, the top-level figures)
+INTEGRATORS = (Integrator.RK4, Integrator.ETDRK4)
+ACCURACY_CHANNELS = ("v", "pA", "F")
 _STATE_SCALE = {
     "x": 0.1,
     "v": 0.1,
@@ -95,9 +102,17 @@ def _scenario(rig: VirtualRig, duration: float) -> dict[str, Any]:
     return {"n": n, "v_ref": v_ref, "F_ref": F_ref, "x0": x0, "noise": noise}
 
 
-def _rig_loop(rig: VirtualRig, fc: ForceController, scn: dict[str, Any], jit: bool, max_step: float, repeats: int = 3):
+def _rig_loop(
+    rig: VirtualRig,
+    fc: ForceController,
+    scn: dict[str, Any],
+    jit: bool,
+    max_step: float,
+    repeats: int = 3,
+    integrator: Integrator = Integrator.RK4,
+):
     """The toolkit's closed loop on any rig through its RigLoop (the sensor rate is the rig's)."""
-    settings = rig.settings(SimulationSettings(fs=FS, jit=jit, max_step=max_step))
+    settings = rig.settings(SimulationSettings(fs=FS, jit=jit, max_step=max_step, integrator=integrator))
     loop = rig.loop(fc.controller(fs=settings.fs), settings)
     up = round(settings.fs / FS)
     n_periods = scn["n"]
@@ -151,13 +166,76 @@ def _toolkit(
         Y = fn(z0, R, W, rig.p(), N)[0]
         warm.append(time.perf_counter() - t0)
     duration = n / FS
+    Y = np.array(Y)
     return {
         "first_s": first,
         "warm_s": min(warm),
         "compile_s": max(first - min(warm), 0.0),
         "realtime_factor": duration / min(warm),
-        "F": np.array(Y)[cfg.output_index("F")],
+        "F": Y[cfg.output_index("F")],
+        "Y_true": {k: Y[cfg.output_index(k)] - N[cfg.output_index(k)] for k in ACCURACY_CHANNELS},
     }
+
+
+def _radau(rig: VirtualRig, fc: ForceController, scn: dict[str, Any], n: int) -> dict[str, Any]:
+    """The ideal-preset loop of :func:`_toolkit` with the plant integrated by Radau (rtol 1e-9, exact
+    Jacobian): the same CasADi controller Function, evaluated numerically once per period."""
+    cfg = rig.configuration()
+    p = rig.p()
+    ctrl = fc.controller(fs=FS)
+    x_s, w_s = ca.SX.sym("x", cfg.nx), ca.SX.sym("w", cfg.nw)
+    f = cfg.rhs(x_s, w_s, p)
+    rhs = BufferedFunction(ca.Function("rhs_p", [x_s, w_s], [f], ["x", "w"], ["xdot"]))
+    jac = ca.Function("jac_p", [x_s, w_s], [ca.densify(ca.jacobian(f, x_s))], ["x", "w"], ["J"])
+    atol = np.array([1e-9 * _STATE_SCALE[s] for s in cfg.state_names])
+    y_idx = [cfg.output_index(k) for k in ctrl.measured]
+    u_idx = [cfg.input_index(k) for k in ctrl.commands]
+    noise = np.zeros((n, cfg.output.size1_out(0)))
+    for k, v in scn["noise"].items():
+        noise[:, cfg.output_index(k)] = v[:n]
+    x = np.array(scn["x0"], dtype=float)
+    c = np.array(fc.initial_state(float(scn["F_ref"][0])), dtype=float)
+    w = np.zeros(cfg.nw)
+    i_v = cfg.input_index("v_ref")
+    Y = np.empty((n, len(ACCURACY_CHANNELS)))
+    acc_idx = [cfg.output_index(k) for k in ACCURACY_CHANNELS]
+    dt = 1.0 / FS
+    t0 = time.perf_counter()
+    for k in range(n):
+        w[:] = 0.0
+        w[i_v] = scn["v_ref"][k]
+        y = np.array(cfg.output(x, w, p)).ravel() + noise[k]
+        r = np.array([scn["F_ref"][k], scn["F_ref"][k + 1]])
+        out = ctrl.function(y[y_idx], r, c)
+        u = np.array(out[0]).ravel()
+        c = np.array(out[1]).ravel()
+        for j, i in enumerate(u_idx):
+            w[i] = u[j]
+        Y[k] = np.array(cfg.output(x, w, p)).ravel()[acc_idx]
+        wk = w.copy()
+        sol = solve_ivp(
+            lambda _t, xx, wk=wk: rhs(xx, wk),
+            (k * dt, (k + 1) * dt),
+            x,
+            method="Radau",
+            rtol=1e-9,
+            atol=atol,
+            jac=lambda _t, xx, wk=wk: np.array(jac(xx, wk)),
+        )
+        if sol.status != 0:
+            raise RuntimeError(f"Radau failed at period {k}: {sol.message}")
+        x = sol.y[:, -1]
+    return {"wall_s": time.perf_counter() - t0, "Y": Y}
+
+
+def _accuracy(tk: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:
+    """Worst error of the toolkit's true outputs over the reference window, % of the reference's range."""
+    m = ref["Y"].shape[0]
+    out = {}
+    for i, k in enumerate(ACCURACY_CHANNELS):
+        r = ref["Y"][:, i]
+        out[k] = float(np.abs(tk["Y_true"][k][:m] - r).max() / (np.ptp(r) or 1.0) * 100.0)
+    return out
 
 
 def _scipy(rig: VirtualRig, fc: ForceController, model: Any, scn: dict[str, Any], n: int) -> dict[str, Any]:
@@ -223,8 +301,17 @@ def run(quick: bool) -> dict[str, Any]:
     fc = ForceController(A_bar=rig.params.A_bar, feedforward=model.spec, gains=FORCE_PI_GAINS)
     scn = _scenario(rig, duration)
     settings = SimulationSettings(fs=FS, jit=True)
-    tk = _toolkit(rig, fc, scn, settings)
-    real = _rig_loop(realistic, fc, scn, True, settings.max_step)
+    n_acc = round(min(duration, 2.0 if quick else ACCURACY_S) * FS)
+    radau = _radau(rig, fc, scn, n_acc)
+    by_method: dict[str, dict[str, Any]] = {}
+    for method in INTEGRATORS:
+        st = dataclasses.replace(settings, integrator=method)
+        by_method[method.value] = {
+            "ideal": _toolkit(rig, fc, scn, st),
+            "real": _rig_loop(realistic, fc, scn, True, st.max_step, integrator=method),
+        }
+    tk = by_method[INTEGRATORS[0].value]["ideal"]
+    real = by_method[INTEGRATORS[0].value]["real"]
     variants = {}
     for step in (2.5e-4, 5e-4):
         v = _rig_loop(realistic, fc, scn, True, step)
@@ -233,6 +320,16 @@ def run(quick: bool) -> dict[str, Any]:
     n_sp = round(scipy_duration * FS)
     sp = _scipy(rig, fc, model, scn, n_sp)
     speedup = sp["per_sim_second_s"] / (tk["warm_s"] / duration)
+    by_integrator = {
+        m: {
+            "realtime_factor": v["real"]["realtime_factor"],
+            "realtime_factor_ideal": v["ideal"]["realtime_factor"],
+            "speedup_vs_scipy": sp["per_sim_second_s"] / (v["ideal"]["warm_s"] / duration),
+            "accuracy_percent_of_range": _accuracy(v["ideal"], radau),
+            "compile_s": v["real"]["compile_s"],
+        }
+        for m, v in by_method.items()
+    }
     diff = np.abs(tk["F"][:n_sp] - sp["F"])
     print(f"closed loop, PI + PGNN, {duration:g} s at {FS:g} Hz control (PGNN trained in {train_s:.1f} s, not timed)")
     print(
@@ -257,6 +354,12 @@ def run(quick: bool) -> dict[str, Any]:
         f"(stick-slip: start from rest, stroke reversals), p99 {np.percentile(diff, 99):.3g} N, median "
         f"{np.median(diff):.3g} N, {np.mean(diff <= 1.0) * 100:.1f} % of samples within 1 N"
     )
+    for m, v in by_integrator.items():
+        acc = ", ".join(f"{k} {x:.3f} %" for k, x in v["accuracy_percent_of_range"].items())
+        print(
+            f"  {m:7}: {v['realtime_factor']:.0f}x real time (realistic), {v['realtime_factor_ideal']:.0f}x (ideal), "
+            f"{v['speedup_vs_scipy']:.0f}x scipy; worst error vs Radau over {n_acc / FS:g} s (ideal preset): {acc}"
+        )
     print("  goals: >= 1000x real time, >= 100x scipy (reported, not asserted)")
     return {
         "realtime_factor": real["realtime_factor"],
@@ -268,6 +371,9 @@ def run(quick: bool) -> dict[str, Any]:
         "scipy_simulated_s": scipy_duration,
         "scipy_per_sim_second_s": sp["per_sim_second_s"],
         "realtime_factor_variants": variants,
+        "accuracy_percent_of_range": by_integrator[INTEGRATORS[0].value]["accuracy_percent_of_range"],
+        "by_integrator": by_integrator,
+        "radau_wall_s": radau["wall_s"],
         "agreement_F": {
             "max_abs_N": float(diff.max()),
             "p99_abs_N": float(np.percentile(diff, 99)),
@@ -278,6 +384,13 @@ def run(quick: bool) -> dict[str, Any]:
             "duration_s": duration,
             "control_hz": FS,
             "rk4_step_s": settings.max_step,
+            "integrator": settings.integrator.value,
+            "integrators_compared": [m.value for m in INTEGRATORS],
+            "accuracy": {
+                "reference": "ideal preset, same CasADi controller around solve_ivp Radau rtol 1e-9, exact Jacobian",
+                "simulated_s": n_acc / FS,
+                "channels": list(ACCURACY_CHANNELS),
+            },
             "scipy": f"RK45 rtol {SCIPY_RTOL:g}, restarted every period",
             "quick": quick,
             "goals": {"realtime_factor": 1000, "speedup_vs_scipy": 100},
