@@ -517,3 +517,19 @@ def test_rosenbrock_methods_are_l_stable(method: Integrator) -> None:
     y = np.linspace(0.0, 1e4, 2001)
     assert np.all(np.abs(tab.stability_function(1j * y)) <= 1.0 + 1e-12)  # A-stable: the imaginary axis
     assert np.all(np.abs(tab.stability_function(-np.logspace(-3, 8, 200))) <= 1.0)
+
+
+def test_etdrk4_sample_step_has_exact_parameter_sensitivities(free_paper: FreeCylinder) -> None:
+    """The identification differentiates ``Simulator.step`` with respect to ``p``: through ETDRK4 (its
+    Jacobian diagonal, exp and phi switches) AD agrees with central differences."""
+    sim = Simulator(free_paper, SimulationSettings(integrator=Integrator.ETDRK4))
+    x, w, p = ca.SX.sym("x", free_paper.nx), ca.SX.sym("w", free_paper.nw), ca.SX.sym("p", free_paper.p_nominal().size)
+    dstep = ca.Function("dstep", [x, w, p], [ca.jacobian(sim.step(x, w, p), p)])
+    x0, w0, p0 = np.array([0.12, 0.05, 30e5, 2e5]), np.array([30.0, 0.0]), free_paper.p_nominal()
+    J = np.array(dstep(x0, w0, p0))
+    assert np.all(np.isfinite(J))
+    for i in (3, 10):  # beta, F_c0 (order of MODEL_PARAMETERS)
+        dp = np.zeros_like(p0)
+        dp[i] = 1e-6 * p0[i]
+        fd = (np.array(sim.step(x0, w0, p0 + dp)) - np.array(sim.step(x0, w0, p0 - dp))).ravel() / (2 * dp[i])
+        np.testing.assert_allclose(J[:, i], fd, rtol=1e-5, atol=1e-9 * np.abs(J[:, i]).max())
