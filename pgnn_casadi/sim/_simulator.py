@@ -85,7 +85,8 @@ class SimulationSettings:
         The one-step method (:class:`Integrator`): classical RK4 (the default); ``ETDRK4``,
         RK4 on the mechanics with the pressures' own decay integrated exactly, is as accurate and
         stays stable at the stroke ends, where a chamber of a few cm³ behind an open valve edge
-        makes RK4 at 0.125 ms unstable (about 1.6x the SX operations of RK4 per step).
+        makes RK4 at 0.125 ms unstable (1.6x the SX operations of RK4 per step, measured 4-10 %
+        more JIT run time). The Rosenbrock methods are for configurations without friction.
     """
 
     fs: float = 1000.0
