@@ -21,7 +21,7 @@ needs a Jacobian it is the exact one from CasADi's algorithmic differentiation.
   stage. They are stable on every stiff decaying mode, but a linearly implicit step is not accurate
   on a fast *unstable* mode: the Stribeck break-away of the cylinder (``df_v/dv`` up to
   +2.4e4 1/s, ``h lambda ~ 3`` at 0.125 ms, past the pole ``1/gamma`` of ``R(z)``) costs them
-  10-40 % of range on a valve step from rest (``docs/guides/simulation.md``). Use them on
+  15-40 % of range on a valve step from rest (``docs/guides/simulation.md``). Use them on
   configurations without friction (prescribed motion) or with very fine steps.
 
 The right-hand sides here are autonomous over a step (inputs held), so no time derivative enters.
