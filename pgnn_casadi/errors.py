@@ -18,6 +18,7 @@ from types import ModuleType
 
 __all__ = [
     "ArtefactError",
+    "CertificationFallbackWarning",
     "ConfigurationError",
     "ContractionWarning",
     "ExportError",
@@ -124,6 +125,15 @@ class ContractionWarning(UserWarning):
     """A recurrent feedforward is not certified contractive: its certified bound is >= 1.
 
     Raised by training (the trained model's bound) and by export (the exported model's bound).
+    """
+
+
+class CertificationFallbackWarning(UserWarning):
+    """A trained recurrent model was certified only after its weights on ``u[k-1]`` were scaled down.
+
+    The scaled model is a different function from the trained one and can predict much worse (compare
+    its ``free_run_mse`` in ``metrics.json``); a stronger guard (``ContractionGuard(weight=...)``), a
+    lower ``--contraction-target`` or a physics layer with less weight on ``u[k-1]`` avoids it.
     """
 
 

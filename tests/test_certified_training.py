@@ -7,6 +7,7 @@ reduced model's own equilibrium, and the CLI's artefact against the files it wri
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -305,3 +306,37 @@ def test_ten_training_seeds_are_all_certified(data, rig_layer):
             # holding the validation run's first opening every time)
             assert m.metrics["free_run_mse"] < m.metrics["physics_layer"]["constant_mse"]
     assert max(bounds) < 1.0, bounds
+
+
+def test_identified_layer_leaves_the_network_a_margin(data):
+    """The identified layer's weight on u[k-1] is capped at the guard's 0.9, below the certificate's 0.98."""
+    from pgnn_casadi.learn import ContractionGuard, fit_physical_model
+
+    free = fit_physical_model(data, Ts=TS, contracting=False).spec.theta_phy[4]
+    layer = physics_layer(PhysicsSource.IDENTIFIED, PARAMS, Ts=TS, data=data)
+    assert abs(layer.theta_phy[4]) <= ContractionGuard().target + 1e-12
+    if abs(free) <= ContractionGuard().target:  # the cap is inactive: the plain least-squares fit
+        np.testing.assert_allclose(layer.theta_phy, fit_physical_model(data, Ts=TS, contracting=False).spec.theta_phy)
+
+
+def test_the_certificates_fallback_warns_that_it_changed_the_model():
+    """A network whose slope in u[k-1] is certified only after scaling its weights says so."""
+    from pgnn_casadi.errors import CertificationFallbackWarning
+    from pgnn_casadi.learn import ContractionGuard
+    from pgnn_casadi.learn._train import _certified
+
+    base = _net(5, gain=3.0)
+    assert certify(base, BOX).bound >= CONTRACTION_TARGET  # the premise: not certifiable as trained
+
+    def build(s: float) -> FeedforwardSpec:
+        l1, l2 = base.layers
+        W = l1.W.copy()
+        W[:, 4] *= s
+        return dataclasses.replace(base, layers=(DenseLayer(W, l1.b, l1.activation), l2))
+
+    with pytest.warns(CertificationFallbackWarning, match="scaled by"):
+        spec, cert, s = _certified(build, BOX, ContractionGuard())
+    assert 0.0 <= s < 1.0 and cert.bound < CONTRACTION_TARGET
+    with warnings.catch_warnings():  # and no warning when the model is certified as trained
+        warnings.simplefilter("error", CertificationFallbackWarning)
+        _certified(lambda s: build(0.0), BOX, ContractionGuard())

@@ -151,9 +151,13 @@ def physics_layer(
     if source is PhysicsSource.IDENTIFIED:
         if data is None:
             raise ConfigurationError("an identified physics layer needs the training rows (data=...)")
-        from ._train import fit_physical_model
+        from ._train import ContractionGuard, fit_physical_model
 
-        return PhysicsLayer(source, fit_physical_model(data, Ts=Ts).spec.theta_phy, Ts)
+        # the layer's weight on u[k-1] at most the guard's training target, so that the network on
+        # top of it keeps a margin to the certificate's target (at 0.98 the certificate's fallback
+        # has to remove the network's dependence on u[k-1] altogether)
+        fit = fit_physical_model(data, Ts=Ts, max_u_weight=ContractionGuard().target)
+        return PhysicsLayer(source, fit.spec.theta_phy, Ts)
     if source is PhysicsSource.RIG:
         if scheme is InverseScheme.PAPER:
             raise ConfigurationError(

@@ -32,7 +32,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import torch
 
-from ..errors import ConfigurationError, ContractionWarning, PhysicsLayerWarning
+from ..errors import CertificationFallbackWarning, ConfigurationError, ContractionWarning, PhysicsLayerWarning
 from ..feedforward import (
     BENCHMARK_INPUTS,
     RECURRENT_INPUTS,
@@ -525,7 +525,9 @@ def _certified(
         if floor.bound >= 1.0:
             return spec, cert, 1.0
         zero = build(0.0)
+        _warn_scaled(cert.bound, 0.0)
         return zero, certify(zero, box, target=CONTRACTION_TARGET), 0.0
+    cert_trained = cert.bound
     lo, hi, best = 0.0, 1.0, 0.0
     for _ in range(12):
         mid = 0.5 * (lo + hi)
@@ -535,10 +537,22 @@ def _certified(
             hi = mid
     spec = build(best)
     cert = certify(spec, box, target=CONTRACTION_TARGET)
+    _warn_scaled(cert_trained, best)
     return (
         spec,
         dataclasses.replace(cert, method=cert.method + f"; u[k-1] weights scaled by {best:.4g} to certify"),
         best,
+    )
+
+
+def _warn_scaled(bound: float, scale: float) -> None:
+    warnings.warn(
+        f"the trained model's certified bound {bound:.3g} is not below {CONTRACTION_TARGET:g}: its weights on "
+        f"u[k-1] were scaled by {scale:.3g} to certify it, which changes the model (compare its free_run_mse "
+        "with the physics layer's in metrics.json); a lower --contraction-target or a physics layer with less "
+        "weight on u[k-1] avoids this",
+        CertificationFallbackWarning,
+        stacklevel=4,
     )
 
 
@@ -769,13 +783,17 @@ def train_standalone_nn(
     )
 
 
-def fit_physical_model(data: RegressionData, *, Ts: float, contracting: bool = True) -> TrainedModel:
+def fit_physical_model(
+    data: RegressionData, *, Ts: float, contracting: bool = True, max_u_weight: float = CONTRACTION_TARGET
+) -> TrainedModel:
     """theta_phy by linear least squares on the training rows (Table 6's "Physical Model (ID)").
 
     With ``contracting`` (the default) the weight on ``u[k-1]`` is constrained to
-    ``|theta[u]| <= CONTRACTION_TARGET``: when the unconstrained solution exceeds it, the weight is
-    fixed at the bound and the other coefficients refitted (the constrained optimum of a one-variable
-    bound). The model's output is clipped to its box's ``u`` range.
+    ``|theta[u]| <= max_u_weight`` (default ``CONTRACTION_TARGET``): when the unconstrained solution
+    exceeds it, the weight is fixed at the bound and the other coefficients refitted (the constrained
+    optimum of a one-variable bound). The model's output is clipped to its box's ``u`` range. As the
+    physics layer of a PGNN (``PhysicsSource.IDENTIFIED``) the bound is the guard's training target
+    (0.9): a layer at the certificate's 0.98 leaves the network no slope of its own to certify.
     """
     t0 = time.perf_counter()
     A = data.phi[data.train]
@@ -786,14 +804,14 @@ def fit_physical_model(data: RegressionData, *, Ts: float, contracting: bool = T
     theta, *_ = np.linalg.lstsq(A / col, y, rcond=None)
     theta = theta / col
     method = "linear least squares"
-    if contracting and abs(theta[4]) > CONTRACTION_TARGET:
-        fixed = math.copysign(CONTRACTION_TARGET, float(theta[4]))
+    if contracting and abs(theta[4]) > max_u_weight:
+        fixed = math.copysign(max_u_weight, float(theta[4]))
         keep = [0, 1, 2, 3, 5]
         rest, *_ = np.linalg.lstsq(A[:, keep] / col[keep], y - fixed * A[:, 4], rcond=None)
         theta = np.zeros(6)
         theta[keep] = rest / col[keep]
         theta[4] = fixed
-        method += f" with |theta[u]| <= {CONTRACTION_TARGET:g} (active)"
+        method += f" with |theta[u]| <= {max_u_weight:g} (active)"
     box = _box(data)
     spec = FeedforwardSpec.physical(theta, Ts=Ts, u_min=box.u[0], u_max=box.u[1])
     cert = certify(spec, box, target=CONTRACTION_TARGET)
