@@ -335,7 +335,7 @@ def test_the_certificates_fallback_warns_that_it_changed_the_model():
         return dataclasses.replace(base, layers=(DenseLayer(W, l1.b, l1.activation), l2))
 
     with pytest.warns(CertificationFallbackWarning, match="scaled by"):
-        spec, cert, s = _certified(build, BOX, ContractionGuard())
+        _spec, cert, s = _certified(build, BOX, ContractionGuard())
     assert 0.0 <= s < 1.0 and cert.bound < CONTRACTION_TARGET
     with warnings.catch_warnings():  # and no warning when the model is certified as trained
         warnings.simplefilter("error", CertificationFallbackWarning)
