@@ -5,7 +5,7 @@ them into ``docs/``; :func:`on_files` adds their files:
 
 * ``notebooks/*.ipynb`` as ``notebooks/...``: mkdocs-jupyter renders them with ``execute: false``
   (they are committed without outputs; ``tests/test_notebooks.py`` executes them);
-* ``results/REPORT.md`` and the figures beside it as ``results/...``: the report of the committed
+* ``results/REPORT.md`` and the figures beside and below it (``ideal/``) as ``results/...``: the report of the committed
   ``pgnn-fit reproduce`` run, which the guides quote.
 """
 
@@ -24,7 +24,7 @@ def _outside_files() -> list[Path]:
     return [
         *sorted((ROOT / "notebooks").glob("*.ipynb")),
         ROOT / "results" / "REPORT.md",
-        *sorted((ROOT / "results").glob("*.png")),
+        *sorted(p for p in (ROOT / "results").rglob("*.png") if "artefacts" not in p.parts),
     ]
 
 
