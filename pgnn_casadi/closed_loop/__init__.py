@@ -1,6 +1,6 @@
 """The closed loop (Sec. 3.2): PI + feedforward force controller on the virtual rig, the
 experiments 3.2.1 and 3.2.2, and the studies over seeds, out-of-distribution conditions and perturbed
-plants.
+plants; the mill's entrance cycle (Sec. 2.3, Fig. 7): sequencer, loops and scores.
 """
 
 from ._controller import DEFAULT_SPEED_FILTER, LOG_NAMES, REFERENCE_NAMES, FeedforwardFeed, ForceController
@@ -21,6 +21,17 @@ from ._experiments import (
     write_experiment,
 )
 from ._floor import FeedforwardFloor, feedforward_floor
+from ._mill import (
+    MILL_CYCLE_COLUMNS,
+    MillCycleScores,
+    MillRun,
+    MillScoring,
+    MillStudy,
+    mill_study,
+    run_mill_cycle,
+    write_mill_table,
+)
+from ._sequencer import MILL_LOG_NAMES, CylinderMode, MillCycle, MillLoops, MillSequencer, Phase
 from ._studies import (
     OOD_FORCE_RANGES,
     OOD_SPEEDS,
@@ -37,6 +48,20 @@ from ._studies import (
 )
 
 __all__ = [
+    "MILL_CYCLE_COLUMNS",
+    "MILL_LOG_NAMES",
+    "CylinderMode",
+    "MillCycle",
+    "MillCycleScores",
+    "MillLoops",
+    "MillRun",
+    "MillScoring",
+    "MillSequencer",
+    "MillStudy",
+    "Phase",
+    "mill_study",
+    "run_mill_cycle",
+    "write_mill_table",
     "FeedforwardFloor",
     "feedforward_floor",
     "DEFAULT_SPEED_FILTER",

@@ -19,6 +19,7 @@ from ._configs import (
     VelocityLoop,
     make_configuration,
 )
+from ._mill import MILL_NAMES, MillEntrance, MillParameters, load_mill
 from ._model import (
     MODEL_PARAMETERS,
     ModelOptions,
@@ -53,6 +54,10 @@ from ._units import DIMENSIONS, format_quantity, parse_quantity, registry, to_un
 from ._valve import BAR, LPM, PAPER_VALVE_CSV, ValveCharacteristic, ValveLaw, paper_valve, signed_sqrt
 
 __all__ = [
+    "MILL_NAMES",
+    "MillEntrance",
+    "MillParameters",
+    "load_mill",
     "Supply",
     "ValveEffects",
     "BAR",

@@ -71,12 +71,14 @@ __all__ = [
 
 
 class ConfigKind(enum.Enum):
-    """The four plant configurations."""
+    """The plant configurations (``MILL`` is built by :class:`~pgnn_casadi.plant.MillEntrance` from
+    :class:`~pgnn_casadi.plant.MillParameters`, not by :func:`make_configuration`)."""
 
     FREE = "free"
     PROCESS = "process"
     RIG = "rig"
     PRESCRIBED = "prescribed"
+    MILL = "mill"  #: the mill's entrance device (two cylinders, grippers, billet): ``MillEntrance``
 
 
 class SpoolOrder(enum.Enum):
@@ -587,6 +589,11 @@ def make_configuration(
         raise ConfigurationError(
             f"unknown configuration {kind!r}; choose one of {', '.join(c.value for c in ConfigKind)}"
         ) from None
+    if k is ConfigKind.MILL:
+        raise ConfigurationError(
+            "the mill configuration needs the mill's parameters: use MillEntrance(load_mill('mill')) "
+            "(pgnn_casadi.plant), not make_configuration"
+        )
     cls = {
         ConfigKind.FREE: FreeCylinder,
         ConfigKind.PROCESS: Process,

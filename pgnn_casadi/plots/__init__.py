@@ -3,7 +3,8 @@
 Every function takes finished values (trajectories, fit results, ...) and a target path, writes one
 small PNG and returns the path; none of them computes anything the stages do not already hand over.
 Modules: :mod:`~pgnn_casadi.plots.model`, :mod:`~pgnn_casadi.plots.identify`,
-:mod:`~pgnn_casadi.plots.reduce`, :mod:`~pgnn_casadi.plots.learn`, :mod:`~pgnn_casadi.plots.closed_loop`.
+:mod:`~pgnn_casadi.plots.reduce`, :mod:`~pgnn_casadi.plots.learn`, :mod:`~pgnn_casadi.plots.closed_loop`,
+:mod:`~pgnn_casadi.plots.mill`.
 """
 
 from __future__ import annotations
@@ -30,10 +31,13 @@ from .learn import (
     plot_model_comparison,
     plot_pgnn_dataset,
 )
+from .mill import plot_mill_cycle, plot_mill_handover
 from .model import plot_process_force_tracking, plot_step_responses, plot_trajectory
 from .reduce import FIG5_NAME, PAPER_FORCE_ERRORS, Fig5Result, fig5_analogue, plot_step_comparison
 
 __all__ = [
+    "plot_mill_cycle",
+    "plot_mill_handover",
     "FIG5_NAME",
     "PAPER_FORCE_ERRORS",
     "Fig5Result",
