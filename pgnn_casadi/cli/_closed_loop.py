@@ -46,10 +46,15 @@ def register(sub: argparse._SubParsersAction) -> None:
             "controller (<controller>.csv), ise.json (ISE = integral of (F_ref - F)^2 dt over the "
             "experiment's window, in kN^2 s, with the paper's values beside) and figures. "
             "EXPERIMENT: constant-force (Sec. 3.2.1: 1000 N while cylinder 2 steps 0 -> 20 mm/s) or "
-            "force-ramps (Sec. 3.2.2: random ramps 1-5 kN at 40 mm/s); 3.2.1 / 3.2.2 also work."
+            "force-ramps (Sec. 3.2.2: random ramps 1-5 kN at 40 mm/s); 3.2.1 / 3.2.2 also work. "
+            "mill-cycle: the mill's entrance device (Sec. 2.3, Fig. 7: two cylinders handing a 5 kN push "
+            "over, force/velocity/position modes, feedforward in force mode only) for --cycles handovers; "
+            "writes mill_cycles.csv (scores per cycle), mill_cycle.json and the Fig. 7 analogue."
         ),
     )
-    p.add_argument("experiment", metavar="EXPERIMENT", help="constant-force | force-ramps (or 3.2.1 | 3.2.2)")
+    p.add_argument(
+        "experiment", metavar="EXPERIMENT", help="constant-force | force-ramps (or 3.2.1 | 3.2.2) | mill-cycle"
+    )
     p.add_argument(
         "--ff",
         action="append",
@@ -132,6 +137,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--jit", action="store_true", help="compile the closed loop with the C compiler (faster for long runs)"
     )
+    p.add_argument(
+        "--cycles", type=int, default=10, metavar="N", help="mill-cycle: handovers simulated and scored (default 10)"
+    )
+    p.add_argument(
+        "--mill",
+        default="mill",
+        metavar="FILE",
+        help="mill-cycle: mill parameter TOML (a parameter file with a [mill] section) or the built-in mill "
+        "(default: mill); --draws N runs the noise seeds NOISE_SEED..NOISE_SEED+N-1",
+    )
     p.set_defaults(handler=_run)
 
 
@@ -167,6 +182,10 @@ def _run(args: argparse.Namespace) -> int:
     from ..plant import load_parameters
     from ..plots.closed_loop import plot_experiment
 
+    if args.experiment == "mill-cycle":
+        from ._mill import run_mill
+
+        return run_mill(args)
     for opt in ("seed", "noise_seed", "draws"):
         if getattr(args, opt) is not None and getattr(args, opt) < 0:
             raise ConfigurationError(f"--{opt.replace('_', '-')} {getattr(args, opt)}: give a non-negative integer")

@@ -23,6 +23,7 @@ from ._experiments import (
 from ._floor import FeedforwardFloor, feedforward_floor
 from ._mill import (
     MILL_CYCLE_COLUMNS,
+    MILL_MAX_STEP,
     MillCycleScores,
     MillRun,
     MillScoring,
@@ -49,6 +50,7 @@ from ._studies import (
 
 __all__ = [
     "MILL_CYCLE_COLUMNS",
+    "MILL_MAX_STEP",
     "MILL_LOG_NAMES",
     "CylinderMode",
     "MillCycle",

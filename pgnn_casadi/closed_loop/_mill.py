@@ -54,6 +54,7 @@ from ._sequencer import MILL_LOG_NAMES, MillCycle, MillLoops, MillSequencer, Pha
 
 __all__ = [
     "MILL_CYCLE_COLUMNS",
+    "MILL_MAX_STEP",
     "MillCycleScores",
     "MillRun",
     "MillScoring",
@@ -62,6 +63,11 @@ __all__ = [
     "run_mill_cycle",
     "write_mill_table",
 ]
+
+#: RK4 step (s) of the mill's runs unless settings are given: twice the rig's default. On ten cycles with
+#: the PI alone every headline score is within 2 % of the 0.125 ms step (less than the spread over
+#: noise seeds), at twice the speed (``docs/guides/mill-cycle.md``, "Timings").
+MILL_MAX_STEP = 2.5e-4
 
 #: Columns of the per-cycle table (``docs/formats/mill-cycle-table.md``).
 MILL_CYCLE_COLUMNS: tuple[str, ...] = (
@@ -402,7 +408,8 @@ def run_mill_cycle(
         Seed of the sensor noise (``None``: none).
     settings
         Simulation settings (default: the rig's sensor rate, 1 kHz on the realistic rig, 250 Hz on the
-        ideal; no JIT: give ``SimulationSettings(jit=True)`` for long runs).
+        ideal, RK4 step :data:`MILL_MAX_STEP`; no JIT: give ``SimulationSettings(jit=True, max_step=MILL_MAX_STEP)``
+        for long runs).
 
     Raises
     ------
@@ -425,7 +432,7 @@ def _loop(
     settings: SimulationSettings | None,
     F_des: float,
 ) -> _MillLoop:
-    settings = rig.settings(settings or SimulationSettings(fs=1.0 / loops.Ts))
+    settings = rig.settings(settings or SimulationSettings(fs=1.0 / loops.Ts, max_step=MILL_MAX_STEP))
     cycle.check_stroke(mill.cylinder.stroke, mill.push_speed(F_des))
     seq = MillSequencer(A_bar=mill.cylinder.A_bar, feedforward=feedforward, cycle=cycle, loops=loops)
     return _MillLoop(mill, rig, seq, settings)

@@ -31,9 +31,11 @@ anti-windup and a rate limit ``du_max`` on the valve command:
 * force: the PI of Fig. 8 (:data:`~pgnn_casadi.sim.FORCE_PI_GAINS`) plus the feedforward, which acts
   in force mode only;
 * velocity: a PI on the encoder's speed (difference of the quantised position over one period)
-  towards a demand limited in acceleration (``accel``);
-* position: a P loop giving the velocity demand ``kp_x (x_start - x)`` limited to ``v_return``,
-  cascaded onto the velocity PI.
+  towards a demand limited in acceleration (``accel``), plus a static velocity feedforward
+  ``kv v_dem`` (the opening per speed of a free cylinder), so the integrator only corrects;
+* position: a P loop giving the velocity demand ``kp_x (x_start - x)``, limited to ``v_return`` and
+  to the braking curve ``sqrt(2 accel |x_start - x|)`` (so that the acceleration-limited demand can
+  stop at the target), cascaded onto the velocity loop.
 
 Bumpless transfer: when a cylinder enters force mode, or velocity/position mode from force mode,
 the new loop's integrator is preloaded so that its output equals the command of the period before
@@ -221,6 +223,9 @@ class MillLoops:
     velocity
         Velocity PI on the encoder's speed (% per m/s, % per m): ``kp`` 100 gives 4 % for a 40 mm/s
         error, integral time 0.1 s; about 2.5 times the rig's soft cylinder-2 loop, on half its mass.
+    kv
+        Velocity feedforward (% per m/s): about the opening per speed of the free cylinder on the
+        shipped valve (9 % for 45 mm/s).
     kp_x
         Position loop gain (1/s): the velocity demand per metre of position error.
     du_max
@@ -231,6 +236,7 @@ class MillLoops:
 
     force: PIGains = FORCE_PI_GAINS
     velocity: PIGains = PIGains(kp=100.0, ki=1000.0, Ts=FORCE_PI_GAINS.Ts)
+    kv: float = 200.0
     kp_x: float = 5.0
     du_max: float = 2.5
     encoder_step: float = 5.0e-6
@@ -242,8 +248,8 @@ class MillLoops:
             raise ConfigurationError(
                 "MillLoops: bumpless transfer preloads the integrators, so both ki must be positive"
             )
-        if not (self.kp_x > 0 and self.du_max > 0 and self.encoder_step >= 0):
-            raise ConfigurationError("MillLoops: kp_x and du_max must be positive, encoder_step >= 0")
+        if not (self.kp_x > 0 and self.du_max > 0 and self.encoder_step >= 0 and self.kv >= 0):
+            raise ConfigurationError("MillLoops: kp_x and du_max must be positive, kv and encoder_step >= 0")
 
     @property
     def Ts(self) -> float:
@@ -506,14 +512,15 @@ class MillSequencer:
             # velocity PI (velocity and position mode), demand limited in acceleration
             gV = lp.velocity
             x_target_err = cy.x_start - xq[j]
+            v_brake = ca.fmin(cy.v_return, ca.sqrt(2.0 * cy.accel * ca.fabs(x_target_err)))
             v_target = ca.if_else(
-                mode == CylinderMode.POSITION.value, _clip(lp.kp_x * x_target_err, -cy.v_return, cy.v_return), v_L_now
+                mode == CylinderMode.POSITION.value, _clip(lp.kp_x * x_target_err, -v_brake, v_brake), v_L_now
             )
             v_dem_use = ca.if_else(enter_V, vm[j], v_dem)
             v_dem_new = v_dem_use + _clip(v_target - v_dem_use, -cy.accel * Ts, cy.accel * Ts)
             e_v = v_dem_new - vm[j]
-            I_v_use = ca.if_else(enter_V, (u_prev - gV.kp * e_v) / gV.ki, I_v)
-            lin_V = gV.kp * e_v + gV.ki * I_v_use
+            I_v_use = ca.if_else(enter_V, (u_prev - gV.kp * e_v - lp.kv * v_dem_new) / gV.ki, I_v)
+            lin_V = gV.kp * e_v + gV.ki * I_v_use + lp.kv * v_dem_new
             lin = ca.if_else(force, lin_F, lin_V)
             e = ca.if_else(force, e_F, e_v)
             u_sat = _clip(lin, gF.u_min, gF.u_max)

@@ -27,21 +27,21 @@ The parameter file of the mill is a parameter file of the cylinder (``docs/forma
 with one more section ``[mill]``; the built-in ``mill`` preset is Tables 1-3's cylinder::
 
     base = "paper"
-    F_yield = "3000 N"        # the billet's yield threshold (Eq. 11)
+    F_yield = "1500 N"        # the billet's yield threshold (Eq. 11)
     [mill]
-    m_billet = "65 kg"        # the billet's share of the moving mass
+    m_billet = "140 kg"       # the billet's share of the moving mass
     tau_grip = "5 ms"         # compliance of a closed gripper
 
 Examples
 --------
 >>> mp = load_mill("mill")
 >>> mp.m_billet, mp.cylinder.F_yield
-(65.0, 3000.0)
+(140.0, 1500.0)
 >>> cfg = MillEntrance(mp)
 >>> cfg.input_names
 ('u', 'u2', 'g1', 'g2')
 >>> round(mp.push_speed(5000.0) * 1e3, 1)  # steady billet speed at 5 kN pushing, mm/s
-40.5
+40.3
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ class MillParameters:
     """
 
     cylinder: ParameterSet
-    m_billet: float = 65.0
+    m_billet: float = 140.0
     tau_grip: float = 0.005
     name: str = ""
     source: str = ""
