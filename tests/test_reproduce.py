@@ -76,8 +76,14 @@ def test_summary_has_every_documented_key(summary: dict):
         "datasets",
         "training",
         "closed_loop",
+        "mill_cycle",
         "export",
     }
+    # issue 18: the mill's entrance cycle, per controller
+    mc = summary["mill_cycle"]
+    assert mc["cycles"] >= 1
+    for k in ("ise", "max_force_error_N", "handover_ripple_N", "speed_dip_mm_s"):
+        assert set(mc[k]) == {"pi", "benchmark_nn", "pgnn"}
     assert {"pgnn_casadi", "casadi", "torch", "numpy"} <= set(summary["versions"])
 
 

@@ -1,9 +1,9 @@
 """The whole paper on the virtual rig: ``pgnn-fit reproduce``.
 
 :func:`reproduce` runs the stages in order (model, identification, reduction, data sets, training,
-closed loop, export) and writes figures, tables, ``REPORT.md`` and ``summary.json``. Each stage is a
-function of the earlier stages' results and returns a frozen, typed value (:class:`StageResult` and
-its subclasses), so a stage can be rerun on its own in a notebook.
+closed loop, the mill's entrance cycle, export) and writes figures, tables, ``REPORT.md`` and
+``summary.json``. Each stage is a function of the earlier stages' results and returns a frozen, typed
+value (:class:`StageResult` and its subclasses), so a stage can be rerun on its own in a notebook.
 """
 
 from ._report import in_subdirectory, paper_vs_ours, reproduction_report, side_by_side

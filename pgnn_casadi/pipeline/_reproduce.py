@@ -27,6 +27,7 @@ from .. import __version__
 from ..files import OutputDir
 from ..plant import paper_parameters
 from ..sim import RigPreset, VirtualRig
+from ._mill_stage import mill_stage
 from ._report import in_subdirectory, paper_vs_ours, reproduction_report, side_by_side
 from ._stages import (
     SPEED_FILTER_SWEEP,
@@ -80,6 +81,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("datasets", "training data on both rigs (Figs. 12-15, Table 4)"),
     Stage("training", "PGNN, standalone NN, benchmark NN, LS physical model on both rigs (Figs. 11, 16-18, Table 6)"),
     Stage("closed_loop", "closed-loop 3.2.1 / 3.2.2, OOD, Monte Carlo on both rigs (Figs. 19-23)"),
+    Stage("mill_cycle", "the mill's entrance cycle: two cylinders handing the push over (Fig. 7), per cycle"),
     Stage("export", "PLC code for the PGNN: C, ST, SCL, PLCopen XML, ONNX, verified"),
 )
 
@@ -132,6 +134,7 @@ def reproduce(
             "closed_loop",
             lambda: {k: closed_loop_stage(runs[k], data[k], train[k], studies=k is RigPreset.REALISTIC) for k in runs},
         )
+        mill = timed("mill_cycle", lambda: mill_stage(run, train[RigPreset.REALISTIC]))
         code = timed("export", lambda: export_stage(run, train[RigPreset.REALISTIC]))
         real, ideal = RigPreset.REALISTIC, RigPreset.IDEAL
         summary: dict[str, Any] = {
@@ -142,6 +145,7 @@ def reproduce(
             "datasets": data[real].summary,
             "training": train[real].summary,
             "closed_loop": loop[real].summary,
+            "mill_cycle": mill.summary,
             "export": code.summary,
             "ideal_preset": {
                 "rig": {"preset": ideal.value, "effects": rigs[ideal].effects()},
@@ -180,7 +184,7 @@ def reproduce(
         report = reproduction_report(
             header,
             [*table, *side],
-            (model, ident[real], red, data[real], train[real], loop[real], code),
+            (model, ident[real], red, data[real], train[real], loop[real], mill, code),
             appendix=("# The ideal preset, in detail", "", *[line for s in ideal_detail for line in s.report]),
         )
         (run.out / "REPORT.md").write_text(report, encoding="utf-8")
