@@ -86,6 +86,7 @@ nav:
       - The feedforward value: guides/feedforward.md
       - Learning the feedforward: guides/learning.md
       - Closed loop: guides/closed-loop.md
+      - The mill's entrance cycle: guides/mill-cycle.md
       - PLC code: guides/plc-code.md
       - Reproducing the paper: guides/reproduce.md
   - File formats:
@@ -98,6 +99,7 @@ nav:
       - Training data: formats/training-data.md
       - Model directory: formats/model-directory.md
       - Closed-loop run: formats/closed-loop-run.md
+      - Mill-cycle table: formats/mill-cycle-table.md
       - Export directory: formats/export-directory.md
   - Notebooks:
       - notebooks/01_identification.ipynb
