@@ -71,8 +71,9 @@ __all__ = [
 
 
 class ConfigKind(enum.Enum):
-    """The plant configurations (``MILL`` is built by :class:`~pgnn_casadi.plant.MillEntrance` from
-    :class:`~pgnn_casadi.plant.MillParameters`, not by :func:`make_configuration`)."""
+    """The plant configurations (``MILL``: :class:`~pgnn_casadi.plant.MillEntrance`; from
+    :func:`make_configuration` with the default billet and grippers of
+    :class:`~pgnn_casadi.plant.MillParameters`)."""
 
     FREE = "free"
     PROCESS = "process"
@@ -575,7 +576,7 @@ def make_configuration(
     options: ModelOptions | None = None,
     spool: SpoolDynamics | None = None,
 ) -> Configuration:
-    """Build a configuration by kind (``"free"``, ``"process"``, ``"rig"``, ``"prescribed"``).
+    """Build a configuration by kind (``"free"``, ``"process"``, ``"rig"``, ``"prescribed"``, ``"mill"``).
 
     Examples
     --------
@@ -589,11 +590,10 @@ def make_configuration(
         raise ConfigurationError(
             f"unknown configuration {kind!r}; choose one of {', '.join(c.value for c in ConfigKind)}"
         ) from None
-    if k is ConfigKind.MILL:
-        raise ConfigurationError(
-            "the mill configuration needs the mill's parameters: use MillEntrance(load_mill('mill')) "
-            "(pgnn_casadi.plant), not make_configuration"
-        )
+    if k is ConfigKind.MILL:  # both cylinders of ``params``, the default billet and grippers
+        from ._mill import MillEntrance, MillParameters
+
+        return MillEntrance(MillParameters(params), options=options, spool=spool)
     cls = {
         ConfigKind.FREE: FreeCylinder,
         ConfigKind.PROCESS: Process,
