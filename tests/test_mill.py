@@ -200,3 +200,12 @@ def test_cli_mill_cycle_writes_the_table_and_the_figures(tmp_path: Path, capsys:
     }
     assert "| PI |" in capsys.readouterr().out
     assert main(["closed-loop", "mill-cycle", "--cycles", "2", "--out", str(out)]) == 2  # exists: --force needed
+
+
+def test_the_ideal_rig_runs_too():
+    """White position noise (ideal preset): the sequencer compares low-passed speeds, so it still matches."""
+    from pgnn_casadi.sim import VirtualRig
+
+    mill = load_mill("mill")
+    run = run_mill_cycle(mill, cycles=1, rig=VirtualRig.ideal(mill.cylinder))
+    assert run.band_ok and run.cycles[0].switch_jump_unlimited_pct <= run.rate_limit

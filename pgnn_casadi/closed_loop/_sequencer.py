@@ -13,6 +13,9 @@ The cycle (:class:`Phase`), with ``L`` the leading cylinder (pushing) and ``O`` 
    ``x_start`` (within ``x_tol`` and ``v_tol``) ->
 2. ``APPROACH``: ``O`` in velocity mode, its demand rising at ``accel`` to ``L``'s measured speed
    (the billet's). Once the two speeds agree within ``v_tol`` for ``t_match`` ->
+
+   (the speeds the sequencer compares and the approach follows are the encoder speeds through a
+   low-pass of ``speed_filter``, 20 ms)
 3. ``GRIP``: ``O``'s gripper closes (``t_grip``), ``O`` still in velocity mode; the force ``O``
    now puts on the billet (its measured force, what it needs to overcome its own friction) is taken
    off ``L``'s set-point, ``F_L,ref = F_des - F_O``; then ->
@@ -55,7 +58,7 @@ Examples
 --------
 >>> seq = MillSequencer(A_bar=936.5e-6)
 >>> seq.function()
-Function(mill_controller:(y[4],r[2],c[18])->(u[4],c_next[18],log[15]) SXFunction)
+Function(mill_controller:(y[4],r[2],c[20])->(u[4],c_next[20],log[15]) SXFunction)
 >>> [m.name for m in seq.cylinder_modes(Phase.OVERLAP)]
 ['FORCE', 'FORCE']
 >>> MillCycle().ramp(0.3)  # share of the ramp done 0.3 s into a 0.6 s overlap
@@ -161,6 +164,10 @@ class MillCycle:
         Opening time of the leader's gripper, at 0 N (s).
     accel
         Acceleration limit of the velocity demand (m/s^2).
+    speed_filter
+        Time constant (s) of the first-order low-pass on the encoder speeds the sequencer compares
+        (standing at ``x_start``, the speed match) and the approach follows; the loops feed back
+        the raw speed.
     v_return
         Speed limit of the return in position mode (m/s).
     """
@@ -176,13 +183,14 @@ class MillCycle:
     t_wait: float = 0.5
     t_release: float = 0.1
     accel: float = 0.5
+    speed_filter: float = 0.02
     v_return: float = 0.12
 
     def __post_init__(self) -> None:
         for n in ("x_tol", "v_tol", "t_grip", "t_overlap", "F_release", "t_release", "accel", "v_return"):
             if not getattr(self, n) > 0:
                 raise ConfigurationError(f"MillCycle.{n} = {getattr(self, n)!r}: give a positive value")
-        for n in ("t_match", "t_wait"):
+        for n in ("t_match", "t_wait", "speed_filter"):
             if getattr(self, n) < 0:
                 raise ConfigurationError(f"MillCycle.{n} = {getattr(self, n)!r} s: give a value >= 0")
         if not self.x_start < self.x_handover:
@@ -342,7 +350,7 @@ class MillSequencer:
     def state_names(self) -> tuple[str, ...]:
         """Controller state: the sequencer, then per cylinder its loops and its feedforward copy."""
         cyl = ("mode", "u_prev", "I_F", "I_v", "v_dem", "x_prev")
-        names = ["phase", "lead", "t_phase", "t_match", "cycle", "F_start"]
+        names = ["phase", "lead", "t_phase", "t_match", "cycle", "F_start", "v_seq1", "v_seq2"]
         for j in ("1", "2"):
             names += [n + j for n in cyl] + [n + j for n in self._ff_names()]
         return tuple(names)
@@ -393,7 +401,7 @@ class MillSequencer:
         r = ca.SX.sym("r", 2)
         c = ca.SX.sym("c", nc)
         phase, lead, t_phase, t_match, count, F_start = (c[i] for i in range(6))
-        off = [6, 6 + 6 + nf]
+        off = [8, 8 + 6 + nf]
         step = lp.encoder_step
 
         def quant(v: ca.SX) -> ca.SX:
@@ -402,10 +410,12 @@ class MillSequencer:
         F = [y[0], y[2]]
         xq = [quant(y[1]), quant(y[3])]
         vm = [(xq[j] - c[off[j] + 5]) / Ts for j in range(2)]
+        a_f = Ts / (cy.speed_filter + Ts)
+        vs = [c[6 + j] + a_f * (vm[j] - c[6 + j]) for j in range(2)]  # the speeds the sequencer compares
         # ---------------------------------------------------------------- sequencer transitions
         x_L, x_O = _sel(lead, xq[0], xq[1]), _sel(lead, xq[1], xq[0])
         F_L, F_O = _sel(lead, F[0], F[1]), _sel(lead, F[1], F[0])
-        v_L, v_O = _sel(lead, vm[0], vm[1]), _sel(lead, vm[1], vm[0])
+        v_L, v_O = _sel(lead, vs[0], vs[1]), _sel(lead, vs[1], vs[0])
         t = t_phase + Ts
         at_start = ca.logic_and(ca.fabs(x_O - cy.x_start) <= cy.x_tol, ca.fabs(v_O) <= cy.v_tol)
         go_approach = ca.logic_and(x_L >= cy.x_handover, at_start)
@@ -468,7 +478,7 @@ class MillSequencer:
         )
         g_lead = ca.if_else(is_ph[Phase.RELEASE], 0.0, 1.0)
         g_oth = ca.if_else(ca.logic_or(is_ph[Phase.PUSH], is_ph[Phase.APPROACH]), 0.0, 1.0)
-        v_L_now = _sel(lead_n, vm[0], vm[1])  # the (new) leader's speed: the billet's
+        v_L_now = _sel(lead_n, vs[0], vs[1])  # the (new) leader's speed: the billet's
         # ---------------------------------------------------------------- the two cylinders
         u_out, g_out, c_next, logs = [], [], [], {}
         for j in range(2):
@@ -548,7 +558,7 @@ class MillSequencer:
                 }
             )
         logs.update({"phase": ph, "lead": lead_n, "cycle": count_n})
-        c_out = ca.vertcat(ph, lead_n, tp, t_match_next, count_n, F_start_n, *c_next)
+        c_out = ca.vertcat(ph, lead_n, tp, t_match_next, count_n, F_start_n, vs[0], vs[1], *c_next)
         log = ca.vertcat(*[logs[n] for n in MILL_LOG_NAMES])
         return ca.Function(
             "mill_controller",
