@@ -13,9 +13,6 @@ The cycle (:class:`Phase`), with ``L`` the leading cylinder (pushing) and ``O`` 
    ``x_start`` (within ``x_tol`` and ``v_tol``) ->
 2. ``APPROACH``: ``O`` in velocity mode, its demand rising at ``accel`` to ``L``'s measured speed
    (the billet's). Once the two speeds agree within ``v_tol`` for ``t_match`` ->
-
-   (the speeds the sequencer compares and the approach follows are the encoder speeds through a
-   low-pass of ``speed_filter``, 20 ms)
 3. ``GRIP``: ``O``'s gripper closes (``t_grip``), ``O`` still in velocity mode; the force ``O``
    now puts on the billet (its measured force, what it needs to overcome its own friction) is taken
    off ``L``'s set-point, ``F_L,ref = F_des - F_O``; then ->
@@ -27,6 +24,9 @@ The cycle (:class:`Phase`), with ``L`` the leading cylinder (pushing) and ``O`` 
 5. ``RELEASE``: ``L``'s gripper opens with ``L`` in force mode at 0 N (``t_release``); then the
    roles swap (``O`` leads), the cycle counter counts one, and the old leader returns to ``x_start``
    in position mode (phase ``PUSH`` again).
+
+The speeds the sequencer compares, and the one the approach follows, are the encoder speeds through
+a low-pass of ``speed_filter`` (20 ms); the loops feed back the raw encoder speed.
 
 Loops (:class:`MillLoops`), one set per cylinder, all with saturation to the valve range, clamping
 anti-windup and a rate limit ``du_max`` on the valve command:
