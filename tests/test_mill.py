@@ -209,3 +209,11 @@ def test_the_ideal_rig_runs_too():
     mill = load_mill("mill")
     run = run_mill_cycle(mill, cycles=1, rig=VirtualRig.ideal(mill.cylinder))
     assert run.band_ok and run.cycles[0].switch_jump_unlimited_pct <= run.rate_limit
+
+
+def test_a_misspelt_experiment_lists_the_mill_cycle_too(capsys: pytest.CaptureFixture) -> None:
+    from pgnn_casadi.cli import main
+
+    assert main(["closed-loop", "mill-cyc", "--out", "never"]) != 0
+    err = capsys.readouterr().err
+    assert "unknown experiment 'mill-cyc'" in err and "mill-cycle" in err and "Traceback" not in err

@@ -175,7 +175,7 @@ def _experiment(args: argparse.Namespace) -> ConstantForceSpeedSteps | RandomFor
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..closed_loop import write_experiment
+    from ..closed_loop import ExperimentKind, write_experiment
     from ..errors import ConfigurationError
     from ..files import OutputDir
     from ..learn import load_model
@@ -186,6 +186,13 @@ def _run(args: argparse.Namespace) -> int:
         from ._mill import run_mill
 
         return run_mill(args)
+    try:
+        ExperimentKind.parse(args.experiment)
+    except ConfigurationError:
+        raise ConfigurationError(
+            f"unknown experiment {args.experiment!r}; choose one of constant-force (3.2.1), force-ramps (3.2.2), "
+            "mill-cycle"
+        ) from None
     for opt in ("seed", "noise_seed", "draws"):
         if getattr(args, opt) is not None and getattr(args, opt) < 0:
             raise ConfigurationError(f"--{opt.replace('_', '-')} {getattr(args, opt)}: give a non-negative integer")
