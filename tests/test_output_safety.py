@@ -279,7 +279,13 @@ def test_no_jit_temporaries_in_the_working_directory(work: Path) -> None:
 
 
 def test_interrupt_prints_no_traceback(work: Path) -> None:
-    for delay in (0.05, 0.3, 1.5):
+    # from the end of start-up on: before pgnn-fit's code runs, Python's own start-up (site, the
+    # editable finder) and the import of the command line print their traceback themselves; that
+    # window (about 50 ms idle) grows with the machine's load, so it is measured here, in this run
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-c", "import pgnn_casadi.cli"], cwd=work, check=True)
+    startup = time.monotonic() - t0
+    for delay in (startup + 0.05, startup + 0.3, startup + 1.5):
         p = start(_identify("fit_int", "--force"), work)
         time.sleep(delay)
         p.send_signal(signal.SIGINT)

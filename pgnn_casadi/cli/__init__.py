@@ -64,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Errors of the toolkit (:class:`~pgnn_casadi.errors.PgnnError`) print ``pgnn-fit: error: ...`` and
     return 2; an operating-system error (disk full, permission denied) prints its message and returns
-    1; Ctrl-C at any moment prints ``pgnn-fit: interrupted`` and returns 130. No traceback reaches the
+    1; Ctrl-C at any moment after start-up prints ``pgnn-fit: interrupted`` and returns 130. No traceback reaches the
     user, and an interrupted command leaves its ``--out`` as it was (:class:`~pgnn_casadi.files.OutputDir`).
     """
     try:
