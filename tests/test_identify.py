@@ -320,7 +320,8 @@ def test_cli_writes_contract_outputs(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "iter" in cap.err and "cost" in cap.err  # progress while it runs
     doc = json.loads((out / "params.json").read_text())
-    assert set(doc) == {
+    assert {"intervals_known", "start", "prefit"} <= set(doc)  # extensions of issue 13
+    assert set(doc) - {"intervals_known", "start", "prefit"} == {
         "estimates",
         "units",
         "std_error",
@@ -485,11 +486,15 @@ def test_a_start_on_a_kink_is_not_reported_as_converged():
         ("sigma", "F_c0"),
         exps,
         initial={"sigma": 1500.0, "F_c0": 0.0},
-        options=FitOptions(jit=False, max_step=2.5e-4),
+        options=FitOptions(jit=False, max_step=2.5e-4, prefit=False),
     )
     res = identify(job)
     assert not res.converged
     assert "not smooth at this point" in res.message and "[initial]" in res.message
+    # with the pre-fit (the default) the force balance gives a start off the kink, and it converges
+    res = identify(job, options=FitOptions(jit=False, max_step=2.5e-4))
+    assert res.converged and res.start == "pre-fit"
+    assert res.estimates["sigma"] == pytest.approx(2000.0, rel=1e-6)
 
 
 def test_inf_upper_bound(tmp_path):

@@ -43,6 +43,7 @@ Recover the viscous friction of the paper's cylinder from a short simulated step
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -66,6 +67,7 @@ from ._job import (
     make_experiment,
     model_parameter_units,
 )
+from ._prefit import prefit
 from ._problem import Problem, _NonFinite, estimate_noise
 from ._result import (
     ExperimentFit,
@@ -154,15 +156,35 @@ def identify(
         except _NonFinite as exc:
             raise FloatingPointError(exc.experiment) from None
 
-    z0 = problem.z0()
     lo, hi = problem.bounds()
-    try:
-        evaluate(z0, False)
-    except FloatingPointError as exc:
+    theta_init = np.array([job.initial[n] for n in job.free])
+    pre = prefit(job) if opts.prefit else None
+    start_costs: dict[str, float] = {}
+    candidates = [("initial values", theta_init)]
+    if pre is not None:
+        theta_pre = np.array([pre.values.get(n, job.initial[n]) for n in job.free])
+        candidates.append(("pre-fit", theta_pre))
+    first_error = None
+    for label, th in candidates:
+        try:
+            start_costs[label] = evaluate(problem.z0(th), False).cost
+        except FloatingPointError as exc:
+            start_costs[label] = math.inf
+            first_error = first_error or str(exc)
+    start = min(start_costs, key=lambda k: start_costs[k])
+    if not math.isfinite(start_costs[start]):
         raise IdentificationError(
             f"{job.source or 'job'}: the model cannot be simulated at the initial values "
-            f"(experiment {exc}: NaN or inf); check [initial], the initial states and the inputs"
-        ) from None
+            f"(experiment {first_error}: NaN or inf); check [initial], the initial states and the inputs"
+        )
+    if len(start_costs) > 1:
+        say(
+            "start: "
+            + ", ".join(f"{k} cost {v:.6g}" for k, v in start_costs.items())
+            + f"; the fit starts from the {start}"
+        )
+    theta_start = dict(candidates)[start]
+    z0 = problem.z0(theta_start)
     outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance, progress=say)
     say(outcome.message)
     z = outcome.z
@@ -187,6 +209,16 @@ def identify(
     theta = problem.theta(z)
     tq = _t_quantile(dof)
     names = job.free
+    # the estimates did not move from the start: nothing was fitted (report it, never "converged")
+    if outcome.converged and np.array_equal(theta, theta_start) and vf > 2.0:
+        outcome = dataclasses.replace(
+            outcome,
+            converged=False,
+            message=(
+                "stopped at the start values: no step was taken although the residuals are "
+                f"{math.sqrt(vf):.3g} times the noise; the cost hardly depends on the parameters there"
+            ),
+        )
     est = {n: float(v) for n, v in zip(names, theta, strict=True)}
     std = {n: float(v) for n, v in zip(names, se, strict=True)}
     std_gn = {n: float(v) for n, v in zip(names, se_gn, strict=True)}
@@ -198,7 +230,32 @@ def identify(
     corr[np.ix_(np.ones(nt, bool), bad)] = np.nan
     for i in range(nt):
         corr[i, i] = 1.0 if not bad[i] else np.nan
+    reliable, why = _jacobian_reliable(outcome, se_gn, bad)
+    if not reliable:
+        std = {n: math.nan for n in names}
+        ci = {n: (math.nan, math.nan) for n in names}
+    else:
+        confirmed = _profile_flat(evaluate, z, problem, bad, pt.cost, factor)
+        for j, n in enumerate(names):
+            if bad[j] and not confirmed[j]:
+                # the Gauss-Newton matrix is singular in this parameter, but the cost does rise when
+                # it moves: the Jacobian is unreliable here (a kink), not the data uninformative
+                std[n] = math.nan
+                ci[n] = (math.nan, math.nan)
+                why = why or (
+                    f"the Gauss-Newton matrix is singular in {n} but the cost rises when it moves "
+                    f"(a kink of the model at the estimate): its interval is unknown"
+                )
     warnings, flagged = _warnings(job, problem, outcome, est, std, ci, corr, vf, z)
+    if not reliable or why:
+        warnings.insert(0, f"confidence intervals unknown: {why}")
+    if start == "pre-fit" and job.initial_given:
+        warnings.append(
+            f"the [initial] values gave a cost of {start_costs['initial values']:.6g}, the pre-fit "
+            f"{start_costs['pre-fit']:.6g}: the fit started from the pre-fit ("
+            + ", ".join(f"{n} = {theta_start[j]:.4g}" for j, n in enumerate(names))
+            + "); see the pre-fit section of the report"
+        )
     experiments, fit_pct = _experiment_fits(problem, z)
     params = updated_parameters(job.params, est)
     return FitResult(
@@ -226,7 +283,47 @@ def identify(
         history=outcome.history,
         job_source=job.source,
         poorly_identifiable=flagged,
+        prefit=pre,
+        start=start,
+        start_costs=start_costs,
     )
+
+
+def _jacobian_reliable(outcome: object, se_gn: np.ndarray, bad: np.ndarray) -> tuple[bool, str]:
+    """Whether the Gauss-Newton intervals at the end mean anything, and if not, why."""
+    if not outcome.converged:
+        return False, f"the fit did not converge ({outcome.message}); the Jacobian at the last iterate is no basis"
+    if np.all(bad):
+        return False, "the Gauss-Newton matrix is singular in every parameter (the outputs do not depend on them)"
+    if not np.all(np.isfinite(se_gn) | bad):
+        return False, "the Gauss-Newton covariance is not finite"
+    return True, ""
+
+
+def _profile_flat(
+    evaluate: Callable, z: np.ndarray, problem: Problem, bad: np.ndarray, cost: float, factor: float
+) -> np.ndarray:
+    """For every parameter the Gauss-Newton matrix calls undetermined: does the cost stay flat?
+
+    The parameter is moved by -50 % and +100 % (kind scale if zero), the other unknowns held; if
+    the cost rises by more than the 95 % threshold (chi^2_1: 1.92 times the variance factor) on
+    either side, the data do determine it and the singular matrix is an artefact of a kink.
+    """
+    out = np.ones(bad.size, dtype=bool)
+    for j in np.nonzero(bad)[0]:
+        for f in (0.5, 2.0):
+            zz = z.copy()
+            zz[j] = z[j] * f if z[j] != 0 else z[j] + (f - 1.0)
+            lo, hi = problem.bounds()
+            zz[j] = min(max(zz[j], lo[j]), hi[j])
+            try:
+                c = evaluate(zz, False).cost
+            except FloatingPointError:
+                c = math.inf
+            if c - cost > 1.92 * factor:
+                out[j] = False
+                break
+    return out
 
 
 def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Progress) -> Problem:
@@ -293,8 +390,10 @@ def _data_warnings(problem: Problem) -> list[str]:
     """Noise estimates at their floor, and fitted positions started from one noisy logged sample."""
     out = []
     for d in problem.data:
+        if d.window_index > 0:
+            continue  # the noise levels and the start of a cut log are those of its first window
         e = d.experiment
-        for k, c in enumerate(e.fit):
+        for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
             if d.sigma_at_floor and d.sigma_at_floor[k]:
                 out.append(
                     f"experiment {e.name}: the noise of {c} estimated from the data is at its "
@@ -305,7 +404,7 @@ def _data_warnings(problem: Problem) -> list[str]:
                 )
         if d.multiple:
             continue  # every interval start is estimated
-        for k, c in enumerate(e.fit):
+        for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
             s = channel_for(c).si_name
             # positions integrate the speed and never forget a start error (pressures and speeds
             # relax within milliseconds)
@@ -324,32 +423,59 @@ def _data_warnings(problem: Problem) -> list[str]:
 
 
 def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentFit, ...], dict]:
+    """Measured and simulated channels per experiment; a log cut into windows is stitched from
+    its windows' simulations (each restarted at its rest)."""
     sims = problem.simulate(z)
+    groups: dict[str, list[int]] = {}
+    for k, d in enumerate(problem.data):
+        groups.setdefault(d.experiment.name, []).append(k)
     fits = []
     pct: dict[str, dict[str, float]] = {}
-    for d, Y in zip(problem.data, sims, strict=True):
+    for name, ks in groups.items():
+        d = problem.data[ks[0]]
         e = d.experiment
+        nc = len(e.fit)
+        Ymeas = np.vstack([e.log.si(channel_for(c).si_name) for c in e.fit])
+        Ysim = np.empty_like(Ymeas)
+        u = np.empty(e.n)
+        for k in ks:
+            dk = problem.data[k]
+            a, b = dk.window
+            u[a:b] = dk.W[dk.config.input_index("u")]
+            for j, row in enumerate(dk.fit_rows):
+                Ysim[row, a:b] = sims[k][j]
+            for row in set(range(nc)) - set(dk.fit_rows):
+                # a rest window is driven by the logged motion: that is what it "simulates"
+                si = channel_for(e.fit[row]).si_name
+                Ysim[row, a:b] = dk.W[dk.config.input_index(si)] if si in dk.config.input_names else Ymeas[row, a:b]
+        sig = {dk_row: None for dk_row in range(nc)}
+        for k in ks:
+            dk = problem.data[k]
+            for j, row in enumerate(dk.fit_rows):
+                if sig[row] is None:
+                    sig[row] = (float(dk.sigma[j]), bool(dk.sigma_given[j]))
         meas = []
         simu = []
         fp = {}
         noise = {}
         for k, c in enumerate(e.fit):
             ch = channel_for(c)
-            ym = ch.to_log(d.Y[k])
-            ys = ch.to_log(Y[k])
+            ym = ch.to_log(Ymeas[k])
+            ys = ch.to_log(Ysim[k])
             meas.append(ym)
             simu.append(ys)
             fp[c] = nrmse_fit(ym, ys)
-            noise[c] = (float(ch.to_log(d.sigma[k])), bool(d.sigma_given[k]))
-        pct[e.name] = fp
+            sg, gv = sig[k] if sig[k] is not None else (math.nan, False)
+            noise[c] = (float(ch.to_log(sg)), gv)
+        pct[name] = fp
         x0 = problem.initial_state(d, z)
         fits.append(
             ExperimentFit(
-                name=e.name,
+                name=name,
                 kind=e.kind,
                 source=e.source,
                 t=e.log.t,
-                u=d.W[d.config.input_index("u")],
+                u=u,
                 channels=e.fit,
                 measured=np.array(meas),
                 simulated=np.array(simu),
@@ -358,6 +484,7 @@ def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentF
                 x0={s: float(v) for s, v in zip(d.config.state_names, x0, strict=True)},
                 shooting=e.shooting,
                 intervals=len(d.intervals),
+                windows=len(ks),
             )
         )
     return tuple(fits), pct

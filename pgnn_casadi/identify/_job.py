@@ -48,6 +48,7 @@ __all__ = [
     "FitOptions",
     "IdentificationJob",
     "Shooting",
+    "Windows",
     "channel_kind",
     "load_job",
     "make_experiment",
@@ -82,6 +83,55 @@ class Shooting(enum.Enum):
 
     SINGLE = "single"
     MULTIPLE = "multiple"
+
+
+class Windows(enum.Enum):
+    """Whether a free experiment is cut into windows at its rests (see the identification guide).
+
+    ``AUTO``: a free experiment whose logged piston stops and starts again is cut at every rest
+    after a motion; each later window starts from the logged position at rest (``v = 0``) with
+    its chamber pressures estimated (no continuity constraints). Logs without such a rest (a
+    single step from rest) stay one window. ``NONE``: never cut.
+    """
+
+    AUTO = "auto"
+    NONE = "none"
+
+
+#: Fewest samples an experiment log may have (a fit of a handful of samples means nothing).
+MIN_SAMPLES = 20
+#: Largest sample spacing (s) of a log: a hydraulic transient needs at least 50 Hz.
+MAX_SAMPLE_SPACING = 0.02
+
+
+def check_sampling(t: np.ndarray, where: str) -> None:
+    """Refuse logs too short or too coarsely sampled to identify anything (e.g. ``t_s`` in ms).
+
+    Examples
+    --------
+    >>> check_sampling(np.arange(100) * 1e-3, "log")
+    >>> check_sampling(np.arange(100) * 1.0, "log")
+    Traceback (most recent call last):
+    ...
+    pgnn_casadi.errors.IdentificationError: log: the sample spacing is 1 s (1 Hz); ...
+    """
+    t = np.asarray(t, dtype=float)
+    if t.size < MIN_SAMPLES:
+        raise IdentificationError(
+            f"{where}: only {t.size} samples; an identification needs at least {MIN_SAMPLES} per "
+            f"experiment (better: the whole transient, e.g. 1 s at 1 kHz for a valve step)"
+        )
+    dt = float(np.median(np.diff(t)))
+    if dt > MAX_SAMPLE_SPACING:
+        hint = (
+            "; the t_s column looks like milliseconds: t_s must be in seconds (divide it by 1000)"
+            if 0.5 <= dt <= 20 and float(t[-1] - t[0]) >= 10
+            else "; log at 100 Hz or more (1 kHz for valve steps)"
+        )
+        raise IdentificationError(
+            f"{where}: the sample spacing is {dt:g} s ({1 / dt:.3g} Hz); a hydraulic transient needs at least "
+            f"{1 / MAX_SAMPLE_SPACING:g} Hz{hint}"
+        )
 
 
 #: Physical kind of every channel that can be fitted or given as a noise level.
@@ -134,8 +184,20 @@ _STATES: dict[LogKind, tuple[str, ...]] = {
 }
 
 _TOP_KEYS = ("params", "valve", "free", "initial", "bounds", "noise", "spool", "solver", "simulation", "experiment")
-_EXPERIMENT_KEYS = ("file", "name", "kind", "fit", "noise", "inputs", "initial_state", "x0", "shooting", "interval")
-_SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit")
+_EXPERIMENT_KEYS = (
+    "file",
+    "name",
+    "kind",
+    "fit",
+    "noise",
+    "inputs",
+    "initial_state",
+    "x0",
+    "shooting",
+    "interval",
+    "windows",
+)
+_SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit", "windows", "prefit")
 _SIMULATION_KEYS = ("max_step",)
 
 
@@ -212,6 +274,12 @@ class FitOptions:
         :mod:`pgnn_casadi.identify`); ``None`` compiles when a C compiler is available.
     max_step
         Largest RK4 step (s) of the fitted model's simulation.
+    windows
+        Default :class:`Windows` of the free experiments (each may override it).
+    prefit
+        Run the linear pre-fit (friction from the force balance, leakage from the rests) and
+        start from it when its cost is lower than that of the initial values (or when the job
+        has no ``[initial]``).
     """
 
     max_iter: int = 100
@@ -220,6 +288,8 @@ class FitOptions:
     interval: float = 0.2
     jit: bool | None = None
     max_step: float = 1.25e-4
+    windows: Windows = Windows.AUTO
+    prefit: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -268,6 +338,8 @@ class LoggedExperiment:
         :class:`Shooting` of this experiment.
     interval
         Multiple-shooting interval (s).
+    windows
+        :class:`Windows`: whether the log is cut at its rests.
     """
 
     name: str
@@ -281,6 +353,7 @@ class LoggedExperiment:
     estimate_x0: tuple[str, ...]
     shooting: Shooting
     interval: float
+    windows: Windows = Windows.AUTO
 
     @property
     def fs(self) -> float:
@@ -320,6 +393,9 @@ class IdentificationJob:
         Solver options from the job's ``[solver]`` and ``[simulation]`` sections.
     source
         Path of the job file (empty for jobs built in code).
+    initial_given
+        Free parameters whose start value the job states (``[initial]``); the others start from
+        the parameter set's value.
     """
 
     params: ParameterSet
@@ -330,6 +406,7 @@ class IdentificationJob:
     spool: SpoolDynamics | None = None
     options: FitOptions = DEFAULT_FIT_OPTIONS
     source: str = ""
+    initial_given: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "initial", _frozen_map(self.initial))
@@ -346,6 +423,16 @@ class IdentificationJob:
             raise IdentificationError(
                 f'{self.source or "job"}: experiment names must be unique, got {names}; give each a name = "..."'
             )
+        files: dict[str, str] = {}
+        for n in names:
+            key = file_stem(n)
+            if key in files:
+                raise IdentificationError(
+                    f"{self.source or 'job'}: experiment names {files[key]!r} and {n!r} differ only in characters "
+                    f"that cannot appear in a file name (both become {key!r} in the figure names); give them "
+                    f'names that differ in letters A-Z, digits, "_", "-" or ".", e.g. name = "run_1"'
+                )
+            files[key] = n
 
     @classmethod
     def build(
@@ -366,7 +453,21 @@ class IdentificationJob:
         base = dict(zip(MODEL_PARAMETERS, _base_vector(params), strict=True))
         init = {n: float((initial or {}).get(n, base[n])) for n in free}
         bnds = {n: tuple(float(b) for b in (bounds or {}).get(n, physical_bounds(n))) for n in free}
-        return cls(params, free, init, bnds, tuple(experiments), spool, options)
+        given = tuple(n for n in free if n in (initial or {}))
+        return cls(params, free, init, bnds, tuple(experiments), spool, options, initial_given=given)
+
+
+def file_stem(name: str) -> str:
+    """The part of an experiment name that survives in a file name (figures are named by it).
+
+    Examples
+    --------
+    >>> file_stem("Lauf ä"), file_stem("step_p10")
+    ('lauf_', 'step_p10')
+    """
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).casefold()
 
 
 def _base_vector(params: ParameterSet) -> np.ndarray:
@@ -463,6 +564,12 @@ def _parse_solver(data: Mapping[str, Any], src: str) -> FitOptions:
         if not isinstance(solver["jit"], bool):
             raise IdentificationError(f"{_where(src, 'solver.jit')}: expected true or false")
         kw["jit"] = solver["jit"]
+    if "prefit" in solver:
+        if not isinstance(solver["prefit"], bool):
+            raise IdentificationError(f"{_where(src, 'solver.prefit')}: expected true or false")
+        kw["prefit"] = solver["prefit"]
+    if "windows" in solver:
+        kw["windows"] = _parse_windows(solver["windows"], src, "solver.windows")
     sim = _expect_table(data.get("simulation", {}), src, "[simulation]")
     unknown = [k for k in sim if k not in _SIMULATION_KEYS]
     if unknown:
@@ -480,6 +587,15 @@ def _parse_shooting(value: Any, src: str, key: str) -> Shooting:
     except ValueError:
         raise IdentificationError(
             f"{_where(src, key)}: unknown shooting {value!r}; choose {' or '.join(repr(s.value) for s in Shooting)}"
+        ) from None
+
+
+def _parse_windows(value: Any, src: str, key: str) -> Windows:
+    try:
+        return Windows(value)
+    except ValueError:
+        raise IdentificationError(
+            f"{_where(src, key)}: unknown windows {value!r}; choose {' or '.join(repr(s.value) for s in Windows)}"
         ) from None
 
 
@@ -638,6 +754,7 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
                 f"free, or set its fixed value in the parameter file"
             )
         initial[n] = _parse_param_value(n, v, src, "initial")
+    initial_given = tuple(n for n in free_t if n in data.get("initial", {}))
     bounds: dict[str, tuple[float, float]] = {n: physical_bounds(n) for n in free_t}
     for n, v in _expect_table(data.get("bounds", {}), src, "[bounds]").items():
         if n not in MODEL_PARAMETERS:
@@ -680,7 +797,9 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
     for i, e in enumerate(exps):
         experiments.append(_parse_experiment(e, i, src, base_dir, noise, options, used))
     try:
-        return IdentificationJob(params, free_t, initial, bounds, tuple(experiments), spool, options, src)
+        return IdentificationJob(
+            params, free_t, initial, bounds, tuple(experiments), spool, options, src, initial_given
+        )
     except PgnnError:
         raise
     except Exception as exc:  # pragma: no cover - defensive
@@ -732,6 +851,7 @@ def _parse_experiment(
     used.setdefault(name, 1)
 
     t = log.t
+    check_sampling(t, where)
     dt = np.diff(t)
     if dt.size < 1 or np.max(np.abs(dt - np.median(dt))) > 1e-3 * np.median(dt) + 1e-12:
         raise IdentificationError(
@@ -841,6 +961,7 @@ def _parse_experiment(
 
     shooting = _parse_shooting(tbl["shooting"], src, f"{key}.shooting") if "shooting" in tbl else options.shooting
     interval = _parse_time(tbl["interval"], src, f"{key}.interval") if "interval" in tbl else options.interval
+    windows = _parse_windows(tbl["windows"], src, f"{key}.windows") if "windows" in tbl else options.windows
     return LoggedExperiment(
         name,
         kind,
@@ -853,6 +974,7 @@ def _parse_experiment(
         est,
         shooting,
         interval,
+        windows,
     )
 
 
@@ -872,6 +994,7 @@ def make_experiment(
     estimate_x0: Sequence[str] = (),
     shooting: Shooting = Shooting.SINGLE,
     interval: float = 0.2,
+    windows: Windows = Windows.AUTO,
 ) -> LoggedExperiment:
     """A :class:`LoggedExperiment` from an in-memory log (SI values for noise, inputs and states).
 
@@ -905,7 +1028,8 @@ def make_experiment(
         tuple(estimate_x0),
         shooting,
         float(interval),
+        windows,
     )
 
 
-__all__ += ["FITTABLE", "make_experiment"]
+__all__ += ["FITTABLE", "MAX_SAMPLE_SPACING", "MIN_SAMPLES", "check_sampling", "file_stem", "make_experiment"]

@@ -47,7 +47,17 @@ from ..plant import (
 )
 from ..sim import SimulationSettings, Simulator, channel_for
 from ._jit import compiled
-from ._job import IdentificationJob, LoggedExperiment, LogKind, Shooting, model_parameter_kind
+from ._job import (
+    FITTABLE,
+    IdentificationJob,
+    LoggedExperiment,
+    LogKind,
+    Shooting,
+    Windows,
+    check_sampling,
+    model_parameter_kind,
+)
+from ._windows import moving_mean, rest_mask, rest_runs
 
 __all__ = [
     "STATE_SCALES",
@@ -185,23 +195,15 @@ def _symbolic_functions(
     return plain, sens
 
 
-@functools.lru_cache(maxsize=64)
-def _simulator(
-    kind: LogKind,
-    valve: ValveCharacteristic,
-    stroke: float,
-    spool: SpoolDynamics | None,
-    fs: float,
-    max_step: float,
-    params: ParameterSet,
-) -> Simulator:
-    """A Simulator of the configuration (for the initial and final simulations), cached."""
-    return Simulator(_configuration(kind, params, spool), SimulationSettings(fs=fs, max_step=max_step))
+#: Lengths of the chunks a horizon is simulated in: a long log is a sequence of calls of a few
+#: fixed-length Functions, so memory per sample is constant and no Function depends on the log
+#: length.
+CHUNKS: tuple[int, ...] = (256, 32, 4, 1)
 
 
 @functools.lru_cache(maxsize=256)
-def _horizons(plain: ca.Function, sens: ca.Function, n: int, k: int) -> tuple[ca.Function, ca.Function]:
-    """Simulation and sensitivity over ``k`` intervals of ``n`` samples (mapaccum, then map)."""
+def _horizons(plain: ca.Function, sens: ca.Function, n: int) -> tuple[ca.Function, ca.Function]:
+    """Simulation and sensitivity over ``n`` samples (``mapaccum`` of the sample Functions)."""
     nx = plain.size1_in(0)
     nw = plain.size1_in(1)
     npar = plain.size1_in(2)
@@ -211,28 +213,37 @@ def _horizons(plain: ca.Function, sens: ca.Function, n: int, k: int) -> tuple[ca
     p = ca.MX.sym("p", npar)
     acc = plain.mapaccum("id_acc", n)
     X, Y = acc(x0, W, ca.repmat(p, 1, n))
-    sim = ca.Function("id_simulate", [x0, W, p], [Y, X[:, n - 1]], ["x0", "W", "p"], ["Y", "x_end"])
+    sim = ca.Function(f"id_simulate_{n}", [x0, W, p], [Y, X[:, n - 1]], ["x0", "W", "p"], ["Y", "x_end"])
     S0 = ca.MX.sym("S0", nx, nd)
     D = ca.MX.sym("D", npar, nd)
     acc_s = sens.mapaccum("id_acc_sens", n, 2)
     Xs, Ss, Ys, dYs = acc_s(x0, S0, W, ca.repmat(p, 1, n), ca.repmat(D, 1, n))
     sen = ca.Function(
-        "id_sensitivity",
+        f"id_sensitivity_{n}",
         [x0, S0, W, p, D],
         [Ys, dYs, Xs[:, n - 1], Ss[:, -nd:]],
         ["x0", "S0", "W", "p", "D"],
         ["Y", "dY", "x_end", "S_end"],
     )
-    if k > 1:
-        sim = sim.map(k)
-        sen = sen.map(k)
     return sim, sen
+
+
+def _pieces(length: int) -> list[int]:
+    """``length`` as a sum of :data:`CHUNKS` (greedy, largest first)."""
+    out = []
+    for c in CHUNKS:
+        k, length = divmod(length, c)
+        out += [c] * k
+    return out
 
 
 # ---------------------------------------------------------------------- data
 @dataclasses.dataclass(frozen=True, eq=False)
 class ExperimentData:
-    """Numeric arrays of one experiment prepared for the fit (SI).
+    """Numeric arrays of one window of an experiment prepared for the fit (SI).
+
+    An experiment is one window unless it is cut at its rests (:class:`Windows`); then every
+    window is an :class:`ExperimentData` of its own, with its own estimated start pressures.
 
     Attributes
     ----------
@@ -257,9 +268,19 @@ class ExperimentData:
     x_scale
         Scale of every state.
     intervals
-        ``(start, length)`` of the shooting intervals (one for single shooting).
+        ``(start, length)`` of the shooting intervals (one for single shooting), relative to
+        the window.
     sigma_at_floor
         Whether each estimated noise level hit its floor (a quantised or noiseless channel).
+    window
+        ``(start, stop)`` sample range of this window in the experiment's log.
+    window_index
+        0 for the first window of an experiment, 1, 2, ... for the later ones.
+    fit_rows
+        Which of the experiment's fitted channels this window fits (a rest window fits the
+        pressures only: its motion is the logged one).
+    at_rest
+        A rest window (simulated as a prescribed motion).
     """
 
     experiment: LoggedExperiment
@@ -274,6 +295,10 @@ class ExperimentData:
     x_scale: np.ndarray
     intervals: tuple[tuple[int, int], ...]
     sigma_at_floor: tuple[bool, ...] = ()
+    window: tuple[int, int] = (0, 0)
+    window_index: int = 0
+    fit_rows: tuple[int, ...] = ()
+    at_rest: bool = False
 
     @property
     def multiple(self) -> bool:
@@ -284,6 +309,15 @@ class ExperimentData:
     def state_dirs(self) -> tuple[int, ...]:
         """States with a sensitivity direction: estimated ones, or all with multiple shooting."""
         return tuple(range(self.config.nx)) if self.multiple else self.est_idx
+
+    @property
+    def label(self) -> str:
+        """The experiment name, with the window's time range when the log is cut."""
+        e = self.experiment
+        if self.window == (0, e.n):
+            return e.name
+        t = e.log.t
+        return f"{e.name} [{t[self.window[0]]:.3f} s, {t[self.window[1] - 1]:.3f} s]"
 
 
 def _inputs(exp: LoggedExperiment, cfg: Configuration) -> np.ndarray:
@@ -304,6 +338,10 @@ def _inputs(exp: LoggedExperiment, cfg: Configuration) -> np.ndarray:
     return W
 
 
+#: Samples averaged for the start value of an estimated state (the first sample alone is noisy).
+_START_SAMPLES = 5
+
+
 def _initial_state(exp: LoggedExperiment, cfg: Configuration, W: np.ndarray) -> np.ndarray:
     x0 = np.zeros(cfg.nx)
     log = exp.log
@@ -315,7 +353,10 @@ def _initial_state(exp: LoggedExperiment, cfg: Configuration, W: np.ndarray) -> 
         elif s in ("du_spool", "F_lag"):
             x0[i] = 0.0
         elif channel_for(s).column in log:
-            x0[i] = float(log.si(s)[0])
+            y = log.si(s)
+            # an estimated state starts from the mean of the first samples; a state taken from
+            # the log uses its first sample, as documented
+            x0[i] = float(np.mean(y[:_START_SAMPLES])) if s in exp.estimate_x0 else float(y[0])
         else:
             raise IdentificationError(
                 f"experiment {exp.name}: initial state {s} has no logged channel; give it as initial_state.{s}"
@@ -334,12 +375,81 @@ def _intervals(n: int, exp: LoggedExperiment) -> tuple[tuple[int, int], ...]:
     return tuple(zip(starts, lengths, strict=True))
 
 
-def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | None) -> ExperimentData:
-    """Arrays of an experiment (inputs, measurements, noise levels, initial state)."""
+def _segments(exp: LoggedExperiment, W: np.ndarray, noise_v: float) -> list[tuple[int, int, bool]]:
+    """``(start, stop, at_rest)`` windows of a free experiment; one window if it is not cut.
+
+    A rest window runs from the start of a logged rest (at least 50 ms) to the first change of
+    the valve command in it (or the rest's end); the motion window after it starts there, with the
+    spool settled and the piston standing.
+    """
+    log = exp.log
+    n = len(log)
+    if exp.windows is Windows.NONE or exp.kind is not LogKind.FREE:
+        return [(0, n, False)]
+    if not all(channel_for(s).column in log for s in ("x", "v", "pA", "pB")):
+        return [(0, n, False)]  # a window needs the logged position and pressures to start from
+    fs = exp.fs
+    u = W[0]
+    v = log.si("v")
+    runs = rest_runs(rest_mask(v, fs, noise_v), max(2, int(round(_MIN_REST * fs))))
+    slow = np.abs(moving_mean(v, max(1, int(round(0.005 * fs))))) < 5e-3
+    rests = []
+    for ra, rb in runs:
+        # the smoothing ends a rest early: extend it while the command holds and the piston is slow
+        while rb < n and u[rb] == u[rb - 1] and slow[rb]:
+            rb += 1
+        ch = np.nonzero(u[ra + 1 : rb] != u[ra : rb - 1])[0]
+        c = ra + 1 + int(ch[0]) if ch.size else rb
+        if c - ra >= max(2, int(round(_MIN_REST * fs))):
+            rests.append((ra, c))
+    if not rests:
+        return [(0, n, False)]
+    out: list[tuple[int, int, bool]] = []
+    pos = 0
+    for ra, c in rests:
+        if ra > pos:
+            out.append((pos, ra, False))
+        out.append((ra, c, True))
+        pos = c
+    if pos < n:
+        out.append((pos, n, False))
+    # a "motion" in which the piston never gathers speed (a creep or stick-slip burst while the
+    # pressures settle) is a rest too: its motion is taken from the log
+    out = [(a, b, r or not bool(np.any(np.abs(moving_mean(v[a:b], 5)) > _MOTION_SPEED))) for a, b, r in out]
+    merged: list[tuple[int, int, bool]] = []
+    for seg in out:
+        if merged and seg[2] and merged[-1][2]:
+            merged[-1] = (merged[-1][0], seg[1], True)
+        elif merged and not seg[2] and seg[1] - seg[0] < _MIN_MOTION and merged[-1][2]:
+            merged[-1] = (merged[-1][0], seg[1], False)  # too short to mean anything alone
+        else:
+            merged.append(seg)
+    if len(merged) == 1 and merged[0][2]:
+        return [(0, n, False)]  # a log at rest throughout is simulated as it is
+    return merged
+
+
+#: Shortest rest (s) that becomes a window of its own.
+_MIN_REST = 0.05
+#: Motion windows shorter than this many samples are merged into the rest before them.
+_MIN_MOTION = 20
+#: Speed (m/s) a piston must reach for a window to count as a motion.
+_MOTION_SPEED = 5e-3
+
+
+def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | None) -> tuple[ExperimentData, ...]:
+    """Arrays of an experiment's windows (inputs, measurements, noise levels, initial states).
+
+    A free experiment cut at its rests (:class:`Windows`) gives a window per rest, simulated as
+    a prescribed motion with the logged position and (smoothed) velocity -- the piston stands or
+    creeps, friction plays no part and the pressures drift through the leakage -- and a window
+    per motion, simulated as the free cylinder from the logged position at rest (``v = 0``) with
+    its start pressures estimated.
+    """
     cfg = _configuration(exp.kind, params, spool)
     W = _inputs(exp, cfg)
-    out_idx = tuple(cfg.output_index(channel_for(c).si_name) for c in exp.fit)
-    Y = np.vstack([exp.log.si(channel_for(c).si_name) for c in exp.fit])
+    log = exp.log
+    Y = np.vstack([log.si(channel_for(c).si_name) for c in exp.fit])
     sigma = np.zeros(len(exp.fit))
     given = []
     at_floor = []
@@ -356,21 +466,91 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
             at_floor.append(bool(s <= floor))
     x0 = _initial_state(exp, cfg, W)
     est_idx = tuple(cfg.state_names.index(s) for s in exp.estimate_x0)
-    x_scale = np.array([STATE_SCALES.get(s, 1.0) for s in cfg.state_names])
-    return ExperimentData(
-        exp,
-        cfg,
-        W,
-        Y,
-        out_idx,
-        sigma,
-        tuple(given),
-        x0,
-        est_idx,
-        x_scale,
-        _intervals(len(exp.log), exp),
-        tuple(at_floor),
-    )
+    n = len(log)
+    if "v_mm_s" in exp.noise:
+        noise_v = exp.noise["v_mm_s"]
+    elif "v_mm_s" in log:
+        noise_v = estimate_noise(log.si("v"))
+    else:
+        noise_v = 0.0
+    segs = _segments(exp, W, noise_v)
+    if len(segs) == 1:
+        return (
+            ExperimentData(
+                exp,
+                cfg,
+                W,
+                Y,
+                tuple(cfg.output_index(channel_for(c).si_name) for c in exp.fit),
+                sigma,
+                tuple(given),
+                x0,
+                est_idx,
+                np.array([STATE_SCALES.get(s, 1.0) for s in cfg.state_names]),
+                _intervals(n, exp),
+                tuple(at_floor),
+                (0, n),
+                0,
+                tuple(range(len(exp.fit))),
+            ),
+        )
+    rest_cfg = _configuration(LogKind.PRESCRIBED_MOTION, params, spool)
+    u = W[cfg.input_index("u")]
+    # the prescribed motion of a rest: the encoder's position, lightly smoothed, and its derivative
+    # (consistent, so the volume change the pressures see is the logged one)
+    m_sm = max(1, int(round(0.02 * exp.fs)))
+    x_log = moving_mean(log.si("x"), m_sm)
+    v_smooth = np.gradient(x_log, log.t)
+    out = []
+    for k, (a, b, rest) in enumerate(segs):
+        c_k = rest_cfg if rest else cfg
+        rows = tuple(
+            j
+            for j, c in enumerate(exp.fit)
+            if not rest or channel_for(c).si_name in FITTABLE[LogKind.PRESCRIBED_MOTION]
+        )
+        names = c_k.state_names
+        xw = np.zeros(c_k.nx)
+        for i, s in enumerate(names):
+            if k == 0 and s in cfg.state_names:
+                xw[i] = x0[cfg.state_names.index(s)]
+            elif s == "x":
+                xw[i] = float(x_log[a])
+            elif s in ("pA", "pB"):
+                lo = max(0, a - _START_SAMPLES) if not rest else a
+                xw[i] = float(np.mean(log.si(s)[lo : lo + _START_SAMPLES]))
+            elif s == "u_spool":
+                xw[i] = float(u[a - 1]) if a > 0 else float(u[0])
+        if k == 0:
+            est_w = tuple(i for i, s in enumerate(names) if s in exp.estimate_x0)
+        else:
+            est_w = tuple(i for i, s in enumerate(names) if s in ("pA", "pB"))
+        if rest:
+            Wk = np.vstack([u[a:b], x_log[a:b], v_smooth[a:b]])
+            Wk = Wk[[("u", "x", "v").index(nm) for nm in rest_cfg.input_names]]
+        else:
+            Wk = W[:, a:b]
+        out.append(
+            ExperimentData(
+                exp,
+                c_k,
+                Wk,
+                Y[list(rows), a:b],
+                tuple(c_k.output_index(channel_for(exp.fit[j]).si_name) for j in rows),
+                sigma[list(rows)],
+                tuple(given[j] for j in rows),
+                xw,
+                est_w,
+                np.array([STATE_SCALES.get(s, 1.0) for s in names]),
+                _intervals(b - a, exp),
+                tuple(at_floor[j] for j in rows),
+                (a, b),
+                k,
+                rows,
+                rest,
+            )
+        )
+    return tuple(out)
 
 
 # ---------------------------------------------------------------------- the problem
@@ -378,12 +558,12 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
 class Linearization:
     """Cost and Gauss-Newton model of the problem at a point ``z``.
 
-    ``cost = 0.5 |r|^2``; ``g = J^T r`` and ``H = J^T J`` (dense for single shooting, sparse
-    otherwise; ``None`` when not requested); ``c`` the continuity residuals and ``C`` their
-    Jacobian (sparse; empty without multiple shooting). ``channel_ss`` holds the weighted sum of
-    squares per experiment and fitted channel. ``scores`` (with the Jacobian) holds per experiment
-    ``(global indices, s)`` with ``s[k] = sum_c J[c, k]^T r[c, k]`` the per-sample score series
-    (``n x len(indices)``, in time order) used by the robust covariance.
+    ``cost = 0.5 |r|^2``; ``g = J^T r`` and ``H = J^T J`` (dense; ``None`` when not requested);
+    ``c`` the continuity residuals and ``C`` their Jacobian (sparse; empty without multiple
+    shooting). ``channel_ss`` holds the weighted sum of squares per window and fitted channel.
+    ``scores`` (with the Jacobian) holds per window ``(global indices, s)`` with
+    ``s[k] = sum_c J[c, k]^T r[c, k]`` the per-sample score series (``n x len(indices)``, in
+    time order) used by the robust covariance.
     """
 
     cost: float
@@ -414,7 +594,9 @@ class Problem:
         self.p_base = np.concatenate([job.params.vector(), [1.0]])
         self.scales = np.array([parameter_scale(n, job.initial[n]) for n in job.free])
         self.free_idx = tuple(MODEL_PARAMETERS.index(n) for n in job.free)
-        self.data = tuple(prepare(e, job.params, job.spool) for e in job.experiments)
+        for e in job.experiments:
+            _check_substeps(e, max_step)
+        self.data = tuple(d for e in job.experiments for d in prepare(e, job.params, job.spool))
         self.n_theta = len(job.free)
         self.jit = jit
         self.max_step = max_step
@@ -438,7 +620,7 @@ class Problem:
         nd = self.n_theta + len(d.state_dirs)
         exp = d.experiment
         return _sample_functions(
-            exp.kind,
+            LogKind.PRESCRIBED_MOTION if d.at_rest else exp.kind,
             self.job.params.valve,
             self.job.params.stroke,
             self.job.spool,
@@ -450,37 +632,19 @@ class Problem:
             self.job.params,
         )
 
-    def _sim(self, d: ExperimentData) -> Simulator:
-        e = d.experiment
-        return _simulator(
-            e.kind,
-            self.job.params.valve,
-            self.job.params.stroke,
-            self.job.spool,
-            float(e.fs),
-            float(self.max_step),
-            self.job.params,
-        )
-
     def functions_ready(self) -> None:
         """Build (and compile) every Function now."""
-        for (plain, sens), d in zip(self._functions, self.data, strict=True):
-            for _, k, n in self._groups(d):
-                _horizons(plain, sens, n, k)
-
-    @staticmethod
-    def _groups(d: ExperimentData) -> list[tuple[list[int], int, int]]:
-        """Intervals grouped by length: ``(interval indices, count, length)``."""
-        groups: dict[int, list[int]] = {}
-        for i, (_, length) in enumerate(d.intervals):
-            groups.setdefault(length, []).append(i)
-        return [(idx, len(idx), n) for n, idx in groups.items()]
+        for plain, sens in set(self._functions):
+            for n in CHUNKS:
+                _horizons(plain, sens, n)
 
     # ------------------------------------------------------------- unknowns
-    def z0(self) -> np.ndarray:
-        """Start point: initial parameter values, states from the log / initial simulation."""
+    def z0(self, theta: np.ndarray | None = None) -> np.ndarray:
+        """Start point: initial parameter values (or ``theta``, SI), states from the log / a
+        simulation at those values."""
         z = np.zeros(self.nz)
-        z[: self.n_theta] = np.array([self.job.initial[n] for n in self.free]) / self.scales
+        th = np.array([self.job.initial[n] for n in self.free]) if theta is None else np.asarray(theta, float)
+        z[: self.n_theta] = th / self.scales
         for d, (est0, nodes) in zip(self.data, self.offsets, strict=True):
             for j, i in enumerate(d.est_idx):
                 z[est0 + j] = d.x0[i] / d.x_scale[i]
@@ -491,17 +655,24 @@ class Problem:
 
     def _node_guess(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
         """Node states (nx x K-1): a simulation from x0, with logged states taken from the log."""
-        X, _ = self._sim(d).run_arrays(d.W.T, x0=self.initial_state(d, z), p=self.parameters(z))
+        plain, sens = self._functions[self.data.index(d)]
+        p = self.parameters(z)
+        x = self.initial_state(d, z)
+        nodes = []
+        for s0, length in d.intervals[:-1]:
+            _, x = self._run(plain, sens, d.W[:, s0 : s0 + length], x, p)
+            nodes.append(x)
+        nodes = np.array(nodes).T.copy()
         starts = [s for s, _ in d.intervals[1:]]
-        nodes = X[starts].T.copy()
         log = d.experiment.log
+        a = d.window[0]
         for i, s in enumerate(d.config.state_names):
             try:
                 col = channel_for(s).column
             except KeyError:
                 continue
             if col in log:
-                nodes[i] = log.si(s)[starts]
+                nodes[i] = log.si(s)[[a + k for k in starts]]
         return nodes
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -519,7 +690,7 @@ class Problem:
         return p
 
     def initial_state(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
-        """Initial state (SI) of an experiment at ``z``."""
+        """Initial state (SI) of a window at ``z``."""
         est0, _ = self.offsets[self.data.index(d)]
         x0 = d.x0.copy()
         for j, i in enumerate(d.est_idx):
@@ -529,6 +700,39 @@ class Problem:
     def theta(self, z: np.ndarray) -> np.ndarray:
         """Free parameters (SI) at ``z``."""
         return z[: self.n_theta] * self.scales
+
+    # ------------------------------------------------------------- simulation in chunks
+    @staticmethod
+    def _run(
+        plain: ca.Function,
+        sens: ca.Function,
+        W: np.ndarray,
+        x0: np.ndarray,
+        p: np.ndarray,
+        S0: np.ndarray | None = None,
+        D: np.ndarray | None = None,
+    ) -> tuple:
+        """Simulate ``W`` from ``x0`` chunk by chunk; returns ``(Y, x_end)`` or, with ``S0``,
+        ``(x_end, S_end, [(k0, Y, dY) per chunk])``."""
+        x = x0
+        S = S0
+        k0 = 0
+        Ys = []
+        chunks = []
+        for n in _pieces(W.shape[1]):
+            sim_f, sen_f = _horizons(plain, sens, n)
+            Wk = W[:, k0 : k0 + n]
+            if S is None:
+                Y, x = sim_f(x, Wk, p)
+                Ys.append(np.array(Y))
+            else:
+                Y, dY, x, S = sen_f(x, S, Wk, p, D)
+                chunks.append((k0, np.array(Y), np.array(dY)))
+            x = np.array(x).ravel()
+            k0 += n
+        if S is None:
+            return (np.hstack(Ys) if Ys else np.zeros((plain.size1_out(1), 0))), x
+        return x, np.array(S), chunks
 
     # ------------------------------------------------------------- evaluation
     def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
@@ -570,42 +774,39 @@ class Problem:
             ends = np.empty((nx, K))
             S_ends: list[np.ndarray | None] = [None] * K
             ss = np.zeros(len(d.out_idx))
+            nc = len(d.out_idx)
             if jacobian:
                 e_idx = np.unique(gidx[gidx >= 0])
                 e_scores = np.zeros((d.Y.shape[1], e_idx.size))
-            for idx, count, n in self._groups(d):
-                sim_f, sen_f = _horizons(plain, sens, n, count)
-                W = np.hstack([d.W[:, d.intervals[i][0] : d.intervals[i][0] + n] for i in idx])
-                x_st = starts[:, idx]
+            for i, (s0, n) in enumerate(d.intervals):
+                W = d.W[:, s0 : s0 + n]
+                Ym = d.Y[:, s0 : s0 + n]
                 if jacobian:
-                    S0k = np.hstack([S0 if i == 0 else _node_seed(S0, nt, d.x_scale) for i in idx])
-                    Y, dY, x_end, S_end = sen_f(x_st, S0k, W, p, D)
-                    dY = np.array(dY)
-                    S_end = np.array(S_end)
-                else:
-                    Y, x_end = sim_f(x_st, W, p)
-                Y = np.array(Y)
-                x_end = np.array(x_end)
-                for a, i in enumerate(idx):
-                    s0 = d.intervals[i][0]
-                    Yi = Y[:, a * n : (a + 1) * n]
-                    r = (Yi - d.Y[:, s0 : s0 + n]) / d.sigma[:, None]
-                    if not np.all(np.isfinite(r)):
-                        raise _NonFinite(d.experiment.name)
-                    ss += np.sum(r * r, axis=1)
-                    ends[:, i] = x_end[:, a]
-                    if jacobian:
-                        J = dY[:, a * n * nd : (a + 1) * n * nd].reshape(len(d.out_idx), n, nd)
-                        J = (J / d.sigma[:, None, None]).reshape(-1, nd)
-                        keep = gidx[i] >= 0
-                        gi = gidx[i][keep]
-                        Jk = J[:, keep]
+                    keep = gidx[i] >= 0
+                    gi = gidx[i][keep]
+                    cols = np.searchsorted(e_idx, gi)
+                    S0k = S0 if i == 0 else _node_seed(S0, nt, d.x_scale)
+                    x_end, S_end, chunks = self._run(plain, sens, W, starts[:, i], p, S0k, D)
+                    S_ends[i] = S_end
+                    for k0, Y, dY in chunks:
+                        m = Y.shape[1]
+                        r = (Y - Ym[:, k0 : k0 + m]) / d.sigma[:, None]
+                        J = (dY.reshape(nc, m, nd) / d.sigma[:, None, None])[:, :, keep]
+                        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+                            raise _NonFinite(d.label)
+                        ss += np.sum(r * r, axis=1)
+                        Jk = J.reshape(nc * m, -1)
                         H[np.ix_(gi, gi)] += Jk.T @ Jk
                         g[gi] += Jk.T @ r.ravel()
                         # per-sample scores for the robust covariance
-                        sk = np.einsum("ckd,ck->kd", Jk.reshape(r.shape[0], n, -1), r)
-                        e_scores[s0 : s0 + n][:, np.searchsorted(e_idx, gi)] += sk
-                        S_ends[i] = S_end[:, a * nd : (a + 1) * nd]
+                        e_scores[s0 + k0 : s0 + k0 + m][:, cols] += np.einsum("ckd,ck->kd", J, r)
+                else:
+                    Y, x_end = self._run(plain, sens, W, starts[:, i], p)
+                    r = (Y - Ym) / d.sigma[:, None]
+                    if not np.all(np.isfinite(r)):
+                        raise _NonFinite(d.label)
+                    ss += np.sum(r * r, axis=1)
+                ends[:, i] = x_end
             cost += 0.5 * float(ss.sum())
             channel_ss.append(ss)
             if jacobian:
@@ -613,6 +814,8 @@ class Problem:
             # continuity: node_{k+1} - x_end_k = 0, scaled
             for k in range(K - 1):
                 ck = (starts[:, k + 1] - ends[:, k]) / d.x_scale
+                if not np.all(np.isfinite(ck)):
+                    raise _NonFinite(d.label)
                 cons.append(ck)
                 if jacobian:
                     rows = row0 + np.arange(nx)
@@ -628,10 +831,12 @@ class Problem:
                     C_vals.append(Sk[:, keep].ravel())
                 row0 += nx
         c = np.concatenate(cons) if cons else np.zeros(0)
-        if not math.isfinite(cost) or not np.all(np.isfinite(c)):
-            raise _NonFinite("?")
+        if not math.isfinite(cost):
+            raise _NonFinite("(sum of all experiments)")
         if not jacobian:
             return Linearization(cost, c, channel_ss=tuple(channel_ss))
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g))):
+            raise _NonFinite("(Gauss-Newton matrix overflows)")
         import scipy.sparse as sp
 
         C = (
@@ -646,15 +851,24 @@ class Problem:
 
     # ------------------------------------------------------------- final simulation
     def simulate(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Fitted channels (``nc x n``, SI) of every experiment, simulated from its initial state
-        (single shooting, as MATLAB's ``compare``)."""
+        """Fitted channels (``nc x n``, SI) of every window, simulated from its initial state
+        (single shooting within the window, as MATLAB's ``compare``)."""
         p = self.parameters(z)
         out = []
         for d, (plain, sens) in zip(self.data, self._functions, strict=True):
-            sim_f, _ = _horizons(plain, sens, d.Y.shape[1], 1)
-            Y, _ = sim_f(self.initial_state(d, z), d.W, p)
-            out.append(np.array(Y))
+            Y, _ = self._run(plain, sens, d.W, self.initial_state(d, z), p)
+            out.append(Y)
         return tuple(out)
+
+
+def _check_substeps(e: LoggedExperiment, max_step: float) -> None:
+    """Refuse a log whose sample spacing needs absurdly many RK4 sub-steps (t_s in ms?)."""
+    check_sampling(e.log.t, f"experiment {e.name}" + (f" ({e.source})" if e.source else ""))
+    if 1.0 / (e.fs * max_step) > 2000:
+        raise IdentificationError(
+            f"experiment {e.name}: one sample spans {1 / (e.fs * max_step):.0f} RK4 steps of {max_step:g} s; "
+            f"log at a higher rate or raise [simulation] max_step"
+        )
 
 
 def _node_seed(S0: np.ndarray, nt: int, x_scale: np.ndarray) -> np.ndarray:

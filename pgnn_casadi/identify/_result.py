@@ -121,7 +121,9 @@ class ExperimentFit:
     x0
         Initial state (SI) used for the simulation, by state name.
     shooting, intervals
-        :class:`Shooting` and number of shooting intervals.
+        :class:`Shooting` and number of shooting intervals (of the first window).
+    windows
+        Number of windows the log was cut into at its rests (1: not cut).
     """
 
     name: str
@@ -137,6 +139,7 @@ class ExperimentFit:
     x0: Mapping[str, float]
     shooting: Shooting
     intervals: int
+    windows: int = 1
 
     def __post_init__(self) -> None:
         for f in ("t", "u", "measured", "simulated"):
@@ -188,6 +191,15 @@ class FitResult:
     poorly_identifiable
         Free parameters named in an identifiability warning (CI wider than the estimate,
         undetermined, or ``|correlation| > 0.95`` with another one).
+    prefit
+        The linear pre-fit (:class:`~pgnn_casadi.identify.PreFit`), or ``None``.
+    start
+        Where the fit started: ``"initial values"`` or ``"pre-fit"``.
+    start_costs
+        Cost at each candidate start.
+
+    ``std_error`` and ``ci95`` are NaN ("unknown") when the Jacobian at the end is no basis for
+    them (not converged, or singular at a kink where the cost does rise): a warning says why.
     """
 
     names: tuple[str, ...]
@@ -214,8 +226,12 @@ class FitResult:
     history: tuple[Iteration, ...] = ()
     job_source: str = ""
     poorly_identifiable: tuple[str, ...] = ()
+    prefit: object | None = None
+    start: str = "initial values"
+    start_costs: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "start_costs", _fm(self.start_costs))
         for f in ("estimates", "initial", "std_error", "std_error_gn", "std_error_robust", "bounds", "ci95"):
             object.__setattr__(self, f, _fm(getattr(self, f)))
         object.__setattr__(self, "fit_percent", _fm({k: _fm(v) for k, v in self.fit_percent.items()}))
@@ -237,7 +253,8 @@ class FitResult:
 
         Keys: ``estimates``, ``units``, ``std_error``, ``ci95``, ``correlation`` (``names``,
         ``matrix``), ``fit_percent``, ``cost``, ``converged``, ``iterations``, ``seconds``,
-        ``warnings``.
+        ``warnings``, ``intervals_known`` (false when the intervals are unknown: then
+        ``std_error`` and ``ci95`` are ``null``), ``start`` and ``prefit``.
         """
         units = model_parameter_units()
         return {
@@ -252,6 +269,11 @@ class FitResult:
             "iterations": int(self.iterations),
             "seconds": float(self.seconds),
             "warnings": list(self.warnings),
+            "intervals_known": all(
+                math.isfinite(self.std_error[n]) or self.std_error[n] == math.inf for n in self.names
+            ),
+            "start": self.start,
+            "prefit": self.prefit.to_json() if self.prefit is not None else None,
         }
 
     def json_text(self) -> str:
@@ -323,6 +345,10 @@ def bandwidth(scores: np.ndarray) -> int:
     n = S.shape[0]
     if n < 4:
         return 0
+    big = float(np.max(np.abs(S))) if S.size else 0.0
+    if not math.isfinite(big) or big == 0.0:
+        return 0
+    S = S / big  # the window is scale-free; this keeps s^4 from overflowing
     num = den = 0.0
     for a in range(S.shape[1]):
         x = S[:, a]
@@ -399,6 +425,8 @@ def identifiability_warnings(
     for n in names:
         lo, hi = ci95[n]
         est = estimates[n]
+        if math.isnan(std_error[n]):
+            continue  # interval unknown (unreliable Jacobian): no claim either way
         if not math.isfinite(std_error[n]) or hi - lo > abs(est):
             flagged.append(n)
         if not math.isfinite(std_error[n]):
@@ -479,6 +507,7 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None, 
         L += ["## Warnings", ""]
         L += [f"- {w}" for w in result.warnings]
         L.append("")
+    L += _prefit_markdown(result)
     L += [
         "## Estimates",
         "",
@@ -495,7 +524,7 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None, 
         se = result.std_error[n]
         lo, hi = result.ci95[n]
         rel = (hi - lo) / 2 / abs(est) if est != 0 and math.isfinite(se) else math.inf
-        rel_s = f"{100 * rel:.3g} %" if math.isfinite(rel) else "unbounded"
+        rel_s = f"{100 * rel:.3g} %" if math.isfinite(rel) else ("unknown" if math.isnan(se) else "unbounded")
         parts = f"{_fmt_si(n, result.std_error_gn[n])} / {_fmt_si(n, result.std_error_robust[n])}"
         L.append(
             f"| {n} | {_fmt_si(n, result.initial[n])} | {_fmt_si(n, est)} | {_fmt_si(n, se)} | "
@@ -521,6 +550,8 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None, 
     for e in result.experiments:
         fs = (e.t.size - 1) / (e.t[-1] - e.t[0]) if e.t.size > 1 else float("nan")
         shoot = e.shooting.value + (f" ({e.intervals} intervals)" if e.intervals > 1 else "")
+        if e.windows > 1:
+            shoot += f", {e.windows} windows cut at rests"
         for k, c in enumerate(e.channels):
             sig, given = e.noise[c]
             unit = channel_for(c).unit
@@ -578,6 +609,47 @@ _EXAMPLE = FitResult(
     (),
     None,
 )  # for the doctest only
+
+
+def _prefit_markdown(result: FitResult) -> list[str]:
+    """The pre-fit section of the report: values, sources, start choice, friction curve table."""
+    pre = result.prefit
+    if pre is None:
+        return []
+    units = model_parameter_units()
+    L = [
+        "## Pre-fit (linear, from the data's own physics)",
+        "",
+        "Friction from the force balance F_f = F_act - m a - F_ext on the sliding samples (Eq. 1 "
+        "solved for Eq. 9), leakage from the pressure drift in closed-valve rests (Eqs. 4-5).",
+        "",
+        "| parameter | pre-fit | initial | final estimate | unit | from |",
+        "|---|---|---|---|---|---|",
+    ]
+    for n in result.names:
+        v = pre.values.get(n)
+        vs = f"{v:.5g}" if v is not None else "-"
+        src = pre.sources.get(n, "not determined by the pre-fit")
+        L.append(f"| {n} | {vs} | {result.initial[n]:.5g} | {result.estimates[n]:.5g} | {units[n]} | {src} |")
+    L.append("")
+    if result.start_costs:
+        L.append(
+            "Start of the fit: "
+            + "; ".join(f"{k}: cost {v:.6g}" for k, v in result.start_costs.items())
+            + f". The fit started from the **{result.start}** (the lower cost)."
+        )
+        L.append("")
+    if pre.table:
+        L += [
+            f"Friction curve ({pre.friction_samples} sliding samples, RMS residual "
+            f"{pre.friction_rms:.3g} N): median force-balance friction per speed bin against the pre-fit's Eq. 9.",
+            "",
+            "| v (mm/s) | data F_f (N) | pre-fit F_f (N) | samples |",
+            "|---|---|---|---|",
+        ]
+        L += [f"| {v:.3g} | {fd:.1f} | {fm:.1f} | {k} |" for v, fd, fm, k in pre.table]
+        L.append("")
+    return L
 
 
 def _spool_text(job: IdentificationJob) -> str:

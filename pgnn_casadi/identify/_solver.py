@@ -144,6 +144,7 @@ def solve(
         Called after every iteration.
     """
     z = np.clip(np.asarray(z0, dtype=float), lower, upper)
+    z_start = z.copy()
     pt = evaluate(z, True)
     mu = 0.0
     diag = np.maximum(np.diag(pt.H), 1e-12 * max(float(np.max(np.diag(pt.H))), 1e-300))
@@ -203,14 +204,20 @@ def solve(
         step = z_new - z
         lin_c = pt.c + (pt.C @ step if pt.C is not None else 0.0)
         pred = -(g @ step + 0.5 * step @ H @ step) + mu * (float(np.abs(pt.c).sum()) - float(np.abs(lin_c).sum()))
+        # the trial point's cost first (a plain simulation); its Jacobian only if it is accepted
         try:
-            new = evaluate(z_new, True)
+            new = evaluate(z_new, False)
             ok = math.isfinite(new.cost)
         except FloatingPointError:
             ok = False
         old_merit = merit(pt)
         rho = (old_merit - merit(new)) / pred if ok and pred > 0 else -1.0
         accepted = rho > 1e-4
+        if accepted:
+            try:
+                new = evaluate(z_new, True)
+            except FloatingPointError:
+                accepted = False  # the sensitivities overflow here: treat as a rejected step
         if accepted:
             z, pt = z_new, new
             lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
@@ -252,4 +259,11 @@ def solve(
                 "numerically flat or the model is not smooth here)"
             )
             break
+    if converged and not np.any(z != z_start) and pt.H is not None and np.any(np.diag(pt.H) <= 0.0):
+        converged = False
+        message = (
+            "stopped at the start: the cost does not change with some unknowns there (zero sensitivity); "
+            "the simulated outputs do not depend on them at these values (e.g. a piston that friction "
+            "holds at rest throughout); start from other [initial] values"
+        )
     return SolverOutcome(z, pt, it, converged, message, tuple(history))

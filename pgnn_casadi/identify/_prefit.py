@@ -1,0 +1,416 @@
+"""The linear pre-fit: start values from the data's own physics, no guess needed.
+
+Two regressions that need no simulation, only the logs and the fixed parameters (mass, areas,
+volumes, bulk modulus):
+
+* **Friction** (Eq. 1 solved for Eq. 9): on every sample of a free experiment where the piston
+  slides (smoothed speed above the rest threshold), the friction force is
+  ``F_f = F_act - m a - F_ext`` with ``F_act = p_A A_A - p_B A_B`` (Eq. 3) and ``a`` the
+  derivative of the logged velocity (Savitzky-Golay, 15 ms). ``F_f = sigma v + sgn(v) (F_c0 +
+  F_s0 exp(-|v|/c_s))`` is linear in ``sigma``, ``F_c0`` and ``F_s0`` for a given ``c_s``:
+  non-negative least squares on a grid of ``c_s`` (Huber-reweighted against the transients where
+  the smoothing lags) gives all four.
+* **Leakage** (Eqs. 4-5 with the valve closed): in every rest with the valve at 0 (a free
+  piston held by friction, or a blocked piston), ``V_A/beta dp_A/dt + A_A dx/dt = -C_i (p_A -
+  p_B)`` and ``V_B/beta dp_B/dt - A_B dx/dt = C_i (p_A - p_B) - C_e p_B``: the slopes of straight
+  lines through the logged pressures give ``C_i`` (and ``C_e``) by weighted least squares.
+
+:func:`identify` starts from these values when the job has no ``[initial]``, or when they give a
+lower cost than the job's initial values (then a warning says so).
+
+Examples
+--------
+A friction law recovered from exact force-balance data:
+
+>>> import numpy as np
+>>> v = np.r_[np.linspace(2e-3, 0.1, 200), -np.linspace(2e-3, 0.1, 200)]
+>>> F = 2000 * v + np.sign(v) * (400 + 300 * np.exp(-np.abs(v) / 1e-3))
+>>> fit = friction_regression(v, F, {}, {"sigma": (0, np.inf), "F_c0": (0, np.inf),
+...                           "F_s0": (0, np.inf), "c_s": (1e-4, 0.05)})
+>>> [round(fit[n], 3) for n in ("sigma", "F_c0", "F_s0")], round(fit["c_s"] * 1e3, 4)
+([2000.0, 400.0, 300.0], 1.0)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import types
+from collections.abc import Mapping
+
+import numpy as np
+
+from ..sim import channel_for
+from ._job import IdentificationJob, LogKind
+from ._problem import estimate_noise
+from ._windows import moving_mean, rest_runs, rest_threshold
+
+__all__ = ["FRICTION", "LEAKAGE", "PreFit", "friction_regression", "prefit"]
+
+#: Parameters the friction regression determines.
+FRICTION = ("sigma", "F_c0", "F_s0", "c_s")
+#: Parameters the leakage regression determines.
+LEAKAGE = ("C_i", "C_e")
+
+_SG_WINDOW = 0.015  # s, Savitzky-Golay window of the velocity derivative
+_LEAK_MIN = 0.1  # s, shortest closed-valve rest used for the leakage
+_LEAK_SKIP = 0.03  # s, skipped at the start of a rest (spool and pressure transients)
+_END_MARGIN = 0.005  # m, samples this close to an end stop are not used
+
+
+@dataclasses.dataclass(frozen=True)
+class PreFit:
+    """Result of the pre-fit (SI values).
+
+    Attributes
+    ----------
+    values
+        Parameter -> value for the free parameters the data determined.
+    sources
+        Parameter -> how it was determined (for the report).
+    friction_samples
+        Sliding samples used by the friction regression (0: none).
+    friction_rms
+        RMS of the friction residuals (N) of the regression.
+    leakage_rests
+        Closed-valve rests used by the leakage regression.
+    table
+        Binned friction curve ``(v mm/s, data N, pre-fit N, samples)`` for the report.
+    """
+
+    values: Mapping[str, float]
+    sources: Mapping[str, str]
+    friction_samples: int = 0
+    friction_rms: float = math.nan
+    leakage_rests: int = 0
+    table: tuple[tuple[float, float, float, int], ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "values", types.MappingProxyType(dict(self.values)))
+        object.__setattr__(self, "sources", types.MappingProxyType(dict(self.sources)))
+
+    def to_json(self) -> dict:
+        """The ``prefit`` entry of ``params.json``."""
+        return {
+            "values": {k: float(v) for k, v in self.values.items()},
+            "sources": dict(self.sources),
+            "friction_samples": int(self.friction_samples),
+            "friction_rms_N": float(self.friction_rms) if math.isfinite(self.friction_rms) else None,
+            "leakage_rests": int(self.leakage_rests),
+        }
+
+
+def _stribeck(v: np.ndarray, th: Mapping[str, float]) -> np.ndarray:
+    s = np.sign(v)
+    return th["sigma"] * v + s * (th["F_c0"] + th["F_s0"] * np.exp(-np.abs(v) / th["c_s"]))
+
+
+def friction_regression(
+    v: np.ndarray,
+    F: np.ndarray,
+    fixed: Mapping[str, float],
+    bounds: Mapping[str, tuple[float, float]],
+) -> dict[str, float]:
+    """Fit Eq. 9 to friction forces ``F`` at velocities ``v`` (see the module docstring).
+
+    ``fixed`` holds the values of the friction parameters that are not fitted; ``bounds`` the
+    bounds of those that are (every name of :data:`FRICTION` is in one of them).
+    """
+    from scipy.optimize import nnls
+
+    v = np.asarray(v, dtype=float)
+    F = np.asarray(F, dtype=float)
+    s = np.sign(v)
+    grid = _cs_grid(v, fixed, bounds)
+    w = np.ones_like(v)
+    best: dict[str, float] = {}
+
+    def solve_at(cs: float) -> tuple[float, dict[str, float]]:
+        cols = {"sigma": v, "F_c0": s, "F_s0": s * np.exp(-np.abs(v) / cs)}
+        y = F.copy()
+        names = []
+        A = []
+        for n, c in cols.items():
+            if n in fixed:
+                y -= fixed[n] * c
+            else:
+                names.append(n)
+                A.append(c)
+        sw = np.sqrt(w)
+        coef = nnls(np.column_stack(A) * sw[:, None], y * sw)[0] if names else np.zeros(0)
+        r = y - (np.column_stack(A) @ coef if names else 0.0)
+        return float(np.sum(w * r * r)), {**dict(zip(names, (float(c) for c in coef), strict=True)), "c_s": float(cs)}
+
+    for _ in range(4):  # Huber reweighting
+        ss = [solve_at(cs)[0] for cs in grid]
+        i = int(np.argmin(ss))
+        if 0 < i < grid.size - 1:  # refine between the neighbours of the best grid point
+            from scipy.optimize import minimize_scalar
+
+            opt = minimize_scalar(
+                lambda q: solve_at(math.exp(q))[0],
+                bounds=(math.log(grid[i - 1]), math.log(grid[i + 1])),
+                method="bounded",
+                options={"xatol": 1e-6},
+            )
+            best = solve_at(math.exp(opt.x))[1]
+        else:
+            best = solve_at(grid[i])[1]
+        th = {**fixed, **best}
+        r = F - _stribeck(v, th)
+        scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-12
+        k = 1.345 * scale
+        w = np.where(np.abs(r) <= k, 1.0, k / np.maximum(np.abs(r), 1e-300))
+    out = {n: best[n] for n in best if n not in fixed}
+    for n in list(out):
+        if n in bounds:
+            lo, hi = bounds[n]
+            out[n] = float(min(max(out[n], lo), hi))
+    return out
+
+
+def _cs_grid(v: np.ndarray, fixed: Mapping[str, float], bounds: Mapping[str, tuple[float, float]]) -> np.ndarray:
+    """Grid of ``c_s`` values: within its bounds, from a third of the slowest sliding speed."""
+    if "c_s" in fixed:
+        return np.array([fixed["c_s"]])
+    lo, hi = bounds["c_s"]
+    lo = max(lo, 1e-5, float(np.min(np.abs(v))) / 3.0 if v.size else 1e-5)
+    hi = min(hi, 0.1) if math.isfinite(hi) else 0.1
+    return np.geomspace(lo, max(hi, lo * 1.0001), 49)
+
+
+def _savgol(y: np.ndarray, fs: float, deriv: int = 0) -> np.ndarray:
+    from scipy.signal import savgol_filter
+
+    n = max(5, int(round(_SG_WINDOW * fs)) | 1)
+    n = min(n, y.size - (1 - y.size % 2))
+    if n < 5:
+        return np.gradient(y) * fs if deriv else y.copy()
+    return savgol_filter(y, n, 2, deriv=deriv, delta=1.0 / fs, mode="interp")
+
+
+def _cumtrapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Cumulative trapezoidal integral of ``y`` over ``t`` from ``t[0]``."""
+    return np.r_[0.0, np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))]
+
+
+def prefit(job: IdentificationJob) -> PreFit | None:
+    """Pre-fit of the job's free friction and leakage parameters (``None`` if the logs allow none)."""
+    ps = job.params
+    free = set(job.free)
+    base = dict(job.initial)
+
+    def value(n: str) -> float:
+        return float(base[n]) if n in base else float(getattr(ps, n))
+
+    m, AA, AB = value("m"), value("A_A"), value("A_B")
+    beta, VA0, VB0 = value("beta"), value("V_A0"), value("V_B0")
+    half = 0.5 * ps.stroke
+    values: dict[str, float] = {}
+    sources: dict[str, str] = {}
+
+    # -------------------------------------------------------------- friction
+    fr_free = [n for n in FRICTION if n in free]
+    vs, Fs = [], []
+    hold: list[float] = []  # largest force friction held in each rest
+    onset: list[float] = []  # force at which the piston broke away after each rest
+    n_exp = 0
+    if fr_free:
+        for e in job.experiments:
+            log = e.log
+            if e.kind is not LogKind.FREE or not all(channel_for(c).column in log for c in ("v", "pA", "pB")):
+                continue
+            fs = e.fs
+            v = log.si("v")
+            if v.size < 20:
+                continue
+            nv = e.noise.get("v_mm_s", estimate_noise(v))
+            F_act = log.si("pA") * AA - log.si("pB") * AB
+            if "F_ext" in e.inputs:
+                F_ext = np.full(v.size, e.inputs["F_ext"])
+            elif channel_for("F_ext").column in log:
+                F_ext = log.si("F_ext")
+            else:
+                F_ext = np.zeros(v.size)
+            vsm = _savgol(v, fs)
+            a = _savgol(v, fs, deriv=1)
+            Fn = _savgol(F_act - F_ext, fs)
+            Ff = Fn - m * a
+            thr = rest_threshold(fs, nv)
+            m_sm = max(1, int(round(0.02 * fs)))
+            still = np.abs(moving_mean(v, m_sm)) < thr
+            for ra, rb in rest_runs(still, max(2, int(round(0.05 * fs)))):
+                hold.append(float(np.max(np.abs(Fn[ra:rb]))))
+                # break-away: the peak friction (force balance) while the piston gathers speed
+                w_end = min(v.size, rb + max(2, int(round(0.03 * fs))))
+                slow = np.abs(vsm[rb:w_end]) < max(10.0 * thr, 5e-3)
+                if rb < v.size and slow.any():
+                    onset.append(float(np.max(np.abs(Ff[rb:w_end][slow]))))
+            sel = np.abs(vsm) > thr
+            if channel_for("x").column in log:
+                sel &= np.abs(log.si("x")) < half - _END_MARGIN
+            if sel.sum() < 10:
+                continue
+            n_exp += 1
+            vs.append(vsm[sel])
+            Fs.append(Ff[sel])
+    fr_samples = 0
+    fr_rms = math.nan
+    table: list[tuple[float, float, float, int]] = []
+    if vs and sum(x.size for x in vs) >= 50:
+        v_all = np.concatenate(vs)
+        F_all = np.concatenate(Fs)
+        fixed = {n: value(n) for n in FRICTION if n not in free}
+        bnds = {n: job.bounds[n] for n in fr_free}
+        est = friction_regression(v_all, F_all, fixed, bnds)
+        grid = _cs_grid(v_all, fixed, bnds)
+        undetermined: list[str] = []
+        breakaway = False
+        if "c_s" in est and (est["c_s"] <= grid[0] * 1.0001 or est["c_s"] >= grid[-1] / 1.0001):
+            # the Stribeck pair runs to the edge of its grid: the sliding samples do not determine
+            # it. Keep the initial F_s0, c_s and fit sigma, F_c0 where the Stribeck term has decayed
+            undetermined = [n for n in ("F_s0", "c_s") if n in free]
+            fixed.update({n: value(n) for n in ("F_s0", "c_s")})
+            fast = np.abs(v_all) > 5.0 * fixed["c_s"]
+            if fast.sum() >= 50:
+                v_all, F_all = v_all[fast], F_all[fast]
+            est = friction_regression(v_all, F_all, fixed, {n: bnds[n] for n in bnds if n not in fixed})
+        th = {**fixed, **est}
+        # the rests bound the break-away force from below: friction held |F_act| there. A
+        # Stribeck pair below that bound lets the model's piston slip through every rest, where
+        # the cost is rough and its Jacobian meaningless; take the break-away force from the
+        # onsets of motion instead and fit c_s for it
+        if hold and {"F_s0", "c_s"} <= free | set(fixed):
+            need = 1.02 * max(hold)
+            if onset:
+                need = max(need, float(np.median(onset)))
+            if "F_s0" in free and th["F_c0"] + th["F_s0"] < need:
+                f2 = {**fixed, "F_s0": need - th["F_c0"]}
+                b2 = {n: bnds[n] for n in bnds if n not in f2}
+                est2 = friction_regression(v_all, F_all, f2, b2) if b2 else {}
+                g2 = _cs_grid(v_all, f2, b2)
+                if "c_s" in est2 and (est2["c_s"] <= g2[0] * 1.0001 or est2["c_s"] >= g2[-1] / 1.0001):
+                    f2["c_s"] = value("c_s")
+                    est2 = friction_regression(v_all, F_all, f2, {n: b2[n] for n in b2 if n != "c_s"})
+                    undetermined = [n for n in ("c_s",) if n in free]
+                else:
+                    undetermined = []
+                est = {**{k: v for k, v in est2.items()}, "F_s0": f2["F_s0"]}
+                if "c_s" not in est2 and "c_s" in free and "c_s" not in undetermined:
+                    est["c_s"] = f2["c_s"]
+                th = {**f2, **est}
+                breakaway = True
+        r = F_all - _stribeck(v_all, th)
+        fr_samples = int(v_all.size)
+        fr_rms = float(np.sqrt(np.mean(r * r)))
+        for n in fr_free:
+            if n in undetermined:
+                sources[n] = "not determined by the sliding samples (the Stribeck fit ran to the edge of its c_s grid)"
+                continue
+            values[n] = est[n]
+            if n == "F_s0" and breakaway:
+                sources[n] = (
+                    f"break-away: F_c0 + F_s0 = {th['F_c0'] + th['F_s0']:.4g} N, the force at which the piston "
+                    f"started after its rests (at least 1.02 x the largest force friction held, {max(hold):.4g} N)"
+                )
+                continue
+            sources[n] = f"force balance F_act - m a - F_ext on {fr_samples} sliding samples of {n_exp} experiment(s)"
+        edges = (
+            np.unique(
+                np.r_[
+                    -np.geomspace(0.5, max(1.0, 1e3 * np.abs(v_all).max()), 8)[::-1],
+                    np.geomspace(0.5, max(1.0, 1e3 * np.abs(v_all).max()), 8),
+                ]
+            )
+            * 1e-3
+        )
+        for lo, hi in itertools.pairwise(edges):
+            k = (v_all >= lo) & (v_all < hi)
+            if k.sum() >= 5:
+                vm = float(np.mean(v_all[k]))
+                table.append(
+                    (vm * 1e3, float(np.median(F_all[k])), float(_stribeck(np.array([vm]), th)[0]), int(k.sum()))
+                )
+
+    # -------------------------------------------------------------- leakage
+    lk_free = [n for n in LEAKAGE if n in free]
+    rows: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    ws: list[np.ndarray] = []
+    n_rest = 0
+    if lk_free:
+        for e in job.experiments:
+            log = e.log
+            if not all(channel_for(c).column in log for c in ("pA", "pB")) or "u_pct" not in log:
+                continue
+            fs = e.fs
+            u = log.si("u")
+            closed = np.abs(u) <= 1e-9
+            if e.kind is LogKind.FREE:
+                if "v_mm_s" not in log or "x_mm" not in log:
+                    continue
+                v = log.si("v")
+                nv = e.noise.get("v_mm_s", estimate_noise(v))
+                m_sm = max(1, int(round(0.02 * fs)))
+                closed &= np.abs(moving_mean(v, m_sm)) < rest_threshold(fs, nv)
+                x = log.si("x")
+            elif e.kind is LogKind.PRESCRIBED_MOTION:
+                if e.inputs.get("v", None) != 0.0:
+                    continue  # only a clamped piston
+                x = np.full(u.size, e.inputs["x"]) if "x" in e.inputs else log.si("x")
+            else:
+                continue
+            sp = [
+                e.noise.get(c, estimate_noise(log[c])) * (1e5 if c not in e.noise else 1.0)
+                for c in ("pA_bar", "pB_bar")
+            ]
+            pA, pB = log.si("pA"), log.si("pB")
+            t = log.t
+            skip = int(round(_LEAK_SKIP * fs))
+            for a, b in rest_runs(closed, int(round(_LEAK_MIN * fs)) + skip):
+                a += skip
+                tt = t[a:b]
+                xm = float(np.mean(x[a:b]))
+                VA = VA0 + AA * xm
+                VB = VB0 - AB * xm
+                dx = x[a:b] - x[a] if e.kind is LogKind.FREE else np.zeros(b - a)
+                I_dp = _cumtrapz(pA[a:b] - pB[a:b], tt)
+                I_pB = _cumtrapz(pB[a:b], tt)
+                n_rest += 1
+                # integral form (exact also when the pressures relax within the rest), offsets removed
+                # chamber A: VA/beta (pA - pA0) + AA (x - x0) = -C_i int(pA - pB)
+                yA = VA / beta * pA[a:b] + AA * dx
+                # chamber B: VB/beta (pB - pB0) - AB (x - x0) = C_i int(pA - pB) - C_e int(pB)
+                yB = VB / beta * pB[a:b] - AB * dx
+                for yv, c1, c2, wv in (
+                    (yA, -I_dp, np.zeros_like(I_dp), (VA / beta * sp[0]) ** -2),
+                    (yB, I_dp, -I_pB, (VB / beta * sp[1]) ** -2),
+                ):
+                    rows.append(np.column_stack([c1 - c1.mean(), c2 - c2.mean()]))
+                    ys.append(yv - yv.mean())
+                    ws.append(np.full(yv.size, wv))
+    if rows:
+        A = np.vstack(rows)
+        y = np.concatenate(ys)
+        w = np.sqrt(np.concatenate(ws))
+        names = []
+        cols = []
+        for j, n in enumerate(LEAKAGE):
+            if n in free:
+                names.append(n)
+                cols.append(A[:, j])
+            else:
+                y = y - value(n) * A[:, j]
+        M = np.column_stack(cols)
+        if np.linalg.matrix_rank(M * w[:, None]) == len(names):
+            from scipy.optimize import nnls
+
+            coef, _ = nnls(M * w[:, None], y * w)
+            for n, c in zip(names, coef, strict=True):
+                lo, hi = job.bounds[n]
+                values[n] = float(min(max(c, lo), hi))
+                sources[n] = f"pressure drift through the leakage in {n_rest} closed-valve rest(s)"
+    if not values:
+        return None
+    return PreFit(values, sources, fr_samples, fr_rms, n_rest, tuple(table))
