@@ -117,7 +117,12 @@ class ForeignRig:
         a = (uu - self._u[i]) / (self._u[i + 1] - self._u[i])
         b = (d - self._dp[j]) / (self._dp[j + 1] - self._dp[j])
         Q = self._Q
-        q = (1 - a) * (1 - b) * Q[i, j] + a * (1 - b) * Q[i + 1, j] + (1 - a) * b * Q[i, j + 1] + a * b * Q[i + 1, j + 1]
+        q = (
+            (1 - a) * (1 - b) * Q[i, j]
+            + a * (1 - b) * Q[i + 1, j]
+            + (1 - a) * b * Q[i, j + 1]
+            + a * b * Q[i + 1, j + 1]
+        )
         return s * q
 
     def flows(self, u: float, pA: float, pB: float) -> tuple[float, float]:
@@ -218,7 +223,14 @@ def measure(states: np.ndarray, u: np.ndarray, fs: float, rng: np.random.Generat
 def csv_text(cols: dict, comment: str) -> str:
     names = list(cols)
     lines = [f"# {comment}", ",".join(names)]
-    fmt = {"t_s": "{:.6f}", "u_pct": "{:.4g}", "x_mm": "{:.3f}", "v_mm_s": "{:.4f}", "pA_bar": "{:.2f}", "pB_bar": "{:.2f}"}
+    fmt = {
+        "t_s": "{:.6f}",
+        "u_pct": "{:.4g}",
+        "x_mm": "{:.3f}",
+        "v_mm_s": "{:.4f}",
+        "pA_bar": "{:.2f}",
+        "pB_bar": "{:.2f}",
+    }
     arr = [cols[c] for c in names]
     for k in range(arr[0].size):
         lines.append(",".join(fmt[c].format(a[k]) for c, a in zip(names, arr, strict=True)))
@@ -229,8 +241,15 @@ def csv_text(cols: dict, comment: str) -> str:
 STEP_AMPLITUDES = (6.0, 12.0, 20.0, -8.0, -16.0)
 
 
-def step_campaign(rig: ForeignRig, rng: np.random.Generator, *, fs: float = 1000.0, rest: float = 0.3,
-                  duration: float = 0.8, noise: Noise = Noise()) -> dict[str, dict]:
+def step_campaign(
+    rig: ForeignRig,
+    rng: np.random.Generator,
+    *,
+    fs: float = 1000.0,
+    rest: float = 0.3,
+    duration: float = 0.8,
+    noise: Noise = Noise(),
+) -> dict[str, dict]:
     """Five valve steps from rest (each after ``rest`` s of leakage drift) and a blocked-piston test."""
     logs = {}
     nr, nd = int(round(rest * fs)), int(round(duration * fs))
@@ -248,8 +267,9 @@ def step_campaign(rig: ForeignRig, rng: np.random.Generator, *, fs: float = 1000
     return logs
 
 
-def stop_and_go(rig: ForeignRig, rng: np.random.Generator, *, seconds: float = 4.0, fs: float = 1000.0,
-                noise: Noise = Noise()) -> dict[str, dict]:
+def stop_and_go(
+    rig: ForeignRig, rng: np.random.Generator, *, seconds: float = 4.0, fs: float = 1000.0, noise: Noise = Noise()
+) -> dict[str, dict]:
     """Pulses of random amplitude (4-20 %) in both directions with rests (valve closed) between them.
 
     Each pulse heads back toward mid-stroke when the piston is more than 60 mm from it, so the
@@ -295,22 +315,44 @@ def _q(v: float, unit: str) -> str:
 
 def job_text(logs: dict[str, dict], initial: dict[str, float] | None, noise: Noise = Noise()) -> str:
     """The job a user writes from the manual (``initial`` in SI, or ``None`` for no [initial])."""
-    L = ["# foreign rig: a job written from the manual", 'params = "paper"', 'valve = "valve.csv"',
-         "free = [" + ", ".join(f'"{n}"' for n in FREE) + "]", ""]
+    L = [
+        "# foreign rig: a job written from the manual",
+        'params = "paper"',
+        'valve = "valve.csv"',
+        "free = [" + ", ".join(f'"{n}"' for n in FREE) + "]",
+        "",
+    ]
     if initial is not None:
         L.append("[initial]")
         L += [f"{n} = {_q(initial[n], UNITS[n])}" for n in FREE]
         L.append("")
-    L += ["[noise]", f'pA_bar = "{noise.pressure / BAR:g} bar"', f'pB_bar = "{noise.pressure / BAR:g} bar"',
-          f'v_mm_s = "{noise.velocity * 1e3:g} mm/s"', "", "[spool]", 'f_n = "60 Hz"', "zeta = 0.8", ""]
+    L += [
+        "[noise]",
+        f'pA_bar = "{noise.pressure / BAR:g} bar"',
+        f'pB_bar = "{noise.pressure / BAR:g} bar"',
+        f'v_mm_s = "{noise.velocity * 1e3:g} mm/s"',
+        "",
+        "[spool]",
+        'f_n = "60 Hz"',
+        "zeta = 0.8",
+        "",
+    ]
     for name in logs:
         L += ["[[experiment]]", f'file = "{name}.csv"']
         if name == "blocked":
-            L += ['kind = "prescribed_motion"', 'fit = ["pA_bar", "pB_bar"]',
-                  'inputs = { x = "0 mm", v = "0 m/s" }', 'x0 = "estimate"']
+            L += [
+                'kind = "prescribed_motion"',
+                'fit = ["pA_bar", "pB_bar"]',
+                'inputs = { x = "0 mm", v = "0 m/s" }',
+                'x0 = "estimate"',
+            ]
         else:
-            L += ['kind = "free"', 'fit = ["v_mm_s", "pA_bar", "pB_bar"]', 'x0 = ["pA", "pB"]',
-                  'initial_state = { v = "0 m/s" }']
+            L += [
+                'kind = "free"',
+                'fit = ["v_mm_s", "pA_bar", "pB_bar"]',
+                'x0 = ["pA", "pB"]',
+                'initial_state = { v = "0 m/s" }',
+            ]
         L.append("")
     return "\n".join(L)
 

@@ -183,9 +183,23 @@ def identify(
             + ", ".join(f"{k} cost {v:.6g}" for k, v in start_costs.items())
             + f"; the fit starts from the {start}"
         )
-    theta_start = dict(candidates)[start]
-    z0 = problem.z0(theta_start)
-    outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance, progress=say)
+    outcome = None
+    for start in sorted(start_costs, key=lambda k: start_costs[k]):
+        if not math.isfinite(start_costs[start]):
+            continue
+        theta_start = dict(candidates)[start]
+        z0 = problem.z0(theta_start)
+        try:
+            outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance, progress=say)
+            break
+        except FloatingPointError as exc:
+            say(f"the sensitivities overflow at the {start} ({exc}); trying the next start")
+    if outcome is None:
+        raise IdentificationError(
+            f"{job.source or 'job'}: the model's sensitivities overflow at every start (the simulated piston "
+            f"stick-slips where the friction's Stribeck branch is unstable); give [initial] values closer to "
+            f"the rig's or fit logs with fewer rests in the motion"
+        )
     say(outcome.message)
     z = outcome.z
     pt = outcome.point

@@ -134,6 +134,41 @@ def check_sampling(t: np.ndarray, where: str) -> None:
         )
 
 
+#: Magnitudes no hydraulic log reaches (log units): a sample beyond is a recording error.
+PLAUSIBLE_LOG: dict[str, float] = {
+    "u_pct": 1e3,
+    "x_mm": 1e5,
+    "v_mm_s": 1e6,
+    "pA_bar": 1e4,
+    "pB_bar": 1e4,
+    "F_ext_N": 1e9,
+    "F_N": 1e9,
+}
+
+
+def check_magnitudes(log: Trajectory, where: str) -> None:
+    """Refuse samples beyond any physical range, naming the sample and column.
+
+    Examples
+    --------
+    >>> tr = Trajectory.from_si(np.arange(3) * 1e-3, {"u": np.array([0.0, 1e300, 0.0])})
+    >>> check_magnitudes(tr, "log a.csv")
+    Traceback (most recent call last):
+    ...
+    pgnn_casadi.errors.IdentificationError: log a.csv, sample 2 (t = 0.001 s), column u_pct: 1e+300 ...
+    """
+    for c, limit in PLAUSIBLE_LOG.items():
+        if c in log:
+            col = log[c]
+            big = np.nonzero(np.abs(col) > limit)[0]
+            if big.size:
+                k = int(big[0])
+                raise IdentificationError(
+                    f"{where}, sample {k + 1} (t = {log.t[k]:g} s), column {c}: {float(col[k]):g} is beyond any "
+                    f"physical range (|{c}| <= {limit:g}); remove or interpolate the bad sample, or check the unit"
+                )
+
+
 #: Physical kind of every channel that can be fitted or given as a noise level.
 _CHANNEL_KINDS: dict[str, str] = {
     "x": "length",
@@ -852,6 +887,7 @@ def _parse_experiment(
 
     t = log.t
     check_sampling(t, where)
+    check_magnitudes(log, where)
     dt = np.diff(t)
     if dt.size < 1 or np.max(np.abs(dt - np.median(dt))) > 1e-3 * np.median(dt) + 1e-12:
         raise IdentificationError(
@@ -1032,4 +1068,13 @@ def make_experiment(
     )
 
 
-__all__ += ["FITTABLE", "MAX_SAMPLE_SPACING", "MIN_SAMPLES", "check_sampling", "file_stem", "make_experiment"]
+__all__ += [
+    "FITTABLE",
+    "MAX_SAMPLE_SPACING",
+    "MIN_SAMPLES",
+    "PLAUSIBLE_LOG",
+    "check_magnitudes",
+    "check_sampling",
+    "file_stem",
+    "make_experiment",
+]

@@ -182,6 +182,26 @@ class OperatingPointSpec:
         return None not in (self.QL_hat, self.C_q, self.C_qp)
 
 
+#: Ranges (SI) outside which a value is a unit or typing mistake, not a hydraulic cylinder
+#: (generous: from a bench-top cylinder to a press).
+_PLAUSIBLE: dict[str, tuple[float, float]] = {
+    "m": (1e-3, 1e6),
+    "A_A": (1e-7, 10.0),
+    "A_B": (1e-7, 10.0),
+    "beta": (1e7, 1e11),
+    "p_S": (1e4, 1e9),
+    "p_T": (0.0, 1e8),
+    "V_A0": (1e-9, 100.0),
+    "V_B0": (1e-9, 100.0),
+    "C_i": (0.0, 1e-6),
+    "C_e": (0.0, 1e-6),
+    "sigma": (0.0, 1e9),
+    "F_c0": (0.0, 1e8),
+    "F_s0": (0.0, 1e8),
+    "c_s": (1e-9, 100.0),
+}
+
+
 def _field_names() -> tuple[str, ...]:
     return PARAMETER_NAMES + ("stroke",)
 
@@ -245,6 +265,14 @@ class ParameterSet:
                 raise ParameterError(
                     f"{n} = {getattr(self, n)!r} {parameter_units()[n]}{where}: must not be "
                     f"negative ({PARAMETER_DESCRIPTIONS[n]})"
+                )
+        for n, (lo, hi) in _PLAUSIBLE.items():
+            v = getattr(self, n)
+            if not lo <= v <= hi:
+                raise ParameterError(
+                    f"{n} = {v!r} {parameter_units()[n]}{where}: no hydraulic cylinder has this "
+                    f"({PARAMETER_DESCRIPTIONS[n]}; plausible {lo:g} .. {hi:g} {parameter_units()[n]}); "
+                    f"check the value and its unit"
                 )
         if self.p_S <= self.p_T:
             raise ParameterError(

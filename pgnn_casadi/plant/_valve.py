@@ -206,6 +206,20 @@ class ValveCharacteristic:
             )
         if np.any(np.abs(Q[:, 0]) > 1e-12):
             raise ValveTableError(f"{where}: flow at dp_bar = 0 must be 0 for every opening")
+        # a metering edge passes more flow when it opens further or sees a larger pressure drop;
+        # a point that breaks that (a typo, a factor off its neighbours) would silently bend the fit
+        tol = 0.02 * float(Q.max()) if Q.size else 0.0
+        for axis, label in ((0, "u_pct"), (1, "dp_bar")):
+            dq = np.diff(Q, axis=axis)
+            if np.any(dq < -tol):
+                i, j = np.argwhere(dq < -tol)[0]
+                i2, j2 = (i + 1, j) if axis == 0 else (i, j + 1)
+                raise ValveTableError(
+                    f"{where}: flow is not monotone in {label}: Q_lpm = {Q[i, j]:g} at u_pct = {u[i]:g}, "
+                    f"dp_bar = {dp[j]:g} but {Q[i2, j2]:g} at u_pct = {u[i2]:g}, dp_bar = {dp[j2]:g}; a valve "
+                    f"edge passes more flow when it opens further or sees a larger pressure drop: check "
+                    f"these rows for a typo"
+                )
         return cls(
             law=ValveLaw.TABLE,
             u_pct=tuple(float(a) for a in u),

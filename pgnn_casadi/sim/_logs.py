@@ -314,9 +314,17 @@ def _parse(text: str, src: str, require: tuple[str, ...]) -> Trajectory:
     header_line = i + 1
     cols = [c.strip() for c in lines[i].split(",")]
     if "t_s" not in cols:
+        hint = ""
+        for sep, name in ((";", "semicolon"), ("\t", "tab"), ("|", "bar")):
+            if sep in lines[i]:
+                hint = (
+                    f"; the file looks {name}-delimited: the log format separates columns by commas "
+                    f"(and uses a decimal point), e.g. save it as CSV with ',' as the delimiter"
+                )
+                break
         raise LogFormatError(
             f"log {src}, line {header_line}: no t_s column; the first non-comment line must be the "
-            f"header and name the time column t_s (seconds), found {', '.join(cols)}"
+            f"header and name the time column t_s (seconds), found {', '.join(cols)}{hint}"
         )
     seen = set()
     for c in cols:

@@ -1,0 +1,133 @@
+"""Bad inputs a user's own logs and files bring (issue 13, check 5): each gives a clear error
+naming the file, row or parameter and the fix, through the CLI as well (exit status, no traceback)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_identify import GOOD_JOB, _write_job
+
+from pgnn_casadi.cli import main
+from pgnn_casadi.errors import PgnnError
+from pgnn_casadi.identify import load_job
+from pgnn_casadi.plant import ValveCharacteristic, load_parameters
+from pgnn_casadi.sim import read_log
+
+
+def _log_text(tmp: Path) -> list[str]:
+    _write_job(tmp, GOOD_JOB)
+    return (tmp / "step_14.csv").read_text().splitlines()
+
+
+def _cli_error(tmp: Path, body: str, capsys) -> str:
+    job = tmp / "job.toml"
+    job.write_text(body, encoding="utf-8")
+    status = main(["identify", str(job), "--out", str(tmp / "out"), "--no-plots"])
+    err = capsys.readouterr().err
+    assert status != 0 and "Traceback" not in err
+    return err
+
+
+def test_time_column_in_milliseconds(tmp_path, capsys):
+    lines = _log_text(tmp_path)
+    out = [lines[0]] if lines[0].startswith("#") else []
+    for ln in lines:
+        if ln.startswith("#"):
+            continue
+        if ln.startswith("t_s"):
+            out.append(ln)
+            continue
+        f = ln.split(",")
+        f[0] = repr(float(f[0]) * 1000.0)
+        out.append(",".join(f))
+    (tmp_path / "step_14.csv").write_text("\n".join(out) + "\n")
+    err = _cli_error(tmp_path, GOOD_JOB, capsys)
+    assert "milliseconds" in err and "step_14.csv" in err
+
+
+def test_too_few_rows(tmp_path, capsys):
+    lines = _log_text(tmp_path)
+    data = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#") and not ln.startswith("t_s")]
+    (tmp_path / "step_14.csv").write_text("\n".join(lines[: data[0]] + lines[data[0] : data[0] + 3]) + "\n")
+    err = _cli_error(tmp_path, GOOD_JOB, capsys)
+    assert "only 3 samples" in err and "step_14.csv" in err
+
+
+def test_a_sample_beyond_any_physical_range_names_file_sample_and_column(tmp_path, capsys):
+    lines = _log_text(tmp_path)
+    data = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#") and not ln.startswith("t_s")]
+    header = next(ln for ln in lines if ln.startswith("t_s")).split(",")
+    f = lines[data[10]].split(",")
+    f[header.index("pA_bar")] = "1e300"
+    lines[data[10]] = ",".join(f)
+    (tmp_path / "step_14.csv").write_text("\n".join(lines) + "\n")
+    err = _cli_error(tmp_path, GOOD_JOB, capsys)
+    assert "step_14.csv" in err and "sample 11" in err and "pA_bar" in err and "experiment ?" not in err
+
+
+@pytest.mark.parametrize(("sep", "word"), [(";", "semicolon"), ("\t", "tab")])
+def test_delimiter_hint(tmp_path, sep, word):
+    p = tmp_path / "log.csv"
+    p.write_text(f"t_s{sep}u_pct{sep}v_mm_s\n0{sep}0{sep}0\n0.001{sep}0{sep}0\n")
+    with pytest.raises(PgnnError, match=f"{word}-delimited"):
+        read_log(p)
+
+
+def test_names_that_write_the_same_figure_file(tmp_path, capsys):
+    body = GOOD_JOB.replace('file = "step_14.csv"', 'file = "step_14.csv"\nname = "Lauf ä"')
+    body += '\n[[experiment]]\nfile = "step_14.csv"\nname = "Lauf ö"\nkind = "free"\nfit = ["v_mm_s"]\n'
+    body += 'initial_state = { v = "0 m/s" }\n'
+    _write_job(tmp_path, GOOD_JOB)
+    err = _cli_error(tmp_path, body, capsys)
+    assert "Lauf ä" in err and "Lauf ö" in err and "figure" in err
+
+
+@pytest.mark.parametrize(("key", "value"), [("m", "1e300 kg"), ("beta", "1e-300 Pa")])
+def test_implausible_parameter_magnitudes(tmp_path, key, value):
+    p = tmp_path / "params.toml"
+    p.write_text(f'base = "paper"\n{key} = "{value}"\n')
+    with pytest.raises(PgnnError, match=rf"{key} = .*no hydraulic cylinder"):
+        load_parameters(p)
+
+
+def test_valve_table_with_a_point_far_off_its_neighbours(tmp_path):
+    v = ValveCharacteristic.from_csv(Path(load_parameters("paper").valve.source))
+    u, dp = np.array(v.u_pct), np.array(v.dp_bar)
+    Q = np.array(v.Q_lpm)
+    Q[u.size // 2, dp.size // 2] *= 5.0  # one typo
+    rows = ["u_pct,dp_bar,Q_lpm"] + [f"{a:g},{b:g},{Q[i, j]:.6f}" for i, a in enumerate(u) for j, b in enumerate(dp)]
+    p = tmp_path / "valve.csv"
+    p.write_text("\n".join(rows) + "\n")
+    with pytest.raises(PgnnError, match=r"not monotone.*typo"):
+        ValveCharacteristic.from_csv(p)
+
+
+def test_a_fit_that_never_moves_is_not_converged():
+    """A start where the outputs do not depend on the parameters (friction far above any force in the
+    log: the simulated piston never moves) must not be reported converged."""
+    import dataclasses
+
+    from test_identify import PS, step_experiments
+
+    from pgnn_casadi.identify import FitOptions, IdentificationJob, identify
+
+    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=120, amps=(10.0,))
+    job = IdentificationJob.build(
+        PS,
+        ("sigma", "F_c0"),
+        exps,
+        initial={"sigma": 2000.0, "F_c0": 50000.0},
+        bounds={"sigma": (0.0, 1e6), "F_c0": (0.0, 1e6)},
+        options=FitOptions(jit=False, max_step=2.5e-4, prefit=False),
+    )
+    res = identify(job)
+    assert not res.converged
+    assert all(np.isnan(res.std_error[n]) for n in res.names)  # unknown, never zero width
+    assert dataclasses.asdict  # keep the import used
+
+
+def test_load_job_still_accepts_the_shipped_campaign():
+    job = load_job(Path(__file__).parents[1] / "identification" / "paper_rig" / "job.toml")
+    assert job.initial_given == ("sigma", "F_c0", "F_s0", "c_s", "C_i")
