@@ -35,6 +35,7 @@ import dataclasses
 import enum
 import functools
 import io
+import itertools
 import math
 import os
 from collections.abc import Sequence
@@ -354,8 +355,34 @@ class ValveCharacteristic:
             out = ca.if_else(x >= knots[i], seg(i), out)
         return out
 
+    @functools.cached_property
+    def rings_negative(self) -> bool:
+        """Whether the table's spline passes below zero flow between its grid points.
+
+        A cubic spline through a table with a kink (a spool overlap: no flow up to 0.8 %, then a
+        rise) overshoots to *negative* flows inside the overlap, an edge flowing against its
+        pressure drop; :meth:`edge_flow` then clips it at zero. Tables whose spline stays
+        non-negative (the paper's) keep their exact spline.
+        """
+        if self.law is ValveLaw.ORIFICE:
+            return False
+
+        def ev(grid: np.ndarray, c: np.ndarray, x: np.ndarray) -> np.ndarray:
+            i = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, c.shape[1] - 1)
+            d = x - grid[i]
+            return ((c[0, i] * d + c[1, i]) * d + c[2, i]) * d + c[3, i]
+
+        u_grid = np.asarray(self.u_pct, dtype=float)
+        s_grid = np.sqrt(np.asarray(self.dp_bar, dtype=float))
+        uu = np.unique(np.concatenate([np.linspace(a, b, 17) for a, b in itertools.pairwise(u_grid)]))
+        ss = np.unique(np.concatenate([np.linspace(a, b, 9) for a, b in itertools.pairwise(s_grid)]))
+        total = sum(np.outer(ev(u_grid, a, uu), ev(s_grid, b, ss)) for a, b in self._spline_terms)
+        scale = max(float(np.abs(np.asarray(self.Q_lpm)).max()) * LPM, 1e-300)
+        return bool(np.min(total) < -1e-9 * scale)
+
     def _table_flow(self, u_pct: ca.SX, s: ca.SX) -> ca.SX:
-        """Tensor spline ``T(u, s)`` (m^3/s) for ``s >= 0``; linear in ``s`` beyond the grid."""
+        """Tensor spline ``T(u, s)`` (m^3/s) for ``s >= 0``; linear in ``s`` beyond the grid
+        (clipped at zero where the spline rings below it, see :attr:`rings_negative`)."""
         u_c = ca.fmin(ca.fmax(u_pct, self.u_pct[0]), self.u_pct[-1])
         s_max = math.sqrt(self.dp_bar[-1])
         s_c = ca.fmin(s, s_max)
@@ -363,6 +390,8 @@ class ValveCharacteristic:
         total = 0
         for a, b in self._spline_terms:
             total = total + self._piecewise(u_c, self.u_pct, a) * self._piecewise(s_c, s_knots, b)
+        if self.rings_negative:
+            total = ca.fmax(total, 0.0)
         # beyond the last pressure drop, extrapolate with the orifice law of the last column
         return total * ca.fmax(s / s_max, 1.0)
 
