@@ -37,13 +37,14 @@ import dataclasses
 import itertools
 import math
 import types
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
+from ..plant import ModelOptions
 from ..sim import channel_for
 from ._job import IdentificationJob, LogKind
-from ._problem import estimate_noise
+from ._problem import _segments, estimate_noise, position_noise
 from ._windows import moving_mean, rest_runs, rest_threshold
 
 __all__ = ["FRICTION", "LEAKAGE", "PreFit", "friction_regression", "prefit"]
@@ -106,6 +107,44 @@ def _stribeck(v: np.ndarray, th: Mapping[str, float]) -> np.ndarray:
     return th["sigma"] * v + s * (th["F_c0"] + th["F_s0"] * np.exp(-np.abs(v) / th["c_s"]))
 
 
+def nnls_small(G: np.ndarray, h: np.ndarray, yy: float) -> tuple[np.ndarray, float]:
+    """Non-negative least squares from its normal equations: ``min |A c - y|^2, c >= 0`` with
+    ``G = A^T A``, ``h = A^T y`` and ``yy = y^T y``, for a few unknowns (every active set is tried).
+
+    Returns the coefficients and the residual sum of squares.
+
+    Examples
+    --------
+    >>> A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]); y = np.array([1.0, -1.0, 0.5])
+    >>> c, ss = nnls_small(A.T @ A, A.T @ y, float(y @ y))
+    >>> np.round(c, 6).tolist(), round(ss, 6)
+    ([0.75, 0.0], 1.125)
+    """
+    k = h.size
+    try:  # the common case: the unconstrained solution is feasible
+        c = np.linalg.solve(G, h)
+        if np.all(c >= 0.0):
+            return c, max(float(yy - 2.0 * c @ h + c @ G @ c), 0.0)
+    except np.linalg.LinAlgError:
+        pass
+    best_c, best_ss = np.zeros(k), float(yy)
+    for mask in range(1, 2**k - 1):
+        idx = [j for j in range(k) if mask >> j & 1]
+        Gi = G[np.ix_(idx, idx)]
+        try:
+            ci = np.linalg.solve(Gi, h[idx])
+        except np.linalg.LinAlgError:
+            continue
+        if np.any(ci < 0.0):
+            continue
+        ss = float(yy - 2.0 * ci @ h[idx] + ci @ Gi @ ci)
+        if ss < best_ss:
+            best_ss = ss
+            best_c = np.zeros(k)
+            best_c[idx] = ci
+    return best_c, max(best_ss, 0.0)
+
+
 def friction_regression(
     v: np.ndarray,
     F: np.ndarray,
@@ -115,46 +154,40 @@ def friction_regression(
     """Fit Eq. 9 to friction forces ``F`` at velocities ``v`` (see the module docstring).
 
     ``fixed`` holds the values of the friction parameters that are not fitted; ``bounds`` the
-    bounds of those that are (every name of :data:`FRICTION` is in one of them).
+    bounds of those that are (every name of :data:`FRICTION` is in one of them). Linear least
+    squares with non-negative coefficients for every ``c_s`` of a grid, refined by golden-section
+    search between the best point's neighbours, Huber-reweighted four times; numpy only (a few
+    milliseconds for 10^4 samples).
     """
-    from scipy.optimize import nnls
-
     v = np.asarray(v, dtype=float)
     F = np.asarray(F, dtype=float)
     s = np.sign(v)
+    av = np.abs(v)
     grid = _cs_grid(v, fixed, bounds)
     w = np.ones_like(v)
     best: dict[str, float] = {}
+    names = [n for n in ("sigma", "F_c0", "F_s0") if n not in fixed]
 
     def solve_at(cs: float) -> tuple[float, dict[str, float]]:
-        cols = {"sigma": v, "F_c0": s, "F_s0": s * np.exp(-np.abs(v) / cs)}
+        cols = {"sigma": v, "F_c0": s, "F_s0": s * np.exp(-av / cs)}
         y = F.copy()
-        names = []
-        A = []
         for n, c in cols.items():
             if n in fixed:
                 y -= fixed[n] * c
-            else:
-                names.append(n)
-                A.append(c)
-        sw = np.sqrt(w)
-        coef = nnls(np.column_stack(A) * sw[:, None], y * sw)[0] if names else np.zeros(0)
-        r = y - (np.column_stack(A) @ coef if names else 0.0)
-        return float(np.sum(w * r * r)), {**dict(zip(names, (float(c) for c in coef), strict=True)), "c_s": float(cs)}
+        if not names:
+            return float(np.sum(w * y * y)), {"c_s": float(cs)}
+        A = np.column_stack([cols[n] for n in names])
+        Aw = A * w[:, None]
+        coef, _ = nnls_small(A.T @ Aw, Aw.T @ y, float(y @ (w * y)))
+        r = y - A @ coef  # from the residuals: the normal equations' sum cancels digits
+        return float(r @ (w * r)), {**dict(zip(names, (float(c) for c in coef), strict=True)), "c_s": float(cs)}
 
     for _ in range(4):  # Huber reweighting
         ss = [solve_at(cs)[0] for cs in grid]
         i = int(np.argmin(ss))
         if 0 < i < grid.size - 1:  # refine between the neighbours of the best grid point
-            from scipy.optimize import minimize_scalar
-
-            opt = minimize_scalar(
-                lambda q: solve_at(math.exp(q))[0],
-                bounds=(math.log(grid[i - 1]), math.log(grid[i + 1])),
-                method="bounded",
-                options={"xatol": 1e-6},
-            )
-            best = solve_at(math.exp(opt.x))[1]
+            q = _golden(lambda q: solve_at(math.exp(q))[0], math.log(grid[i - 1]), math.log(grid[i + 1]))
+            best = solve_at(math.exp(q))[1]
         else:
             best = solve_at(grid[i])[1]
         th = {**fixed, **best}
@@ -170,6 +203,23 @@ def friction_regression(
     return out
 
 
+def _golden(f: Callable[[float], float], a: float, b: float, tol: float = 1e-8) -> float:
+    """Minimiser of a unimodal ``f`` on ``[a, b]`` by golden-section search (to ``tol``)."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    while b - a > tol:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(d)
+    return 0.5 * (a + b)
+
+
 def _cs_grid(v: np.ndarray, fixed: Mapping[str, float], bounds: Mapping[str, tuple[float, float]]) -> np.ndarray:
     """Grid of ``c_s`` values: within its bounds, from a third of the slowest sliding speed."""
     if "c_s" in fixed:
@@ -180,14 +230,56 @@ def _cs_grid(v: np.ndarray, fixed: Mapping[str, float], bounds: Mapping[str, tup
     return np.geomspace(lo, max(hi, lo * 1.0001), 49)
 
 
-def _savgol(y: np.ndarray, fs: float, deriv: int = 0) -> np.ndarray:
-    from scipy.signal import savgol_filter
+def savgol(y: np.ndarray, fs: float, deriv: int = 0, window: float = _SG_WINDOW) -> np.ndarray:
+    """Savitzky-Golay filter of order 2 over ``window`` seconds (value or first derivative).
 
-    n = max(5, int(round(_SG_WINDOW * fs)) | 1)
+    Interior samples by convolution with the least-squares coefficients; the first and last half
+    windows from a quadratic fitted to the first and last window (as scipy's ``mode="interp"``).
+
+    Examples
+    --------
+    >>> t = np.arange(200) / 1000.0
+    >>> bool(np.allclose(savgol(3 * t**2 - t, 1000.0, deriv=1), 6 * t - 1))
+    True
+    """
+    y = np.asarray(y, dtype=float)
+    n = max(5, int(round(window * fs)) | 1)
     n = min(n, y.size - (1 - y.size % 2))
     if n < 5:
         return np.gradient(y) * fs if deriv else y.copy()
-    return savgol_filter(y, n, 2, deriv=deriv, delta=1.0 / fs, mode="interp")
+    h = n // 2
+    k = np.arange(-h, h + 1, dtype=float)
+    P = np.linalg.pinv(np.vander(k, 3, increasing=True))  # rows: value, slope, curvature / 2
+    row = P[deriv] * (fs if deriv else 1.0)
+    out = np.empty_like(y)
+    out[h : y.size - h] = np.correlate(y, row, mode="valid")
+    for sl, kk in ((slice(0, n), np.arange(n, dtype=float) - h), (slice(y.size - n, y.size), k)):
+        c = P @ y[sl]  # quadratic around the window's centre
+        val = c[0] + c[1] * kk + c[2] * kk * kk if not deriv else (c[1] + 2.0 * c[2] * kk) * fs
+        if sl.start == 0:
+            out[:h] = val[:h]
+        else:
+            out[y.size - h :] = val[n - h :]
+    return out
+
+
+def static_force(th: Mapping[str, float]) -> float:
+    """The largest force the model's friction holds at rest: Eq. 9 at the stick band's edge,
+    ``sigma v_stick + F_c0 + F_s0 exp(-v_stick / c_s)`` (:class:`pgnn_casadi.plant.ModelOptions`).
+
+    Examples
+    --------
+    >>> round(static_force({"sigma": 2000.0, "F_c0": 400.0, "F_s0": 300.0, "c_s": 1e-3}), 3)
+    671.651
+    """
+    vs = ModelOptions().v_stick
+    return th["sigma"] * vs + th["F_c0"] + th["F_s0"] * math.exp(-vs / th["c_s"])
+
+
+def _f_s0_for(need: float, th: Mapping[str, float]) -> float:
+    """``F_s0`` that makes :func:`static_force` equal ``need`` at the other values of ``th``."""
+    vs = ModelOptions().v_stick
+    return max(need - th["F_c0"] - th["sigma"] * vs, 0.0) * math.exp(vs / th["c_s"])
 
 
 def _cumtrapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -233,9 +325,9 @@ def prefit(job: IdentificationJob) -> PreFit | None:
                 F_ext = log.si("F_ext")
             else:
                 F_ext = np.zeros(v.size)
-            vsm = _savgol(v, fs)
-            a = _savgol(v, fs, deriv=1)
-            Fn = _savgol(F_act - F_ext, fs)
+            vsm = savgol(v, fs)
+            a = savgol(v, fs, deriv=1)
+            Fn = savgol(F_act - F_ext, fs)
             Ff = Fn - m * a
             thr = rest_threshold(fs, nv)
             m_sm = max(1, int(round(0.02 * fs)))
@@ -247,6 +339,12 @@ def prefit(job: IdentificationJob) -> PreFit | None:
                 slow = np.abs(vsm[rb:w_end]) < max(10.0 * thr, 5e-3)
                 if rb < v.size and slow.any():
                     onset.append(float(np.max(np.abs(Ff[rb:w_end][slow]))))
+            if channel_for("x").column in log:
+                # the still phases before the fit's slides from rest: friction held the force there
+                Fm = moving_mean(F_act - F_ext, max(1, int(round(0.01 * fs))))
+                for w in _segments(e, nv, position_noise(log.si("x"))):
+                    if w.slow and w.still and w.stop - w.start >= max(5, int(round(0.01 * fs))):
+                        hold.append(float(np.max(np.abs(Fm[w.start : w.stop]))))
             sel = np.abs(vsm) > thr
             if channel_for("x").column in log:
                 sel &= np.abs(log.si("x")) < half - _END_MARGIN
@@ -285,20 +383,30 @@ def prefit(job: IdentificationJob) -> PreFit | None:
             need = 1.02 * max(hold)
             if onset:
                 need = max(need, float(np.median(onset)))
-            if "F_s0" in free and th["F_c0"] + th["F_s0"] < need:
-                f2 = {**fixed, "F_s0": need - th["F_c0"]}
+            if "F_s0" in free and static_force(th) < need:
+                # the model holds up to its static force at the stick band's edge; raise F_s0 to
+                # the break-away force and refit c_s for it (three times: the static force depends
+                # on c_s); sigma and F_c0 stay those of the sliding samples
+                f2 = {**fixed, "sigma": th["sigma"], "F_c0": th["F_c0"], "F_s0": th["F_s0"]}
                 b2 = {n: bnds[n] for n in bnds if n not in f2}
-                est2 = friction_regression(v_all, F_all, f2, b2) if b2 else {}
-                g2 = _cs_grid(v_all, f2, b2)
-                if "c_s" in est2 and (est2["c_s"] <= g2[0] * 1.0001 or est2["c_s"] >= g2[-1] / 1.0001):
-                    f2["c_s"] = value("c_s")
-                    est2 = friction_regression(v_all, F_all, f2, {n: b2[n] for n in b2 if n != "c_s"})
-                    undetermined = [n for n in ("c_s",) if n in free]
-                else:
+                est2: dict[str, float] = {}
+                c_s = th["c_s"]
+                for _ in range(3):
+                    f2["F_s0"] = _f_s0_for(need, {**th, "c_s": c_s})
+                    est2 = friction_regression(v_all, F_all, f2, b2) if b2 else {}
+                    g2 = _cs_grid(v_all, f2, b2)
+                    if "c_s" in est2 and (est2["c_s"] <= g2[0] * 1.0001 or est2["c_s"] >= g2[-1] / 1.0001):
+                        f2["c_s"] = value("c_s")
+                        c_s = f2["c_s"]
+                        f2["F_s0"] = _f_s0_for(need, {**th, **est2, "c_s": c_s})
+                        est2 = friction_regression(v_all, F_all, f2, {n: b2[n] for n in b2 if n != "c_s"})
+                        undetermined = [n for n in ("c_s",) if n in free]
+                        break
                     undetermined = []
-                est = {**{k: v for k, v in est2.items()}, "F_s0": f2["F_s0"]}
+                    c_s = est2.get("c_s", c_s)
+                est = {**{n: th[n] for n in ("sigma", "F_c0") if n in est}, **est2, "F_s0": f2["F_s0"]}
                 if "c_s" not in est2 and "c_s" in free and "c_s" not in undetermined:
-                    est["c_s"] = f2["c_s"]
+                    est["c_s"] = f2.get("c_s", c_s)
                 th = {**f2, **est}
                 breakaway = True
         r = F_all - _stribeck(v_all, th)
@@ -311,8 +419,9 @@ def prefit(job: IdentificationJob) -> PreFit | None:
             values[n] = est[n]
             if n == "F_s0" and breakaway:
                 sources[n] = (
-                    f"break-away: F_c0 + F_s0 = {th['F_c0'] + th['F_s0']:.4g} N, the force at which the piston "
-                    f"started after its rests (at least 1.02 x the largest force friction held, {max(hold):.4g} N)"
+                    f"break-away: the model's static force F_c0 + F_s0 exp(-v_stick/c_s) = {static_force(th):.4g} N, "
+                    f"the force at which the piston started after its rests (at least 1.02 x the largest force "
+                    f"friction held, {max(hold):.4g} N)"
                 )
                 continue
             sources[n] = f"force balance F_act - m a - F_ext on {fr_samples} sliding samples of {n_exp} experiment(s)"
@@ -403,10 +512,11 @@ def prefit(job: IdentificationJob) -> PreFit | None:
             else:
                 y = y - value(n) * A[:, j]
         M = np.column_stack(cols)
-        if np.linalg.matrix_rank(M * w[:, None]) == len(names):
-            from scipy.optimize import nnls
-
-            coef, _ = nnls(M * w[:, None], y * w)
+        Mw = M * w[:, None]
+        if np.linalg.matrix_rank(Mw) == len(names):
+            norm = np.linalg.norm(Mw, axis=0)
+            Ms, yw = Mw / norm, y * w
+            coef = nnls_small(Ms.T @ Ms, Ms.T @ yw, float(yw @ yw))[0] / norm
             for n, c in zip(names, coef, strict=True):
                 lo, hi = job.bounds[n]
                 values[n] = float(min(max(c, lo), hi))
