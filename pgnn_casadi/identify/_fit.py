@@ -403,12 +403,13 @@ def _warnings(
 def _data_warnings(problem: Problem) -> list[str]:
     """Noise estimates at their floor, and fitted positions started from one noisy logged sample."""
     out = []
+    seen_floor: set[tuple[str, str]] = set()
+    seen_x: set[str] = set()
     for d in problem.data:
-        if d.window_index > 0:
-            continue  # the noise levels and the start of a cut log are those of its first window
         e = d.experiment
         for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
-            if d.sigma_at_floor and d.sigma_at_floor[k]:
+            if d.sigma_at_floor and d.sigma_at_floor[k] and (e.name, c) not in seen_floor:
+                seen_floor.add((e.name, c))
                 out.append(
                     f"experiment {e.name}: the noise of {c} estimated from the data is at its "
                     f"floor ({channel_for(c).to_log(d.sigma[k]):.3g}): the channel is quantised or "
@@ -416,8 +417,9 @@ def _data_warnings(problem: Problem) -> list[str]:
                     f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
                     f"sensor)"
                 )
-        if d.multiple:
-            continue  # every interval start is estimated
+        if d.multiple or d.at_rest or e.name in seen_x:
+            continue  # every interval start is estimated / the motion of a slow window is the log's
+        seen_x.add(e.name)  # the first window that simulates the motion
         for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
             s = channel_for(c).si_name
             # positions integrate the speed and never forget a start error (pressures and speeds
@@ -427,10 +429,11 @@ def _data_warnings(problem: Problem) -> list[str]:
             i = d.config.state_names.index(s)
             if i in d.est_idx or not d.sigma[k] > 0:
                 continue
+            where = "the first logged sample" if d.window_index == 0 else "the logged position at the start of a motion"
             out.append(
-                f"experiment {e.name}: {s} starts from the first logged sample of {c}, which is "
-                f"also fitted: one noise sample ({channel_for(c).to_log(d.sigma[k]):.3g}) of start "
-                f'error then biases the estimates; add "{s}" to x0 (estimate it) or leave '
+                f"experiment {e.name}: {s} starts from {where} of {c}, which is "
+                f"also fitted: noise ({channel_for(c).to_log(d.sigma[k]):.3g}) in that start "
+                f'then biases the estimates; add "{s}" to x0 (estimate it) or leave '
                 f"{c} out of fit"
             )
     return out

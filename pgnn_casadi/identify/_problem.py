@@ -57,7 +57,7 @@ from ._job import (
     check_sampling,
     model_parameter_kind,
 )
-from ._windows import moving_mean, rest_mask, rest_runs
+from ._windows import Window, moving_mean, slides
 
 __all__ = [
     "STATE_SCALES",
@@ -280,7 +280,10 @@ class ExperimentData:
         Which of the experiment's fitted channels this window fits (a rest window fits the
         pressures only: its motion is the logged one).
     at_rest
-        A rest window (simulated as a prescribed motion).
+        A slow window (simulated as a prescribed motion).
+    chained
+        A slide from rest that continues the simulated state of the slow window before it (its
+        pressures and spool are not estimated again; single shooting).
     """
 
     experiment: LoggedExperiment
@@ -299,6 +302,7 @@ class ExperimentData:
     window_index: int = 0
     fit_rows: tuple[int, ...] = ()
     at_rest: bool = False
+    chained: bool = False
 
     @property
     def multiple(self) -> bool:
@@ -375,76 +379,117 @@ def _intervals(n: int, exp: LoggedExperiment) -> tuple[tuple[int, int], ...]:
     return tuple(zip(starts, lengths, strict=True))
 
 
-def _segments(exp: LoggedExperiment, W: np.ndarray, noise_v: float) -> list[tuple[int, int, bool]]:
-    """``(start, stop, at_rest)`` windows of a free experiment; one window if it is not cut.
-
-    A rest window runs from the start of a logged rest (at least 50 ms) to the first change of
-    the valve command in it (or the rest's end); the motion window after it starts there, with the
-    spool settled and the piston standing.
-    """
+def _segments(exp: LoggedExperiment, noise_v: float, noise_x: float) -> list[Window]:
+    """The windows of a free experiment (:func:`slides`); one if it is not cut."""
     log = exp.log
     n = len(log)
     if exp.windows is Windows.NONE or exp.kind is not LogKind.FREE:
-        return [(0, n, False)]
+        return [Window(0, n, False, True)]
     if not all(channel_for(s).column in log for s in ("x", "v", "pA", "pB")):
-        return [(0, n, False)]  # a window needs the logged position and pressures to start from
-    fs = exp.fs
-    u = W[0]
-    v = log.si("v")
-    runs = rest_runs(rest_mask(v, fs, noise_v), max(2, int(round(_MIN_REST * fs))))
-    slow = np.abs(moving_mean(v, max(1, int(round(0.005 * fs))))) < 5e-3
-    rests = []
-    for ra, rb in runs:
-        # the smoothing ends a rest early: extend it while the command holds and the piston is slow
-        while rb < n and u[rb] == u[rb - 1] and slow[rb]:
-            rb += 1
-        ch = np.nonzero(u[ra + 1 : rb] != u[ra : rb - 1])[0]
-        c = ra + 1 + int(ch[0]) if ch.size else rb
-        if c - ra >= max(2, int(round(_MIN_REST * fs))):
-            rests.append((ra, c))
-    if not rests:
-        return [(0, n, False)]
-    out: list[tuple[int, int, bool]] = []
-    pos = 0
-    for ra, c in rests:
-        if ra > pos:
-            out.append((pos, ra, False))
-        out.append((ra, c, True))
-        pos = c
-    if pos < n:
-        out.append((pos, n, False))
-    # a "motion" in which the piston never gathers speed (a creep or stick-slip burst while the
-    # pressures settle) is a rest too: its motion is taken from the log
-    out = [(a, b, r or not bool(np.any(np.abs(moving_mean(v[a:b], 5)) > _MOTION_SPEED))) for a, b, r in out]
-    merged: list[tuple[int, int, bool]] = []
-    for seg in out:
-        if merged and seg[2] and merged[-1][2]:
-            merged[-1] = (merged[-1][0], seg[1], True)
-        elif merged and not seg[2] and seg[1] - seg[0] < _MIN_MOTION and merged[-1][2]:
-            merged[-1] = (merged[-1][0], seg[1], False)  # too short to mean anything alone
-        else:
-            merged.append(seg)
-    if len(merged) == 1 and merged[0][2]:
-        return [(0, n, False)]  # a log at rest throughout is simulated as it is
-    return merged
+        return [Window(0, n, False, True)]  # a window needs the logged position and pressures to start from
+    return slides(log.si("v"), exp.fs, noise_v, log.si("x"), noise_x)
 
 
-#: Shortest rest (s) that becomes a window of its own.
-_MIN_REST = 0.05
-#: Motion windows shorter than this many samples are merged into the rest before them.
-_MIN_MOTION = 20
-#: Speed (m/s) a piston must reach for a window to count as a motion.
-_MOTION_SPEED = 5e-3
+def spool_states(u: np.ndarray, spool: SpoolDynamics | None, fs: float, max_step: float) -> np.ndarray:
+    """States of the known spool (``n_states x n``, at the start of every sample) for the command ``u``.
+
+    The spool is linear and does not depend on the fitted parameters, so its trajectory is computed
+    once, with the fitted model's own discretisation (the RK4 map of ``s' = A s + B u``, ``substeps``
+    per sample), starting settled at ``u[0]``. A window that starts while the spool moves starts
+    from these states.
+
+    Examples
+    --------
+    >>> from pgnn_casadi.plant import SpoolDynamics
+    >>> S = spool_states(np.r_[0.0, np.full(99, 10.0)], SpoolDynamics.first_order(0.005), 1000.0, 1.25e-4)
+    >>> round(float(S[0, 6]), 3), round(10 * (1 - math.exp(-5 / 5)), 3)  # 5 ms after the step: 1 - e^-1
+    (6.321, 6.321)
+    """
+    u = np.asarray(u, dtype=float)
+    if spool is None:
+        return np.zeros((0, u.size))
+    if spool.n_states == 1:
+        A = np.array([[-1.0 / spool.tau]])
+        B = np.array([1.0 / spool.tau])
+        s = np.array([u[0]])
+    else:
+        w = 2.0 * np.pi * spool.f_n
+        A = np.array([[0.0, 1.0], [-w * w, -2.0 * spool.zeta * w]])
+        B = np.array([0.0, w * w])
+        s = np.array([u[0], 0.0])
+    m = SimulationSettings(fs=fs, max_step=max_step).substeps
+    h = 1.0 / (fs * m)
+    hA = h * A
+    eye = np.eye(A.shape[0])
+    M1 = eye + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24  # one RK4 step, exactly
+    N1 = h * (eye + hA / 2 + hA @ hA / 6 + hA @ hA @ hA / 24) @ B
+    M, N = eye, np.zeros_like(B)
+    for _ in range(m):
+        M, N = M1 @ M, M1 @ N + N1
+    out = np.empty((s.size, u.size))
+    for k in range(u.size):
+        out[:, k] = s
+        s = M @ s + N * u[k]
+    return out
 
 
-def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | None) -> tuple[ExperimentData, ...]:
+def quantisation_step(x: np.ndarray) -> float:
+    """Resolution of a quantised sensor: the smallest step between its distinct values (0 if none).
+
+    Examples
+    --------
+    >>> quantisation_step(np.round(np.linspace(0, 1e-4, 500) / 1e-6) * 1e-6)
+    1e-06
+    """
+    d = np.abs(np.diff(np.asarray(x, dtype=float)))
+    d = d[d > 1e-15 * max(float(np.max(np.abs(x), initial=0.0)), 1e-300)]
+    if d.size == 0:
+        return 0.0
+    q = float(np.min(d))
+    # a quantised channel moves in whole multiples of its step; a continuous one does not
+    k = d / q
+    return float(np.round(q, 15)) if np.all(np.abs(k - np.round(k)) < 0.05) else 0.0
+
+
+def _prescribed_motion(log: object, fs: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(x, v, sigma_x)``: the logged motion that drives a slow window, and its error (m).
+
+    A clean encoder (its noise, estimated from second differences, at or below its quantisation
+    step) is used as logged; a noisy one is smoothed over 20 ms. ``v`` is the forward difference of
+    ``x`` (held over each sample), so the volume change the simulated pressures see is the logged
+    one; ``sigma_x`` is the remaining position error (``q / sqrt(12)`` for a quantised encoder).
+    """
+    x = log.si("x")
+    q = quantisation_step(x)
+    s = estimate_noise(x)
+    if s <= max(q, 1e-12):
+        xm, sx = x.copy(), q / math.sqrt(12.0)
+    else:
+        m = max(1, int(round(0.02 * fs)))
+        xm, sx = moving_mean(x, m), s / math.sqrt(m)
+    v = np.empty_like(xm)
+    v[:-1] = np.diff(xm) * fs
+    v[-1] = v[-2] if v.size > 1 else 0.0
+    return xm, v, sx
+
+
+def position_noise(x: np.ndarray) -> float:
+    """Noise of a logged position: its white noise (second differences) or, for a clean
+    quantised encoder, its resolution (m)."""
+    return max(estimate_noise(x), quantisation_step(x))
+
+
+def prepare(
+    exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | None, max_step: float = 1.25e-4
+) -> tuple[ExperimentData, ...]:
     """Arrays of an experiment's windows (inputs, measurements, noise levels, initial states).
 
-    A free experiment cut at its rests (:class:`Windows`) gives a window per rest, simulated as
-    a prescribed motion with the logged position and (smoothed) velocity -- the piston stands or
-    creeps, friction plays no part and the pressures drift through the leakage -- and a window
-    per motion, simulated as the free cylinder from the logged position at rest (``v = 0``) with
-    its start pressures estimated.
+    A free experiment is cut at its slow phases (:func:`pgnn_casadi.identify._windows.slides`): a
+    slow window is simulated as a prescribed motion with the logged position (see
+    :func:`_prescribed_motion`) -- friction plays no part, the pressures follow the valve, the
+    leakage and the logged volume changes -- and a slide as the free cylinder from the logged
+    position at rest (``v = 0``) with its start pressures estimated; the known spool starts from
+    its state at that sample (:func:`spool_states`).
     """
     cfg = _configuration(exp.kind, params, spool)
     W = _inputs(exp, cfg)
@@ -473,7 +518,17 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
         noise_v = estimate_noise(log.si("v"))
     else:
         noise_v = 0.0
-    segs = _segments(exp, W, noise_v)
+    segs = _segments(exp, noise_v, position_noise(log.si("x")) if "x_mm" in log else 0.0)
+    if exp.shooting is Shooting.MULTIPLE:
+        # with multiple shooting a still phase and the slide from it stay one window (its nodes
+        # keep the intervals short); the model holds the piston there as the log does
+        merged: list[Window] = []
+        for w in segs:
+            if merged and merged[-1].still and not w.slow and w.from_rest:
+                merged[-1] = Window(merged[-1].start, w.stop, False, True)
+            else:
+                merged.append(w)
+        segs = merged
     if len(segs) == 1:
         return (
             ExperimentData(
@@ -496,37 +551,50 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
         )
     rest_cfg = _configuration(LogKind.PRESCRIBED_MOTION, params, spool)
     u = W[cfg.input_index("u")]
-    # the prescribed motion of a rest: the encoder's position, lightly smoothed, and its derivative
-    # (consistent, so the volume change the pressures see is the logged one)
-    m_sm = max(1, int(round(0.02 * exp.fs)))
-    x_log = moving_mean(log.si("x"), m_sm)
-    v_smooth = np.gradient(x_log, log.t)
+    x_in, v_in, _ = _prescribed_motion(log, exp.fs)
+    S_spool = spool_states(u, spool, exp.fs, max_step)
     out = []
-    for k, (a, b, rest) in enumerate(segs):
+    for k, (a, b, rest, from_rest, still) in enumerate(segs):
         c_k = rest_cfg if rest else cfg
+        # a slide from rest continues the slow window before it (single shooting)
+        chained = not rest and from_rest and k > 0 and segs[k - 1].slow and exp.shooting is Shooting.SINGLE
+        # a slow window fits the pressures (its motion is the logged one); a still one also the
+        # standing piston's position and speed, which it reproduces as the free model would
         rows = tuple(
             j
             for j, c in enumerate(exp.fit)
-            if not rest or channel_for(c).si_name in FITTABLE[LogKind.PRESCRIBED_MOTION]
+            if not rest
+            or channel_for(c).si_name in FITTABLE[LogKind.PRESCRIBED_MOTION]
+            or (still and channel_for(c).si_name in ("x", "v"))
         )
         names = c_k.state_names
         xw = np.zeros(c_k.nx)
         for i, s in enumerate(names):
             if k == 0 and s in cfg.state_names:
                 xw[i] = x0[cfg.state_names.index(s)]
+            elif s == "x" and chained and segs[k - 1].still:  # where the still window held it
+                pa, pb = segs[k - 1].start, segs[k - 1].stop
+                xw[i] = float(np.mean(log.si("x")[pa:pb]))
             elif s == "x":
-                xw[i] = float(x_log[a])
+                xw[i] = float(x_in[a])
             elif s in ("pA", "pB"):
-                lo = max(0, a - _START_SAMPLES) if not rest else a
+                lo = max(0, min(a - 2, n - _START_SAMPLES))
                 xw[i] = float(np.mean(log.si(s)[lo : lo + _START_SAMPLES]))
-            elif s == "u_spool":
-                xw[i] = float(u[a - 1]) if a > 0 else float(u[0])
-        if k == 0:
+            elif s == "v" and not from_rest:
+                xw[i] = float(log.si("v")[a])
+            elif s in ("u_spool", "du_spool"):
+                xw[i] = float(S_spool[("u_spool", "du_spool").index(s), a])
+        if chained:
+            est_w: tuple[int, ...] = ()
+        elif k == 0:
             est_w = tuple(i for i, s in enumerate(names) if s in exp.estimate_x0)
         else:
-            est_w = tuple(i for i, s in enumerate(names) if s in ("pA", "pB"))
+            est_w = tuple(i for i, s in enumerate(names) if s in ("pA", "pB") or (s == "v" and not from_rest))
         if rest:
-            Wk = np.vstack([u[a:b], x_log[a:b], v_smooth[a:b]])
+            if still:  # the piston stands: prescribed as standing (no encoder noise in the volumes)
+                Wk = np.vstack([u[a:b], np.full(b - a, float(np.mean(log.si("x")[a:b]))), np.zeros(b - a)])
+            else:
+                Wk = np.vstack([u[a:b], x_in[a:b], v_in[a:b]])
             Wk = Wk[[("u", "x", "v").index(nm) for nm in rest_cfg.input_names]]
         else:
             Wk = W[:, a:b]
@@ -548,6 +616,7 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
                 k,
                 rows,
                 rest,
+                chained,
             )
         )
     return tuple(out)
@@ -596,7 +665,7 @@ class Problem:
         self.free_idx = tuple(MODEL_PARAMETERS.index(n) for n in job.free)
         for e in job.experiments:
             _check_substeps(e, max_step)
-        self.data = tuple(d for e in job.experiments for d in prepare(e, job.params, job.spool))
+        self.data = tuple(d for e in job.experiments for d in prepare(e, job.params, job.spool, max_step))
         self.n_theta = len(job.free)
         self.jit = jit
         self.max_step = max_step
@@ -613,11 +682,21 @@ class Problem:
         self.nz = k
         self.n_constraints = sum(d.config.nx * (len(d.intervals) - 1) for d in self.data)
         self.n_residuals = sum(d.Y.size for d in self.data)
+        # global index of every sensitivity direction of each window's first interval (-1: a
+        # state direction that is no unknown); a chained window carries its predecessor's
+        dirs: list[np.ndarray] = []
+        for d, (est0, _) in zip(self.data, offsets, strict=True):
+            if d.chained:  # single shooting throughout: the predecessor has one interval
+                dirs.append(dirs[-1])
+                continue
+            g = [est0 + d.est_idx.index(i) if i in d.est_idx else -1 for i in d.state_dirs]
+            dirs.append(np.array(list(range(self.n_theta)) + g, dtype=int))
+        self._dirs = tuple(dirs)
         self._functions = tuple(self._build(d) for d in self.data)
 
     # ------------------------------------------------------------- functions
     def _build(self, d: ExperimentData) -> tuple[ca.Function, ca.Function]:
-        nd = self.n_theta + len(d.state_dirs)
+        nd = len(self._dirs[self.data.index(d)])
         exp = d.experiment
         return _sample_functions(
             LogKind.PRESCRIBED_MOTION if d.at_rest else exp.kind,
@@ -690,12 +769,33 @@ class Problem:
         return p
 
     def initial_state(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
-        """Initial state (SI) of a window at ``z``."""
-        est0, _ = self.offsets[self.data.index(d)]
+        """Initial state (SI) of a window at ``z`` (a chained window's: the end of the window
+        before it, simulated)."""
+        k = self.data.index(d)
+        if d.chained:
+            prev = self.data[k - 1]
+            plain, sens = self._functions[k - 1]
+            _, x_end = self._run(plain, sens, prev.W, self.initial_state(prev, z), self.parameters(z))
+            return self._carry(prev, d, x_end)
+        est0, _ = self.offsets[k]
         x0 = d.x0.copy()
         for j, i in enumerate(d.est_idx):
             x0[i] = z[est0 + j] * d.x_scale[i]
         return x0
+
+    @staticmethod
+    def _carry(prev: ExperimentData, d: ExperimentData, x_end: np.ndarray, S_end: np.ndarray | None = None) -> tuple:
+        """Start state (and sensitivity seed) of the chained window ``d`` from the end of ``prev``:
+        the states they share carry over, the others (position, velocity) are ``d``'s own."""
+        names = prev.config.state_names
+        x0 = d.x0.copy()
+        S0 = None if S_end is None else np.zeros((d.config.nx, S_end.shape[1]))
+        for i, s in enumerate(d.config.state_names):
+            if s in names:
+                x0[i] = x_end[names.index(s)]
+                if S0 is not None:
+                    S0[i] = S_end[names.index(s)]
+        return x0 if S_end is None else (x0, S0)
 
     def theta(self, z: np.ndarray) -> np.ndarray:
         """Free parameters (SI) at ``z``."""
@@ -749,28 +849,34 @@ class Problem:
         row0 = 0
         channel_ss = []
         score_list = []
-        for d, (plain, sens), (est0, nodes) in zip(self.data, self._functions, self.offsets, strict=True):
+        carry_x = carry_S = None
+        for w, (d, (plain, sens), (_, nodes)) in enumerate(zip(self.data, self._functions, self.offsets, strict=True)):
             nx = d.config.nx
             K = len(d.intervals)
             starts = np.empty((nx, K))
-            starts[:, 0] = self.initial_state(d, z)
-            if K > 1:
-                starts[:, 1:] = (z[nodes : nodes + nx * (K - 1)].reshape(K - 1, nx) * d.x_scale).T
-            sdirs = d.state_dirs
-            nd = nt + len(sdirs)
-            # global index of every local direction, per interval
-            gidx = np.empty((K, nd), dtype=int)
-            gidx[:, :nt] = np.arange(nt)
-            for j, i in enumerate(sdirs):
-                gidx[0, nt + j] = est0 + d.est_idx.index(i) if i in d.est_idx else -1
-            for k in range(1, K):
-                gidx[k, nt:] = nodes + (k - 1) * nx + np.arange(nx)
+            dirs = self._dirs[w]
+            nd = dirs.size
             D = np.zeros((len(MODEL_PARAMETERS), nd))
             for j, i in enumerate(self.free_idx):
                 D[i, j] = self.scales[j]
-            S0 = np.zeros((nx, nd))
-            for j, i in enumerate(sdirs):
-                S0[i, nt + j] = d.x_scale[i]
+            if d.chained:
+                if jacobian:
+                    starts[:, 0], S0 = self._carry(self.data[w - 1], d, carry_x, carry_S)
+                else:
+                    starts[:, 0], S0 = self._carry(self.data[w - 1], d, carry_x), None
+            else:
+                starts[:, 0] = self.initial_state(d, z)
+                S0 = np.zeros((nx, nd))
+                for j, i in enumerate(d.state_dirs):
+                    S0[i, nt + j] = d.x_scale[i]
+            if K > 1:
+                starts[:, 1:] = (z[nodes : nodes + nx * (K - 1)].reshape(K - 1, nx) * d.x_scale).T
+            # global index of every local direction, per interval
+            gidx = np.empty((K, nd), dtype=int)
+            gidx[0] = dirs
+            for k in range(1, K):
+                gidx[k, :nt] = np.arange(nt)
+                gidx[k, nt:] = nodes + (k - 1) * nx + np.arange(nx)
             ends = np.empty((nx, K))
             S_ends: list[np.ndarray | None] = [None] * K
             ss = np.zeros(len(d.out_idx))
@@ -807,6 +913,7 @@ class Problem:
                         raise _NonFinite(d.label)
                     ss += np.sum(r * r, axis=1)
                 ends[:, i] = x_end
+            carry_x, carry_S = ends[:, -1].copy(), S_ends[-1]
             cost += 0.5 * float(ss.sum())
             channel_ss.append(ss)
             if jacobian:
@@ -855,8 +962,10 @@ class Problem:
         (single shooting within the window, as MATLAB's ``compare``)."""
         p = self.parameters(z)
         out = []
-        for d, (plain, sens) in zip(self.data, self._functions, strict=True):
-            Y, _ = self._run(plain, sens, d.W, self.initial_state(d, z), p)
+        x_end = None
+        for k, (d, (plain, sens)) in enumerate(zip(self.data, self._functions, strict=True)):
+            x0 = self._carry(self.data[k - 1], d, x_end) if d.chained else self.initial_state(d, z)
+            Y, x_end = self._run(plain, sens, d.W, x0, p)
             out.append(Y)
         return tuple(out)
 
