@@ -48,7 +48,8 @@ def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
         for d, h in zip(problem.data, sims, strict=True):
             _, Y, _ = h(problem.initial_state(d, z), d.W, p)
             Y = np.array(Y)[list(d.out_idx)]
-            out.append(((Y - d.Y) / d.sigma[:, None]).ravel())
+            r = (Y - d.Y) / d.sigma[:, None]
+            out.append((r if d.weight is None else r * d.weight).ravel())
         return np.concatenate(out)
 
     z0 = problem.z0()

@@ -42,7 +42,15 @@ def run_case(kind: str, seed: int, *, with_initial: bool = True) -> dict:
             return _failed(kind, seed, case, str(exc), time.perf_counter() - t0)
         sec = time.perf_counter() - t0
     truth = case["truth"]
-    out = {"kind": kind, "seed": seed, "converged": res.converged, "seconds": sec, "message": res.message}
+    out = {
+        "kind": kind,
+        "seed": seed,
+        "converged": res.converged,
+        "seconds": sec,
+        "message": res.message,
+        "variance_factor": res.variance_factor,
+        "warnings": list(res.warnings),
+    }
     for n in fr.FREE:
         est = res.estimates[n]
         lo, hi = res.ci95[n]
@@ -51,10 +59,18 @@ def run_case(kind: str, seed: int, *, with_initial: bool = True) -> dict:
             "initial": case["initial"][n],
             "estimate": est,
             "error": est / truth[n] - 1.0,
+            "ci95": [lo, hi] if math.isfinite(lo) and math.isfinite(hi) else None,
+            "std_error": _num(res.std_error[n]),
+            "std_error_gn": _num(res.std_error_gn[n]),
+            "std_error_robust": _num(res.std_error_robust[n]),
             "ci_known": math.isfinite(lo) and math.isfinite(hi),
             "covered": bool(lo <= truth[n] <= hi) if math.isfinite(lo) and math.isfinite(hi) else None,
         }
     return out
+
+
+def _num(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
 
 
 def _failed(kind: str, seed: int, case: dict, message: str, sec: float) -> dict:

@@ -72,6 +72,7 @@ from ._problem import Problem, _NonFinite, estimate_noise
 from ._result import (
     ExperimentFit,
     FitResult,
+    cluster_covariance,
     covariance,
     identifiability_warnings,
     nrmse_fit,
@@ -141,7 +142,7 @@ def identify(
     say = progress if progress is not None else (lambda _m: None)
     t_start = time.perf_counter()
     jit = opts.jit if opts.jit is not None else compiler() is not None
-    problem = Problem(job, jit=False, max_step=opts.max_step)
+    problem = Problem(job, jit=False, max_step=opts.max_step, timing_noise=opts.timing_noise)
     if jit:
         problem = _compile(job, problem, opts, say)
     n_res = problem.n_residuals
@@ -190,7 +191,17 @@ def identify(
         theta_start = dict(candidates)[start]
         z0 = problem.z0(theta_start)
         try:
-            outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance, progress=say)
+            outcome = solve(
+                evaluate,
+                z0,
+                lo,
+                hi,
+                max_iter=opts.max_iter,
+                tolerance=opts.tolerance,
+                progress=say,
+                probe=problem.n_theta,
+                n_residuals=n_res,
+            )
             break
         except FloatingPointError as exc:
             say(f"the sensitivities overflow at the {start} ({exc}); trying the next start")
@@ -214,7 +225,9 @@ def identify(
     cov_gn = cov_s * np.outer(scales, scales) * factor
     se_gn = np.sqrt(np.maximum(np.diag(cov_gn), 0.0))
     cov_rb = robust_covariance(final.H, final.C, final.scores, nt) * np.outer(scales, scales)
-    se_rb = np.sqrt(np.maximum(np.diag(cov_rb), 0.0))
+    groups = _clusters(problem)
+    cov_cl = cluster_covariance(final.H, final.C, final.scores, groups, nt) * np.outer(scales, scales)
+    se_rb = np.sqrt(np.maximum(np.maximum(np.diag(cov_rb), np.diag(cov_cl)), 0.0))
     se = np.maximum(se_gn, se_rb)
     se[bad] = math.inf
     se_gn[bad] = math.inf
@@ -245,10 +258,15 @@ def identify(
     for i in range(nt):
         corr[i, i] = 1.0 if not bad[i] else np.nan
     reliable, why = _jacobian_reliable(outcome, se_gn, bad)
+    kinked = _quadratic_check(evaluate, z, problem, pt, se / scales, bad) if reliable else {}
     if not reliable:
         std = {n: math.nan for n in names}
         ci = {n: (math.nan, math.nan) for n in names}
     else:
+        for n, reason in kinked.items():
+            std[n] = math.nan
+            ci[n] = (math.nan, math.nan)
+            why = why or reason
         confirmed = _profile_flat(evaluate, z, problem, bad, pt.cost, factor)
         for j, n in enumerate(names):
             if bad[j] and not confirmed[j]:
@@ -303,6 +321,14 @@ def identify(
     )
 
 
+def _clusters(problem: Problem) -> list[int]:
+    """Cluster of every window for :func:`cluster_covariance`: a chained slide joins its still phase."""
+    out: list[int] = []
+    for k, d in enumerate(problem.data):
+        out.append(out[-1] if d.chained and k > 0 else k)
+    return out
+
+
 def _jacobian_reliable(outcome: object, se_gn: np.ndarray, bad: np.ndarray) -> tuple[bool, str]:
     """Whether the Gauss-Newton intervals at the end mean anything, and if not, why."""
     if not outcome.converged:
@@ -312,6 +338,51 @@ def _jacobian_reliable(outcome: object, se_gn: np.ndarray, bad: np.ndarray) -> t
     if not np.all(np.isfinite(se_gn) | bad):
         return False, "the Gauss-Newton covariance is not finite"
     return True, ""
+
+
+def _quadratic_check(
+    evaluate: Callable, z: np.ndarray, problem: Problem, pt: Point, se: np.ndarray, bad: np.ndarray
+) -> dict[str, str]:
+    """The parameters at whose interval scale the Gauss-Newton model fails, with the reason.
+
+    Each parameter is moved by its standard error ``se`` (scaled units) to both sides, the others
+    held. At a minimum where the Gauss-Newton model holds, the cost rises on both sides, on
+    average by ``H d^2 / 2`` (odd, smooth nonlinearity cancels in the average); a rise outside a
+    third to three times that, or a fall on one side, means a kink of the model near the estimate
+    (the stick band, a valve blend): the one-sided Jacobian there is no basis for an interval.
+    Skipped with continuity constraints (multiple shooting).
+    """
+    out: dict[str, str] = {}
+    if problem.n_constraints:
+        return out  # multiple shooting: a parameter moved alone breaks the continuity
+    lo, hi = problem.bounds()
+    for j in range(problem.n_theta):
+        if bad[j] or not math.isfinite(se[j]) or se[j] <= 0:
+            continue
+        rises = []
+        for sgn in (1.0, -1.0):
+            zz = z.copy()
+            zz[j] = min(max(z[j] + sgn * se[j], lo[j]), hi[j])
+            d = zz[j] - z[j]
+            if d == 0.0:
+                continue
+            try:
+                rises.append((evaluate(zz, False).cost - pt.cost, 0.5 * float(pt.H[j, j]) * d * d))
+            except FloatingPointError:
+                rises.append((math.inf, 0.0))
+        if not rises:
+            continue
+        act = sum(r for r, _ in rises) / len(rises)
+        pred = sum(p for _, p in rises) / len(rises)
+        if min(r for r, _ in rises) < 0 or not (pred / 3.0 <= act <= 3.0 * pred):
+            n = problem.free[j]
+            out[n] = (
+                f"the cost does not follow the Gauss-Newton model at the estimate: moving {n} by one "
+                f"standard error changes it by {', '.join(f'{r:.4g}' for r, _ in rises)}, the model "
+                f"predicts {pred:.4g} (a kink of the model near the estimate: stick band or valve "
+                f"blend); the interval of {n} is unknown"
+            )
+    return out
 
 
 def _profile_flat(
@@ -352,7 +423,7 @@ def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Pr
             f"compiling {missing} model Function(s) with the C compiler (once; cached for later "
             f"runs, about 10-30 s each)"
         )
-    compiled_problem = Problem(job, jit=True, max_step=opts.max_step)
+    compiled_problem = Problem(job, jit=True, max_step=opts.max_step, timing_noise=opts.timing_noise)
     compiled_problem.functions_ready()
     return compiled_problem
 

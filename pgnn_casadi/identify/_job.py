@@ -232,7 +232,7 @@ _EXPERIMENT_KEYS = (
     "interval",
     "windows",
 )
-_SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit", "windows", "prefit")
+_SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit", "windows", "prefit", "timing_noise")
 _SIMULATION_KEYS = ("max_step",)
 
 
@@ -315,6 +315,9 @@ class FitOptions:
         Run the linear pre-fit (friction from the force balance, leakage from the rests) and
         start from it when its cost is lower than that of the initial values (or when the job
         has no ``[initial]``).
+    timing_noise
+        Add the sub-sample timing error of fast transients to each sample's noise
+        (:func:`pgnn_casadi.identify._problem.timing_weights`).
     """
 
     max_iter: int = 100
@@ -325,6 +328,7 @@ class FitOptions:
     max_step: float = 1.25e-4
     windows: Windows = Windows.AUTO
     prefit: bool = True
+    timing_noise: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -605,6 +609,10 @@ def _parse_solver(data: Mapping[str, Any], src: str) -> FitOptions:
         kw["prefit"] = solver["prefit"]
     if "windows" in solver:
         kw["windows"] = _parse_windows(solver["windows"], src, "solver.windows")
+    if "timing_noise" in solver:
+        if not isinstance(solver["timing_noise"], bool):
+            raise IdentificationError(f"{_where(src, 'solver.timing_noise')}: expected true or false")
+        kw["timing_noise"] = solver["timing_noise"]
     sim = _expect_table(data.get("simulation", {}), src, "[simulation]")
     unknown = [k for k in sim if k not in _SIMULATION_KEYS]
     if unknown:

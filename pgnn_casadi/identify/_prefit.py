@@ -263,6 +263,30 @@ def savgol(y: np.ndarray, fs: float, deriv: int = 0, window: float = _SG_WINDOW)
     return out
 
 
+def _separable(v: np.ndarray, F: np.ndarray) -> bool:
+    """Whether ``F = sigma v + F_c0 sgn(v)`` determines both to 10 % (relative standard errors of
+    the least-squares fit on the sliding samples).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> v = np.r_[np.full(200, 0.02), np.full(200, -0.06)] + rng.normal(0, 1e-4, 400)
+    >>> F = 2000 * v + 400 * np.sign(v) + rng.normal(0, 5, 400)
+    >>> _separable(v, F), _separable(v[:200], F[:200])  # two speeds, one speed
+    (True, False)
+    """
+    A = np.column_stack([v, np.sign(v)])
+    coef, *_ = np.linalg.lstsq(A, F, rcond=None)
+    r = F - A @ coef
+    s2 = float(r @ r) / max(F.size - 2, 1)
+    try:
+        cov = s2 * np.linalg.inv(A.T @ A)
+    except np.linalg.LinAlgError:
+        return False
+    rel = np.sqrt(np.maximum(np.diag(cov), 0.0)) / np.maximum(np.abs(coef), 1e-300)
+    return bool(np.all(rel < 0.1))
+
+
 def static_force(th: Mapping[str, float]) -> float:
     """The largest force the model's friction holds at rest: Eq. 9 at the stick band's edge,
     ``sigma v_stick + F_c0 + F_s0 exp(-v_stick / c_s)`` (:class:`pgnn_casadi.plant.ModelOptions`).
@@ -340,11 +364,17 @@ def prefit(job: IdentificationJob) -> PreFit | None:
                 if rb < v.size and slow.any():
                     onset.append(float(np.max(np.abs(Ff[rb:w_end][slow]))))
             if channel_for("x").column in log:
-                # the still phases before the fit's slides from rest: friction held the force there
-                Fm = moving_mean(F_act - F_ext, max(1, int(round(0.01 * fs))))
-                for w in _segments(e, nv, position_noise(log.si("x"))):
-                    if w.slow and w.still and w.stop - w.start >= max(5, int(round(0.01 * fs))):
-                        hold.append(float(np.max(np.abs(Fm[w.start : w.stop]))))
+                # the still phases before the fit's slides from rest, up to the logged departure:
+                # friction held the force there
+                Fm = moving_mean(F_act - F_ext, max(1, int(round(0.005 * fs))))
+                slow_v = max(1e-3, 5.0 * nv)
+                ws = _segments(e, nv, position_noise(log.si("x")))
+                for w0, w1 in itertools.pairwise(ws):
+                    if w0.still and not w1.slow and w1.from_rest:
+                        moving = np.nonzero(np.abs(v[w1.start : w1.stop]) >= slow_v)[0]
+                        dep = w1.start + (int(moving[0]) if moving.size else 0)
+                        if dep - w0.start >= max(5, int(round(0.01 * fs))):
+                            hold.append(float(np.max(np.abs(Fm[w0.start : dep]))))
             sel = np.abs(vsm) > thr
             if channel_for("x").column in log:
                 sel &= np.abs(log.si("x")) < half - _END_MARGIN
@@ -356,7 +386,17 @@ def prefit(job: IdentificationJob) -> PreFit | None:
     fr_samples = 0
     fr_rms = math.nan
     table: list[tuple[float, float, float, int]] = []
-    if vs and sum(x.size for x in vs) >= 50:
+    separable = True
+    if vs and sum(x.size for x in vs) >= 50 and {"sigma", "F_c0"} <= set(fr_free):
+        # sigma v and F_c0 sgn(v) are told apart only by different speeds: with (nearly) one
+        # speed the regression trades one for the other (relative standard error above 10 %)
+        separable = _separable(np.concatenate(vs), np.concatenate(Fs))
+        if not separable:
+            for n in ("sigma", "F_c0"):
+                sources[n] = (
+                    "not determined: the sliding samples do not separate sigma from F_c0 (too few different speeds)"
+                )
+    if vs and sum(x.size for x in vs) >= 50 and separable:
         v_all = np.concatenate(vs)
         F_all = np.concatenate(Fs)
         fixed = {n: value(n) for n in FRICTION if n not in free}

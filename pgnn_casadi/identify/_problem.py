@@ -44,6 +44,7 @@ from ..plant import (
     Process,
     SpoolDynamics,
     ValveCharacteristic,
+    unpack,
 )
 from ..sim import SimulationSettings, Simulator, channel_for
 from ._jit import compiled
@@ -154,6 +155,20 @@ def _sample_functions(
     return _compiled_pair(plain, sens, jit)
 
 
+#: ``out_idx`` entry of the hold penalty of a still window (see :func:`_hold_violation`).
+HOLD = -1
+
+
+def _hold_violation(cfg: Configuration, y_all: ca.SX, p: ca.SX) -> ca.SX:
+    """How far the actuator force exceeds the largest force the model's friction holds (N, 0 if
+    it holds): a still window prescribes the standing piston, and this output, fitted to 0, keeps
+    its pressures and the friction consistent with it (the free model would slide instead)."""
+    q = unpack(p)
+    v_stick = ModelOptions().v_stick
+    F_static = q.sigma * v_stick + q.F_c0 + q.F_s0 * ca.exp(-v_stick / q.c_s)
+    return ca.fmax(ca.fabs(y_all[cfg.output_index("F")]) - F_static, 0.0)
+
+
 @functools.lru_cache(maxsize=64)
 def _compiled_pair(plain: ca.Function, sens: ca.Function, jit: bool) -> tuple[ca.Function, ca.Function]:
     return compiled(plain, jit=jit), compiled(sens, jit=jit)
@@ -181,8 +196,8 @@ def _symbolic_functions(
     D = ca.SX.sym("D", npar, nd)
     x_next = sim.step(x, w, p)
     y_all = cfg.output(x, w, p)
-    y = ca.vertcat(*[y_all[i] for i in out_idx])
-    tag = f"{kind.value}_{nd}"
+    y = ca.vertcat(*[y_all[i] if i >= 0 else _hold_violation(cfg, y_all, p) for i in out_idx])
+    tag = f"{kind.value}_{nd}" + ("_hold" if HOLD in out_idx else "")
     plain = ca.Function(f"id_sample_{tag}", [x, w, p], [x_next, y], ["x", "w", "p"], ["x_next", "y"])
     xp = ca.vertcat(x, p)
     seeds = ca.vertcat(S, D)
@@ -284,6 +299,8 @@ class ExperimentData:
     chained
         A slide from rest that continues the simulated state of the slow window before it (its
         pressures and spool are not estimated again; single shooting).
+    weight
+        Per-sample weights of ``Y`` (:func:`timing_weights`), or ``None`` (all 1).
     """
 
     experiment: LoggedExperiment
@@ -303,6 +320,7 @@ class ExperimentData:
     fit_rows: tuple[int, ...] = ()
     at_rest: bool = False
     chained: bool = False
+    weight: np.ndarray | None = None
 
     @property
     def multiple(self) -> bool:
@@ -479,8 +497,36 @@ def position_noise(x: np.ndarray) -> float:
     return max(estimate_noise(x), quantisation_step(x))
 
 
+def timing_weights(Y: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Per-sample weights ``sigma / sqrt(sigma^2 + dy^2 / 12)`` of the fitted channels ``Y`` (rows).
+
+    A log sample stands for an instant that the events of the rig (a valve switching, a break-away,
+    the peak of a pressure oscillation) do not keep: within one sample period they happen at an
+    instant the log does not resolve, and the model's own events fall elsewhere within it. Where a
+    channel changes by ``dy`` per sample, that timing error adds a residual of variance
+    ``dy^2 / 12`` (uniform within the sample) to the sensor noise ``sigma^2``. ``dy`` is the
+    central difference of the log, less its noise part ``sigma^2 / 2``. In steady phases the
+    weight is 1; a fast transient counts by its shape, not by its sub-sample timing.
+
+    Examples
+    --------
+    >>> Y = np.array([[0.0, 0.0, 0.0, 6.0, 12.0, 12.0, 12.0]])  # a ramp of 6 noise levels per sample
+    >>> np.round(timing_weights(Y, np.array([1.0])), 3).tolist()
+    [[1.0, 1.0, 0.765, 0.503, 0.765, 1.0, 1.0]]
+    """
+    d = np.gradient(np.asarray(Y, dtype=float), axis=1)
+    s2 = np.asarray(sigma, dtype=float)[:, None] ** 2
+    var_t = np.maximum(d * d - 0.5 * s2, 0.0) / 12.0
+    return np.sqrt(s2 / np.maximum(s2 + var_t, 1e-300))
+
+
 def prepare(
-    exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | None, max_step: float = 1.25e-4
+    exp: LoggedExperiment,
+    params: ParameterSet,
+    spool: SpoolDynamics | None,
+    max_step: float = 1.25e-4,
+    *,
+    timing_noise: bool = True,
 ) -> tuple[ExperimentData, ...]:
     """Arrays of an experiment's windows (inputs, measurements, noise levels, initial states).
 
@@ -489,7 +535,8 @@ def prepare(
     :func:`_prescribed_motion`) -- friction plays no part, the pressures follow the valve, the
     leakage and the logged volume changes -- and a slide as the free cylinder from the logged
     position at rest (``v = 0``) with its start pressures estimated; the known spool starts from
-    its state at that sample (:func:`spool_states`).
+    its state at that sample (:func:`spool_states`). With ``timing_noise`` every sample is
+    weighted by :func:`timing_weights`.
     """
     cfg = _configuration(exp.kind, params, spool)
     W = _inputs(exp, cfg)
@@ -512,6 +559,7 @@ def prepare(
     x0 = _initial_state(exp, cfg, W)
     est_idx = tuple(cfg.state_names.index(s) for s in exp.estimate_x0)
     n = len(log)
+    weight = timing_weights(Y, sigma) if timing_noise else None
     if "v_mm_s" in exp.noise:
         noise_v = exp.noise["v_mm_s"]
     elif "v_mm_s" in log:
@@ -547,10 +595,17 @@ def prepare(
                 (0, n),
                 0,
                 tuple(range(len(exp.fit))),
+                weight=weight,
             ),
         )
     rest_cfg = _configuration(LogKind.PRESCRIBED_MOTION, params, spool)
     u = W[cfg.input_index("u")]
+    # noise of the actuator force from the pressure sensors (the hold penalty's scale)
+    s_p = [
+        sigma[exp.fit.index(c)] if c in exp.fit else estimate_noise(log.si(channel_for(c).si_name))
+        for c in ("pA_bar", "pB_bar")
+    ]
+    sigma_F = math.hypot(params.A_A * s_p[0], params.A_B * s_p[1])
     x_in, v_in, _ = _prescribed_motion(log, exp.fs)
     S_spool = spool_states(u, spool, exp.fs, max_step)
     out = []
@@ -598,25 +653,40 @@ def prepare(
             Wk = Wk[[("u", "x", "v").index(nm) for nm in rest_cfg.input_names]]
         else:
             Wk = W[:, a:b]
+        Yk = Y[list(rows), a:b]
+        out_k = tuple(c_k.output_index(channel_for(exp.fit[j]).si_name) for j in rows)
+        sig_k = sigma[list(rows)]
+        given_k = tuple(given[j] for j in rows)
+        floor_k = tuple(at_floor[j] for j in rows)
+        wk = None if weight is None else weight[list(rows), a:b]
+        if rest and still and sigma_F > 0:
+            # the standing piston: its friction must hold the simulated force (fitted to 0)
+            Yk = np.vstack([Yk, np.zeros(b - a)])
+            out_k += (HOLD,)
+            sig_k = np.r_[sig_k, sigma_F]
+            given_k += (True,)
+            floor_k += (False,)
+            wk = None if wk is None else np.vstack([wk, np.ones(b - a)])
         out.append(
             ExperimentData(
                 exp,
                 c_k,
                 Wk,
-                Y[list(rows), a:b],
-                tuple(c_k.output_index(channel_for(exp.fit[j]).si_name) for j in rows),
-                sigma[list(rows)],
-                tuple(given[j] for j in rows),
+                Yk,
+                out_k,
+                sig_k,
+                given_k,
                 xw,
                 est_w,
                 np.array([STATE_SCALES.get(s, 1.0) for s in names]),
                 _intervals(b - a, exp),
-                tuple(at_floor[j] for j in rows),
+                floor_k,
                 (a, b),
                 k,
                 rows,
                 rest,
                 chained,
+                wk,
             )
         )
     return tuple(out)
@@ -655,9 +725,11 @@ class Problem:
         Compile the Functions (see :mod:`pgnn_casadi.identify`).
     max_step
         Largest RK4 step (s) of the simulation.
+    timing_noise
+        Weight every sample by :func:`timing_weights`.
     """
 
-    def __init__(self, job: IdentificationJob, *, jit: bool, max_step: float) -> None:
+    def __init__(self, job: IdentificationJob, *, jit: bool, max_step: float, timing_noise: bool = True) -> None:
         self.job = job
         self.free = job.free
         self.p_base = np.concatenate([job.params.vector(), [1.0]])
@@ -665,7 +737,9 @@ class Problem:
         self.free_idx = tuple(MODEL_PARAMETERS.index(n) for n in job.free)
         for e in job.experiments:
             _check_substeps(e, max_step)
-        self.data = tuple(d for e in job.experiments for d in prepare(e, job.params, job.spool, max_step))
+        self.data = tuple(
+            d for e in job.experiments for d in prepare(e, job.params, job.spool, max_step, timing_noise=timing_noise)
+        )
         self.n_theta = len(job.free)
         self.jit = jit
         self.max_step = max_step
@@ -898,6 +972,10 @@ class Problem:
                         m = Y.shape[1]
                         r = (Y - Ym[:, k0 : k0 + m]) / d.sigma[:, None]
                         J = (dY.reshape(nc, m, nd) / d.sigma[:, None, None])[:, :, keep]
+                        if d.weight is not None:
+                            wk = d.weight[:, s0 + k0 : s0 + k0 + m]
+                            r = r * wk
+                            J = J * wk[:, :, None]
                         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
                             raise _NonFinite(d.label)
                         ss += np.sum(r * r, axis=1)
@@ -909,6 +987,8 @@ class Problem:
                 else:
                     Y, x_end = self._run(plain, sens, W, starts[:, i], p)
                     r = (Y - Ym) / d.sigma[:, None]
+                    if d.weight is not None:
+                        r = r * d.weight[:, s0 : s0 + n]
                     if not np.all(np.isfinite(r)):
                         raise _NonFinite(d.label)
                     ss += np.sum(r * r, axis=1)
@@ -996,6 +1076,6 @@ class _NonFinite(Exception):
         self.experiment = experiment
 
 
-def build_problem(job: IdentificationJob, *, jit: bool, max_step: float) -> Problem:
+def build_problem(job: IdentificationJob, *, jit: bool, max_step: float, timing_noise: bool = True) -> Problem:
     """The :class:`Problem` of ``job``."""
-    return Problem(job, jit=jit, max_step=max_step)
+    return Problem(job, jit=jit, max_step=max_step, timing_noise=timing_noise)

@@ -163,7 +163,9 @@ class FitResult:
         Gauss-Newton standard error (white noise at the stated levels, widened by the variance
         factor when it exceeds 1).
     std_error_robust
-        Sandwich (Newey-West) standard error, robust to correlated residuals from model mismatch.
+        Sandwich standard error, robust to correlated residuals from model mismatch: the larger of
+        the Newey-West estimate (correlations over a few samples) and the window-clustered one
+        (:func:`cluster_covariance`: residuals correlated over whole windows).
     bounds, ci95
         Name -> ``(lower, upper)`` (SI).
     correlation
@@ -395,6 +397,50 @@ def robust_covariance(
         Z = np.eye(nz)
     Hr = Z.T @ H @ Z
     Hi = np.linalg.pinv(Hr, rcond=1e-13, hermitian=True)
+    cov = Z @ Hi @ (Z.T @ Q @ Z) @ Hi @ Z.T
+    return cov[:n_theta, :n_theta]
+
+
+def cluster_covariance(
+    H: np.ndarray,
+    C: object | None,
+    scores: Sequence[tuple[np.ndarray, np.ndarray]],
+    groups: Sequence[int],
+    n_theta: int,
+) -> np.ndarray:
+    """Sandwich covariance ``H^-1 Q H^-1`` with the score summed over whole windows (clusters).
+
+    ``Q = G/(G-1) sum_c q_c q_c^T``, ``q_c`` the gradient contribution of cluster ``c`` (the
+    windows with equal ``groups`` entry: a slide and the still phase it continues), ``G`` the
+    number of clusters. Residuals correlated over a whole window (model mismatch that differs
+    from one motion to the next: a valve curve off at one opening, a break-away the model cannot
+    follow) make the clusters pull the parameters apart; the Newey-West window of
+    :func:`robust_covariance` sees only short correlations. ``0`` with fewer than two clusters.
+
+    Examples
+    --------
+    >>> H = np.eye(1) * 4.0
+    >>> sc = [(np.array([0]), np.array([[1.0], [1.0]])), (np.array([0]), np.array([[-1.0], [-1.0]]))]
+    >>> float(cluster_covariance(H, None, sc, [0, 1], 1)[0, 0])  # 2/1 * (4 + 4) / 16
+    1.0
+    """
+    H = np.asarray(H, dtype=float)
+    nz = H.shape[0]
+    sums: dict[int, np.ndarray] = {}
+    for (idx, S), gr in zip(scores, groups, strict=True):
+        q = sums.setdefault(int(gr), np.zeros(nz))
+        q[idx] += S.sum(axis=0)
+    G = len(sums)
+    if G < 2:
+        return np.zeros((n_theta, n_theta))
+    Q = sum(np.outer(q, q) for q in sums.values()) * G / (G - 1.0)
+    if C is not None and getattr(C, "shape", (0,))[0] > 0:
+        import scipy.linalg as sla
+
+        Z = sla.null_space(C.toarray() if hasattr(C, "toarray") else np.asarray(C))
+    else:
+        Z = np.eye(nz)
+    Hi = np.linalg.pinv(Z.T @ H @ Z, rcond=1e-13, hermitian=True)
     cov = Z @ Hi @ (Z.T @ Q @ Z) @ Hi @ Z.T
     return cov[:n_theta, :n_theta]
 

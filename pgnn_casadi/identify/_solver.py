@@ -125,6 +125,8 @@ def solve(
     max_iter: int = 100,
     tolerance: float = 1e-10,
     progress: Callable[[Iteration], None] | None = None,
+    probe: int = 0,
+    n_residuals: int = 0,
 ) -> SolverOutcome:
     """Minimise ``cost`` subject to ``c = 0`` and the bounds (see the module docstring).
 
@@ -142,6 +144,13 @@ def solve(
         is converged.
     progress
         Called after every iteration.
+    probe
+        Number of leading unknowns (the parameters) probed where no step lowers the cost although
+        Gauss-Newton predicts a decrease (a kink): each is moved by +-0.1 of its standard error.
+        A lower point found continues the iteration; none found is a minimum at the kink
+        (converged). 0: no probes (that stop is then not converged). Not with constraints.
+    n_residuals
+        Number of residuals (for the variance factor that scales the probes' standard errors).
     """
     z = np.clip(np.asarray(z0, dtype=float), lower, upper)
     z_start = z.copy()
@@ -163,6 +172,43 @@ def solve(
     def merit(p: Point) -> float:
         return p.cost + mu * float(np.abs(p.c).sum())
 
+    def kink_probe() -> tuple[np.ndarray, Point] | None:
+        """The lowest of the coordinate probes of the parameters, if any is lower than ``pt``."""
+        if probe <= 0 or pt.c.size:
+            return None
+        cov = np.linalg.pinv(pt.H, rcond=1e-12, hermitian=True)
+        vf = max(1.0, 2.0 * pt.cost / max(n_residuals - z.size, 1)) if n_residuals else 1.0
+        best: tuple[float, np.ndarray] | None = None
+        for j in range(min(probe, z.size)):
+            # the unknowns are scaled to order one (a parameter at 0 or on a bound included)
+            scale = max(abs(float(z[j])), 1.0)
+            step = min(max(0.1 * math.sqrt(max(float(cov[j, j]), 0.0) * vf), 1e-6 * scale), 1e-2 * scale)
+            for sgn in (1.0, -1.0):
+                zz = z.copy()
+                zz[j] = min(max(z[j] + sgn * step, lower[j]), upper[j])
+                if zz[j] == z[j]:
+                    continue
+                try:
+                    c = evaluate(zz, False).cost
+                except FloatingPointError:
+                    continue
+                if math.isfinite(c) and c < (best[0] if best else pt.cost) - floor:
+                    best = (c, zz)
+        if best is None:
+            return None
+        try:
+            return best[1], evaluate(best[1], True)
+        except FloatingPointError:
+            return None
+
+    def at_kink(pred: float) -> str:
+        return (
+            f"converged at a kink of the model: no step along the Gauss-Newton direction, the gradient "
+            f"or any parameter (+-0.1 standard error) lowers the cost, although Gauss-Newton still "
+            f"predicts a relative decrease of {pred / max(pt.cost, 1e-300):.1e} (the cost is only "
+            f"piecewise smooth there: stick band, valve)"
+        )
+
     while it < max_iter:
         it += 1
         g, H = pt.g, pt.H
@@ -178,7 +224,17 @@ def solve(
         tiny_step = float(np.abs(d_gn).max(initial=0.0)) <= 1e-12 * (1.0 + float(np.abs(z).max()))
         if tiny_step and pred_gn > max(_STALL_PREDICTION * pt.cost, floor):
             # a vanishing step that still predicts a large decrease: the sensitivities are huge
-            # (the point sits on a kink of the model, e.g. a friction parameter at 0), not a minimum
+            # (the point sits on a kink of the model, e.g. a friction parameter at 0): probe it
+            found = kink_probe()
+            if found is not None:
+                z, pt = found
+                lam, nu = 1e-3, 2.0
+                continue
+            if probe > 0 and not pt.c.size:
+                converged = True
+                message = at_kink(pred_gn)
+                it -= 1
+                break
             message = (
                 f"stopped: the Gauss-Newton step is below the resolution of the unknowns but "
                 f"predicts a relative decrease of {pred_gn / max(pt.cost, 1e-300):.1e}: the model "
@@ -254,6 +310,15 @@ def solve(
                 )
                 break
         if lam > 1e20:
+            found = kink_probe()
+            if found is not None:
+                z, pt = found
+                lam, nu = 1e-3, 2.0
+                continue
+            if probe > 0 and not pt.c.size:
+                converged = True
+                message = at_kink(pred_gn)
+                break
             message = (
                 "stopped: no step decreases the cost any further (the problem is "
                 "numerically flat or the model is not smooth here)"
