@@ -13,6 +13,9 @@ True
 
 from __future__ import annotations
 
+import importlib
+from types import ModuleType
+
 __all__ = [
     "ArtefactError",
     "ConfigurationError",
@@ -21,15 +24,18 @@ __all__ = [
     "IdentificationError",
     "InputFileError",
     "LogFormatError",
+    "MissingDependencyError",
     "OnnxAccuracyWarning",
     "OperatingPointError",
     "OutputBusyError",
     "OutputExistsError",
     "ParameterError",
+    "PhysicsLayerWarning",
     "PgnnError",
     "StabilityError",
     "UnitError",
     "ValveTableError",
+    "optional_import",
 ]
 
 
@@ -89,10 +95,43 @@ class ExportError(PgnnError):
     """Code generation or export of a model failed."""
 
 
+class MissingDependencyError(PgnnError):
+    """An optional package is not installed; the message names the extra that installs it."""
+
+
+def optional_import(module: str, *, extra: str, purpose: str) -> ModuleType:
+    """Import ``module`` or raise :class:`MissingDependencyError` naming the extra that provides it.
+
+    Examples
+    --------
+    >>> optional_import("json", extra="plc", purpose="reading").__name__
+    'json'
+    >>> try:
+    ...     optional_import("no_such_module_pgnn", extra="plc", purpose="checking generated ST")
+    ... except MissingDependencyError as exc:
+    ...     print(exc)
+    checking generated ST needs the optional package 'no_such_module_pgnn': pip install 'pgnn-casadi[plc]'
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingDependencyError(
+            f"{purpose} needs the optional package {module.split('.')[0]!r}: pip install 'pgnn-casadi[{extra}]'"
+        ) from None
+
+
 class ContractionWarning(UserWarning):
     """A recurrent feedforward is not certified contractive: its certified bound is >= 1.
 
     Raised by training (the trained model's bound) and by export (the exported model's bound).
+    """
+
+
+class PhysicsLayerWarning(UserWarning):
+    """A PGNN's physics layer alone predicts the data worse than a constant opening does.
+
+    The correction branch then has to undo the layer rather than refine it; choose a layer that
+    describes the data (``--physics rig`` for a rig whose second cylinder imposes the speed).
     """
 
 

@@ -10,8 +10,9 @@ run the real command line (``python -m pgnn_casadi``) in subprocesses:
 * under umask 022 every file is world-readable and every directory 0755;
 * no CasADi JIT temporaries land in the working directory.
 
-The number of kills per command is 20 (``PGNN_SAFETY_KILLS`` overrides it); ``reproduce --quick``
-lives in ``test_reproduce.py`` beside the run it compares with.
+The number of kills per command is 5 in the suite (``PGNN_SAFETY_KILLS`` overrides it; the acceptance
+run of issue 12 used ``PGNN_SAFETY_KILLS=20``, which costs about four minutes more on two cores);
+``reproduce --quick`` lives in ``test_reproduce.py`` beside the run it compares with.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-KILLS = int(os.environ.get("PGNN_SAFETY_KILLS", "20"))
+KILLS = int(os.environ.get("PGNN_SAFETY_KILLS", "5"))
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -95,10 +96,12 @@ def kill_at_random_moments(
 @pytest.fixture(scope="module")
 def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A campaign, a data set and a model, made once (in a directory that is also the cwd of every run)."""
-    from pgnn_casadi.identify import make_identification_campaign
+    from pgnn_casadi.identify import PAPER_RIG_CAMPAIGN, make_identification_campaign
 
     d = tmp_path_factory.mktemp("safety")
-    make_identification_campaign(d / "camp", quick=True, seed=3)
+    # the paper-rig campaign (ideal preset, as committed): the tests are about the output, not the fit, and
+    # a fit that does not converge exits 1
+    make_identification_campaign(d / "camp", quick=True, seed=3, rig=PAPER_RIG_CAMPAIGN)
     assert run(["dataset", "pgnn", "--out", "data.csv"], d).returncode == 0
     assert run(["train", "physical", "--data", "data.csv", "--out", "model", "--no-progress"], d).returncode == 0
     return d

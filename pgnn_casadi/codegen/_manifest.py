@@ -4,7 +4,8 @@
 manifest's vectors through each artefact present -- the ST and SCL function blocks and their
 replay programs in the interpreter (float32 emulation for REAL), the PLCopen XML rebuilt into ST,
 the C variants compiled with gcc (``ctypes``; ``casadi.external`` for the double stateless
-function) and the ONNX file in onnxruntime -- and reports the largest error and the mismatches.
+function) and the ONNX step and block in onnxruntime -- and reports the largest error and the
+mismatches. :func:`~._verify.verify` adds the external tools (iec2c, clang, cppcheck, the schema).
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def _compare(
     return ReplayResult(name, tv.n, abs_err, rel_err, int(bad.sum()), program)
 
 
-def _st_replay(m: dict, tv: TestVectors, texts: list[str], name: str) -> ReplayResult:
+def _st_replay(m: dict, tv: TestVectors, texts: list[str], name: str, program: str | None = None) -> ReplayResult:
     from ._st_interpreter import STProgram, run_block
 
     prog = STProgram(texts, names=[f"{name} {i}" for i in range(len(texts))])
@@ -95,7 +96,7 @@ def _st_replay(m: dict, tv: TestVectors, texts: list[str], name: str) -> ReplayR
     ins = {k: v[None, :] for k, v in tv.inputs.items()}
     out = run_block(prog, block, ins, outputs=["u_ff_pct", "u_phy_pct", "status"])
     got = {k: v[0] for k, v in out.items() if k != "ops"}
-    test = prog.instantiate(m["interface"]["test_program"])
+    test = prog.instantiate(program or m["interface"]["test_program"])
     test.call()
     return _compare(name, tv, got, tv.tolerance, int(test["mismatches"][0]))
 
@@ -171,6 +172,7 @@ def replay(out_dir: str | Path) -> list[ReplayResult]:
                 tv,
                 [scl_to_st((d / files[r]["path"]).read_text(encoding="utf-8")) for r in ("scl_block", "scl_test")],
                 "scl",
+                m["interface"]["scl_test_block"],
             )
         )
     if "plcopen" in files:
@@ -191,4 +193,15 @@ def replay(out_dir: str | Path) -> list[ReplayResult]:
                 "onnx", tv.step_inputs.shape[0], float(e.max()), float(rel.max()), int(np.sum(rel.max(axis=1) > tol))
             )
         )
+    if "onnx_block" in files:
+        from ._onnx import run_onnx_block
+
+        info = m["onnx"]["block"]
+        got = run_onnx_block(
+            d / files["onnx_block"]["path"],
+            tv.inputs,
+            recurrent=m["model"]["recurrent"],
+            initial_state=info["initial_state"],
+        )
+        results.append(_compare("onnx_block", tv, got, (info["tolerance"]["abs"], info["tolerance"]["rel"])))
     return results

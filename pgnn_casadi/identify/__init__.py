@@ -9,17 +9,23 @@ is here too.
 
 from ._campaign import (
     BLOCKED_POSITION,
+    CAMPAIGN_FS,
+    CAMPAIGN_MAX_STEP,
     CAMPAIGN_NOISE,
+    CONTROL_PERIOD,
+    PAPER_RIG_CAMPAIGN,
     QUICK_AMPLITUDES,
     START_POSITION,
     STEP_AMPLITUDES,
-    CampaignRig,
     SpoolChoice,
     blocked_piston_log,
     campaign_job_text,
+    effective_noise,
     make_identification_campaign,
+    spool_tau,
     step_log,
 )
+from ._examples import Example, copy_example
 from ._fit import identify, write_outputs
 from ._jit import FLAGS, cache_dir, compiled, compiler, is_cached
 from ._job import (
@@ -61,6 +67,8 @@ from ._result import (
 from ._solver import Iteration, Point, SolverOutcome, solve
 
 __all__ = [
+    "Example",
+    "copy_example",
     "BLOCKED_POSITION",
     "CAMPAIGN_NOISE",
     "DEFAULT_FIT_OPTIONS",
@@ -70,7 +78,12 @@ __all__ = [
     "START_POSITION",
     "STATE_SCALES",
     "STEP_AMPLITUDES",
-    "CampaignRig",
+    "CAMPAIGN_FS",
+    "CAMPAIGN_MAX_STEP",
+    "CONTROL_PERIOD",
+    "PAPER_RIG_CAMPAIGN",
+    "effective_noise",
+    "spool_tau",
     "LoggedExperiment",
     "ExperimentData",
     "ExperimentFit",

@@ -12,6 +12,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from ._certificate import CONTRACTION_TARGET, Certificate, InputBox, admissible_pL, certify, derivative_interval
 from ._data import BenchmarkData, RegressionData, SplitMode, benchmark_data, recurrent_data, regression_rows
 from ._datasets import (
     BenchmarkProtocol,
@@ -26,21 +27,26 @@ from ._datasets import (
     read_benchmark_table,
     steady_opening,
 )
+from ._freerun import free_run, prediction_scores, runs
 from ._physics import PhysicsLayer, PhysicsSource, physics_layer
 from ._scaling import RegressorScaling, physics_layer_scaled
 
 if TYPE_CHECKING:
     from ._artefact import ARTEFACT_FORMAT, load_model, plant_record, save_model
     from ._train import (
+        PAPER_TABLE6_MSE,
         STANDALONE_SETTINGS,
         ContractionGuard,
         Eq44Regularizer,
         LMSettings,
+        Objective,
+        Selection,
         TrainedModel,
         TrainingSettings,
         build_mlp,
         contraction_metrics,
         fit_physical_model,
+        physics_layer_check,
         train_benchmark_nn,
         train_pgnn,
         train_standalone_nn,
@@ -51,9 +57,12 @@ if TYPE_CHECKING:
 #: Torch-backed names and their private module, imported on first attribute access.
 _LAZY: dict[str, str] = {
     "ContractionGuard": "_train",
+    "Selection": "_train",
+    "Objective": "_train",
     "Eq44Regularizer": "_train",
     "LMSettings": "_train",
     "STANDALONE_SETTINGS": "_train",
+    "PAPER_TABLE6_MSE": "_train",
     "TrainedModel": "_train",
     "TrainingSettings": "_train",
     "build_mlp": "_train",
@@ -65,6 +74,7 @@ _LAZY: dict[str, str] = {
     "fit_physical_model": "_train",
     "train_benchmark_nn": "_train",
     "train_pgnn": "_train",
+    "physics_layer_check": "_train",
     "train_standalone_nn": "_train",
     "warn_if_not_contracting": "_train",
     "ARTEFACT_FORMAT": "_artefact",
@@ -74,6 +84,18 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
+    "Selection",
+    "Objective",
+    "runs",
+    "prediction_scores",
+    "free_run",
+    "derivative_interval",
+    "certify",
+    "admissible_pL",
+    "InputBox",
+    "Certificate",
+    "CONTRACTION_TARGET",
+    "PAPER_TABLE6_MSE",
     "PhysicsLayer",
     "PhysicsSource",
     "physics_layer",
@@ -115,6 +137,7 @@ __all__ = [
     "steady_opening",
     "train_benchmark_nn",
     "train_pgnn",
+    "physics_layer_check",
     "train_standalone_nn",
     "warn_if_not_contracting",
 ]
