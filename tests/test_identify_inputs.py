@@ -104,6 +104,24 @@ def test_valve_table_with_a_point_far_off_its_neighbours(tmp_path):
         ValveCharacteristic.from_csv(p)
 
 
+def test_valve_table_whose_flow_falls_as_the_valve_opens(tmp_path, capsys):
+    """Two openings' rows swapped (flow not monotone in u): refused, naming the file, both grid
+    points and the fix; through ``pgnn-fit identify`` as an error without a traceback."""
+    v = ValveCharacteristic.from_csv(Path(load_parameters("paper").valve.source))
+    u, dp = np.array(v.u_pct), np.array(v.dp_bar)
+    Q = np.array(v.Q_lpm)
+    k = u.size - 3
+    Q[[k, k + 1]] = Q[[k + 1, k]]
+    rows = ["u_pct,dp_bar,Q_lpm"] + [f"{a:g},{b:g},{Q[i, j]:.6f}" for i, a in enumerate(u) for j, b in enumerate(dp)]
+    p = tmp_path / "valve.csv"
+    p.write_text("\n".join(rows) + "\n")
+    with pytest.raises(PgnnError, match=r"valve\.csv.*not monotone in u_pct.*u_pct = .*u_pct = .*typo"):
+        ValveCharacteristic.from_csv(p)
+    _write_job(tmp_path, GOOD_JOB)
+    err = _cli_error(tmp_path, 'valve = "valve.csv"\n' + GOOD_JOB, capsys)
+    assert "valve.csv" in err and "not monotone in u_pct" in err
+
+
 def test_a_fit_that_never_moves_is_not_converged():
     """A start where the outputs do not depend on the parameters (friction far above any force in the
     log: the simulated piston never moves) must not be reported converged."""

@@ -1,0 +1,69 @@
+"""The foreign-data study in small (issue 13): logs from the independent rig of
+``identification/foreign/foreign_rig.py`` (tanh friction, bilinear valve table with spool overlap,
+leakage drift in the rests, datasheet noise, a clean quantised encoder), random truth within +-50 %
+of Table 2, a job written from the manual without ``[initial]``. The full study is
+``identification/foreign/study.py``."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "identification" / "foreign"))
+
+import foreign_rig as fr
+
+from pgnn_casadi.identify import identify, load_job
+from pgnn_casadi.identify._prefit import prefit
+
+
+def _case(tmp: Path, kind: str, seed: int = 1) -> dict:
+    """A short case (steps of 0.4 s after 0.2 s rests, or 1.5 s of stop-and-go) without [initial]."""
+    rng = np.random.default_rng(seed)
+    truth = fr.random_truth(rng)
+    fr.random_initial(truth, rng)  # the study's draw order: same truth and noise as its case
+    rig = fr.ForeignRig(truth)
+    logs = (
+        fr.step_campaign(rig, rng, rest=0.2, duration=0.4) if kind == "steps" else fr.stop_and_go(rig, rng, seconds=1.5)
+    )
+    for name, cols in logs.items():
+        (tmp / f"{name}.csv").write_text(fr.csv_text(cols, f"foreign rig, {kind} seed {seed}"), encoding="utf-8")
+    (tmp / "valve.csv").write_text(fr.valve_csv_text(), encoding="utf-8")
+    (tmp / "job.toml").write_text(fr.job_text(logs, None), encoding="utf-8")
+    return truth
+
+
+def test_the_prefit_finds_friction_and_leakage_from_the_data_alone(tmp_path):
+    """No guess needed: the force balance on the sliding samples and the pressure drift in the rests
+    give sigma, F_c0 within 5 % and C_i within 10 % of the foreign rig's truth, before any simulation."""
+    truth = _case(tmp_path, "steps")
+    pre = prefit(load_job(tmp_path / "job.toml"))
+    assert pre is not None
+    for n, tol in (("sigma", 0.05), ("F_c0", 0.05), ("C_i", 0.10)):
+        assert abs(pre.values[n] / truth[n] - 1) <= tol, (n, pre.values[n], truth[n])
+
+
+@pytest.mark.slow
+def test_stop_and_go_without_initial_values(tmp_path):
+    """Pulses both ways with rests between them, no [initial]: converged from the pre-fit, sigma and
+    F_c0 within 3 %, C_i within 10 %; every interval either known (finite, positive width) or
+    unknown with the reason as the first warning, none of zero width."""
+    truth = _case(tmp_path, "stop_and_go")
+    res = identify(load_job(tmp_path / "job.toml"))
+    assert res.converged, res.message
+    assert res.start == "pre-fit"
+    for n, tol in (("sigma", 0.03), ("F_c0", 0.03), ("C_i", 0.10)):
+        assert abs(res.estimates[n] / truth[n] - 1) <= tol, (n, res.estimates[n], truth[n])
+    unknown = [n for n in res.names if math.isnan(res.std_error[n])]
+    for n in res.names:
+        lo, hi = res.ci95[n]
+        if n in unknown:
+            assert math.isnan(lo) and math.isnan(hi)
+        else:
+            assert hi > lo
+    if unknown:
+        assert res.warnings[0].startswith("confidence intervals unknown:")

@@ -1,0 +1,52 @@
+"""The interval checks behind "intervals that tell the truth" (issue 13; identification guide,
+"Uncertainty"): at the scale of its standard error the cost must follow the Gauss-Newton model, else
+the interval is unknown; a parameter the Gauss-Newton matrix calls undetermined is "not identifiable"
+only when the cost really stays flat as it moves."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+
+from pgnn_casadi.identify._fit import _profile_flat, _quadratic_check
+from pgnn_casadi.identify._solver import Point
+
+
+def _problem(n: int):
+    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    return types.SimpleNamespace(
+        n_constraints=0, n_theta=n, free=tuple(f"p{i}" for i in range(n)), bounds=lambda: (lo, hi)
+    )
+
+
+def _evaluate(cost):
+    return lambda z, jacobian=False: Point(float(cost(np.asarray(z, dtype=float))), np.zeros(0))
+
+
+def test_a_quadratic_cost_keeps_its_interval():
+    H = np.diag([4.0, 1.0])
+    cost = lambda z: 0.5 * (z - 1.0) @ H @ (z - 1.0)  # noqa: E731
+    z = np.ones(2)
+    se = 1.0 / np.sqrt(np.diag(H))
+    out = _quadratic_check(_evaluate(cost), z, _problem(2), Point(0.0, np.zeros(0), H=H), se, np.zeros(2, bool))
+    assert out == {}
+
+
+def test_a_kink_within_one_standard_error_makes_the_interval_unknown():
+    """Cost |z0 - 1| * 10 + 0.5 (z1 - 1)^2: the one-sided Jacobian of the kinked parameter gives a
+    Gauss-Newton curvature (here 1) that says nothing about the V-shaped cost around the estimate."""
+    cost = lambda z: 10.0 * abs(z[0] - 1.0) + 0.5 * (z[1] - 1.0) ** 2  # noqa: E731
+    H = np.eye(2)
+    out = _quadratic_check(
+        _evaluate(cost), np.ones(2), _problem(2), Point(0.0, np.zeros(0), H=H), np.ones(2), np.zeros(2, bool)
+    )
+    assert set(out) == {"p0"} and "kink" in out["p0"] and "unknown" in out["p0"]
+
+
+def test_not_identifiable_only_when_the_cost_stays_flat():
+    """p0 does not enter the cost (truly undetermined); p1 has a zero Gauss-Newton curvature at the
+    estimate (a kink: the cost rises |p1 - 1|^3 * 100 away from it): only p0 is confirmed."""
+    cost = lambda z: 100.0 * abs(z[1] - 1.0) ** 3  # noqa: E731
+    flat = _profile_flat(_evaluate(cost), np.ones(2), _problem(2), np.array([True, True]), 0.0, 1.0)
+    assert flat.tolist() == [True, False]
