@@ -31,7 +31,24 @@ from scipy.optimize import least_squares
 
 from pgnn_casadi.identify import Problem, make_identification_campaign
 from pgnn_casadi.identify._fit import IdentificationJob, identify, load_job
+from pgnn_casadi.identify._problem import HOLD
+from pgnn_casadi.plant import MODEL_PARAMETERS, ModelOptions
 from pgnn_casadi.sim import SimulationSettings, Simulator
+
+
+def _fitted_outputs(d, Y_all: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """A window's fitted rows from all simulated outputs; a still window's hold penalty (``HOLD``) as
+    the toolkit defines it: the actuator force beyond the model's static friction, fitted to 0."""
+    q = dict(zip(MODEL_PARAMETERS, p, strict=True))
+    vs = ModelOptions().v_stick
+    rows = []
+    for i in d.out_idx:
+        if i == HOLD:
+            F_static = q["sigma"] * vs + q["F_c0"] + q["F_s0"] * np.exp(-vs / q["c_s"])
+            rows.append(np.maximum(np.abs(Y_all[d.config.output_index("F")]) - F_static, 0.0))
+        else:
+            rows.append(Y_all[i])
+    return np.vstack(rows)
 
 
 def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
@@ -47,7 +64,7 @@ def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
         out = []
         for d, h in zip(problem.data, sims, strict=True):
             _, Y, _ = h(problem.initial_state(d, z), d.W, p)
-            Y = np.array(Y)[list(d.out_idx)]
+            Y = _fitted_outputs(d, np.array(Y), p)
             r = (Y - d.Y) / d.sigma[:, None]
             out.append((r if d.weight is None else r * d.weight).ravel())
         return np.concatenate(out)
