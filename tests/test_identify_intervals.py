@@ -50,3 +50,48 @@ def test_not_identifiable_only_when_the_cost_stays_flat():
     cost = lambda z: 100.0 * abs(z[1] - 1.0) ** 3  # noqa: E731
     flat = _profile_flat(_evaluate(cost), np.ones(2), _problem(2), np.array([True, True]), 0.0, 1.0)
     assert flat.tolist() == [True, False]
+
+
+def test_a_free_log_is_simulated_free_only_while_the_piston_slides():
+    """The guide's windows: rest -> slide -> stop -> slide. The rest before each slide is a still window
+    (prescribed standing piston, the hold penalty among its outputs), each slide from rest is chained
+    to it (no new unknowns, single shooting), the slow windows fit the pressures, the slides all
+    channels."""
+    from test_identify import NOISE, PS, _add_noise
+
+    from pgnn_casadi.identify import make_experiment
+    from pgnn_casadi.identify._problem import HOLD, prepare
+    from pgnn_casadi.plant import FreeCylinder, SpoolDynamics
+    from pgnn_casadi.sim import SimulationSettings, Simulator
+
+    spool = SpoolDynamics.second_order(60.0, 0.8)
+    cfg = FreeCylinder(PS, spool=spool)
+    sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4))
+    u = np.r_[np.zeros(100), np.full(150, 14.0), np.zeros(150), np.full(150, -14.0)]
+    tr = sim.run({"u": u}, x0=cfg.state(x=-0.1))
+    tr = _add_noise(tr, np.random.default_rng(3), ("v_mm_s", "pA_bar", "pB_bar"))
+    tr = tr.with_columns(x_mm=np.round(tr["x_mm"] * 1e3) / 1e3)  # a clean encoder, 1 um
+    exp = make_experiment(
+        tr,
+        name="sg",
+        fit=("v_mm_s", "pA_bar", "pB_bar"),
+        noise=NOISE,
+        initial_state={"v": 0.0},
+        estimate_x0=("pA", "pB"),
+    )
+    wins = prepare(exp, PS, spool, 2.5e-4)
+    slides = [d for d in wins if not d.at_rest]
+    assert len(slides) == 2
+    for d in wins:
+        names = [exp.fit[j] for j in d.fit_rows]
+        if d.at_rest:  # the logged motion drives it: an input, not a state
+            assert "x" in d.config.input_names and "x" not in d.config.state_names
+            assert {"pA_bar", "pB_bar"} <= set(names)
+        else:
+            assert "x" in d.config.state_names and names == list(exp.fit)
+    for d in slides:
+        k = wins.index(d)
+        assert k > 0 and d.chained and d.est_idx == ()  # continues the rest before it
+        before = wins[k - 1]
+        assert before.at_rest and HOLD in before.out_idx  # a still window: friction must hold it
+        assert np.ptp(before.W[before.config.input_names.index("x")]) == 0.0  # standing
