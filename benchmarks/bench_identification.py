@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from pgnn_casadi.identify import Problem, make_identification_campaign
+from pgnn_casadi.identify import PAPER_RIG_CAMPAIGN, Problem, make_identification_campaign
 from pgnn_casadi.identify._fit import IdentificationJob, identify, load_job
 from pgnn_casadi.identify._problem import HOLD
 from pgnn_casadi.plant import MODEL_PARAMETERS, ModelOptions
@@ -109,7 +109,9 @@ def _compare(job: IdentificationJob, label: str) -> dict:
 def run(quick: bool) -> dict:
     """Run both comparisons; ``quick`` uses the quick campaign (4 steps of 0.6 s)."""
     with tempfile.TemporaryDirectory(prefix="pgnn_bench_id_") as tmp:
-        job_path = make_identification_campaign(Path(tmp) / "campaign", seed=7, quick=quick)
+        # the committed campaign's rig (ideal preset, 60 Hz spool, white noise): since the virtual rig
+        # of issue 14 the default is the realistic preset, a different (far harder) problem
+        job_path = make_identification_campaign(Path(tmp) / "campaign", seed=7, quick=quick, rig=PAPER_RIG_CAMPAIGN)
         job = load_job(job_path)
         smooth = IdentificationJob.build(
             job.params,
