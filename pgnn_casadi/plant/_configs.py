@@ -71,12 +71,15 @@ __all__ = [
 
 
 class ConfigKind(enum.Enum):
-    """The four plant configurations."""
+    """The plant configurations (``MILL``: :class:`~pgnn_casadi.plant.MillEntrance`; from
+    :func:`make_configuration` with the default billet and grippers of
+    :class:`~pgnn_casadi.plant.MillParameters`)."""
 
     FREE = "free"
     PROCESS = "process"
     RIG = "rig"
     PRESCRIBED = "prescribed"
+    MILL = "mill"  #: the mill's entrance device (two cylinders, grippers, billet): ``MillEntrance``
 
 
 class SpoolOrder(enum.Enum):
@@ -573,7 +576,7 @@ def make_configuration(
     options: ModelOptions | None = None,
     spool: SpoolDynamics | None = None,
 ) -> Configuration:
-    """Build a configuration by kind (``"free"``, ``"process"``, ``"rig"``, ``"prescribed"``).
+    """Build a configuration by kind (``"free"``, ``"process"``, ``"rig"``, ``"prescribed"``, ``"mill"``).
 
     Examples
     --------
@@ -587,6 +590,10 @@ def make_configuration(
         raise ConfigurationError(
             f"unknown configuration {kind!r}; choose one of {', '.join(c.value for c in ConfigKind)}"
         ) from None
+    if k is ConfigKind.MILL:  # both cylinders of ``params``, the default billet and grippers
+        from ._mill import MillEntrance, MillParameters
+
+        return MillEntrance(MillParameters(params), options=options, spool=spool)
     cls = {
         ConfigKind.FREE: FreeCylinder,
         ConfigKind.PROCESS: Process,
