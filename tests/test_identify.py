@@ -175,7 +175,9 @@ def test_standard_error_matches_monte_carlo():
     for _ in range(60):
         tr = _add_noise(clean, rng, ("v_mm_s", "pA_bar", "pB_bar"))
         exp = make_experiment(tr, name="mc", fit=("v_mm_s", "pA_bar", "pB_bar"), noise=NOISE, initial_state=x0_map)
-        job = IdentificationJob.build(PS, ("sigma", "F_c0"), [exp], options=FitOptions(jit=False, max_step=2.5e-4))
+        # white noise only (the log is the model's own: no sub-sample timing error in its transients)
+        opts = FitOptions(jit=False, max_step=2.5e-4, timing_noise=False)
+        job = IdentificationJob.build(PS, ("sigma", "F_c0"), [exp], options=opts)
         res = identify(job)
         assert res.converged
         for n in est:
@@ -320,7 +322,8 @@ def test_cli_writes_contract_outputs(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "iter" in cap.err and "cost" in cap.err  # progress while it runs
     doc = json.loads((out / "params.json").read_text())
-    assert set(doc) == {
+    assert {"intervals_known", "start", "prefit"} <= set(doc)  # extensions of issue 13
+    assert set(doc) - {"intervals_known", "start", "prefit"} == {
         "estimates",
         "units",
         "std_error",
@@ -478,18 +481,27 @@ def test_robust_covariance_follows_correlated_residuals():
 
 def test_a_start_on_a_kink_is_not_reported_as_converged():
     """F_c0 started at 0 (its lower bound, where the friction model has a kink): the solver's steps
-    vanish while Gauss-Newton still predicts a real decrease. That is a stop, not a minimum."""
+    vanish while Gauss-Newton still predicts a real decrease. That is a stop, not a minimum: the fit
+    probes off the kink and either stops unconverged or ends in a (local) minimum elsewhere, whose
+    misfit the warnings name; it never reports the start values as a result."""
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=200)
     job = IdentificationJob.build(
         PS,
         ("sigma", "F_c0"),
         exps,
         initial={"sigma": 1500.0, "F_c0": 0.0},
-        options=FitOptions(jit=False, max_step=2.5e-4),
+        options=FitOptions(jit=False, max_step=2.5e-4, prefit=False),
     )
     res = identify(job)
-    assert not res.converged
-    assert "not smooth at this point" in res.message and "[initial]" in res.message
+    assert res.estimates["F_c0"] > 0.0
+    if res.converged:
+        assert res.variance_factor > 100 and any("times the noise levels" in w for w in res.warnings)
+    else:
+        assert any(w.startswith("not converged") for w in res.warnings)
+    # with the pre-fit (the default) the force balance gives a start off the kink, and it converges
+    res = identify(job, options=FitOptions(jit=False, max_step=2.5e-4))
+    assert res.converged and res.start == "pre-fit"
+    assert res.estimates["sigma"] == pytest.approx(2000.0, rel=1e-6)
 
 
 def test_inf_upper_bound(tmp_path):
@@ -505,7 +517,7 @@ def test_warns_about_a_fitted_state_started_from_one_sample_and_a_noise_floor(tm
     job = _write_job(tmp_path, body)
     main(["identify", str(job), "--out", str(tmp_path / "fit"), "--quiet", "--max-iter", "1", "--no-plots"])
     err = capsys.readouterr().err
-    assert "x starts from the first logged sample of x_mm, which is also fitted" in err
+    assert "x starts from the" in err and "of x_mm, which is also fitted" in err
     assert 'add "x" to x0' in err
     assert "the noise of x_mm estimated from the data is at its floor" in err  # simulated x has none
     body_x0 = body.replace('initial_state = { v = "0 m/s" }', 'x0 = ["x"]\ninitial_state = { v = "0 m/s" }')

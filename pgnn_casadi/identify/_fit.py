@@ -43,6 +43,7 @@ Recover the viscous friction of the paper's cylinder from a short simulated step
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -66,10 +67,12 @@ from ._job import (
     make_experiment,
     model_parameter_units,
 )
+from ._prefit import prefit
 from ._problem import Problem, _NonFinite, estimate_noise
 from ._result import (
     ExperimentFit,
     FitResult,
+    cluster_covariance,
     covariance,
     identifiability_warnings,
     nrmse_fit,
@@ -139,7 +142,7 @@ def identify(
     say = progress if progress is not None else (lambda _m: None)
     t_start = time.perf_counter()
     jit = opts.jit if opts.jit is not None else compiler() is not None
-    problem = Problem(job, jit=False, max_step=opts.max_step)
+    problem = Problem(job, jit=False, max_step=opts.max_step, timing_noise=opts.timing_noise)
     if jit:
         problem = _compile(job, problem, opts, say)
     n_res = problem.n_residuals
@@ -154,16 +157,60 @@ def identify(
         except _NonFinite as exc:
             raise FloatingPointError(exc.experiment) from None
 
-    z0 = problem.z0()
     lo, hi = problem.bounds()
-    try:
-        evaluate(z0, False)
-    except FloatingPointError as exc:
+    theta_init = np.array([job.initial[n] for n in job.free])
+    pre = prefit(job) if opts.prefit else None
+    start_costs: dict[str, float] = {}
+    candidates = [("initial values", theta_init)]
+    if pre is not None:
+        theta_pre = np.array([pre.values.get(n, job.initial[n]) for n in job.free])
+        candidates.append(("pre-fit", theta_pre))
+    first_error = None
+    for label, th in candidates:
+        try:
+            start_costs[label] = evaluate(problem.z0(th), False).cost
+        except FloatingPointError as exc:
+            start_costs[label] = math.inf
+            first_error = first_error or str(exc)
+    start = min(start_costs, key=lambda k: start_costs[k])
+    if not math.isfinite(start_costs[start]):
         raise IdentificationError(
             f"{job.source or 'job'}: the model cannot be simulated at the initial values "
-            f"(experiment {exc}: NaN or inf); check [initial], the initial states and the inputs"
-        ) from None
-    outcome = solve(evaluate, z0, lo, hi, max_iter=opts.max_iter, tolerance=opts.tolerance, progress=say)
+            f"(experiment {first_error}: NaN or inf); check [initial], the initial states and the inputs"
+        )
+    if len(start_costs) > 1:
+        say(
+            "start: "
+            + ", ".join(f"{k} cost {v:.6g}" for k, v in start_costs.items())
+            + f"; the fit starts from the {start}"
+        )
+    outcome = None
+    for start in sorted(start_costs, key=lambda k: start_costs[k]):
+        if not math.isfinite(start_costs[start]):
+            continue
+        theta_start = dict(candidates)[start]
+        z0 = problem.z0(theta_start)
+        try:
+            outcome = solve(
+                evaluate,
+                z0,
+                lo,
+                hi,
+                max_iter=opts.max_iter,
+                tolerance=opts.tolerance,
+                progress=say,
+                probe=problem.n_theta,
+                n_residuals=n_res,
+            )
+            break
+        except FloatingPointError as exc:
+            say(f"the sensitivities overflow at the {start} ({exc}); trying the next start")
+    if outcome is None:
+        raise IdentificationError(
+            f"{job.source or 'job'}: the model's sensitivities overflow at every start (the simulated piston "
+            f"stick-slips where the friction's Stribeck branch is unstable); give [initial] values closer to "
+            f"the rig's or fit logs with fewer rests in the motion"
+        )
     say(outcome.message)
     z = outcome.z
     pt = outcome.point
@@ -178,7 +225,9 @@ def identify(
     cov_gn = cov_s * np.outer(scales, scales) * factor
     se_gn = np.sqrt(np.maximum(np.diag(cov_gn), 0.0))
     cov_rb = robust_covariance(final.H, final.C, final.scores, nt) * np.outer(scales, scales)
-    se_rb = np.sqrt(np.maximum(np.diag(cov_rb), 0.0))
+    groups = _clusters(problem)
+    cov_cl = cluster_covariance(final.H, final.C, final.scores, groups, nt) * np.outer(scales, scales)
+    se_rb = np.sqrt(np.maximum(np.maximum(np.diag(cov_rb), np.diag(cov_cl)), 0.0))
     se = np.maximum(se_gn, se_rb)
     se[bad] = math.inf
     se_gn[bad] = math.inf
@@ -187,6 +236,16 @@ def identify(
     theta = problem.theta(z)
     tq = _t_quantile(dof)
     names = job.free
+    # the estimates did not move from the start: nothing was fitted (report it, never "converged")
+    if outcome.converged and np.array_equal(theta, theta_start) and vf > 2.0:
+        outcome = dataclasses.replace(
+            outcome,
+            converged=False,
+            message=(
+                "stopped at the start values: no step was taken although the residuals are "
+                f"{math.sqrt(vf):.3g} times the noise; the cost hardly depends on the parameters there"
+            ),
+        )
     est = {n: float(v) for n, v in zip(names, theta, strict=True)}
     std = {n: float(v) for n, v in zip(names, se, strict=True)}
     std_gn = {n: float(v) for n, v in zip(names, se_gn, strict=True)}
@@ -198,7 +257,37 @@ def identify(
     corr[np.ix_(np.ones(nt, bool), bad)] = np.nan
     for i in range(nt):
         corr[i, i] = 1.0 if not bad[i] else np.nan
+    reliable, why = _jacobian_reliable(outcome, se_gn, bad)
+    kinked = _quadratic_check(evaluate, z, problem, pt, se / scales, bad) if reliable else {}
+    if not reliable:
+        std = {n: math.nan for n in names}
+        ci = {n: (math.nan, math.nan) for n in names}
+    else:
+        for n, reason in kinked.items():
+            std[n] = math.nan
+            ci[n] = (math.nan, math.nan)
+            why = why or reason
+        confirmed = _profile_flat(evaluate, z, problem, bad, pt.cost, factor)
+        for j, n in enumerate(names):
+            if bad[j] and not confirmed[j]:
+                # the Gauss-Newton matrix is singular in this parameter, but the cost does rise when
+                # it moves: the Jacobian is unreliable here (a kink), not the data uninformative
+                std[n] = math.nan
+                ci[n] = (math.nan, math.nan)
+                why = why or (
+                    f"the Gauss-Newton matrix is singular in {n} but the cost rises when it moves "
+                    f"(a kink of the model at the estimate): its interval is unknown"
+                )
     warnings, flagged = _warnings(job, problem, outcome, est, std, ci, corr, vf, z)
+    if not reliable or why:
+        warnings.insert(0, f"confidence intervals unknown: {why}")
+    if start == "pre-fit" and job.initial_given:
+        warnings.append(
+            f"the [initial] values gave a cost of {start_costs['initial values']:.6g}, the pre-fit "
+            f"{start_costs['pre-fit']:.6g}: the fit started from the pre-fit ("
+            + ", ".join(f"{n} = {theta_start[j]:.4g}" for j, n in enumerate(names))
+            + "); see the pre-fit section of the report"
+        )
     experiments, fit_pct = _experiment_fits(problem, z)
     params = updated_parameters(job.params, est)
     return FitResult(
@@ -226,7 +315,100 @@ def identify(
         history=outcome.history,
         job_source=job.source,
         poorly_identifiable=flagged,
+        prefit=pre,
+        start=start,
+        start_costs=start_costs,
     )
+
+
+def _clusters(problem: Problem) -> list[int]:
+    """Cluster of every window for :func:`cluster_covariance`: a chained slide joins its still phase."""
+    out: list[int] = []
+    for k, d in enumerate(problem.data):
+        out.append(out[-1] if d.chained and k > 0 else k)
+    return out
+
+
+def _jacobian_reliable(outcome: object, se_gn: np.ndarray, bad: np.ndarray) -> tuple[bool, str]:
+    """Whether the Gauss-Newton intervals at the end mean anything, and if not, why."""
+    if not outcome.converged:
+        return False, f"the fit did not converge ({outcome.message}); the Jacobian at the last iterate is no basis"
+    if np.all(bad):
+        return False, "the Gauss-Newton matrix is singular in every parameter (the outputs do not depend on them)"
+    if not np.all(np.isfinite(se_gn) | bad):
+        return False, "the Gauss-Newton covariance is not finite"
+    return True, ""
+
+
+def _quadratic_check(
+    evaluate: Callable, z: np.ndarray, problem: Problem, pt: Point, se: np.ndarray, bad: np.ndarray
+) -> dict[str, str]:
+    """The parameters at whose interval scale the Gauss-Newton model fails, with the reason.
+
+    Each parameter is moved by its standard error ``se`` (scaled units) to both sides, the others
+    held. At a minimum where the Gauss-Newton model holds, the cost rises on both sides, on
+    average by ``H d^2 / 2`` (odd, smooth nonlinearity cancels in the average); a rise outside a
+    third to three times that, or a fall on one side, means a kink of the model near the estimate
+    (the stick band, a valve blend): the one-sided Jacobian there is no basis for an interval.
+    Skipped with continuity constraints (multiple shooting).
+    """
+    out: dict[str, str] = {}
+    if problem.n_constraints:
+        return out  # multiple shooting: a parameter moved alone breaks the continuity
+    lo, hi = problem.bounds()
+    for j in range(problem.n_theta):
+        if bad[j] or not math.isfinite(se[j]) or se[j] <= 0:
+            continue
+        rises = []
+        for sgn in (1.0, -1.0):
+            zz = z.copy()
+            zz[j] = min(max(z[j] + sgn * se[j], lo[j]), hi[j])
+            d = zz[j] - z[j]
+            if d == 0.0:
+                continue
+            try:
+                rises.append((evaluate(zz, False).cost - pt.cost, 0.5 * float(pt.H[j, j]) * d * d))
+            except FloatingPointError:
+                rises.append((math.inf, 0.0))
+        if not rises:
+            continue
+        act = sum(r for r, _ in rises) / len(rises)
+        pred = sum(p for _, p in rises) / len(rises)
+        if min(r for r, _ in rises) < 0 or not (pred / 3.0 <= act <= 3.0 * pred):
+            n = problem.free[j]
+            out[n] = (
+                f"the cost does not follow the Gauss-Newton model at the estimate: moving {n} by one "
+                f"standard error changes it by {', '.join(f'{r:.4g}' for r, _ in rises)}, the model "
+                f"predicts {pred:.4g} (a kink of the model near the estimate: stick band or valve "
+                f"blend); the interval of {n} is unknown"
+            )
+    return out
+
+
+def _profile_flat(
+    evaluate: Callable, z: np.ndarray, problem: Problem, bad: np.ndarray, cost: float, factor: float
+) -> np.ndarray:
+    """For every parameter the Gauss-Newton matrix calls undetermined: does the cost stay flat?
+
+    The parameter is moved by -50 % and +100 % (kind scale if zero), the other unknowns held; if
+    the cost rises by more than the 95 % threshold (chi^2_1: 1.92 times the variance factor) on
+    either side, the data do determine it and the singular matrix is an artefact of a kink.
+    """
+    out = np.ones(bad.size, dtype=bool)
+    for j in np.nonzero(bad)[0]:
+        for f in (0.5, 2.0):
+            zz = z.copy()
+            zz[j] = z[j] * f if z[j] != 0 else z[j] + (f - 1.0)
+            lo, hi = problem.bounds()
+            zz[j] = min(max(zz[j], lo[j]), hi[j])
+            try:
+                c = evaluate(zz, False).cost
+            except FloatingPointError:
+                c = math.inf
+            if c - cost > 1.92 * factor:
+                out[j] = False
+                break
+    return out
 
 
 def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Progress) -> Problem:
@@ -241,7 +423,7 @@ def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Pr
             f"compiling {missing} model Function(s) with the C compiler (once; cached for later "
             f"runs, about 10-30 s each)"
         )
-    compiled_problem = Problem(job, jit=True, max_step=opts.max_step)
+    compiled_problem = Problem(job, jit=True, max_step=opts.max_step, timing_noise=opts.timing_noise)
     compiled_problem.functions_ready()
     return compiled_problem
 
@@ -292,10 +474,13 @@ def _warnings(
 def _data_warnings(problem: Problem) -> list[str]:
     """Noise estimates at their floor, and fitted positions started from one noisy logged sample."""
     out = []
+    seen_floor: set[tuple[str, str]] = set()
+    seen_x: set[str] = set()
     for d in problem.data:
         e = d.experiment
-        for k, c in enumerate(e.fit):
-            if d.sigma_at_floor and d.sigma_at_floor[k]:
+        for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
+            if d.sigma_at_floor and d.sigma_at_floor[k] and (e.name, c) not in seen_floor:
+                seen_floor.add((e.name, c))
                 out.append(
                     f"experiment {e.name}: the noise of {c} estimated from the data is at its "
                     f"floor ({channel_for(c).to_log(d.sigma[k]):.3g}): the channel is quantised or "
@@ -303,9 +488,10 @@ def _data_warnings(problem: Problem) -> list[str]:
                     f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
                     f"sensor)"
                 )
-        if d.multiple:
-            continue  # every interval start is estimated
-        for k, c in enumerate(e.fit):
+        if d.multiple or d.at_rest or e.name in seen_x:
+            continue  # every interval start is estimated / the motion of a slow window is the log's
+        seen_x.add(e.name)  # the first window that simulates the motion
+        for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
             s = channel_for(c).si_name
             # positions integrate the speed and never forget a start error (pressures and speeds
             # relax within milliseconds)
@@ -314,42 +500,70 @@ def _data_warnings(problem: Problem) -> list[str]:
             i = d.config.state_names.index(s)
             if i in d.est_idx or not d.sigma[k] > 0:
                 continue
+            where = "the first logged sample" if d.window_index == 0 else "the logged position at the start of a motion"
             out.append(
-                f"experiment {e.name}: {s} starts from the first logged sample of {c}, which is "
-                f"also fitted: one noise sample ({channel_for(c).to_log(d.sigma[k]):.3g}) of start "
-                f'error then biases the estimates; add "{s}" to x0 (estimate it) or leave '
+                f"experiment {e.name}: {s} starts from {where} of {c}, which is "
+                f"also fitted: noise ({channel_for(c).to_log(d.sigma[k]):.3g}) in that start "
+                f'then biases the estimates; add "{s}" to x0 (estimate it) or leave '
                 f"{c} out of fit"
             )
     return out
 
 
 def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentFit, ...], dict]:
+    """Measured and simulated channels per experiment; a log cut into windows is stitched from
+    its windows' simulations (each restarted at its rest)."""
     sims = problem.simulate(z)
+    groups: dict[str, list[int]] = {}
+    for k, d in enumerate(problem.data):
+        groups.setdefault(d.experiment.name, []).append(k)
     fits = []
     pct: dict[str, dict[str, float]] = {}
-    for d, Y in zip(problem.data, sims, strict=True):
+    for name, ks in groups.items():
+        d = problem.data[ks[0]]
         e = d.experiment
+        nc = len(e.fit)
+        Ymeas = np.vstack([e.log.si(channel_for(c).si_name) for c in e.fit])
+        Ysim = np.empty_like(Ymeas)
+        u = np.empty(e.n)
+        for k in ks:
+            dk = problem.data[k]
+            a, b = dk.window
+            u[a:b] = dk.W[dk.config.input_index("u")]
+            for j, row in enumerate(dk.fit_rows):
+                Ysim[row, a:b] = sims[k][j]
+            for row in set(range(nc)) - set(dk.fit_rows):
+                # a rest window is driven by the logged motion: that is what it "simulates"
+                si = channel_for(e.fit[row]).si_name
+                Ysim[row, a:b] = dk.W[dk.config.input_index(si)] if si in dk.config.input_names else Ymeas[row, a:b]
+        sig = {dk_row: None for dk_row in range(nc)}
+        for k in ks:
+            dk = problem.data[k]
+            for j, row in enumerate(dk.fit_rows):
+                if sig[row] is None:
+                    sig[row] = (float(dk.sigma[j]), bool(dk.sigma_given[j]))
         meas = []
         simu = []
         fp = {}
         noise = {}
         for k, c in enumerate(e.fit):
             ch = channel_for(c)
-            ym = ch.to_log(d.Y[k])
-            ys = ch.to_log(Y[k])
+            ym = ch.to_log(Ymeas[k])
+            ys = ch.to_log(Ysim[k])
             meas.append(ym)
             simu.append(ys)
             fp[c] = nrmse_fit(ym, ys)
-            noise[c] = (float(ch.to_log(d.sigma[k])), bool(d.sigma_given[k]))
-        pct[e.name] = fp
+            sg, gv = sig[k] if sig[k] is not None else (math.nan, False)
+            noise[c] = (float(ch.to_log(sg)), gv)
+        pct[name] = fp
         x0 = problem.initial_state(d, z)
         fits.append(
             ExperimentFit(
-                name=e.name,
+                name=name,
                 kind=e.kind,
                 source=e.source,
                 t=e.log.t,
-                u=d.W[d.config.input_index("u")],
+                u=u,
                 channels=e.fit,
                 measured=np.array(meas),
                 simulated=np.array(simu),
@@ -358,6 +572,7 @@ def _experiment_fits(problem: Problem, z: np.ndarray) -> tuple[tuple[ExperimentF
                 x0={s: float(v) for s, v in zip(d.config.state_names, x0, strict=True)},
                 shooting=e.shooting,
                 intervals=len(d.intervals),
+                windows=len(ks),
             )
         )
     return tuple(fits), pct

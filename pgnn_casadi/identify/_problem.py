@@ -44,10 +44,21 @@ from ..plant import (
     Process,
     SpoolDynamics,
     ValveCharacteristic,
+    unpack,
 )
 from ..sim import SimulationSettings, Simulator, channel_for
 from ._jit import compiled
-from ._job import IdentificationJob, LoggedExperiment, LogKind, Shooting, model_parameter_kind
+from ._job import (
+    FITTABLE,
+    IdentificationJob,
+    LoggedExperiment,
+    LogKind,
+    Shooting,
+    Windows,
+    check_sampling,
+    model_parameter_kind,
+)
+from ._windows import Window, moving_mean, slides
 
 __all__ = [
     "STATE_SCALES",
@@ -144,6 +155,20 @@ def _sample_functions(
     return _compiled_pair(plain, sens, jit)
 
 
+#: ``out_idx`` entry of the hold penalty of a still window (see :func:`_hold_violation`).
+HOLD = -1
+
+
+def _hold_violation(cfg: Configuration, y_all: ca.SX, p: ca.SX) -> ca.SX:
+    """How far the actuator force exceeds the largest force the model's friction holds (N, 0 if
+    it holds): a still window prescribes the standing piston, and this output, fitted to 0, keeps
+    its pressures and the friction consistent with it (the free model would slide instead)."""
+    q = unpack(p)
+    v_stick = ModelOptions().v_stick
+    F_static = q.sigma * v_stick + q.F_c0 + q.F_s0 * ca.exp(-v_stick / q.c_s)
+    return ca.fmax(ca.fabs(y_all[cfg.output_index("F")]) - F_static, 0.0)
+
+
 @functools.lru_cache(maxsize=64)
 def _compiled_pair(plain: ca.Function, sens: ca.Function, jit: bool) -> tuple[ca.Function, ca.Function]:
     return compiled(plain, jit=jit), compiled(sens, jit=jit)
@@ -171,8 +196,8 @@ def _symbolic_functions(
     D = ca.SX.sym("D", npar, nd)
     x_next = sim.step(x, w, p)
     y_all = cfg.output(x, w, p)
-    y = ca.vertcat(*[y_all[i] for i in out_idx])
-    tag = f"{kind.value}_{nd}"
+    y = ca.vertcat(*[y_all[i] if i >= 0 else _hold_violation(cfg, y_all, p) for i in out_idx])
+    tag = f"{kind.value}_{nd}" + ("_hold" if HOLD in out_idx else "")
     plain = ca.Function(f"id_sample_{tag}", [x, w, p], [x_next, y], ["x", "w", "p"], ["x_next", "y"])
     xp = ca.vertcat(x, p)
     seeds = ca.vertcat(S, D)
@@ -185,23 +210,15 @@ def _symbolic_functions(
     return plain, sens
 
 
-@functools.lru_cache(maxsize=64)
-def _simulator(
-    kind: LogKind,
-    valve: ValveCharacteristic,
-    stroke: float,
-    spool: SpoolDynamics | None,
-    fs: float,
-    max_step: float,
-    params: ParameterSet,
-) -> Simulator:
-    """A Simulator of the configuration (for the initial and final simulations), cached."""
-    return Simulator(_configuration(kind, params, spool), SimulationSettings(fs=fs, max_step=max_step))
+#: Lengths of the chunks a horizon is simulated in: a long log is a sequence of calls of a few
+#: fixed-length Functions, so memory per sample is constant and no Function depends on the log
+#: length.
+CHUNKS: tuple[int, ...] = (256, 32, 4, 1)
 
 
 @functools.lru_cache(maxsize=256)
-def _horizons(plain: ca.Function, sens: ca.Function, n: int, k: int) -> tuple[ca.Function, ca.Function]:
-    """Simulation and sensitivity over ``k`` intervals of ``n`` samples (mapaccum, then map)."""
+def _horizons(plain: ca.Function, sens: ca.Function, n: int) -> tuple[ca.Function, ca.Function]:
+    """Simulation and sensitivity over ``n`` samples (``mapaccum`` of the sample Functions)."""
     nx = plain.size1_in(0)
     nw = plain.size1_in(1)
     npar = plain.size1_in(2)
@@ -211,28 +228,37 @@ def _horizons(plain: ca.Function, sens: ca.Function, n: int, k: int) -> tuple[ca
     p = ca.MX.sym("p", npar)
     acc = plain.mapaccum("id_acc", n)
     X, Y = acc(x0, W, ca.repmat(p, 1, n))
-    sim = ca.Function("id_simulate", [x0, W, p], [Y, X[:, n - 1]], ["x0", "W", "p"], ["Y", "x_end"])
+    sim = ca.Function(f"id_simulate_{n}", [x0, W, p], [Y, X[:, n - 1]], ["x0", "W", "p"], ["Y", "x_end"])
     S0 = ca.MX.sym("S0", nx, nd)
     D = ca.MX.sym("D", npar, nd)
     acc_s = sens.mapaccum("id_acc_sens", n, 2)
     Xs, Ss, Ys, dYs = acc_s(x0, S0, W, ca.repmat(p, 1, n), ca.repmat(D, 1, n))
     sen = ca.Function(
-        "id_sensitivity",
+        f"id_sensitivity_{n}",
         [x0, S0, W, p, D],
         [Ys, dYs, Xs[:, n - 1], Ss[:, -nd:]],
         ["x0", "S0", "W", "p", "D"],
         ["Y", "dY", "x_end", "S_end"],
     )
-    if k > 1:
-        sim = sim.map(k)
-        sen = sen.map(k)
     return sim, sen
+
+
+def _pieces(length: int) -> list[int]:
+    """``length`` as a sum of :data:`CHUNKS` (greedy, largest first)."""
+    out = []
+    for c in CHUNKS:
+        k, length = divmod(length, c)
+        out += [c] * k
+    return out
 
 
 # ---------------------------------------------------------------------- data
 @dataclasses.dataclass(frozen=True, eq=False)
 class ExperimentData:
-    """Numeric arrays of one experiment prepared for the fit (SI).
+    """Numeric arrays of one window of an experiment prepared for the fit (SI).
+
+    An experiment is one window unless it is cut at its rests (:class:`Windows`); then every
+    window is an :class:`ExperimentData` of its own, with its own estimated start pressures.
 
     Attributes
     ----------
@@ -257,9 +283,24 @@ class ExperimentData:
     x_scale
         Scale of every state.
     intervals
-        ``(start, length)`` of the shooting intervals (one for single shooting).
+        ``(start, length)`` of the shooting intervals (one for single shooting), relative to
+        the window.
     sigma_at_floor
         Whether each estimated noise level hit its floor (a quantised or noiseless channel).
+    window
+        ``(start, stop)`` sample range of this window in the experiment's log.
+    window_index
+        0 for the first window of an experiment, 1, 2, ... for the later ones.
+    fit_rows
+        Which of the experiment's fitted channels this window fits (a rest window fits the
+        pressures only: its motion is the logged one).
+    at_rest
+        A slow window (simulated as a prescribed motion).
+    chained
+        A slide from rest that continues the simulated state of the slow window before it (its
+        pressures and spool are not estimated again; single shooting).
+    weight
+        Per-sample weights of ``Y`` (:func:`timing_weights`), or ``None`` (all 1).
     """
 
     experiment: LoggedExperiment
@@ -274,6 +315,12 @@ class ExperimentData:
     x_scale: np.ndarray
     intervals: tuple[tuple[int, int], ...]
     sigma_at_floor: tuple[bool, ...] = ()
+    window: tuple[int, int] = (0, 0)
+    window_index: int = 0
+    fit_rows: tuple[int, ...] = ()
+    at_rest: bool = False
+    chained: bool = False
+    weight: np.ndarray | None = None
 
     @property
     def multiple(self) -> bool:
@@ -284,6 +331,15 @@ class ExperimentData:
     def state_dirs(self) -> tuple[int, ...]:
         """States with a sensitivity direction: estimated ones, or all with multiple shooting."""
         return tuple(range(self.config.nx)) if self.multiple else self.est_idx
+
+    @property
+    def label(self) -> str:
+        """The experiment name, with the window's time range when the log is cut."""
+        e = self.experiment
+        if self.window == (0, e.n):
+            return e.name
+        t = e.log.t
+        return f"{e.name} [{t[self.window[0]]:.3f} s, {t[self.window[1] - 1]:.3f} s]"
 
 
 def _inputs(exp: LoggedExperiment, cfg: Configuration) -> np.ndarray:
@@ -304,6 +360,10 @@ def _inputs(exp: LoggedExperiment, cfg: Configuration) -> np.ndarray:
     return W
 
 
+#: Samples averaged for the start value of an estimated state (the first sample alone is noisy).
+_START_SAMPLES = 5
+
+
 def _initial_state(exp: LoggedExperiment, cfg: Configuration, W: np.ndarray) -> np.ndarray:
     x0 = np.zeros(cfg.nx)
     log = exp.log
@@ -315,7 +375,10 @@ def _initial_state(exp: LoggedExperiment, cfg: Configuration, W: np.ndarray) -> 
         elif s in ("du_spool", "F_lag"):
             x0[i] = 0.0
         elif channel_for(s).column in log:
-            x0[i] = float(log.si(s)[0])
+            y = log.si(s)
+            # an estimated state starts from the mean of the first samples; a state taken from
+            # the log uses its first sample, as documented
+            x0[i] = float(np.mean(y[:_START_SAMPLES])) if s in exp.estimate_x0 else float(y[0])
         else:
             raise IdentificationError(
                 f"experiment {exp.name}: initial state {s} has no logged channel; give it as initial_state.{s}"
@@ -334,12 +397,151 @@ def _intervals(n: int, exp: LoggedExperiment) -> tuple[tuple[int, int], ...]:
     return tuple(zip(starts, lengths, strict=True))
 
 
-def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | None) -> ExperimentData:
-    """Arrays of an experiment (inputs, measurements, noise levels, initial state)."""
+def _segments(exp: LoggedExperiment, noise_v: float, noise_x: float) -> list[Window]:
+    """The windows of a free experiment (:func:`slides`); one if it is not cut."""
+    log = exp.log
+    n = len(log)
+    if exp.windows is Windows.NONE or exp.kind is not LogKind.FREE:
+        return [Window(0, n, False, True)]
+    if not all(channel_for(s).column in log for s in ("x", "v", "pA", "pB")):
+        return [Window(0, n, False, True)]  # a window needs the logged position and pressures to start from
+    return slides(log.si("v"), exp.fs, noise_v, log.si("x"), noise_x)
+
+
+def spool_states(u: np.ndarray, spool: SpoolDynamics | None, fs: float, max_step: float) -> np.ndarray:
+    """States of the known spool (``n_states x n``, at the start of every sample) for the command ``u``.
+
+    The spool is linear and does not depend on the fitted parameters, so its trajectory is computed
+    once, with the fitted model's own discretisation (the RK4 map of ``s' = A s + B u``, ``substeps``
+    per sample), starting settled at ``u[0]``. A window that starts while the spool moves starts
+    from these states.
+
+    Examples
+    --------
+    >>> from pgnn_casadi.plant import SpoolDynamics
+    >>> S = spool_states(np.r_[0.0, np.full(99, 10.0)], SpoolDynamics.first_order(0.005), 1000.0, 1.25e-4)
+    >>> round(float(S[0, 6]), 3), round(10 * (1 - math.exp(-5 / 5)), 3)  # 5 ms after the step: 1 - e^-1
+    (6.321, 6.321)
+    """
+    u = np.asarray(u, dtype=float)
+    if spool is None:
+        return np.zeros((0, u.size))
+    if spool.n_states == 1:
+        A = np.array([[-1.0 / spool.tau]])
+        B = np.array([1.0 / spool.tau])
+        s = np.array([u[0]])
+    else:
+        w = 2.0 * np.pi * spool.f_n
+        A = np.array([[0.0, 1.0], [-w * w, -2.0 * spool.zeta * w]])
+        B = np.array([0.0, w * w])
+        s = np.array([u[0], 0.0])
+    m = SimulationSettings(fs=fs, max_step=max_step).substeps
+    h = 1.0 / (fs * m)
+    hA = h * A
+    eye = np.eye(A.shape[0])
+    M1 = eye + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24  # one RK4 step, exactly
+    N1 = h * (eye + hA / 2 + hA @ hA / 6 + hA @ hA @ hA / 24) @ B
+    M, N = eye, np.zeros_like(B)
+    for _ in range(m):
+        M, N = M1 @ M, M1 @ N + N1
+    out = np.empty((s.size, u.size))
+    for k in range(u.size):
+        out[:, k] = s
+        s = M @ s + N * u[k]
+    return out
+
+
+def quantisation_step(x: np.ndarray) -> float:
+    """Resolution of a quantised sensor: the smallest step between its distinct values (0 if none).
+
+    Examples
+    --------
+    >>> quantisation_step(np.round(np.linspace(0, 1e-4, 500) / 1e-6) * 1e-6)
+    1e-06
+    """
+    d = np.abs(np.diff(np.asarray(x, dtype=float)))
+    d = d[d > 1e-15 * max(float(np.max(np.abs(x), initial=0.0)), 1e-300)]
+    if d.size == 0:
+        return 0.0
+    q = float(np.min(d))
+    # a quantised channel moves in whole multiples of its step; a continuous one does not
+    k = d / q
+    return float(np.round(q, 15)) if np.all(np.abs(k - np.round(k)) < 0.05) else 0.0
+
+
+def _prescribed_motion(log: object, fs: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(x, v, sigma_x)``: the logged motion that drives a slow window, and its error (m).
+
+    A clean encoder (its noise, estimated from second differences, at or below its quantisation
+    step) is used as logged; a noisy one is smoothed over 20 ms. ``v`` is the forward difference of
+    ``x`` (held over each sample), so the volume change the simulated pressures see is the logged
+    one; ``sigma_x`` is the remaining position error (``q / sqrt(12)`` for a quantised encoder).
+    """
+    x = log.si("x")
+    q = quantisation_step(x)
+    s = estimate_noise(x)
+    if s <= max(q, 1e-12):
+        xm, sx = x.copy(), q / math.sqrt(12.0)
+    else:
+        m = max(1, int(round(0.02 * fs)))
+        xm, sx = moving_mean(x, m), s / math.sqrt(m)
+    v = np.empty_like(xm)
+    v[:-1] = np.diff(xm) * fs
+    v[-1] = v[-2] if v.size > 1 else 0.0
+    return xm, v, sx
+
+
+def position_noise(x: np.ndarray) -> float:
+    """Noise of a logged position: its white noise (second differences) or, for a clean
+    quantised encoder, its resolution (m)."""
+    return max(estimate_noise(x), quantisation_step(x))
+
+
+def timing_weights(Y: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Per-sample weights ``sigma / sqrt(sigma^2 + dy^2 / 12)`` of the fitted channels ``Y`` (rows).
+
+    A log sample stands for an instant that the events of the rig (a valve switching, a break-away,
+    the peak of a pressure oscillation) do not keep: within one sample period they happen at an
+    instant the log does not resolve, and the model's own events fall elsewhere within it. Where a
+    channel changes by ``dy`` per sample, that timing error adds a residual of variance
+    ``dy^2 / 12`` (uniform within the sample) to the sensor noise ``sigma^2``. ``dy`` is the
+    central difference of the log, less its noise part ``sigma^2 / 2``. In steady phases the
+    weight is 1; a fast transient counts by its shape, not by its sub-sample timing.
+
+    Examples
+    --------
+    >>> Y = np.array([[0.0, 0.0, 0.0, 6.0, 12.0, 12.0, 12.0]])  # a ramp of 6 noise levels per sample
+    >>> np.round(timing_weights(Y, np.array([1.0])), 3).tolist()
+    [[1.0, 1.0, 0.765, 0.503, 0.765, 1.0, 1.0]]
+    """
+    d = np.gradient(np.asarray(Y, dtype=float), axis=1)
+    s2 = np.asarray(sigma, dtype=float)[:, None] ** 2
+    var_t = np.maximum(d * d - 0.5 * s2, 0.0) / 12.0
+    return np.sqrt(s2 / np.maximum(s2 + var_t, 1e-300))
+
+
+def prepare(
+    exp: LoggedExperiment,
+    params: ParameterSet,
+    spool: SpoolDynamics | None,
+    max_step: float = 1.25e-4,
+    *,
+    timing_noise: bool = True,
+) -> tuple[ExperimentData, ...]:
+    """Arrays of an experiment's windows (inputs, measurements, noise levels, initial states).
+
+    A free experiment is cut at its slow phases (:func:`pgnn_casadi.identify._windows.slides`): a
+    slow window is simulated as a prescribed motion with the logged position (see
+    :func:`_prescribed_motion`) -- friction plays no part, the pressures follow the valve, the
+    leakage and the logged volume changes -- and a slide as the free cylinder from the logged
+    position at rest (``v = 0``) with its start pressures estimated; the known spool starts from
+    its state at that sample (:func:`spool_states`). With ``timing_noise`` every sample is
+    weighted by :func:`timing_weights`.
+    """
     cfg = _configuration(exp.kind, params, spool)
     W = _inputs(exp, cfg)
-    out_idx = tuple(cfg.output_index(channel_for(c).si_name) for c in exp.fit)
-    Y = np.vstack([exp.log.si(channel_for(c).si_name) for c in exp.fit])
+    log = exp.log
+    Y = np.vstack([log.si(channel_for(c).si_name) for c in exp.fit])
     sigma = np.zeros(len(exp.fit))
     given = []
     at_floor = []
@@ -356,21 +558,138 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
             at_floor.append(bool(s <= floor))
     x0 = _initial_state(exp, cfg, W)
     est_idx = tuple(cfg.state_names.index(s) for s in exp.estimate_x0)
-    x_scale = np.array([STATE_SCALES.get(s, 1.0) for s in cfg.state_names])
-    return ExperimentData(
-        exp,
-        cfg,
-        W,
-        Y,
-        out_idx,
-        sigma,
-        tuple(given),
-        x0,
-        est_idx,
-        x_scale,
-        _intervals(len(exp.log), exp),
-        tuple(at_floor),
-    )
+    n = len(log)
+    weight = timing_weights(Y, sigma) if timing_noise else None
+    if "v_mm_s" in exp.noise:
+        noise_v = exp.noise["v_mm_s"]
+    elif "v_mm_s" in log:
+        noise_v = estimate_noise(log.si("v"))
+    else:
+        noise_v = 0.0
+    segs = _segments(exp, noise_v, position_noise(log.si("x")) if "x_mm" in log else 0.0)
+    if exp.shooting is Shooting.MULTIPLE:
+        # with multiple shooting a still phase and the slide from it stay one window (its nodes
+        # keep the intervals short); the model holds the piston there as the log does
+        merged: list[Window] = []
+        for w in segs:
+            if merged and merged[-1].still and not w.slow and w.from_rest:
+                merged[-1] = Window(merged[-1].start, w.stop, False, True)
+            else:
+                merged.append(w)
+        segs = merged
+    if len(segs) == 1:
+        return (
+            ExperimentData(
+                exp,
+                cfg,
+                W,
+                Y,
+                tuple(cfg.output_index(channel_for(c).si_name) for c in exp.fit),
+                sigma,
+                tuple(given),
+                x0,
+                est_idx,
+                np.array([STATE_SCALES.get(s, 1.0) for s in cfg.state_names]),
+                _intervals(n, exp),
+                tuple(at_floor),
+                (0, n),
+                0,
+                tuple(range(len(exp.fit))),
+                weight=weight,
+            ),
+        )
+    rest_cfg = _configuration(LogKind.PRESCRIBED_MOTION, params, spool)
+    u = W[cfg.input_index("u")]
+    # noise of the actuator force from the pressure sensors (the hold penalty's scale)
+    s_p = [
+        sigma[exp.fit.index(c)] if c in exp.fit else estimate_noise(log.si(channel_for(c).si_name))
+        for c in ("pA_bar", "pB_bar")
+    ]
+    sigma_F = math.hypot(params.A_A * s_p[0], params.A_B * s_p[1])
+    x_in, v_in, _ = _prescribed_motion(log, exp.fs)
+    S_spool = spool_states(u, spool, exp.fs, max_step)
+    out = []
+    for k, (a, b, rest, from_rest, still) in enumerate(segs):
+        c_k = rest_cfg if rest else cfg
+        # a slide from rest continues the slow window before it (single shooting)
+        chained = not rest and from_rest and k > 0 and segs[k - 1].slow and exp.shooting is Shooting.SINGLE
+        # a slow window fits the pressures (its motion is the logged one); a still one also the
+        # standing piston's position and speed, which it reproduces as the free model would
+        rows = tuple(
+            j
+            for j, c in enumerate(exp.fit)
+            if not rest
+            or channel_for(c).si_name in FITTABLE[LogKind.PRESCRIBED_MOTION]
+            or (still and channel_for(c).si_name in ("x", "v"))
+        )
+        names = c_k.state_names
+        xw = np.zeros(c_k.nx)
+        for i, s in enumerate(names):
+            if k == 0 and s in cfg.state_names:
+                xw[i] = x0[cfg.state_names.index(s)]
+            elif s == "x" and chained and segs[k - 1].still:  # where the still window held it
+                pa, pb = segs[k - 1].start, segs[k - 1].stop
+                xw[i] = float(np.mean(log.si("x")[pa:pb]))
+            elif s == "x":
+                xw[i] = float(x_in[a])
+            elif s in ("pA", "pB"):
+                lo = max(0, min(a - 2, n - _START_SAMPLES))
+                xw[i] = float(np.mean(log.si(s)[lo : lo + _START_SAMPLES]))
+            elif s == "v" and not from_rest:
+                xw[i] = float(log.si("v")[a])
+            elif s in ("u_spool", "du_spool"):
+                xw[i] = float(S_spool[("u_spool", "du_spool").index(s), a])
+        if chained:
+            est_w: tuple[int, ...] = ()
+        elif k == 0:
+            est_w = tuple(i for i, s in enumerate(names) if s in exp.estimate_x0)
+        else:
+            est_w = tuple(i for i, s in enumerate(names) if s in ("pA", "pB") or (s == "v" and not from_rest))
+        if rest:
+            if still:  # the piston stands: prescribed as standing (no encoder noise in the volumes)
+                Wk = np.vstack([u[a:b], np.full(b - a, float(np.mean(log.si("x")[a:b]))), np.zeros(b - a)])
+            else:
+                Wk = np.vstack([u[a:b], x_in[a:b], v_in[a:b]])
+            Wk = Wk[[("u", "x", "v").index(nm) for nm in rest_cfg.input_names]]
+        else:
+            Wk = W[:, a:b]
+        Yk = Y[list(rows), a:b]
+        out_k = tuple(c_k.output_index(channel_for(exp.fit[j]).si_name) for j in rows)
+        sig_k = sigma[list(rows)]
+        given_k = tuple(given[j] for j in rows)
+        floor_k = tuple(at_floor[j] for j in rows)
+        wk = None if weight is None else weight[list(rows), a:b]
+        if rest and still and sigma_F > 0:
+            # the standing piston: its friction must hold the simulated force (fitted to 0)
+            Yk = np.vstack([Yk, np.zeros(b - a)])
+            out_k += (HOLD,)
+            sig_k = np.r_[sig_k, sigma_F]
+            given_k += (True,)
+            floor_k += (False,)
+            wk = None if wk is None else np.vstack([wk, np.ones(b - a)])
+        out.append(
+            ExperimentData(
+                exp,
+                c_k,
+                Wk,
+                Yk,
+                out_k,
+                sig_k,
+                given_k,
+                xw,
+                est_w,
+                np.array([STATE_SCALES.get(s, 1.0) for s in names]),
+                _intervals(b - a, exp),
+                floor_k,
+                (a, b),
+                k,
+                rows,
+                rest,
+                chained,
+                wk,
+            )
+        )
+    return tuple(out)
 
 
 # ---------------------------------------------------------------------- the problem
@@ -378,12 +697,12 @@ def prepare(exp: LoggedExperiment, params: ParameterSet, spool: SpoolDynamics | 
 class Linearization:
     """Cost and Gauss-Newton model of the problem at a point ``z``.
 
-    ``cost = 0.5 |r|^2``; ``g = J^T r`` and ``H = J^T J`` (dense for single shooting, sparse
-    otherwise; ``None`` when not requested); ``c`` the continuity residuals and ``C`` their
-    Jacobian (sparse; empty without multiple shooting). ``channel_ss`` holds the weighted sum of
-    squares per experiment and fitted channel. ``scores`` (with the Jacobian) holds per experiment
-    ``(global indices, s)`` with ``s[k] = sum_c J[c, k]^T r[c, k]`` the per-sample score series
-    (``n x len(indices)``, in time order) used by the robust covariance.
+    ``cost = 0.5 |r|^2``; ``g = J^T r`` and ``H = J^T J`` (dense; ``None`` when not requested);
+    ``c`` the continuity residuals and ``C`` their Jacobian (sparse; empty without multiple
+    shooting). ``channel_ss`` holds the weighted sum of squares per window and fitted channel.
+    ``scores`` (with the Jacobian) holds per window ``(global indices, s)`` with
+    ``s[k] = sum_c J[c, k]^T r[c, k]`` the per-sample score series (``n x len(indices)``, in
+    time order) used by the robust covariance.
     """
 
     cost: float
@@ -406,15 +725,21 @@ class Problem:
         Compile the Functions (see :mod:`pgnn_casadi.identify`).
     max_step
         Largest RK4 step (s) of the simulation.
+    timing_noise
+        Weight every sample by :func:`timing_weights`.
     """
 
-    def __init__(self, job: IdentificationJob, *, jit: bool, max_step: float) -> None:
+    def __init__(self, job: IdentificationJob, *, jit: bool, max_step: float, timing_noise: bool = True) -> None:
         self.job = job
         self.free = job.free
         self.p_base = np.concatenate([job.params.vector(), [1.0]])
         self.scales = np.array([parameter_scale(n, job.initial[n]) for n in job.free])
         self.free_idx = tuple(MODEL_PARAMETERS.index(n) for n in job.free)
-        self.data = tuple(prepare(e, job.params, job.spool) for e in job.experiments)
+        for e in job.experiments:
+            _check_substeps(e, max_step)
+        self.data = tuple(
+            d for e in job.experiments for d in prepare(e, job.params, job.spool, max_step, timing_noise=timing_noise)
+        )
         self.n_theta = len(job.free)
         self.jit = jit
         self.max_step = max_step
@@ -431,14 +756,24 @@ class Problem:
         self.nz = k
         self.n_constraints = sum(d.config.nx * (len(d.intervals) - 1) for d in self.data)
         self.n_residuals = sum(d.Y.size for d in self.data)
+        # global index of every sensitivity direction of each window's first interval (-1: a
+        # state direction that is no unknown); a chained window carries its predecessor's
+        dirs: list[np.ndarray] = []
+        for d, (est0, _) in zip(self.data, offsets, strict=True):
+            if d.chained:  # single shooting throughout: the predecessor has one interval
+                dirs.append(dirs[-1])
+                continue
+            g = [est0 + d.est_idx.index(i) if i in d.est_idx else -1 for i in d.state_dirs]
+            dirs.append(np.array(list(range(self.n_theta)) + g, dtype=int))
+        self._dirs = tuple(dirs)
         self._functions = tuple(self._build(d) for d in self.data)
 
     # ------------------------------------------------------------- functions
     def _build(self, d: ExperimentData) -> tuple[ca.Function, ca.Function]:
-        nd = self.n_theta + len(d.state_dirs)
+        nd = len(self._dirs[self.data.index(d)])
         exp = d.experiment
         return _sample_functions(
-            exp.kind,
+            LogKind.PRESCRIBED_MOTION if d.at_rest else exp.kind,
             self.job.params.valve,
             self.job.params.stroke,
             self.job.spool,
@@ -450,37 +785,19 @@ class Problem:
             self.job.params,
         )
 
-    def _sim(self, d: ExperimentData) -> Simulator:
-        e = d.experiment
-        return _simulator(
-            e.kind,
-            self.job.params.valve,
-            self.job.params.stroke,
-            self.job.spool,
-            float(e.fs),
-            float(self.max_step),
-            self.job.params,
-        )
-
     def functions_ready(self) -> None:
         """Build (and compile) every Function now."""
-        for (plain, sens), d in zip(self._functions, self.data, strict=True):
-            for _, k, n in self._groups(d):
-                _horizons(plain, sens, n, k)
-
-    @staticmethod
-    def _groups(d: ExperimentData) -> list[tuple[list[int], int, int]]:
-        """Intervals grouped by length: ``(interval indices, count, length)``."""
-        groups: dict[int, list[int]] = {}
-        for i, (_, length) in enumerate(d.intervals):
-            groups.setdefault(length, []).append(i)
-        return [(idx, len(idx), n) for n, idx in groups.items()]
+        for plain, sens in set(self._functions):
+            for n in CHUNKS:
+                _horizons(plain, sens, n)
 
     # ------------------------------------------------------------- unknowns
-    def z0(self) -> np.ndarray:
-        """Start point: initial parameter values, states from the log / initial simulation."""
+    def z0(self, theta: np.ndarray | None = None) -> np.ndarray:
+        """Start point: initial parameter values (or ``theta``, SI), states from the log / a
+        simulation at those values."""
         z = np.zeros(self.nz)
-        z[: self.n_theta] = np.array([self.job.initial[n] for n in self.free]) / self.scales
+        th = np.array([self.job.initial[n] for n in self.free]) if theta is None else np.asarray(theta, float)
+        z[: self.n_theta] = th / self.scales
         for d, (est0, nodes) in zip(self.data, self.offsets, strict=True):
             for j, i in enumerate(d.est_idx):
                 z[est0 + j] = d.x0[i] / d.x_scale[i]
@@ -491,17 +808,24 @@ class Problem:
 
     def _node_guess(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
         """Node states (nx x K-1): a simulation from x0, with logged states taken from the log."""
-        X, _ = self._sim(d).run_arrays(d.W.T, x0=self.initial_state(d, z), p=self.parameters(z))
+        plain, sens = self._functions[self.data.index(d)]
+        p = self.parameters(z)
+        x = self.initial_state(d, z)
+        nodes = []
+        for s0, length in d.intervals[:-1]:
+            _, x = self._run(plain, sens, d.W[:, s0 : s0 + length], x, p)
+            nodes.append(x)
+        nodes = np.array(nodes).T.copy()
         starts = [s for s, _ in d.intervals[1:]]
-        nodes = X[starts].T.copy()
         log = d.experiment.log
+        a = d.window[0]
         for i, s in enumerate(d.config.state_names):
             try:
                 col = channel_for(s).column
             except KeyError:
                 continue
             if col in log:
-                nodes[i] = log.si(s)[starts]
+                nodes[i] = log.si(s)[[a + k for k in starts]]
         return nodes
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -519,16 +843,70 @@ class Problem:
         return p
 
     def initial_state(self, d: ExperimentData, z: np.ndarray) -> np.ndarray:
-        """Initial state (SI) of an experiment at ``z``."""
-        est0, _ = self.offsets[self.data.index(d)]
+        """Initial state (SI) of a window at ``z`` (a chained window's: the end of the window
+        before it, simulated)."""
+        k = self.data.index(d)
+        if d.chained:
+            prev = self.data[k - 1]
+            plain, sens = self._functions[k - 1]
+            _, x_end = self._run(plain, sens, prev.W, self.initial_state(prev, z), self.parameters(z))
+            return self._carry(prev, d, x_end)
+        est0, _ = self.offsets[k]
         x0 = d.x0.copy()
         for j, i in enumerate(d.est_idx):
             x0[i] = z[est0 + j] * d.x_scale[i]
         return x0
 
+    @staticmethod
+    def _carry(prev: ExperimentData, d: ExperimentData, x_end: np.ndarray, S_end: np.ndarray | None = None) -> tuple:
+        """Start state (and sensitivity seed) of the chained window ``d`` from the end of ``prev``:
+        the states they share carry over, the others (position, velocity) are ``d``'s own."""
+        names = prev.config.state_names
+        x0 = d.x0.copy()
+        S0 = None if S_end is None else np.zeros((d.config.nx, S_end.shape[1]))
+        for i, s in enumerate(d.config.state_names):
+            if s in names:
+                x0[i] = x_end[names.index(s)]
+                if S0 is not None:
+                    S0[i] = S_end[names.index(s)]
+        return x0 if S_end is None else (x0, S0)
+
     def theta(self, z: np.ndarray) -> np.ndarray:
         """Free parameters (SI) at ``z``."""
         return z[: self.n_theta] * self.scales
+
+    # ------------------------------------------------------------- simulation in chunks
+    @staticmethod
+    def _run(
+        plain: ca.Function,
+        sens: ca.Function,
+        W: np.ndarray,
+        x0: np.ndarray,
+        p: np.ndarray,
+        S0: np.ndarray | None = None,
+        D: np.ndarray | None = None,
+    ) -> tuple:
+        """Simulate ``W`` from ``x0`` chunk by chunk; returns ``(Y, x_end)`` or, with ``S0``,
+        ``(x_end, S_end, [(k0, Y, dY) per chunk])``."""
+        x = x0
+        S = S0
+        k0 = 0
+        Ys = []
+        chunks = []
+        for n in _pieces(W.shape[1]):
+            sim_f, sen_f = _horizons(plain, sens, n)
+            Wk = W[:, k0 : k0 + n]
+            if S is None:
+                Y, x = sim_f(x, Wk, p)
+                Ys.append(np.array(Y))
+            else:
+                Y, dY, x, S = sen_f(x, S, Wk, p, D)
+                chunks.append((k0, np.array(Y), np.array(dY)))
+            x = np.array(x).ravel()
+            k0 += n
+        if S is None:
+            return (np.hstack(Ys) if Ys else np.zeros((plain.size1_out(1), 0))), x
+        return x, np.array(S), chunks
 
     # ------------------------------------------------------------- evaluation
     def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
@@ -545,67 +923,77 @@ class Problem:
         row0 = 0
         channel_ss = []
         score_list = []
-        for d, (plain, sens), (est0, nodes) in zip(self.data, self._functions, self.offsets, strict=True):
+        carry_x = carry_S = None
+        for w, (d, (plain, sens), (_, nodes)) in enumerate(zip(self.data, self._functions, self.offsets, strict=True)):
             nx = d.config.nx
             K = len(d.intervals)
             starts = np.empty((nx, K))
-            starts[:, 0] = self.initial_state(d, z)
-            if K > 1:
-                starts[:, 1:] = (z[nodes : nodes + nx * (K - 1)].reshape(K - 1, nx) * d.x_scale).T
-            sdirs = d.state_dirs
-            nd = nt + len(sdirs)
-            # global index of every local direction, per interval
-            gidx = np.empty((K, nd), dtype=int)
-            gidx[:, :nt] = np.arange(nt)
-            for j, i in enumerate(sdirs):
-                gidx[0, nt + j] = est0 + d.est_idx.index(i) if i in d.est_idx else -1
-            for k in range(1, K):
-                gidx[k, nt:] = nodes + (k - 1) * nx + np.arange(nx)
+            dirs = self._dirs[w]
+            nd = dirs.size
             D = np.zeros((len(MODEL_PARAMETERS), nd))
             for j, i in enumerate(self.free_idx):
                 D[i, j] = self.scales[j]
-            S0 = np.zeros((nx, nd))
-            for j, i in enumerate(sdirs):
-                S0[i, nt + j] = d.x_scale[i]
+            if d.chained:
+                if jacobian:
+                    starts[:, 0], S0 = self._carry(self.data[w - 1], d, carry_x, carry_S)
+                else:
+                    starts[:, 0], S0 = self._carry(self.data[w - 1], d, carry_x), None
+            else:
+                starts[:, 0] = self.initial_state(d, z)
+                S0 = np.zeros((nx, nd))
+                for j, i in enumerate(d.state_dirs):
+                    S0[i, nt + j] = d.x_scale[i]
+            if K > 1:
+                starts[:, 1:] = (z[nodes : nodes + nx * (K - 1)].reshape(K - 1, nx) * d.x_scale).T
+            # global index of every local direction, per interval
+            gidx = np.empty((K, nd), dtype=int)
+            gidx[0] = dirs
+            for k in range(1, K):
+                gidx[k, :nt] = np.arange(nt)
+                gidx[k, nt:] = nodes + (k - 1) * nx + np.arange(nx)
             ends = np.empty((nx, K))
             S_ends: list[np.ndarray | None] = [None] * K
             ss = np.zeros(len(d.out_idx))
+            nc = len(d.out_idx)
             if jacobian:
                 e_idx = np.unique(gidx[gidx >= 0])
                 e_scores = np.zeros((d.Y.shape[1], e_idx.size))
-            for idx, count, n in self._groups(d):
-                sim_f, sen_f = _horizons(plain, sens, n, count)
-                W = np.hstack([d.W[:, d.intervals[i][0] : d.intervals[i][0] + n] for i in idx])
-                x_st = starts[:, idx]
+            for i, (s0, n) in enumerate(d.intervals):
+                W = d.W[:, s0 : s0 + n]
+                Ym = d.Y[:, s0 : s0 + n]
                 if jacobian:
-                    S0k = np.hstack([S0 if i == 0 else _node_seed(S0, nt, d.x_scale) for i in idx])
-                    Y, dY, x_end, S_end = sen_f(x_st, S0k, W, p, D)
-                    dY = np.array(dY)
-                    S_end = np.array(S_end)
-                else:
-                    Y, x_end = sim_f(x_st, W, p)
-                Y = np.array(Y)
-                x_end = np.array(x_end)
-                for a, i in enumerate(idx):
-                    s0 = d.intervals[i][0]
-                    Yi = Y[:, a * n : (a + 1) * n]
-                    r = (Yi - d.Y[:, s0 : s0 + n]) / d.sigma[:, None]
-                    if not np.all(np.isfinite(r)):
-                        raise _NonFinite(d.experiment.name)
-                    ss += np.sum(r * r, axis=1)
-                    ends[:, i] = x_end[:, a]
-                    if jacobian:
-                        J = dY[:, a * n * nd : (a + 1) * n * nd].reshape(len(d.out_idx), n, nd)
-                        J = (J / d.sigma[:, None, None]).reshape(-1, nd)
-                        keep = gidx[i] >= 0
-                        gi = gidx[i][keep]
-                        Jk = J[:, keep]
+                    keep = gidx[i] >= 0
+                    gi = gidx[i][keep]
+                    cols = np.searchsorted(e_idx, gi)
+                    S0k = S0 if i == 0 else _node_seed(S0, nt, d.x_scale)
+                    x_end, S_end, chunks = self._run(plain, sens, W, starts[:, i], p, S0k, D)
+                    S_ends[i] = S_end
+                    for k0, Y, dY in chunks:
+                        m = Y.shape[1]
+                        r = (Y - Ym[:, k0 : k0 + m]) / d.sigma[:, None]
+                        J = (dY.reshape(nc, m, nd) / d.sigma[:, None, None])[:, :, keep]
+                        if d.weight is not None:
+                            wk = d.weight[:, s0 + k0 : s0 + k0 + m]
+                            r = r * wk
+                            J = J * wk[:, :, None]
+                        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+                            raise _NonFinite(d.label)
+                        ss += np.sum(r * r, axis=1)
+                        Jk = J.reshape(nc * m, -1)
                         H[np.ix_(gi, gi)] += Jk.T @ Jk
                         g[gi] += Jk.T @ r.ravel()
                         # per-sample scores for the robust covariance
-                        sk = np.einsum("ckd,ck->kd", Jk.reshape(r.shape[0], n, -1), r)
-                        e_scores[s0 : s0 + n][:, np.searchsorted(e_idx, gi)] += sk
-                        S_ends[i] = S_end[:, a * nd : (a + 1) * nd]
+                        e_scores[s0 + k0 : s0 + k0 + m][:, cols] += np.einsum("ckd,ck->kd", J, r)
+                else:
+                    Y, x_end = self._run(plain, sens, W, starts[:, i], p)
+                    r = (Y - Ym) / d.sigma[:, None]
+                    if d.weight is not None:
+                        r = r * d.weight[:, s0 : s0 + n]
+                    if not np.all(np.isfinite(r)):
+                        raise _NonFinite(d.label)
+                    ss += np.sum(r * r, axis=1)
+                ends[:, i] = x_end
+            carry_x, carry_S = ends[:, -1].copy(), S_ends[-1]
             cost += 0.5 * float(ss.sum())
             channel_ss.append(ss)
             if jacobian:
@@ -613,6 +1001,8 @@ class Problem:
             # continuity: node_{k+1} - x_end_k = 0, scaled
             for k in range(K - 1):
                 ck = (starts[:, k + 1] - ends[:, k]) / d.x_scale
+                if not np.all(np.isfinite(ck)):
+                    raise _NonFinite(d.label)
                 cons.append(ck)
                 if jacobian:
                     rows = row0 + np.arange(nx)
@@ -628,10 +1018,12 @@ class Problem:
                     C_vals.append(Sk[:, keep].ravel())
                 row0 += nx
         c = np.concatenate(cons) if cons else np.zeros(0)
-        if not math.isfinite(cost) or not np.all(np.isfinite(c)):
-            raise _NonFinite("?")
+        if not math.isfinite(cost):
+            raise _NonFinite("(sum of all experiments)")
         if not jacobian:
             return Linearization(cost, c, channel_ss=tuple(channel_ss))
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g))):
+            raise _NonFinite("(Gauss-Newton matrix overflows)")
         import scipy.sparse as sp
 
         C = (
@@ -646,15 +1038,26 @@ class Problem:
 
     # ------------------------------------------------------------- final simulation
     def simulate(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Fitted channels (``nc x n``, SI) of every experiment, simulated from its initial state
-        (single shooting, as MATLAB's ``compare``)."""
+        """Fitted channels (``nc x n``, SI) of every window, simulated from its initial state
+        (single shooting within the window, as MATLAB's ``compare``)."""
         p = self.parameters(z)
         out = []
-        for d, (plain, sens) in zip(self.data, self._functions, strict=True):
-            sim_f, _ = _horizons(plain, sens, d.Y.shape[1], 1)
-            Y, _ = sim_f(self.initial_state(d, z), d.W, p)
-            out.append(np.array(Y))
+        x_end = None
+        for k, (d, (plain, sens)) in enumerate(zip(self.data, self._functions, strict=True)):
+            x0 = self._carry(self.data[k - 1], d, x_end) if d.chained else self.initial_state(d, z)
+            Y, x_end = self._run(plain, sens, d.W, x0, p)
+            out.append(Y)
         return tuple(out)
+
+
+def _check_substeps(e: LoggedExperiment, max_step: float) -> None:
+    """Refuse a log whose sample spacing needs absurdly many RK4 sub-steps (t_s in ms?)."""
+    check_sampling(e.log.t, f"experiment {e.name}" + (f" ({e.source})" if e.source else ""))
+    if 1.0 / (e.fs * max_step) > 2000:
+        raise IdentificationError(
+            f"experiment {e.name}: one sample spans {1 / (e.fs * max_step):.0f} RK4 steps of {max_step:g} s; "
+            f"log at a higher rate or raise [simulation] max_step"
+        )
 
 
 def _node_seed(S0: np.ndarray, nt: int, x_scale: np.ndarray) -> np.ndarray:
@@ -673,6 +1076,6 @@ class _NonFinite(Exception):
         self.experiment = experiment
 
 
-def build_problem(job: IdentificationJob, *, jit: bool, max_step: float) -> Problem:
+def build_problem(job: IdentificationJob, *, jit: bool, max_step: float, timing_noise: bool = True) -> Problem:
     """The :class:`Problem` of ``job``."""
-    return Problem(job, jit=jit, max_step=max_step)
+    return Problem(job, jit=jit, max_step=max_step, timing_noise=timing_noise)
