@@ -42,6 +42,7 @@ from ._job import (
     model_parameter_units,
     physical_bounds,
 )
+from ._prefit import PreFit, friction_regression, prefit
 from ._problem import (
     STATE_SCALES,
     ExperimentData,
@@ -67,6 +68,9 @@ from ._result import (
 from ._solver import Iteration, Point, SolverOutcome, solve
 
 __all__ = [
+    "PreFit",
+    "friction_regression",
+    "prefit",
     "Example",
     "copy_example",
     "BLOCKED_POSITION",
