@@ -352,13 +352,7 @@ class _MillLoop:
         return np.concatenate([x0, c0, self.chain.a0([0.0, 0.0, 1.0, 0.0]), self.chain.s0(y0)])
 
     def noise(self, n: int, seed: int | None) -> np.ndarray:
-        cfg = self.config
-        N = np.zeros((cfg.output.size1_out(0), n))
-        if seed is not None:
-            for k, v in self.rig.measurement_noise(n, seed=seed, fs=self.fs).items():
-                if k in cfg.output_names:
-                    N[cfg.output_index(k)] = v
-        return N
+        return self.rig.noise_array(self.config, n, seed=seed, fs=self.fs)
 
 
 def _cycle_estimate(mill: MillParameters, cycle: MillCycle, F_des: float) -> float:

@@ -224,6 +224,15 @@ class VirtualRig:
             return {}
         return self.noise.sample(n, seed=seed, params=self.params, fs=fs)
 
+    def noise_array(self, config: Configuration, n: int, *, seed: int | None, fs: float) -> np.ndarray:
+        """The sensor noise as the ``ny x n`` array of ``config``'s outputs (zeros for ``seed=None``)."""
+        N = np.zeros((config.output.size1_out(0), n))
+        if seed is not None:
+            for k, v in self.measurement_noise(n, seed=seed, fs=fs).items():
+                if k in config.output_names:
+                    N[config.output_index(k)] = v
+        return N
+
     def instrument_chain(
         self, config: Configuration, *, fs: float, commands: tuple[str, ...]
     ) -> InstrumentChain | None:
@@ -400,13 +409,7 @@ class RigLoop:
 
     def noise(self, n: int, seed: int | None) -> np.ndarray:
         """The rig's sensor noise as the ``ny x n`` array of the graph (zeros for ``seed=None``)."""
-        cfg = self.config
-        N = np.zeros((cfg.output.size1_out(0), n))
-        if seed is not None:
-            for k, v in self.rig.measurement_noise(n, seed=seed, fs=self.fs).items():
-                if k in cfg.output_names:
-                    N[cfg.output_index(k)] = v
-        return N
+        return self.rig.noise_array(self.config, n, seed=seed, fs=self.fs)
 
     def run(
         self,
