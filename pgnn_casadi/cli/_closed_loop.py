@@ -10,6 +10,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ._options import add_rig_options
+
 if TYPE_CHECKING:  # the stage is imported lazily, when the command runs
     from ..closed_loop import ConstantForceSpeedSteps, ExperimentResult, RandomForceRamps
     from ..feedforward import FeedforwardSpec
@@ -83,21 +85,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="parameter TOML of the rig or built-in set name (default: paper)",
     )
-    p.add_argument(
-        "--rig",
-        choices=("realistic", "ideal"),
-        default="realistic",
-        help="preset of the virtual rig (default realistic: valve, I/O, timing, velocity-loop and supply effects; "
-        "ideal: the rig before them, 40 Hz spool and white sensor noise)",
-    )
-    p.add_argument(
-        "--nominal",
-        "--ideal-rig",
-        dest="ideal_rig",
-        action="store_true",
-        help="the nominal plant instead: no spool dynamics, no sensor noise, no other effect (--ideal-rig is "
-        "the earlier name of this option)",
-    )
+    add_rig_options(p)
     p.add_argument(
         "--duration",
         type=float,

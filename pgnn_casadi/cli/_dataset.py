@@ -12,7 +12,7 @@ from ..errors import OutputExistsError
 from ..learn import BenchmarkProtocol, PgnnProtocol, benchmark_dataset, pgnn_dataset
 from ..plant import load_parameters
 from ..sim import RigPreset, SimulationSettings, VirtualRig
-from ._options import number_list
+from ._options import add_rig_options, number_list
 
 __all__ = ["register", "DatasetKind"]
 
@@ -66,21 +66,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N,...",
         help="benchmark: comma-separated forces in N (default 500,1000,...,6000)",
     )
-    p.add_argument(
-        "--rig",
-        choices=("realistic", "ideal"),
-        default="realistic",
-        help="preset of the virtual rig (default realistic: valve, I/O, timing, velocity-loop and supply effects; "
-        "ideal: the rig before them, 40 Hz spool and white sensor noise)",
-    )
-    p.add_argument(
-        "--nominal",
-        "--ideal-rig",
-        dest="ideal_rig",
-        action="store_true",
-        help="the nominal plant instead: no spool dynamics, no sensor noise, no other effect (--ideal-rig is "
-        "the earlier name of this option)",
-    )
+    add_rig_options(p)
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(handler=_run)
 

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import re
 
 from ..errors import ConfigurationError
 from ..plant import parse_quantity
 
-__all__ = ["number_list", "quantity_option"]
+__all__ = ["add_rig_options", "number_list", "quantity_option"]
 
 _NUMBER = re.compile(r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*$")
 
@@ -46,3 +47,22 @@ def number_list(text: str, option: str, *, count: int | None = None) -> tuple[fl
         what = "two numbers LO,HI" if count == 2 else f"{count} numbers"
         raise ConfigurationError(f"{option}: expected {what}, got {text!r}")
     return vals
+
+
+def add_rig_options(p: argparse.ArgumentParser) -> None:
+    """``--rig realistic|ideal`` and ``--nominal`` (``args.rig``, ``args.ideal_rig``), as every rig command has them."""
+    p.add_argument(
+        "--rig",
+        choices=("realistic", "ideal"),
+        default="realistic",
+        help="preset of the virtual rig (default realistic: valve, I/O, timing, velocity-loop and supply effects; "
+        "ideal: the rig before them, 40 Hz spool and white sensor noise)",
+    )
+    p.add_argument(
+        "--nominal",
+        "--ideal-rig",
+        dest="ideal_rig",
+        action="store_true",
+        help="the nominal plant instead: no spool dynamics, no sensor noise, no other effect (--ideal-rig is "
+        "the earlier name of this option)",
+    )
