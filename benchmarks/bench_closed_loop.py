@@ -11,7 +11,9 @@ accuracy does not matter for timing); training time is not measured.
   from the best of 3 warm runs. ``realtime_factor`` is the realistic rig's (the default: its I/O
   chain, discrete velocity loop, supply state and 1 kHz sensor rate included);
   ``realtime_factor_ideal`` the ideal preset's (250 Hz, one sample per period, the earlier graph).
-  Variants with coarser RK4 steps on the realistic rig are reported too.
+  Variants with coarser RK4 steps on the realistic rig are reported too, and ``by_integrator``
+  holds ``rk4``, ``etdrk4`` and ``rk4_error_control`` (RK4 with the default
+  :class:`~pgnn_casadi.sim.ErrorControl`: one Merson step per sample where its estimate allows).
 * scipy, on the ideal preset: ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-6 of each state's scale) on
   the same right-hand side, evaluated numerically through the configuration's CasADi ``rhs`` Function
   (buffer call), restarted every control period; the PI is computed in Python and the PGNN in torch
@@ -31,6 +33,7 @@ Goals (reported, not asserted): >= 1000x real time, >= 100x faster than scipy. L
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 import warnings
 from typing import Any
@@ -46,6 +49,7 @@ from pgnn_casadi.plant import paper_parameters
 from pgnn_casadi.reduce import DiscreteInverse, ReducedModel
 from pgnn_casadi.sim import (
     FORCE_PI_GAINS,
+    ErrorControl,
     Integrator,
     SimulationSettings,
     Simulator,
@@ -60,8 +64,13 @@ FS = 250.0  #: logging rate = control rate (Hz)
 SCIPY_RTOL = 1e-6
 #: simulated seconds of the Radau reference (rtol 1e-9) the accuracy is measured over (2 s with --quick)
 ACCURACY_S = 10.0
-#: integrators timed side by side (the first is the default, the top-level figures)
-INTEGRATORS = (Integrator.RK4, Integrator.ETDRK4)
+#: integrators timed side by side (the first is the default, the top-level figures): (label,
+#: integrator, error control)
+INTEGRATORS = (
+    ("rk4", Integrator.RK4, None),
+    ("etdrk4", Integrator.ETDRK4, None),
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),
+)
 ACCURACY_CHANNELS = ("v", "pA", "F")
 _STATE_SCALE = {
     "x": 0.1,
@@ -110,9 +119,12 @@ def _rig_loop(
     max_step: float,
     repeats: int = 3,
     integrator: Integrator = Integrator.RK4,
+    error_control: ErrorControl | None = None,
 ):
     """The toolkit's closed loop on any rig through its RigLoop (the sensor rate is the rig's)."""
-    settings = rig.settings(SimulationSettings(fs=FS, jit=jit, max_step=max_step, integrator=integrator))
+    settings = rig.settings(
+        SimulationSettings(fs=FS, jit=jit, max_step=max_step, integrator=integrator, error_control=error_control)
+    )
     loop = rig.loop(fc.controller(fs=settings.fs), settings)
     up = round(settings.fs / FS)
     n_periods = scn["n"]
@@ -304,14 +316,14 @@ def run(quick: bool) -> dict[str, Any]:
     n_acc = round(min(duration, 2.0 if quick else ACCURACY_S) * FS)
     radau = _radau(rig, fc, scn, n_acc)
     by_method: dict[str, dict[str, Any]] = {}
-    for method in INTEGRATORS:
-        st = dataclasses.replace(settings, integrator=method)
-        by_method[method.value] = {
+    for label, method, ec in INTEGRATORS:
+        st = dataclasses.replace(settings, integrator=method, error_control=ec)
+        by_method[label] = {
             "ideal": _toolkit(rig, fc, scn, st),
-            "real": _rig_loop(realistic, fc, scn, True, st.max_step, integrator=method),
+            "real": _rig_loop(realistic, fc, scn, True, st.max_step, integrator=method, error_control=ec),
         }
-    tk = by_method[INTEGRATORS[0].value]["ideal"]
-    real = by_method[INTEGRATORS[0].value]["real"]
+    tk = by_method[INTEGRATORS[0][0]]["ideal"]
+    real = by_method[INTEGRATORS[0][0]]["real"]
     variants = {}
     for step in (2.5e-4, 5e-4):
         v = _rig_loop(realistic, fc, scn, True, step)
@@ -357,7 +369,7 @@ def run(quick: bool) -> dict[str, Any]:
     for m, v in by_integrator.items():
         acc = ", ".join(f"{k} {x:.3f} %" for k, x in v["accuracy_percent_of_range"].items())
         print(
-            f"  {m:7}: {v['realtime_factor']:.0f}x real time (realistic), {v['realtime_factor_ideal']:.0f}x (ideal), "
+            f"  {m:17}: {v['realtime_factor']:.0f}x real time (realistic), {v['realtime_factor_ideal']:.0f}x (ideal), "
             f"{v['speedup_vs_scipy']:.0f}x scipy; worst error vs Radau over {n_acc / FS:g} s (ideal preset): {acc}"
         )
     print("  goals: >= 1000x real time, >= 100x scipy (reported, not asserted)")
@@ -371,7 +383,7 @@ def run(quick: bool) -> dict[str, Any]:
         "scipy_simulated_s": scipy_duration,
         "scipy_per_sim_second_s": sp["per_sim_second_s"],
         "realtime_factor_variants": variants,
-        "accuracy_percent_of_range": by_integrator[INTEGRATORS[0].value]["accuracy_percent_of_range"],
+        "accuracy_percent_of_range": by_integrator[INTEGRATORS[0][0]]["accuracy_percent_of_range"],
         "by_integrator": by_integrator,
         "radau_wall_s": radau["wall_s"],
         "agreement_F": {
@@ -385,7 +397,9 @@ def run(quick: bool) -> dict[str, Any]:
             "control_hz": FS,
             "rk4_step_s": settings.max_step,
             "integrator": settings.integrator.value,
-            "integrators_compared": [m.value for m in INTEGRATORS],
+            "integrators_compared": [label for label, _, _ in INTEGRATORS],
+            "error_control": dataclasses.asdict(ErrorControl()) | {"pair": ErrorControl().pair.value},
+            "load_average": list(os.getloadavg()),
             "accuracy": {
                 "reference": "ideal preset, same CasADi controller around solve_ivp Radau rtol 1e-9, exact Jacobian",
                 "simulated_s": n_acc / FS,

@@ -10,7 +10,8 @@ best of 3, for ``w = 1`` and ``w = 2``, the two interleaved.
 
 Keys: ``plants_per_s`` (two threads, the default integrator), ``parallel_efficiency``
 (``t_1 / (2 t_2)``), ``realtime_factor_all_plants`` and ``by_integrator`` with the same for ``rk4``
-and ``etdrk4``. The maps are checked to return the same trajectories with one and two threads.
+``etdrk4`` and ``rk4_error_control`` (RK4 with the default :class:`~pgnn_casadi.sim.ErrorControl`).
+The maps are checked to return the same trajectories with one and two threads.
 Goal (reported, not asserted): parallel efficiency >= 0.8 with two threads; on a machine shared with
 other jobs the second core is not free, and the figure says so.
 """
@@ -26,12 +27,17 @@ import numpy as np
 
 from pgnn_casadi.closed_loop import ForceController, Perturbation, RandomForceRamps
 from pgnn_casadi.plant import MODEL_PARAMETERS, paper_parameters
-from pgnn_casadi.sim import FORCE_PI_GAINS, Integrator, SimulationSettings, VirtualRig
+from pgnn_casadi.sim import FORCE_PI_GAINS, ErrorControl, Integrator, SimulationSettings, VirtualRig
 
 __all__ = ["run"]
 
 DURATION = 6.0
-INTEGRATORS = (Integrator.RK4, Integrator.ETDRK4)
+#: (label, integrator, error control); the first gives the top-level figures
+INTEGRATORS = (
+    ("rk4", Integrator.RK4, None),
+    ("etdrk4", Integrator.ETDRK4, None),
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),
+)
 
 
 def _time(fn: Any, args: tuple, repeats: int = 3) -> tuple[float, np.ndarray]:
@@ -43,9 +49,13 @@ def _time(fn: Any, args: tuple, repeats: int = 3) -> tuple[float, np.ndarray]:
     return best, np.array(Y)
 
 
-def _case(rig: VirtualRig, n: int, duration: float, integrator: Integrator) -> dict[str, Any]:
+def _case(
+    rig: VirtualRig, n: int, duration: float, integrator: Integrator, error_control: ErrorControl | None
+) -> dict[str, Any]:
     gains = FORCE_PI_GAINS
-    settings = rig.settings(SimulationSettings(fs=1.0 / gains.Ts, jit=True, integrator=integrator))
+    settings = rig.settings(
+        SimulationSettings(fs=1.0 / gains.Ts, jit=True, integrator=integrator, error_control=error_control)
+    )
     fc = ForceController(A_bar=rig.params.A_bar, feedforward=None, gains=gains)
     loop = rig.loop(fc.controller(fs=settings.fs), settings)
     prof = dataclasses.replace(RandomForceRamps(), duration=duration).profile(
@@ -97,18 +107,18 @@ def run(quick: bool) -> dict[str, Any]:
     n = 8 if quick else 32
     duration = 2.0 if quick else DURATION
     load = os.getloadavg()
-    by = {m.value: _case(rig, n, duration, m) for m in INTEGRATORS}
+    by = {label: _case(rig, n, duration, m, ec) for label, m, ec in INTEGRATORS}
     load_after = os.getloadavg()
     print(f"Monte Carlo: {n} perturbed realistic rigs x {duration:g} s, force PI, one CasADi map (JIT)")
     for m, v in by.items():
         print(
-            f"  {m:7}: {v['plants_per_s']:.2f} plants/s with 2 threads ({v['plants_per_s_1_thread']:.2f} with 1), "
+            f"  {m:17}: {v['plants_per_s']:.2f} plants/s with 2 threads ({v['plants_per_s_1_thread']:.2f} with 1), "
             f"parallel efficiency {v['parallel_efficiency']:.2f}, {v['realtime_factor_all_plants']:.0f}x real time "
             f"in all, threads agree bit for bit: {v['threads_agree_bit_for_bit']}"
         )
     print(f"  load average before / after: {load[0]:.1f} / {load_after[0]:.1f} on {os.cpu_count()} cores")
     print("  goal: parallel efficiency >= 0.8 with two threads (reported, not asserted)")
-    first = by[INTEGRATORS[0].value]
+    first = by[INTEGRATORS[0][0]]
     return {
         "plants_per_s": first["plants_per_s"],
         "parallel_efficiency": first["parallel_efficiency"],
@@ -120,7 +130,7 @@ def run(quick: bool) -> dict[str, Any]:
             "rig": "realistic",
             "controller": "force PI, no feedforward",
             "map": "thread, 1 and 2 workers, best of 3 interleaved",
-            "integrator": INTEGRATORS[0].value,
+            "integrator": INTEGRATORS[0][0],
             "load_average_before_after": [load[0], load_after[0]],
             "cpu_count": os.cpu_count(),
             "quick": quick,

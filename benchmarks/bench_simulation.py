@@ -34,7 +34,8 @@ extrapolated -- the ratio depends that much on how the baseline evaluates the ri
 Accuracy: ``accuracy_percent_of_range`` ``{scenario: {v, pA, F}}`` is the worst error of the timed
 toolkit run against the same loop around scipy's Radau (rtol 1e-9, exact CasADi Jacobian) over the
 first ``ACCURACY_S`` seconds, in % of each channel's range there. ``by_integrator`` repeats the timed
-run, the scipy ratio and the accuracy for every integrator compared (``rk4``, the default whose
+run, the scipy ratio and the accuracy for every integrator compared (``rk4_error_control`` is RK4
+with the default :class:`~pgnn_casadi.sim.ErrorControl`; ``rk4``, the default whose
 figures the top-level keys carry, and ``etdrk4``), in the same process.
 
 Goals (reported, not asserted): >= 1000x real time, >= 100x faster than scipy.
@@ -44,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import os
 import time
 from collections.abc import Mapping
 from typing import Any, NamedTuple
@@ -56,6 +58,7 @@ from scipy.integrate import solve_ivp
 from pgnn_casadi.plant import BAR, LPM, Configuration, ParameterSet, Process, Rig, ValveCharacteristic, paper_parameters
 from pgnn_casadi.sim import (
     FORCE_PI_GAINS,
+    ErrorControl,
     Integrator,
     SimulationSettings,
     Simulator,
@@ -73,8 +76,13 @@ SCIPY_RTOL = 1e-6
 PLAIN_CALL_S = 2.5
 #: simulated seconds of the Radau reference (rtol 1e-9) the accuracy is measured over
 ACCURACY_S = 2.5
-#: integrators timed side by side (the first is the default, the top-level figures)
-INTEGRATORS = (Integrator.RK4, Integrator.ETDRK4)
+#: integrators timed side by side (the first is the default, the top-level figures): (label,
+#: integrator, error control)
+INTEGRATORS = (
+    ("rk4", Integrator.RK4, None),
+    ("etdrk4", Integrator.ETDRK4, None),
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),
+)
 #: channels whose accuracy is reported
 ACCURACY_CHANNELS = ("v", "pA", "F")
 #: scale of each state; scipy's atol is 1e-6 of it
@@ -273,9 +281,9 @@ def run(quick: bool) -> dict[str, Any]:
         sp = _scipy(scn, n_sp, period)
         radau = _scipy(scn, round(min(duration, ACCURACY_S) * FS / period), period, method="Radau", rtol=1e-9)
         per_method = {}
-        for method in INTEGRATORS:
-            run_m = _toolkit(scn, dataclasses.replace(settings, integrator=method))
-            per_method[method.value] = {
+        for label, method, ec in INTEGRATORS:
+            run_m = _toolkit(scn, dataclasses.replace(settings, integrator=method, error_control=ec))
+            per_method[label] = {
                 "realtime_factor": run_m["realtime_factor"],
                 "realtime_factor_best": run_m["realtime_factor_best"],
                 "speedup_vs_scipy": sp["per_sim_second_s"] / (run_m["warm_s"] / duration),
@@ -283,11 +291,11 @@ def run(quick: bool) -> dict[str, Any]:
                 "compile_s": run_m["compile_s"],
                 "_run": run_m,
             }
-        tk = per_method[INTEGRATORS[0].value].pop("_run")
+        tk = per_method[INTEGRATORS[0][0]].pop("_run")
         for v in per_method.values():
             v.pop("_run", None)
         result.setdefault("by_integrator", {})[scn.name] = per_method
-        result.setdefault("accuracy_percent_of_range", {})[scn.name] = per_method[INTEGRATORS[0].value][
+        result.setdefault("accuracy_percent_of_range", {})[scn.name] = per_method[INTEGRATORS[0][0]][
             "accuracy_percent_of_range"
         ]
         result.setdefault("radau_wall_s", {})[scn.name] = radau["wall_s"]
@@ -348,7 +356,9 @@ def run(quick: bool) -> dict[str, Any]:
         "max_step_s": settings.max_step,
         "rk4_substeps": settings.substeps,
         "integrator": settings.integrator.value,
-        "integrators_compared": [m.value for m in INTEGRATORS],
+        "integrators_compared": [label for label, _, _ in INTEGRATORS],
+        "error_control": dataclasses.asdict(ErrorControl()) | {"pair": ErrorControl().pair.value},
+        "load_average": list(os.getloadavg()),
         "accuracy": {
             "reference": "same loop around solve_ivp Radau, rtol 1e-9, atol 1e-9 x state scale, exact Jacobian",
             "simulated_s": min(duration, ACCURACY_S),
@@ -385,7 +395,7 @@ def run(quick: bool) -> dict[str, Any]:
         for m, v in per.items():
             acc = ", ".join(f"{k} {x:.3f} %" for k, x in v["accuracy_percent_of_range"].items())
             print(
-                f"{name:8} {m:7}: {v['realtime_factor']:.0f}x real time (best {v['realtime_factor_best']:.0f}x), "
+                f"{name:8} {m:17}: {v['realtime_factor']:.0f}x real time (best {v['realtime_factor_best']:.0f}x), "
                 f"{v['speedup_vs_scipy']:.1f}x scipy, worst error vs Radau over {min(duration, ACCURACY_S):g} s: {acc}"
             )
     for name, v in result["realtime_factor_variants"].items():

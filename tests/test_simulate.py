@@ -27,8 +27,17 @@ from scipy.integrate import solve_ivp
 
 from pgnn_casadi.errors import ConfigurationError
 from pgnn_casadi.plant import BAR, FreeCylinder, ParameterSet, PrescribedMotion, Process
-from pgnn_casadi.sim import FORCE_PI_GAINS, Integrator, SimulationSettings, Simulator, force_pi_controller
-from pgnn_casadi.sim._integrators import _phi, one_step
+from pgnn_casadi.sim import (
+    FORCE_PI_GAINS,
+    EmbeddedPair,
+    ErrorControl,
+    Integrator,
+    SimulationSettings,
+    Simulator,
+    force_pi_controller,
+    state_scale,
+)
+from pgnn_casadi.sim._integrators import _phi, embedded_step, one_step
 
 FS = 1000.0
 
@@ -533,3 +542,110 @@ def test_etdrk4_sample_step_has_exact_parameter_sensitivities(free_paper: FreeCy
         dp[i] = 1e-6 * p0[i]
         fd = (np.array(sim.step(x0, w0, p0 + dp)) - np.array(sim.step(x0, w0, p0 - dp))).ravel() / (2 * dp[i])
         np.testing.assert_allclose(J[:, i], fd, rtol=1e-5, atol=1e-9 * np.abs(J[:, i]).max())
+
+
+# ------------------------------------------------------------------------------ error control
+def _embedded(pair: EmbeddedPair, n: int) -> tuple[np.ndarray, float]:
+    """Van der Pol over 1 s in ``n`` steps of ``pair``: the end state and the first step's estimate."""
+    f, x = _van_der_pol()
+    none = ca.SX(0, 1)
+    x1, err = embedded_step(pair, f, x, none, none, 1.0 / n)
+    step = ca.Function("step", [x], [x1, ca.norm_inf(err)])
+    xs, first = np.array([2.0, 0.0]), None
+    for _ in range(n):
+        out = step(xs)
+        xs = np.array(out[0]).ravel()
+        first = float(out[1]) if first is None else first
+    return xs, first
+
+
+@pytest.mark.parametrize("pair", list(EmbeddedPair))
+def test_embedded_pairs_converge_at_their_order(pair: EmbeddedPair) -> None:
+    """Van der Pol over 1 s: the propagated solution's error falls at least as h^order (Merson
+    exactly as h^4; Dormand-Prince as about h^6.3 on this problem, its error constants being small),
+    and the error estimate of one step falls at least as h^order."""
+    ref = _integrate(Integrator.RK4, 8192)
+    runs = [_embedded(pair, n) for n in (10, 20, 40)]
+    errs = [np.linalg.norm(x - ref) for x, _ in runs]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > pair.order - 0.3), (pair, orders)
+    est = np.log2(np.array([e for _, e in runs[:-1]]) / np.array([e for _, e in runs[1:]]))
+    assert np.all(est > pair.order - 0.3), (pair, est)
+
+
+_ERROR_CONTROL = ErrorControl()
+
+
+def test_error_control_agrees_with_scipy_radau(free_sim: Simulator, free_step_reference: dict[str, np.ndarray]) -> None:
+    """The 2 s free step of check 5 with error control (one Merson step per 1 ms sample where its
+    estimate allows, the RK4 sub-steps elsewhere) vs Radau: every channel within 0.5 % of its range."""
+    cfg = free_sim.config
+    sim = Simulator(cfg, SimulationSettings(error_control=_ERROR_CONTROL))
+    tr = sim.run(_free_inputs(2000, 14.0), x0=cfg.state(x=-0.10))
+    errors = {}
+    for name, r in free_step_reference.items():
+        errors[name] = float(np.abs(tr.si(name) - r).max() / np.ptp(r))
+    print(f"error control: max error / range vs Radau: {errors}")
+    assert max(errors.values()) <= 5e-3, errors
+
+
+def test_error_control_closed_loop_agrees_with_scipy_radau(
+    process_orifice: Process, closed_loop_reference: np.ndarray
+) -> None:
+    """The closed-loop case (valve saturated, cavitation, then 3 kN) with error control over the
+    62.5 us RK4 sub-steps: v, pA and F within 0.5 % of their range of Radau, like the sub-steps alone."""
+    cfg = process_orifice
+    sim = Simulator(cfg, SimulationSettings(max_step=6.25e-5, error_control=_ERROR_CONTROL))
+    tr = sim.run_closed_loop(force_pi_controller(), _CL_F_REF[:, None], x0=cfg.default_state())
+    errors = {}
+    for name in ("v", "pA", "F"):
+        r = closed_loop_reference[:, cfg.output_index(name)]
+        errors[name] = float(np.abs(tr.si(name) - r).max() / np.ptp(r))
+    print(f"error control, closed loop: max error / range vs Radau: {errors}")
+    assert max(errors.values()) <= 5e-3, errors
+
+
+def test_error_control_takes_the_coarse_step_only_where_the_motion_is_smooth(free_sim: Simulator) -> None:
+    """The coarse step is rejected at the valve step from rest (break-away, pressure transient) and
+    accepted during the steady slide that follows, where it matches the RK4 sub-steps."""
+    cfg = free_sim.config
+    sim = Simulator(cfg, SimulationSettings(error_control=_ERROR_CONTROL))
+    X, _ = free_sim.run_arrays(_free_inputs(600, 14.0), x0=cfg.state(x=-0.10))
+    p = cfg.p_nominal()
+    w = np.array([14.0, 0.0])
+    err = [float(sim.coarse_step(X[k], w, p)[1]) for k in range(600)]
+    assert err[0] > 1.0 and max(err[:3]) > 1.0  # at the step from rest
+    assert max(err[300:]) <= 1.0  # the steady slide
+    fine = np.array(free_sim.step(X[400], w, p)).ravel()
+    coarse = np.array(sim.coarse_step(X[400], w, p)[0]).ravel()
+    assert np.all(np.abs(coarse - fine) <= 1e-6 * np.array([state_scale(k) for k in cfg.state_names]))
+
+
+def test_error_control_that_rejects_every_step_is_the_fixed_step_bit_for_bit(free_sim: Simulator) -> None:
+    """With a tolerance nothing meets, every sample takes the fixed sub-steps: the same numbers."""
+    cfg = free_sim.config
+    strict = Simulator(cfg, SimulationSettings(error_control=ErrorControl(tolerance=1e-300)))
+    a, _ = free_sim.run_arrays(_free_inputs(200, 14.0), x0=cfg.state(x=-0.10))
+    b, _ = strict.run_arrays(_free_inputs(200, 14.0), x0=cfg.state(x=-0.10))
+    assert np.array_equal(a, b)
+
+
+def test_error_control_falls_back_to_etdrk4_at_the_stroke_end(free_sim: Simulator) -> None:
+    """Into the +170 mm stop with the valve open: the coarse step is unstable there, its estimate
+    rejects it, and the ETDRK4 sub-steps rest at the stop."""
+    st = SimulationSettings(integrator=Integrator.ETDRK4, error_control=_ERROR_CONTROL)
+    X, _ = Simulator(free_sim.config, st).run_arrays(_free_inputs(300, 30.0), x0=free_sim.config.state(x=0.16))
+    _assert_resting_at_stop(X[-1], free_sim.config.params)
+
+
+def test_bad_error_control_settings_are_refused() -> None:
+    with pytest.raises(ConfigurationError, match="tolerance"):
+        ErrorControl(tolerance=0.0)
+    with pytest.raises(ConfigurationError, match="EmbeddedPair"):
+        ErrorControl(pair="dp54")  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError, match="max_step"):
+        ErrorControl(max_step=float("nan"))
+    with pytest.raises(ConfigurationError, match="ErrorControl"):
+        SimulationSettings(error_control=1e-5)  # type: ignore[arg-type]
+    with pytest.raises(ConfigurationError, match="no error scale"):
+        state_scale("theta")

@@ -23,7 +23,18 @@ from ._protocols import (
     stroke_velocity_schedule,
 )
 from ._rig import DEFAULT_SPOOL, LoopRun, RigLoop, RigPreset, VirtualRig
-from ._simulator import Controller, Integrator, SimulationSettings, Simulator, jit_options, rk4_step
+from ._simulator import (
+    STATE_SCALES,
+    Controller,
+    EmbeddedPair,
+    ErrorControl,
+    Integrator,
+    SimulationSettings,
+    Simulator,
+    jit_options,
+    rk4_step,
+    state_scale,
+)
 
 __all__ = [
     "with_velocity_loop",
@@ -41,7 +52,10 @@ __all__ = [
     "FORCE_PI_GAINS",
     "Channel",
     "Controller",
+    "EmbeddedPair",
+    "ErrorControl",
     "Integrator",
+    "STATE_SCALES",
     "DiscretePI",
     "PIGains",
     "SensorNoise",
@@ -59,6 +73,7 @@ __all__ = [
     "random_ramps",
     "read_log",
     "rk4_step",
+    "state_scale",
     "step_profile",
     "stroke_velocity_schedule",
     "write_log",

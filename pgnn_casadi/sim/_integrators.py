@@ -48,7 +48,16 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-__all__ = ["Integrator", "RosenbrockTableau", "etdrk4_step", "one_step", "rk4_step", "rosenbrock_step"]
+__all__ = [
+    "EmbeddedPair",
+    "Integrator",
+    "RosenbrockTableau",
+    "embedded_step",
+    "etdrk4_step",
+    "one_step",
+    "rk4_step",
+    "rosenbrock_step",
+]
 
 
 def rk4_step(f: ca.Function, x: ca.SX, w: ca.SX, p: ca.SX, h: float) -> ca.SX:
@@ -376,3 +385,113 @@ def one_step(
     tab = method.tableau
     assert tab is not None  # every member but RK4 has one
     return rosenbrock_step(tab, f, x, w, p, h)
+
+
+# ----------------------------------------------------------------------------- embedded pairs
+@dataclasses.dataclass(frozen=True)
+class _ButcherPair:
+    """An explicit Runge-Kutta pair: stages ``A`` (strictly lower), weights ``b`` of the propagated
+    solution and ``e = b - b_hat``, the weights of its local error estimate."""
+
+    A: tuple[tuple[float, ...], ...]
+    b: tuple[float, ...]
+    e: tuple[float, ...]
+
+
+class EmbeddedPair(enum.Enum):
+    """An explicit Runge-Kutta pair with an error estimate, for :class:`~pgnn_casadi.sim.ErrorControl`.
+
+    ==========  =====================  ======  =================================================
+    member      orders (propagated,    stages  reference
+                estimate)
+    ==========  =====================  ======  =================================================
+    DP54        5, 4                   7       Dormand & Prince, J. Comput. Appl. Math. 6 (1980)
+    MERSON43    4, 3 (5 on linear      5       Kutta-Merson (Hairer, Norsett & Wanner, *Solving
+                problems)                      ODEs I*, Sec. II.4)
+    ==========  =====================  ======  =================================================
+
+    The propagated solution is the higher-order one (local extrapolation); every stage is one
+    evaluation of the right-hand side, with the inputs held over the step.
+
+    Examples
+    --------
+    >>> EmbeddedPair.DP54.stages, EmbeddedPair.MERSON43.order
+    (7, 4)
+    """
+
+    DP54 = "dp54"
+    MERSON43 = "merson43"
+
+    @property
+    def order(self) -> int:
+        """Order of the propagated solution."""
+        return {"dp54": 5, "merson43": 4}[self.value]
+
+    @property
+    def stages(self) -> int:
+        """Right-hand-side evaluations per step."""
+        return len(self._pair.b)
+
+    @property
+    def _pair(self) -> _ButcherPair:
+        return _PAIRS[self.value]
+
+
+def _dp54() -> _ButcherPair:
+    A = (
+        (),
+        (1 / 5,),
+        (3 / 40, 9 / 40),
+        (44 / 45, -56 / 15, 32 / 9),
+        (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+        (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+        (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+    )
+    b = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0)
+    b_hat = (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40)
+    return _ButcherPair(A, b, tuple(x - y for x, y in zip(b, b_hat, strict=True)))
+
+
+def _merson43() -> _ButcherPair:
+    A = ((), (1 / 3,), (1 / 6, 1 / 6), (1 / 8, 0.0, 3 / 8), (1 / 2, 0.0, -3 / 2, 2.0))
+    b = (1 / 6, 0.0, 0.0, 2 / 3, 1 / 6)
+    # the classical estimate of the local error, h (2 k1 - 9 k3 + 8 k4 - k5) / 30
+    e = (2 / 30, 0.0, -9 / 30, 8 / 30, -1 / 30)
+    return _ButcherPair(A, b, e)
+
+
+_PAIRS = {"dp54": _dp54(), "merson43": _merson43()}
+
+
+def embedded_step(pair: EmbeddedPair, f: ca.Function, x: ca.SX, w: ca.SX, p: ca.SX, h: float) -> tuple[ca.SX, ca.SX]:
+    """One step of an embedded pair for ``xdot = f(x, w, p)`` with ``w`` held.
+
+    Returns ``(x_next, error)``: the higher-order solution and the estimate of its local error
+    (the difference of the two embedded solutions, per state).
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> x = ca.SX.sym("x")
+    >>> f = ca.Function("f", [x, ca.SX.sym("w", 0), ca.SX.sym("p", 0)], [-x])
+    >>> none = ca.SX(0, 1)
+    >>> x1, err = embedded_step(EmbeddedPair.DP54, f, x, none, none, 0.1)
+    >>> out = ca.Function("s", [x], [x1, err])(1.0)
+    >>> abs(float(out[0]) - math.exp(-0.1)) < 1e-9, abs(float(out[1])) < 1e-7
+    (True, True)
+    """
+    tab = pair._pair
+    k: list[ca.SX] = []
+    for row in tab.A:
+        xi = x
+        for a, kj in zip(row, k, strict=False):
+            if a:
+                xi = xi + (h * a) * kj
+        k.append(f(xi, w, p))
+    x_next, err = x, 0.0
+    for b, e, kj in zip(tab.b, tab.e, k, strict=True):
+        if b:
+            x_next = x_next + (h * b) * kj
+        if e:
+            err = err + (h * e) * kj
+    return x_next, err

@@ -33,16 +33,20 @@ from ..errors import ConfigurationError
 from ..files import private_temp_dir
 from ..plant import Configuration
 from ._instruments import InstrumentChain
-from ._integrators import Integrator, one_step, rk4_step
+from ._integrators import EmbeddedPair, Integrator, embedded_step, one_step, rk4_step
 from ._logs import Trajectory
 
 __all__ = [
+    "STATE_SCALES",
     "Controller",
+    "EmbeddedPair",
+    "ErrorControl",
     "Integrator",
     "SimulationSettings",
     "Simulator",
     "jit_options",
     "rk4_step",
+    "state_scale",
 ]
 
 
@@ -63,6 +67,88 @@ def jit_options() -> dict:
 
 #: States whose own decay :attr:`Integrator.ETDRK4` integrates exactly (see :attr:`Simulator.substep`).
 PRESSURE_STATES = ("pA", "pB", "pA2", "pB2", "p_S")
+
+
+#: Nominal magnitude of each kind of state (SI) that :class:`ErrorControl` measures a local error
+#: in; a state is matched by its name without the trailing "2" of cylinder 2.
+STATE_SCALES: Mapping[str, float] = {
+    "x": 0.1,  # m
+    "v": 0.1,  # m/s
+    "xb": 0.1,
+    "vb": 0.1,
+    "pA": 1e6,  # Pa
+    "pB": 1e6,
+    "p_S": 1e6,
+    "I_v": 1e-3,  # m (integral of a velocity error)
+    "F_lag": 1e3,  # N
+    "u_spool": 10.0,  # %
+    "du_spool": 1e4,  # %/s
+}
+
+
+def state_scale(name: str) -> float:
+    """The :data:`STATE_SCALES` entry of state ``name`` (cylinder 2's ``pA2`` is ``pA``'s).
+
+    >>> state_scale("pA2"), state_scale("du_spool")
+    (1000000.0, 10000.0)
+    """
+    key = name if name in STATE_SCALES else name.rstrip("2")
+    if key not in STATE_SCALES:
+        raise ConfigurationError(
+            f"no error scale for state {name!r}: ErrorControl needs one (add it to sim.STATE_SCALES)"
+        )
+    return float(STATE_SCALES[key])
+
+
+@dataclasses.dataclass(frozen=True)
+class ErrorControl:
+    """Take each output sample in one step of an embedded pair where its error estimate allows it.
+
+    Every output sample first takes ``ceil(dt / max_step)`` equal steps of ``pair`` over the whole
+    sample (one step of 1 ms at 1 kHz). They are accepted when the pair's estimate of the local
+    error is within ``tolerance`` times the state's nominal magnitude (:data:`STATE_SCALES`) for
+    every state and step; otherwise the sample is
+    taken by the fixed sub-steps of the settings' integrator, exactly as without error control.
+    The choice is made per sample inside the CasADi graph (a conditional: the fine sub-steps run
+    only where the coarse step is rejected), so it is deterministic and the results do not depend
+    on the machine.
+
+    Attributes
+    ----------
+    pair
+        The embedded Runge-Kutta pair (:class:`EmbeddedPair`).
+    tolerance
+        Largest accepted local error, relative to each state's nominal magnitude.
+    max_step
+        Largest coarse step (s).
+
+    Notes
+    -----
+    Where the model is smooth over a sample (sliding, steady pressures) one coarse step is as
+    accurate as the fine ones; at a break-away, a stick-band crossing, a valve step or a stroke end
+    the estimate is large and the fine sub-steps take over. A step that is accepted and yet wrong
+    is possible where the estimate is small by chance; the measured accuracy is in the simulation
+    guide. Not for the identification, whose sensitivities go through ``Simulator.step``.
+
+    Examples
+    --------
+    >>> SimulationSettings(error_control=ErrorControl()).error_control.pair
+    <EmbeddedPair.MERSON43: 'merson43'>
+    """
+
+    pair: EmbeddedPair = EmbeddedPair.MERSON43
+    tolerance: float = 1e-5
+    max_step: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.pair, EmbeddedPair):
+            raise ConfigurationError(
+                f"pair must be an EmbeddedPair ({', '.join(m.name for m in EmbeddedPair)}), got {self.pair!r}"
+            )
+        if not (self.tolerance > 0 and math.isfinite(self.tolerance)):
+            raise ConfigurationError(f"tolerance must be a positive number, got {self.tolerance!r}")
+        if not (self.max_step > 0 and math.isfinite(self.max_step)):
+            raise ConfigurationError(f"max_step must be a positive number of seconds, got {self.max_step!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,12 +173,17 @@ class SimulationSettings:
         stays stable at the stroke ends, where a chamber of a few cm³ behind an open valve edge
         makes RK4 at 0.125 ms unstable (1.6x the SX operations of RK4 per step, measured 4-10 %
         more JIT run time). The Rosenbrock methods are for configurations without friction.
+    error_control
+        ``None`` (the default): every sample takes the fixed sub-steps. An :class:`ErrorControl`
+        first tries one step of an embedded pair over the sample and keeps it where its error
+        estimate is small (faster where the motion is smooth).
     """
 
     fs: float = 1000.0
     max_step: float = 1.25e-4
     jit: bool = False
     integrator: Integrator = Integrator.RK4
+    error_control: ErrorControl | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.integrator, Integrator):
@@ -103,6 +194,8 @@ class SimulationSettings:
             raise ConfigurationError(f"sampling rate fs must be positive, got {self.fs!r} Hz")
         if not self.max_step > 0:
             raise ConfigurationError(f"max_step must be positive, got {self.max_step!r} s")
+        if self.error_control is not None and not isinstance(self.error_control, ErrorControl):
+            raise ConfigurationError(f"error_control must be an ErrorControl or None, got {self.error_control!r}")
 
     @property
     def substeps(self) -> int:
@@ -223,7 +316,42 @@ class Simulator:
         w = ca.MX.sym("w", cfg.nw)
         p = ca.MX.sym("p", cfg.rhs.size1_in(2))
         X = self.substep.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
-        return ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
+        fine = ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
+        ec = self.settings.error_control
+        if ec is None:
+            return fine
+        # one step of the pair over the sample; the fine sub-steps only where it is rejected. The
+        # branches take the coarse result as an input, so the coarse step is computed once.
+        coarse = self.coarse_step
+        x_c = ca.MX.sym("x_coarse", cfg.nx)
+        keep = ca.Function("keep_coarse", [x_c, x, w, p], [x_c])
+        redo = ca.Function("fine_substeps", [x_c, x, w, p], [fine(x, w, p)])
+        choose = ca.Function.conditional("choose_step", [redo], keep)  # 0: fine, otherwise coarse
+        xc, err = coarse(x, w, p)
+        x_next = choose(err <= 1.0, xc, x, w, p)
+        return ca.Function("sample_step", [x, w, p], [x_next], ["x", "w", "p"], ["x_next"])
+
+    @functools.cached_property
+    def coarse_step(self) -> ca.Function:
+        """``coarse_step(x, w, p) -> (x_next, error)``: one step of the error control's pair over a
+        whole sample (SX); ``error`` is the largest local error estimate in units of the tolerance
+        (accepted where ``<= 1``; NaN counts as rejected)."""
+        ec = self.settings.error_control
+        if ec is None:
+            raise ConfigurationError("coarse_step needs SimulationSettings(error_control=ErrorControl(...))")
+        cfg = self.config
+        x = ca.SX.sym("x", cfg.nx)
+        w = ca.SX.sym("w", cfg.nw)
+        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
+        n = max(1, math.ceil(self.settings.dt / ec.max_step - 1e-9))
+        inv = ca.DM([1.0 / (ec.tolerance * state_scale(k)) for k in cfg.state_names])
+        x_next, worst = x, ca.SX(0.0)
+        for _ in range(n):
+            x_next, err = embedded_step(ec.pair, cfg.rhs, x_next, w, p, self.settings.dt / n)
+            worst = ca.fmax(worst, ca.mmax(ca.fabs(err) * inv))
+        inner = ca.Function("coarse", [x, w, p], [x_next, worst]).expand()
+        out = inner(x, w, p)
+        return ca.Function("coarse_step", [x, w, p], [ca.cse(out[0]), out[1]], ["x", "w", "p"], ["x_next", "error"])
 
     @functools.lru_cache(maxsize=8)  # noqa: B019 - simulators are few and long-lived
     def horizon(self, n: int) -> ca.Function:
