@@ -349,9 +349,11 @@ class Simulator:
         for _ in range(n):
             x_next, err = embedded_step(ec.pair, cfg.rhs, x_next, w, p, self.settings.dt / n)
             worst = ca.fmax(worst, ca.mmax(ca.fabs(err) * inv))
-        inner = ca.Function("coarse", [x, w, p], [x_next, worst]).expand()
-        out = inner(x, w, p)
-        return ca.Function("coarse_step", [x, w, p], [ca.cse(out[0]), out[1]], ["x", "w", "p"], ["x_next", "error"])
+        # one expression for both outputs: merged apart, they would share no operation
+        both = ca.cse(ca.vertcat(x_next, worst))
+        return ca.Function(
+            "coarse_step", [x, w, p], [both[: cfg.nx], both[cfg.nx]], ["x", "w", "p"], ["x_next", "error"]
+        )
 
     @functools.lru_cache(maxsize=8)  # noqa: B019 - simulators are few and long-lived
     def horizon(self, n: int) -> ca.Function:
