@@ -175,7 +175,8 @@ def test_feedforward_rate_must_match_the_pi(models, rig) -> None:
 def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER, casadi_benchmark=False):
     """Plain step-by-step loop: torch feedforward (float64 copy), the simulator's RK4 step, PI.
 
-    Each 4 ms sample is ``substeps`` calls of the simulator's RK4 sub-step Function (the same
+    Each 4 ms sample is the error control's coarse step where its estimate allows (the default
+    settings), else ``substeps`` calls of the simulator's RK4 sub-step Function (the same
     arithmetic as its sample step; the unrolled, CSE-simplified ``Simulator.step`` rounds
     differently, and the discontinuous friction at break-away turns 1e-16 into 1e-2 N).
     """
@@ -219,9 +220,16 @@ def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER,
         u, integ = _pi_by_hand(prof.F_ref[k] - F_meas, u_ff, integ)
         F_log[k], u_log[k] = F_meas, u
         wk = np.array([u, prof.v_ref[k]])
-        for _ in range(m):
-            x = rk4(x, wk, p)
-        x = np.array(x).ravel()
+        coarse = None
+        if sim.settings.error_control is not None:  # the coarse step where its estimate allows
+            x_c, err = sim.coarse_step(x, wk, p)
+            coarse = np.array(x_c).ravel() if float(err) <= 1.0 else None
+        if coarse is None:
+            for _ in range(m):
+                x = rk4(x, wk, p)
+            x = np.array(x).ravel()
+        else:
+            x = coarse
     return F_log, u_log
 
 
@@ -692,3 +700,25 @@ def test_feedforward_floor_learns_an_opening_the_pi_no_longer_has_to_find(rig) -
     a, b = prof.window
     again = ise(prof.F_ref_samples()[a:b], res.Y_true[loop.config.output_index("F"), a:b], dt=1 / prof.fs)
     assert again == pytest.approx(f.ise, rel=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("noise_seed", [5, 6])
+def test_error_control_changes_a_closed_loop_ise_no_more_than_the_fixed_step_does(noise_seed: int) -> None:
+    """The 3.2.2 PI run on the realistic rig: the ISE with the default error control and with fixed
+    RK4 steps of 0.125 ms both within 5 % of the run at 31.25 us (the stick-slip makes the ISE
+    sensitive at the few-% level to any detail of the integration; docs/guides/simulation.md)."""
+    from pgnn_casadi.sim import ErrorControl
+
+    real = VirtualRig(paper_parameters())
+    exp = RandomForceRamps()
+
+    def run(**settings) -> float:
+        st = SimulationSettings(fs=1000.0, jit=True, **settings)
+        return run_experiment(exp, {"PI": None}, real, noise_seed=noise_seed, settings=st).ise["PI"]
+
+    ref = run(error_control=None, max_step=3.125e-5)
+    controlled, fixed = run(error_control=ErrorControl()), run(error_control=None)
+    print(f"ISE: 31.25 us {ref:.6g}, error control {controlled:.6g}, 125 us {fixed:.6g}")
+    assert abs(controlled / ref - 1.0) <= 0.05
+    assert abs(fixed / ref - 1.0) <= 0.05

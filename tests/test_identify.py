@@ -62,7 +62,7 @@ def _add_noise(tr, rng, channels):
 
 def step_experiments(*, fs, max_step, n, amps=(10.0, -10.0, 20.0), spool=None, rng=None):
     cfg = FreeCylinder(PS, spool=spool)
-    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
+    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step, error_control=None))
     out = []
     for a in amps:
         u = np.r_[np.zeros(10), np.full(n, a)]
@@ -84,7 +84,7 @@ def step_experiments(*, fs, max_step, n, amps=(10.0, -10.0, 20.0), spool=None, r
 
 def blocked_experiment(*, fs, max_step, seg, spool=None, rng=None):
     cfg = PrescribedMotion(PS, spool=spool)
-    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
+    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step, error_control=None))
     u = np.r_[np.zeros(10), np.full(seg, 2.0), np.zeros(seg), np.full(seg, -2.0), np.zeros(seg)]
     n = u.size
     tr = sim.run({"u": u, "x": np.zeros(n), "v": np.zeros(n)}, x0=cfg.state(pA=5e5, pB=5e5))

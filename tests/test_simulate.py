@@ -52,6 +52,16 @@ def _free_inputs(n: int, u: float) -> np.ndarray:
     return np.column_stack([np.full(n, float(u)), np.zeros(n)])
 
 
+def _sample(sim: Simulator, x: np.ndarray, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """One output sample as the settings say, written out: the error control's coarse step where its
+    estimate is within the tolerance, else the fixed sub-steps (``Simulator.step``)."""
+    if sim.settings.error_control is not None:
+        x_c, err = sim.coarse_step(x, w, p)
+        if float(err) <= 1.0:
+            return np.array(x_c).ravel()
+    return np.array(sim.step(x, w, p)).ravel()
+
+
 # ------------------------------------------------------------------------------ check 5
 def _radau(rhs: ca.Function, x0: np.ndarray, w: np.ndarray, p: np.ndarray, t_end: float, t_eval, atol) -> np.ndarray:
     """scipy Radau, rtol 1e-9, exact Jacobian from CasADi, inputs ``w`` held; states at ``t_eval``."""
@@ -243,14 +253,22 @@ def test_internal_leakage_of_blocked_piston(prescribed_orifice_sim: Simulator) -
     cfg = prescribed_orifice_sim.config
     ps = cfg.params
     n = 200
-    X, _ = prescribed_orifice_sim.run_arrays(np.zeros((n, 3)), x0=[40e5, 10e5])
     t = np.arange(n) / FS
     rate = ps.C_i * ps.beta * (1 / ps.V_A0 + 1 / ps.V_B0)
-    dp = X[:, 0] - X[:, 1]
-    np.testing.assert_allclose(dp, 30e5 * np.exp(-rate * t), rtol=1e-9)
-    mass = ps.V_A0 * X[:, 0] + ps.V_B0 * X[:, 1]
-    np.testing.assert_allclose(mass, mass[0], rtol=1e-12)
-    assert dp[-1] < 0.05 * dp[0]  # tau = 48 ms: leakage clearly visible on a blocked piston
+    ec = prescribed_orifice_sim.settings.error_control
+    assert ec is not None  # the default: one Merson step per sample where its estimate allows
+    fixed = Simulator(cfg, SimulationSettings(error_control=None))
+    for sim, rtol, atol in (
+        (fixed, 1e-9, 0.0),  # RK4 at 0.125 ms
+        # the error control's guarantee: at most tolerance x 1e6 Pa per accepted sample and state
+        (prescribed_orifice_sim, 1e-9, n * ec.tolerance * 1e6),
+    ):
+        X, _ = sim.run_arrays(np.zeros((n, 3)), x0=[40e5, 10e5])
+        dp = X[:, 0] - X[:, 1]
+        np.testing.assert_allclose(dp, 30e5 * np.exp(-rate * t), rtol=rtol, atol=atol)
+        mass = ps.V_A0 * X[:, 0] + ps.V_B0 * X[:, 1]
+        np.testing.assert_allclose(mass, mass[0], rtol=1e-12)
+        assert dp[-1] < 0.05 * dp[0]  # tau = 48 ms: leakage clearly visible on a blocked piston
 
 
 @pytest.mark.parametrize("u", [14.0, -14.0])
@@ -397,7 +415,7 @@ def test_horizon_composes_sample_steps(free_sim: Simulator, rng: np.random.Gener
     for k in range(n):
         np.testing.assert_allclose(X[:, k], xk, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(Y[:, k], np.array(cfg.output(xk, W[k], p)).ravel(), rtol=1e-12, atol=1e-12)
-        xk = np.array(free_sim.step(xk, W[k], p)).ravel()
+        xk = _sample(free_sim, xk, W[k], p)
     np.testing.assert_allclose(x_end.ravel(), xk, rtol=1e-12)
 
 
@@ -451,7 +469,7 @@ def test_closed_loop_equals_python_loop_with_independent_pi(process_orifice: Pro
             F_log.append(float(process_orifice.output(x, [u], p)[iF]))
             u_log.append(u)
             ufb_log.append(u)
-            x = np.array(sim.step(x, [u], p)).ravel()
+            x = _sample(sim, x, np.array([u]), p)
     np.testing.assert_allclose(tr["F_N"], F_log, rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(tr["u_pct"], u_log, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(tr["u_fb_pct"], ufb_log, rtol=1e-12, atol=1e-12)
@@ -616,7 +634,7 @@ def test_error_control_takes_the_coarse_step_only_where_the_motion_is_smooth(fre
     err = [float(sim.coarse_step(X[k], w, p)[1]) for k in range(600)]
     assert err[0] > 1.0 and max(err[:3]) > 1.0  # at the step from rest
     assert max(err[300:]) <= 1.0  # the steady slide
-    fine = np.array(free_sim.step(X[400], w, p)).ravel()
+    fine = np.array(free_sim.step(X[400], w, p)).ravel()  # the fixed sub-steps
     coarse = np.array(sim.coarse_step(X[400], w, p)[0]).ravel()
     assert np.all(np.abs(coarse - fine) <= 1e-6 * np.array([state_scale(k) for k in cfg.state_names]))
 
@@ -625,7 +643,8 @@ def test_error_control_that_rejects_every_step_is_the_fixed_step_bit_for_bit(fre
     """With a tolerance nothing meets, every sample takes the fixed sub-steps: the same numbers."""
     cfg = free_sim.config
     strict = Simulator(cfg, SimulationSettings(error_control=ErrorControl(tolerance=1e-300)))
-    a, _ = free_sim.run_arrays(_free_inputs(200, 14.0), x0=cfg.state(x=-0.10))
+    fixed = Simulator(cfg, SimulationSettings(error_control=None))
+    a, _ = fixed.run_arrays(_free_inputs(200, 14.0), x0=cfg.state(x=-0.10))
     b, _ = strict.run_arrays(_free_inputs(200, 14.0), x0=cfg.state(x=-0.10))
     assert np.array_equal(a, b)
 

@@ -9,7 +9,8 @@ exactly, so the fit is not an inverse crime:
   (measured beforehand, e.g. on a valve test bench); not fitted. ``campaign_job_text(...,
   declared_spool=...)`` writes other declarations, e.g. the first-order approximation
   ``tau = 2 zeta / (2 pi f_n)``, to study the effect of a mis-declared spool;
-* a finer integration (RK4 step 1/32 ms) than the fitted model's (1/8 ms);
+* a finer integration (RK4 step 1/32 ms) than the fitted model's (1/8 ms), with fixed steps
+  (``error_control=None``; the fitted model's predictions take fixed steps too);
 * the rig's sensors (seeded noise; on the realistic rig also the transducer lag, the ADC, the
   encoder and the speed derived from it, the valve's overlap, hysteresis and edge gains, the command's
   DAC and delay, the supply's droop and a trace clock). The job states the sensors' effective noise.
@@ -190,7 +191,7 @@ def _instrumented(
     cfg = rig.configuration(kind)
     over = 4 if rig.trace is not None else 1
     fs_sim = fs * over
-    sim = Simulator(cfg, SimulationSettings(fs=fs_sim, max_step=max_step))
+    sim = Simulator(cfg, SimulationSettings(fs=fs_sim, max_step=max_step, error_control=None))
     U = np.repeat(u, over)
     n = U.size
     W = np.column_stack([U] + [np.repeat(w, over) for w in other])
@@ -257,7 +258,7 @@ def step_log(
             rig, ConfigKind.FREE, u, [np.zeros(n)], {"x": x_start}, rng=rng, fs=fs, max_step=max_step, metadata=md
         )
     cfg = FreeCylinder(rig.params, spool=rig.spool)
-    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
+    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step, error_control=None))
     _, Y = sim.run_arrays(np.column_stack([u, np.zeros(n)]), x0=cfg.state(x=x_start), p=rig.p())
     t = np.arange(n) / fs
     md["rig"] = "virtual rig: paper set, second-order spool, sensor noise"
@@ -310,7 +311,7 @@ def blocked_piston_log(
             metadata=md,
         )
     cfg = PrescribedMotion(rig.params, spool=rig.spool)
-    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step))
+    sim = Simulator(cfg, SimulationSettings(fs=fs, max_step=max_step, error_control=None))
     W = np.column_stack([u, np.full(n, BLOCKED_POSITION), np.zeros(n)])
     _, Y = sim.run_arrays(W, x0=cfg.state(pA=5e5, pB=5e5), p=rig.p())
     t = np.arange(n) / fs

@@ -1,8 +1,9 @@
 """Fixed-step simulation composed with ``mapaccum`` (the idiom of CasADi's ``sysid.py``).
 
 Each output sample (``1/fs``) holds the inputs constant and takes ``substeps`` steps of the chosen
-:class:`Integrator` (classical RK4 by default; ETDRK4 for the stiff pressures at the stroke ends); the
-sample step is an ``SX`` Function, repeated with ``mapaccum`` over the whole horizon. Closed-loop
+:class:`Integrator` (classical RK4 by default; ETDRK4 for the stiff pressures at the stroke ends), or,
+with the default :class:`ErrorControl`, one step of an embedded pair where its error estimate allows;
+the sample step is repeated with ``mapaccum`` over the whole horizon. Closed-loop
 simulation puts a controller (a CasADi Function) in the loop at a multiple of the sample period.
 With ``jit=True`` the horizon Function is compiled to machine code with the system C compiler
 (CasADi JIT), which pays for long or repeated runs.
@@ -107,11 +108,11 @@ class ErrorControl:
     Every output sample first takes ``ceil(dt / max_step)`` equal steps of ``pair`` over the whole
     sample (one step of 1 ms at 1 kHz). They are accepted when the pair's estimate of the local
     error is within ``tolerance`` times the state's nominal magnitude (:data:`STATE_SCALES`) for
-    every state and step; otherwise the sample is
-    taken by the fixed sub-steps of the settings' integrator, exactly as without error control.
-    The choice is made per sample inside the CasADi graph (a conditional: the fine sub-steps run
-    only where the coarse step is rejected), so it is deterministic and the results do not depend
-    on the machine.
+    every state and step; otherwise the sample is taken by the fixed sub-steps of the settings'
+    integrator, exactly as without error control. The choice is made per sample inside the CasADi
+    graph (a conditional: the fine sub-steps run only where the coarse step is rejected), so it is
+    deterministic and the results do not depend on the machine. It is the default of
+    :class:`SimulationSettings`.
 
     Attributes
     ----------
@@ -128,7 +129,14 @@ class ErrorControl:
     accurate as the fine ones; at a break-away, a stick-band crossing, a valve step or a stroke end
     the estimate is large and the fine sub-steps take over. A step that is accepted and yet wrong
     is possible where the estimate is small by chance; the measured accuracy is in the simulation
-    guide. Not for the identification, whose sensitivities go through ``Simulator.step``.
+    guide. The identification does not use it: its predictions and sensitivities go through the
+    fixed sub-steps (``Simulator.step``), which are smooth in the parameters.
+
+    Why Merson 4(3) and 1e-5: Merson is fourth order like RK4 with five stages (Dormand-Prince
+    needs seven for the same accuracy here; measured 1.1-1.4x slower on the rig), and 1e-5 of
+    each state's magnitude (1e-6 m/s, 10 Pa per sample) is far below the sensor noise and the
+    0.5 %-of-range accuracy the tests demand (the effect on a closed-loop ISE is measured in the
+    simulation guide).
 
     Examples
     --------
@@ -174,16 +182,18 @@ class SimulationSettings:
         makes RK4 at 0.125 ms unstable (1.6x the SX operations of RK4 per step, measured 4-10 %
         more JIT run time). The Rosenbrock methods are for configurations without friction.
     error_control
-        ``None`` (the default): every sample takes the fixed sub-steps. An :class:`ErrorControl`
-        first tries one step of an embedded pair over the sample and keeps it where its error
-        estimate is small (faster where the motion is smooth).
+        The default :class:`ErrorControl` first tries one step of an embedded pair (Merson 4(3))
+        over each sample and keeps it where its error estimate is within the tolerance, else the
+        sample takes the fixed sub-steps of ``integrator``: 2-4x faster where the motion is smooth,
+        the fixed sub-steps' accuracy at break-away, valve steps and stroke ends. ``None``: every
+        sample takes the fixed sub-steps.
     """
 
     fs: float = 1000.0
     max_step: float = 1.25e-4
     jit: bool = False
     integrator: Integrator = Integrator.RK4
-    error_control: ErrorControl | None = None
+    error_control: ErrorControl | None = ErrorControl()
 
     def __post_init__(self) -> None:
         if not isinstance(self.integrator, Integrator):
