@@ -36,6 +36,7 @@ from ._sequencer import MILL_LOG_NAMES, CylinderMode, MillCycle, MillLoops, Mill
 from ._studies import (
     OOD_FORCE_RANGES,
     OOD_SPEEDS,
+    MapParallelization,
     MonteCarloResult,
     OodCondition,
     OodResult,
@@ -80,6 +81,7 @@ __all__ = [
     "ExperimentResult",
     "FeedforwardFeed",
     "ForceController",
+    "MapParallelization",
     "MonteCarloResult",
     "OodCondition",
     "OodResult",

@@ -7,15 +7,25 @@
 * :func:`monte_carlo` -- robustness: ISE distributions over random plant perturbations (beta,
   friction, leakage, valve gain), all members in one CasADi ``map`` over the parameter vector.
 
-Each runs the experiments of :mod:`pgnn_casadi.closed_loop` with the same engine (``Runner``).
+Each runs the experiments of :mod:`pgnn_casadi.closed_loop` with the same engine (``Runner``). Each
+takes ``executor=``, any :class:`concurrent.futures.Executor` (threads, processes, a Dask
+``client.get_executor()``): every independent run becomes one task, a module-level function of
+picklable values (the rig, the settings, the feedforward specs are plain numbers; a worker rebuilds
+the CasADi graphs from them once and keeps them for its next tasks). The results are gathered in
+submission order into the same table as the serial run, bit for bit; the default (``None``) runs
+serially in this process.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import enum
+import hashlib
 import math
-from collections.abc import Mapping
+import pickle
+import threading
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -25,11 +35,12 @@ from ..feedforward import FeedforwardSpec
 from ..plant import MODEL_PARAMETERS
 from ..sim import FORCE_PI_GAINS, PIGains, SimulationSettings, VirtualRig
 from ._controller import DEFAULT_SPEED_FILTER
-from ._experiments import ISE_UNIT, Experiment, RandomForceRamps, Runner, default_settings, ise
+from ._experiments import ISE_UNIT, Experiment, ExperimentProfile, RandomForceRamps, Runner, default_settings, ise
 
 __all__ = [
     "OOD_FORCE_RANGES",
     "OOD_SPEEDS",
+    "MapParallelization",
     "MonteCarloResult",
     "OodCondition",
     "OodResult",
@@ -66,6 +77,153 @@ def ratio_summary(ise: np.ndarray, controllers: tuple[str, ...], reference: str 
         q05, q50, q95 = np.quantile(r, [0.05, 0.5, 0.95])
         out[c] = {"median": float(q50), "p05": float(q05), "p95": float(q95), "max": float(r.max())}
     return out
+
+
+# ----------------------------------------------------------------------------- tasks
+class MapParallelization(enum.Enum):
+    """How CasADi's ``Function.map`` evaluates the members of :func:`monte_carlo` (its ``parallelization``)."""
+
+    SERIAL = "serial"  #: one member after the other
+    THREAD = "thread"  #: ``workers`` threads of CasADi
+    OPENMP = "openmp"  #: OpenMP threads (CasADi falls back to serial where it was built without OpenMP)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Engine:
+    """What a task needs to rebuild a study's :class:`Runner`: plain, picklable values."""
+
+    rig: VirtualRig
+    settings: SimulationSettings
+    gains: PIGains
+    speed_filter: float
+
+    def runner(self) -> Runner:
+        return Runner(self.rig, self.settings, self.gains, self.speed_filter)
+
+
+#: Per worker thread: the Runners of the engines seen last (the CasADi graphs are built once per
+#: engine and feedforward, not once per task) and one object per feedforward spec (Runner caches by id).
+_WORKER = threading.local()
+_WORKER_CACHE_SIZE = 4
+#: CasADi graph construction (and the integrators' module-level cache) is not meant to run in two
+#: threads at once; the evaluation of built Functions is.
+_BUILD_LOCK = threading.Lock()
+
+
+def _digest(obj: object) -> bytes:
+    return hashlib.sha256(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)).digest()
+
+
+def _worker_runner(engine: _Engine, ff: FeedforwardSpec | None) -> tuple[Runner, FeedforwardSpec | None]:
+    """This thread's Runner of ``engine`` and its copy of ``ff`` (the one its loop cache knows)."""
+    cache: dict[bytes, tuple[Runner, dict[bytes, FeedforwardSpec | None]]] = getattr(_WORKER, "cache", None) or {}
+    _WORKER.cache = cache
+    key = _digest(engine)
+    if key not in cache:
+        while len(cache) >= _WORKER_CACHE_SIZE:
+            cache.pop(next(iter(cache)))
+        cache[key] = (engine.runner(), {})
+    runner, specs = cache[key]
+    return runner, specs.setdefault(_digest(ff), ff)
+
+
+def _profile(runner: Runner, experiment: Experiment) -> ExperimentProfile:
+    return experiment.profile(runner.rig.params.stroke, fs=runner.fs, period=runner.period)
+
+
+def _run_ise(
+    runner: Runner, name: str, ff: FeedforwardSpec | None, experiment: Experiment, noise_seed: int | None
+) -> float:
+    """ISE of one controller on one experiment (the unit of work of :func:`seed_study` and :func:`ood_study`)."""
+    return runner.run(name, ff, _profile(runner, experiment), noise_seed).ise
+
+
+def _ise_task(
+    engine: _Engine, name: str, ff: FeedforwardSpec | None, experiment: Experiment, noise_seed: int | None
+) -> float:
+    """:func:`_run_ise` as a task of an executor: rebuilds (once per worker thread) what it runs."""
+    runner, ff = _worker_runner(engine, ff)
+    with _BUILD_LOCK:
+        _, loop = runner.controller(ff)
+        loop.horizon(_profile(runner, experiment).n_periods)
+    return _run_ise(runner, name, ff, experiment, noise_seed)
+
+
+def _mc_ise(
+    runner: Runner,
+    ff: FeedforwardSpec | None,
+    experiment: RandomForceRamps,
+    noise_seed: int | None,
+    P: np.ndarray | None,
+    parallelization: MapParallelization,
+    workers: int,
+) -> np.ndarray:
+    """ISE on the plants of the columns of ``P`` (one mapped call; NaN where a member's force is not
+    finite), or, for ``P=None``, the ISE on the nominal plant (one call, shape ``(1,)``)."""
+    prof = _profile(runner, experiment)
+    _, loop = runner.controller(ff)
+    R, W = runner.arrays(prof)
+    x0, c0 = runner.start(ff, prof)
+    p0 = runner.rig.p()
+    z0 = loop.z0(x0, c0, p0)
+    N = loop.noise(prof.n, noise_seed)
+    fn = loop.horizon(prof.n_periods)
+    iF = runner.cfg.output_index("F")
+    a, b = prof.window
+    F_ref = prof.F_ref_samples()
+    if P is None:
+        Yt0 = np.array(fn(z0, R, W, p0, N)[1])
+        return np.array([ise(F_ref[a:b], Yt0[iF, a:b], dt=1.0 / prof.fs)])
+    m = P.shape[1]
+    Yt = np.array(fn.map(m, parallelization.value, workers)(z0, R, W, P, N)[1])  # ny x (m * samples), true outputs
+    out = np.full(m, np.nan)
+    for i in range(m):
+        F_true = Yt[iF, i * prof.n : (i + 1) * prof.n]
+        if np.all(np.isfinite(F_true)):
+            out[i] = ise(F_ref[a:b], F_true[a:b], dt=1.0 / prof.fs)
+    return out
+
+
+def _mc_task(
+    engine: _Engine,
+    ff: FeedforwardSpec | None,
+    experiment: RandomForceRamps,
+    noise_seed: int | None,
+    P: np.ndarray | None,
+    parallelization: MapParallelization,
+    workers: int,
+) -> np.ndarray:
+    """:func:`_mc_ise` as a task of an executor."""
+    runner, ff = _worker_runner(engine, ff)
+    with _BUILD_LOCK:
+        _, loop = runner.controller(ff)
+        loop.horizon(_profile(runner, experiment).n_periods)
+    return _mc_ise(runner, ff, experiment, noise_seed, P, parallelization, workers)
+
+
+def _gather(
+    executor: concurrent.futures.Executor | None,
+    engine: _Engine,
+    local: Callable[..., Any],
+    task: Callable[..., Any],
+    jobs: Sequence[tuple[Any, ...]],
+) -> list[Any]:
+    """``local(runner, *job)`` for every job, serially here (``executor=None``), or ``task(engine, *job)``
+    submitted to ``executor``; the results in the order of ``jobs`` either way."""
+    if executor is None:
+        runner = engine.runner()
+        return [local(runner, *job) for job in jobs]
+    if not isinstance(executor, concurrent.futures.Executor):
+        raise ConfigurationError(
+            f"executor={executor!r}: give a concurrent.futures.Executor (ThreadPoolExecutor, ProcessPoolExecutor, "
+            "a Dask client.get_executor()) or None to run here, serially"
+        )
+    futures = [executor.submit(task, engine, *job) for job in jobs]
+    try:
+        return [f.result() for f in futures]
+    finally:
+        for f in futures:
+            f.cancel()
 
 
 # ----------------------------------------------------------------------------- seed study
@@ -148,27 +306,55 @@ def seed_study(
     settings: SimulationSettings | None = None,
     noise_seed: int = 5,
     speed_filter: float = DEFAULT_SPEED_FILTER,
+    executor: concurrent.futures.Executor | None = None,
 ) -> SeedStudy:
     """Repeat one experiment for several seeds (of the ramps, or of the sensor noise).
 
     One realisation of random ramps is a small sample (about four ramps per stroke), and at low
     speed the rig's stick-slip makes the ISE of Sec. 3.2.1 sensitive to the noise realisation; the
     per-seed values and the pooled ratio show how much of a difference is the draw.
+
+    Parameters
+    ----------
+    experiment
+        The base experiment; :attr:`SeedVariation.RAMPS` needs a :class:`RandomForceRamps`.
+    feedforwards
+        ``controller name -> feedforward spec`` (``None``: the PI alone).
+    rig
+        The virtual rig.
+    seeds
+        The seeds, one row of the table each.
+    variation
+        Whether the seeds are those of the ramps or of the sensor noise.
+    gains, settings, speed_filter
+        The PI gains, the simulation settings (default: one sample per control period) and the
+        speed filter of the benchmark NN, as in :func:`run_experiment`.
+    noise_seed
+        The sensor-noise seed of every run when the ramps vary.
+    executor
+        Where the ``len(seeds) * len(feedforwards)`` runs go, one task per (seed, controller):
+        any :class:`concurrent.futures.Executor`; ``None`` runs them here, one after the other.
+        The table is the same bit for bit either way.
+
+    Returns
+    -------
+    SeedStudy
+        ``(n_seeds, n_controllers)`` ISE.
     """
     if variation is SeedVariation.RAMPS and not isinstance(experiment, RandomForceRamps):
         raise ConfigurationError("varying the ramp seed needs a RandomForceRamps experiment")
-    runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
+    engine = _Engine(rig, default_settings(settings, gains, rig), gains, speed_filter)
     names = tuple(feedforwards)
-    table = np.zeros((len(seeds), len(names)))
-    for i, sd in enumerate(seeds):
+    jobs = []
+    for sd in seeds:
         exp, ns = (
             (dataclasses.replace(experiment, seed=sd), noise_seed)
             if variation is SeedVariation.RAMPS
             else (experiment, sd)
         )
-        prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
-        for j, (name, ff) in enumerate(feedforwards.items()):
-            table[i, j] = runner.run(name, ff, prof, ns).ise
+        jobs += [(name, ff, exp, ns) for name, ff in feedforwards.items()]
+    values = _gather(executor, engine, _run_ise, _ise_task, jobs)
+    table = np.array(values, dtype=float).reshape(len(seeds), len(names))
     return SeedStudy(variation, tuple(seeds), names, table, experiment.describe())
 
 
@@ -301,6 +487,7 @@ def ood_study(
     noise_seed: int | None = 5,
     speed_filter: float = DEFAULT_SPEED_FILTER,
     seeds: tuple[int, ...] = (11,),
+    executor: concurrent.futures.Executor | None = None,
 ) -> OodResult:
     """Closed-loop ISE of every controller at other speeds and force ranges than the training data.
 
@@ -309,21 +496,51 @@ def ood_study(
     ``seeds`` (one draw of the ramps each, the sensor noise of ``noise_seed``). The recurrent
     models are meant to be trained only on the paper's limited data (``training_speed``,
     ``training_forces``), the benchmark NN on its full grid; the function only runs what it is given.
+
+    Parameters
+    ----------
+    feedforwards
+        ``controller name -> feedforward spec`` (``None``: the PI alone).
+    rig
+        The virtual rig.
+    speeds, force_ranges
+        The conditions: speeds (m/s) at ``training_forces``, then ``(label, (F_lo, F_hi))`` at
+        ``training_speed``.
+    training_speed, training_forces
+        The training data of the recurrent models (marks the in-distribution condition).
+    base
+        The :class:`RandomForceRamps` every condition starts from (default: 5 s).
+    gains, settings, speed_filter
+        As in :func:`run_experiment`.
+    noise_seed
+        The sensor-noise seed of every run.
+    seeds
+        The ramp seeds, one draw of every condition each.
+    executor
+        Where the ``n_conditions * len(seeds) * len(feedforwards)`` runs go, one task per
+        (condition, seed, controller): any :class:`concurrent.futures.Executor`; ``None`` runs them
+        here, one after the other. The table is the same bit for bit either way.
+
+    Returns
+    -------
+    OodResult
+        ``(n_conditions, n_seeds, n_controllers)`` ISE samples.
     """
     base = base or RandomForceRamps(duration=5.0)
     if not seeds:
         raise ConfigurationError("ood_study: give at least one ramp seed")
-    runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
+    engine = _Engine(rig, default_settings(settings, gains, rig), gains, speed_filter)
     conds = [OodCondition(f"{s * 1e3:g} mm/s", s, training_forces, abs(s - training_speed) < 1e-12) for s in speeds]
     conds += [OodCondition(label, training_speed, fr, False) for label, fr in force_ranges]
     names = tuple(feedforwards)
-    table = np.zeros((len(conds), len(seeds), len(names)))
-    for i, c in enumerate(conds):
-        for k, sd in enumerate(seeds):
-            exp = dataclasses.replace(base, speed=c.speed, force_range=c.force_range, seed=sd)
-            prof = exp.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
-            for j, (name, ff) in enumerate(feedforwards.items()):
-                table[i, k, j] = runner.run(name, ff, prof, noise_seed).ise
+    jobs = [
+        (name, ff, dataclasses.replace(base, speed=c.speed, force_range=c.force_range, seed=sd), noise_seed)
+        for c in conds
+        for sd in seeds
+        for name, ff in feedforwards.items()
+    ]
+    values = _gather(executor, engine, _run_ise, _ise_task, jobs)
+    table = np.array(values, dtype=float).reshape(len(conds), len(seeds), len(names))
     training = (
         f"recurrent models: {training_speed * 1e3:g} mm/s, forces {training_forces[0]:g}.."
         f"{training_forces[1]:g} N; benchmark NN: its full speed x force grid"
@@ -439,49 +656,85 @@ def monte_carlo(
     gains: PIGains = FORCE_PI_GAINS,
     settings: SimulationSettings | None = None,
     noise_seed: int | None = 5,
-    parallelization: str = "thread",
+    parallelization: MapParallelization = MapParallelization.THREAD,
     workers: int = 2,
     speed_filter: float = DEFAULT_SPEED_FILTER,
+    executor: concurrent.futures.Executor | None = None,
+    members_per_task: int | None = None,
 ) -> MonteCarloResult:
     """ISE of every controller on ``n`` randomly perturbed rigs (the controllers stay nominal).
 
     All members of one controller are evaluated in one call of the closed-loop Function mapped over
-    the parameter vector ``p`` (``closed_loop.map(n, parallelization, workers)``, the other inputs
-    broadcast). Member ``i`` sees the same plant for every controller (common random numbers) and
-    the same sensor-noise realisation.
+    the parameter vector ``p`` (``closed_loop.map(n, parallelization.value, workers)``, the other
+    inputs broadcast). Member ``i`` sees the same plant for every controller (common random numbers)
+    and the same sensor-noise realisation.
+
+    Parameters
+    ----------
+    feedforwards
+        ``controller name -> feedforward spec`` (``None``: the PI alone).
+    rig
+        The nominal virtual rig; member ``i`` multiplies its parameters by the ``i``-th factors.
+    n
+        Number of perturbed plants.
+    experiment
+        The :class:`RandomForceRamps` run on every plant (default: the paper's 3.2.2).
+    perturbation
+        The distribution of the factors (default: :class:`Perturbation`).
+    seed
+        Seed of the factors.
+    gains, settings, speed_filter
+        As in :func:`run_experiment`.
+    noise_seed
+        The sensor-noise seed, the same realisation for every member.
+    parallelization, workers
+        How CasADi's ``map`` evaluates the members of one call (:class:`MapParallelization`) and
+        with how many threads.
+    executor
+        Where the calls go: per controller one task for the nominal plant and one per chunk of
+        ``members_per_task`` members; any :class:`concurrent.futures.Executor`, ``None`` runs them
+        here, one after the other. The table is the same bit for bit either way.
+    members_per_task
+        Members per mapped call (default: all ``n`` in one call per controller); smaller chunks
+        spread one controller over several workers of ``executor``.
+
+    Returns
+    -------
+    MonteCarloResult
+        ``(n, n_controllers)`` ISE, the factors and the nominal ISE.
     """
     experiment = experiment or RandomForceRamps()
     perturbation = perturbation or Perturbation()
     if n < 1:
         raise ConfigurationError(f"n must be >= 1, got {n}")
-    runner = Runner(rig, default_settings(settings, gains, rig), gains, speed_filter)
-    prof = experiment.profile(rig.params.stroke, fs=runner.fs, period=runner.period)
+    if not isinstance(parallelization, MapParallelization):
+        raise ConfigurationError(
+            f"parallelization={parallelization!r}: give a MapParallelization "
+            f"({', '.join(f'MapParallelization.{m.name}' for m in MapParallelization)})"
+        )
+    if workers < 1:
+        raise ConfigurationError(f"workers must be >= 1, got {workers}")
+    chunk = n if members_per_task is None else members_per_task
+    if chunk < 1:
+        raise ConfigurationError(f"members_per_task must be >= 1 (or None: all {n} in one call), got {chunk}")
+    engine = _Engine(rig, default_settings(settings, gains, rig), gains, speed_filter)
     factors = perturbation.factors(n, seed=seed)
     p0 = rig.p()
     P = np.tile(p0[:, None], (1, n))
     for k, f in factors.items():
         P[MODEL_PARAMETERS.index(k)] *= f
     names = tuple(feedforwards)
+    starts = range(0, n, chunk)
+    jobs = []
+    for ff in feedforwards.values():
+        jobs.append((ff, experiment, noise_seed, None, parallelization, workers))
+        jobs += [(ff, experiment, noise_seed, P[:, s : s + chunk], parallelization, workers) for s in starts]
+    values = iter(_gather(executor, engine, _mc_ise, _mc_task, jobs))
     table = np.full((n, len(names)), np.nan)
     nominal = {}
-    iF = runner.cfg.output_index("F")
-    a, b = prof.window
-    F_ref = prof.F_ref_samples()
-    for j, (name, ff) in enumerate(feedforwards.items()):
-        _, loop = runner.controller(ff)
-        R, W = runner.arrays(prof)
-        x0, c0 = runner.start(ff, prof)
-        z0 = loop.z0(x0, c0, p0)
-        N = loop.noise(prof.n, noise_seed)
-        fn = loop.horizon(prof.n_periods)
-        Yt0 = np.array(fn(z0, R, W, p0, N)[1])
-        nominal[name] = ise(F_ref[a:b], Yt0[iF, a:b], dt=1.0 / prof.fs)
-        mapped = fn.map(n, parallelization, workers)
-        Yt = np.array(mapped(z0, R, W, P, N)[1])  # ny x (n * samples), true outputs
-        for i in range(n):
-            F_true = Yt[iF, i * prof.n : (i + 1) * prof.n]
-            if np.all(np.isfinite(F_true)):
-                table[i, j] = ise(F_ref[a:b], F_true[a:b], dt=1.0 / prof.fs)
+    for j, name in enumerate(names):
+        nominal[name] = float(next(values)[0])
+        table[:, j] = np.concatenate([next(values) for _ in starts])
     return MonteCarloResult(names, table, factors, nominal, perturbation, experiment.describe())
 
 
