@@ -3,21 +3,28 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import enum
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ._options import add_rig_options
 
 if TYPE_CHECKING:  # the stage is imported lazily, when the command runs
+    from concurrent.futures import Executor
+
     from ..closed_loop import ConstantForceSpeedSteps, ExperimentResult, RandomForceRamps
     from ..feedforward import FeedforwardSpec
     from ..plant import ParameterSet
 
 __all__ = ["register"]
+
+#: Seconds ``--scheduler`` waits for the Dask scheduler to answer.
+SCHEDULER_TIMEOUT = 5.0
 
 
 class _FF(enum.Enum):
@@ -123,6 +130,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(median, 5 %%, 95 %%, max); default 0: the one run only",
     )
     p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the runs of --draws on the Dask cluster of this scheduler (e.g. tcp://127.0.0.1:8786; its "
+        "workers need pgnn-casadi installed), one task per draw and controller; the numbers equal those of the "
+        'serial run. Needs the optional extra: pip install "pgnn-casadi[dask]"',
+    )
+    p.add_argument(
         "--jit", action="store_true", help="compile the closed loop with the C compiler (faster for long runs)"
     )
     p.add_argument(
@@ -170,6 +185,11 @@ def _run(args: argparse.Namespace) -> int:
     from ..plant import load_parameters
     from ..plots.closed_loop import plot_experiment
 
+    if args.scheduler is not None and (args.experiment == "mill-cycle" or not args.draws):
+        raise ConfigurationError(
+            "--scheduler runs the draws of --draws N on a Dask cluster; give --draws N (2 or more) with "
+            "constant-force or force-ramps, or leave --scheduler out"
+        )
     if args.experiment == "mill-cycle":
         from ._mill import run_mill
 
@@ -215,10 +235,14 @@ def _run(args: argparse.Namespace) -> int:
         trained_for.append((mdir, tm.plant))
         ffs[name] = tm.spec
     out = Path(args.out)
-    with OutputDir(
-        out, force=args.force, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])]
-    ) as od:
-        result, draws = _simulate(args, exp, ffs, trained_for, load_parameters(args.params))
+    params = load_parameters(args.params)
+    with (
+        _dask_executor(args.scheduler) as executor,
+        OutputDir(
+            out, force=args.force, inputs=[*args.model, *([args.params] if Path(args.params).is_file() else [])]
+        ) as od,
+    ):
+        result, draws = _simulate(args, exp, ffs, trained_for, params, executor)
         write_experiment(result, od.path)
         plot_experiment(result, od.path, prefix=exp.kind.value)
         if draws is not None:
@@ -243,14 +267,41 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _dask_executor(address: str | None) -> Iterator[Executor | None]:
+    """The executor of a Dask client connected to ``address`` (closed on exit); ``None`` without an address."""
+    if address is None:
+        yield None
+        return
+    from ..errors import ConfigurationError, optional_import
+
+    distributed = optional_import(
+        "distributed", extra="dask", purpose="--scheduler (the draws on a Dask cluster)"
+    )  # dask.distributed is this package
+    try:
+        client = distributed.Client(address, timeout=SCHEDULER_TIMEOUT)
+    except (OSError, ValueError, TimeoutError) as exc:
+        raise ConfigurationError(
+            f"--scheduler {address}: no Dask scheduler answered within {SCHEDULER_TIMEOUT:g} s ({exc}); start one "
+            "(`dask scheduler`, then `dask worker ADDRESS` on each machine) and give its address as "
+            "tcp://HOST:PORT, or leave --scheduler out to run the draws here"
+        ) from None
+    try:
+        yield client.get_executor()
+    finally:
+        client.close()
+
+
 def _simulate(
     args: argparse.Namespace,
     exp: ConstantForceSpeedSteps | RandomForceRamps,
     ffs: dict[str, FeedforwardSpec | None],
     trained_for: list[tuple[str, dict]],
     params: ParameterSet,
+    executor: Executor | None = None,
 ) -> tuple[ExperimentResult, dict | None]:
-    """Check the models against the rig of ``params``, run the experiment, and the draws of ``--draws``."""
+    """Check the models against the rig of ``params``, run the experiment, and the draws of ``--draws``
+    (on ``executor`` when given)."""
     from ..closed_loop import run_experiment
     from ..errors import ConfigurationError
     from ..sim import RigPreset, SimulationSettings, VirtualRig
@@ -297,10 +348,28 @@ def _simulate(
 
     if isinstance(exp, RandomForceRamps):
         seeds = tuple(range(exp.seed, exp.seed + args.draws))
-        st = seed_study(exp, ffs, rig, seeds=seeds, settings=settings, noise_seed=args.noise_seed, speed_filter=tau)
+        st = seed_study(
+            exp,
+            ffs,
+            rig,
+            seeds=seeds,
+            settings=settings,
+            noise_seed=args.noise_seed,
+            speed_filter=tau,
+            executor=executor,
+        )
     else:
         if args.ideal_rig:
             raise ConfigurationError("--draws on constant-force varies the sensor noise: the nominal rig has none")
         seeds = tuple(range(args.noise_seed, args.noise_seed + args.draws))
-        st = seed_study(exp, ffs, rig, seeds=seeds, variation=SeedVariation.NOISE, settings=settings, speed_filter=tau)
+        st = seed_study(
+            exp,
+            ffs,
+            rig,
+            seeds=seeds,
+            variation=SeedVariation.NOISE,
+            settings=settings,
+            speed_filter=tau,
+            executor=executor,
+        )
     return result, st.to_dict()
