@@ -19,6 +19,7 @@ serially in this process.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import enum
 import hashlib
@@ -157,25 +158,30 @@ def _mc_ise(
     P: np.ndarray | None,
     parallelization: MapParallelization,
     workers: int,
+    *,
+    build_lock: contextlib.AbstractContextManager[Any] | None = None,
 ) -> np.ndarray:
     """ISE on the plants of the columns of ``P`` (one mapped call; NaN where a member's force is not
-    finite), or, for ``P=None``, the ISE on the nominal plant (one call, shape ``(1,)``)."""
+    finite), or, for ``P=None``, the ISE on the nominal plant (one call, shape ``(1,)``); the graphs
+    are built under ``build_lock``."""
     prof = _profile(runner, experiment)
-    _, loop = runner.controller(ff)
+    with build_lock or contextlib.nullcontext():
+        _, loop = runner.controller(ff)
+        fn = loop.horizon(prof.n_periods)
+        mapped = None if P is None else fn.map(P.shape[1], parallelization.value, workers)
     R, W = runner.arrays(prof)
     x0, c0 = runner.start(ff, prof)
     p0 = runner.rig.p()
     z0 = loop.z0(x0, c0, p0)
     N = loop.noise(prof.n, noise_seed)
-    fn = loop.horizon(prof.n_periods)
     iF = runner.cfg.output_index("F")
     a, b = prof.window
     F_ref = prof.F_ref_samples()
-    if P is None:
+    if mapped is None:
         Yt0 = np.array(fn(z0, R, W, p0, N)[1])
         return np.array([ise(F_ref[a:b], Yt0[iF, a:b], dt=1.0 / prof.fs)])
     m = P.shape[1]
-    Yt = np.array(fn.map(m, parallelization.value, workers)(z0, R, W, P, N)[1])  # ny x (m * samples), true outputs
+    Yt = np.array(mapped(z0, R, W, P, N)[1])  # ny x (m * samples), true outputs
     out = np.full(m, np.nan)
     for i in range(m):
         F_true = Yt[iF, i * prof.n : (i + 1) * prof.n]
@@ -193,12 +199,9 @@ def _mc_task(
     parallelization: MapParallelization,
     workers: int,
 ) -> np.ndarray:
-    """:func:`_mc_ise` as a task of an executor."""
+    """:func:`_mc_ise` as a task of an executor: rebuilds (once per worker thread) what it runs."""
     runner, ff = _worker_runner(engine, ff)
-    with _BUILD_LOCK:
-        _, loop = runner.controller(ff)
-        loop.horizon(_profile(runner, experiment).n_periods)
-    return _mc_ise(runner, ff, experiment, noise_seed, P, parallelization, workers)
+    return _mc_ise(runner, ff, experiment, noise_seed, P, parallelization, workers, build_lock=_BUILD_LOCK)
 
 
 def _gather(
