@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from pgnn_casadi.closed_loop import ForceController, Perturbation, RandomForceRamps
+from pgnn_casadi.closed_loop import ForceController, MapParallelization, Perturbation, RandomForceRamps
 from pgnn_casadi.plant import MODEL_PARAMETERS, paper_parameters
 from pgnn_casadi.sim import FORCE_PI_GAINS, ErrorControl, Integrator, SimulationSettings, VirtualRig
 
@@ -78,7 +78,7 @@ def _case(
     fn = loop.horizon(prof.n_periods)
     fn(z0, R, W, p0, N)
     compile_s = time.perf_counter() - t0
-    maps = {w: fn.map(n, "thread", w) for w in (1, 2)}
+    maps = {w: fn.map(n, MapParallelization.THREAD.value, w) for w in (1, 2)}
     for m in maps.values():
         m(z0, R, W, P, N)  # first call: thread pools, buffers
     times: dict[int, float] = {1: np.inf, 2: np.inf}
