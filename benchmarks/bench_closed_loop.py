@@ -6,14 +6,15 @@ force-controlled on random ramps between 1 and 5 kN by the Fig. 8 controller (PI
 accuracy does not matter for timing); training time is not measured.
 
 * Toolkit: the closed loop as one CasADi Function (:meth:`~pgnn_casadi.sim.RigLoop.horizon`: rig
-  RK4 sub-steps, PI, PGNN recurrence, ``mapaccum`` over the periods), JIT-compiled with the default
-  RK4 step (0.125 ms, 32 sub-steps per period); compile time reported separately, real-time factor
+  steps, PI, PGNN recurrence, ``mapaccum`` over the periods), JIT-compiled with the default settings
+  (error control: one Merson step per sample where its estimate allows, else RK4 sub-steps of
+  0.125 ms); compile time reported separately, real-time factor
   from the best of 3 warm runs. ``realtime_factor`` is the realistic rig's (the default: its I/O
   chain, discrete velocity loop, supply state and 1 kHz sensor rate included);
   ``realtime_factor_ideal`` the ideal preset's (250 Hz, one sample per period, the earlier graph).
-  Variants with coarser RK4 steps on the realistic rig are reported too, and ``by_integrator``
-  holds ``rk4``, ``etdrk4`` and ``rk4_error_control`` (RK4 with the default
-  :class:`~pgnn_casadi.sim.ErrorControl`: one Merson step per sample where its estimate allows).
+  Variants with coarser fixed RK4 steps on the realistic rig are reported too, and
+  ``by_integrator`` holds ``rk4_error_control`` (the default), ``rk4`` and ``etdrk4`` (fixed
+  sub-steps of 0.125 ms only).
 * scipy, on the ideal preset: ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-6 of each state's scale) on
   the same right-hand side, evaluated numerically through the configuration's CasADi ``rhs`` Function
   (buffer call), restarted every control period; the PI is computed in Python and the PGNN in torch
@@ -67,9 +68,9 @@ ACCURACY_S = 10.0
 #: integrators timed side by side (the first is the default, the top-level figures): (label,
 #: integrator, error control)
 INTEGRATORS = (
-    ("rk4", Integrator.RK4, None),
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
+    ("rk4", Integrator.RK4, None),  # fixed sub-steps only
     ("etdrk4", Integrator.ETDRK4, None),
-    ("rk4_error_control", Integrator.RK4, ErrorControl()),
 )
 ACCURACY_CHANNELS = ("v", "pA", "F")
 _STATE_SCALE = {
@@ -345,17 +346,18 @@ def run(quick: bool) -> dict[str, Any]:
     diff = np.abs(tk["F"][:n_sp] - sp["F"])
     print(f"closed loop, PI + PGNN, {duration:g} s at {FS:g} Hz control (PGNN trained in {train_s:.1f} s, not timed)")
     print(
-        f"  toolkit, realistic rig (CasADi JIT, RK4 0.125 ms, 1 kHz sensors, I/O chain): compile "
+        f"  toolkit, realistic rig (CasADi JIT, default settings, 1 kHz sensors, I/O chain): compile "
         f"{real['compile_s']:.2f} s, warm run {real['warm_s'] * 1e3:.1f} ms -> {real['realtime_factor']:.0f}x real time"
     )
     print(
-        f"  toolkit, ideal preset (CasADi JIT, RK4 0.125 ms): compile {tk['compile_s']:.2f} s, warm run "
+        f"  toolkit, ideal preset (CasADi JIT, default settings): compile {tk['compile_s']:.2f} s, warm run "
         f"{tk['warm_s'] * 1e3:.1f} ms -> {tk['realtime_factor']:.0f}x real time"
     )
     for k, v in variants.items():
         if not k.endswith("_N"):
             print(
-                f"  toolkit, {k}: {v:.0f}x real time (max |dF| to the default step {variants[k + '_max_dF_N']:.2f} N)"
+                f"  toolkit, {k}: {v:.0f}x real time (fixed RK4; max |dF| to the default "
+                f"{variants[k + '_max_dF_N']:.2f} N)"
             )
     print(
         f"  scipy solve_ivp RK45 + torch PGNN + Python PI over {scipy_duration:g} s: "

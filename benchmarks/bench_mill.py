@@ -2,8 +2,9 @@
 realistic rig, one CasADi graph over time compiled with the JIT.
 
 Reported: the compile time of the graph, the best of three warm runs (the machine may be shared)
-and the real-time factor (simulated over wall-clock time) at the mill's RK4 step
-(:data:`pgnn_casadi.closed_loop.MILL_MAX_STEP`, 0.25 ms) and at the rig's default 0.125 ms.
+and the real-time factor (simulated over wall-clock time) with the default error control over the
+mill's RK4 step (:data:`pgnn_casadi.closed_loop.MILL_MAX_STEP`, 0.25 ms) and over the rig's default
+0.125 ms.
 
 Goal (reported, not asserted): >= 50x real time.
 """

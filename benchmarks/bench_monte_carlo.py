@@ -34,9 +34,9 @@ __all__ = ["run"]
 DURATION = 6.0
 #: (label, integrator, error control); the first gives the top-level figures
 INTEGRATORS = (
-    ("rk4", Integrator.RK4, None),
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
+    ("rk4", Integrator.RK4, None),  # fixed sub-steps only
     ("etdrk4", Integrator.ETDRK4, None),
-    ("rk4_error_control", Integrator.RK4, ErrorControl()),
 )
 
 

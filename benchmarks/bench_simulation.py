@@ -79,9 +79,9 @@ ACCURACY_S = 2.5
 #: integrators timed side by side (the first is the default, the top-level figures): (label,
 #: integrator, error control)
 INTEGRATORS = (
-    ("rk4", Integrator.RK4, None),
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
+    ("rk4", Integrator.RK4, None),  # fixed sub-steps only
     ("etdrk4", Integrator.ETDRK4, None),
-    ("rk4_error_control", Integrator.RK4, ErrorControl()),
 )
 #: channels whose accuracy is reported
 ACCURACY_CHANNELS = ("v", "pA", "F")
@@ -262,7 +262,7 @@ def run(quick: bool) -> dict[str, Any]:
     scipy_duration = 2.5 if quick else duration  # quick: includes the first push / first ramps
     period = round(FORCE_PI_GAINS.Ts * FS)
     settings = SimulationSettings(fs=FS, jit=True)
-    coarse = dataclasses.replace(settings, max_step=2.5e-4)
+    coarse = dataclasses.replace(settings, max_step=2.5e-4, error_control=None)  # fixed RK4 at 0.25 ms
     orifice = params.replace(valve=ValveCharacteristic.orifice(Q_nom=40 * LPM, dp_nom=35 * BAR))
 
     result: dict[str, Any] = {
