@@ -55,6 +55,7 @@ from pgnn_casadi.sim import (
     SimulationSettings,
     Simulator,
     VirtualRig,
+    evaluate,
     random_ramps,
     stroke_velocity_schedule,
 )
@@ -138,12 +139,12 @@ def _rig_loop(
     N = loop.noise(n_periods * loop.period, 3)
     t0 = time.perf_counter()
     fn = loop.horizon(n_periods)
-    Y = fn(z0, R, W, rig.p(), N)[1]
+    Y = evaluate(fn, z0, R, W, rig.p(), N)[1]
     first = time.perf_counter() - t0
     warm = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        Y = fn(z0, R, W, rig.p(), N)[1]
+        Y = evaluate(fn, z0, R, W, rig.p(), N)[1]  # as RigLoop.run calls it: zero-copy
         warm.append(time.perf_counter() - t0)
     duration = n_periods / FS
     return {
@@ -171,12 +172,12 @@ def _toolkit(
     z0 = np.concatenate([scn["x0"], fc.initial_state(float(scn["F_ref"][0]))])
     t0 = time.perf_counter()
     fn = sim.closed_loop_horizon(ctrl, n)
-    Y = fn(z0, R, W, rig.p(), N)[0]
+    Y = evaluate(fn, z0, R, W, rig.p(), N)[0]
     first = time.perf_counter() - t0
     warm = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        Y = fn(z0, R, W, rig.p(), N)[0]
+        Y = evaluate(fn, z0, R, W, rig.p(), N)[0]  # as Simulator.run_closed_loop calls it
         warm.append(time.perf_counter() - t0)
     duration = n / FS
     Y = np.array(Y)

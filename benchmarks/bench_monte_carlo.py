@@ -27,7 +27,7 @@ import numpy as np
 
 from pgnn_casadi.closed_loop import ForceController, MapParallelization, Perturbation, RandomForceRamps
 from pgnn_casadi.plant import MODEL_PARAMETERS, paper_parameters
-from pgnn_casadi.sim import FORCE_PI_GAINS, ErrorControl, Integrator, SimulationSettings, VirtualRig
+from pgnn_casadi.sim import FORCE_PI_GAINS, ErrorControl, Integrator, SimulationSettings, VirtualRig, evaluate
 
 __all__ = ["run"]
 
@@ -44,7 +44,7 @@ def _time(fn: Any, args: tuple, repeats: int = 3) -> tuple[float, np.ndarray]:
     best, Y = np.inf, None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        Y = fn(*args)[1]
+        Y = evaluate(fn, *args)[1]
         best = min(best, time.perf_counter() - t0)
     return best, np.array(Y)
 

@@ -34,6 +34,7 @@ from pgnn_casadi.sim import (
     Integrator,
     SimulationSettings,
     Simulator,
+    evaluate,
     force_pi_controller,
     state_scale,
 )
@@ -668,3 +669,25 @@ def test_bad_error_control_settings_are_refused() -> None:
         SimulationSettings(error_control=1e-5)  # type: ignore[arg-type]
     with pytest.raises(ConfigurationError, match="no error scale"):
         state_scale("theta")
+
+
+# ------------------------------------------------------------------------------ zero-copy calls
+def test_evaluate_equals_the_plain_call_bit_for_bit(free_sim: Simulator, rng: np.random.Generator) -> None:
+    """``sim.evaluate`` (zero-copy buffer) returns the plain call's numbers, for a horizon and for a
+    mapped horizon whose single-instance inputs it repeats as the map does; a transposed input is
+    not silently reinterpreted (the plain call refuses it)."""
+    cfg = free_sim.config
+    n = 40
+    H = free_sim.horizon(n)
+    W = np.vstack([rng.uniform(-30, 30, n), rng.uniform(-500, 500, n)])
+    x0, p = cfg.state(x=0.02, pA=20e5, pB=15e5), cfg.p_nominal()
+    plain = [np.array(o) for o in H(x0, W, p)]
+    fast = evaluate(H, x0, W, p)
+    assert len(fast) == len(plain) and all(np.array_equal(a, b) for a, b in zip(plain, fast, strict=True))
+    P = np.tile(p[:, None], (1, 3)) * rng.uniform(0.9, 1.1, (p.size, 3))
+    M = H.map(3)
+    plain = [np.array(o) for o in M(x0, W, P)]
+    fast = evaluate(M, x0, W, P)
+    assert all(np.array_equal(a, b) for a, b in zip(plain, fast, strict=True))
+    with pytest.raises(RuntimeError):
+        evaluate(H, x0, W.T, p)

@@ -49,7 +49,7 @@ from ..errors import ConfigurationError
 from ..feedforward import FeedforwardSpec
 from ..files import atomic_write_text
 from ..plant import MillEntrance, MillParameters
-from ..sim import Controller, Instrumentation, InstrumentChain, SimulationSettings, Simulator, VirtualRig
+from ..sim import Controller, Instrumentation, InstrumentChain, SimulationSettings, Simulator, VirtualRig, evaluate
 from ._sequencer import MILL_LOG_NAMES, MillCycle, MillLoops, MillSequencer, Phase
 
 __all__ = [
@@ -448,7 +448,7 @@ def _run(
     W = np.zeros((loop.config.nw, n))
     N = loop.noise(n, noise_seed)
     t0 = time.perf_counter()
-    out = fn(z0, R, W, loop.rig.p(), N)
+    out = evaluate(fn, z0, R, W, loop.rig.p(), N)
     wall = time.perf_counter() - t0
     if loop.chain is not None:
         _, Yt, L, U, _ = (np.array(v) for v in out)

@@ -34,7 +34,7 @@ import numpy as np
 from ..errors import ConfigurationError
 from ..feedforward import FeedforwardSpec
 from ..plant import MODEL_PARAMETERS
-from ..sim import FORCE_PI_GAINS, PIGains, SimulationSettings, VirtualRig
+from ..sim import FORCE_PI_GAINS, PIGains, SimulationSettings, VirtualRig, evaluate
 from ._controller import DEFAULT_SPEED_FILTER
 from ._experiments import ISE_UNIT, Experiment, ExperimentProfile, RandomForceRamps, Runner, default_settings, ise
 
@@ -178,10 +178,10 @@ def _mc_ise(
     a, b = prof.window
     F_ref = prof.F_ref_samples()
     if mapped is None:
-        Yt0 = np.array(fn(z0, R, W, p0, N)[1])
+        Yt0 = evaluate(fn, z0, R, W, p0, N)[1]
         return np.array([ise(F_ref[a:b], Yt0[iF, a:b], dt=1.0 / prof.fs)])
     m = P.shape[1]
-    Yt = np.array(mapped(z0, R, W, P, N)[1])  # ny x (m * samples), true outputs
+    Yt = evaluate(mapped, z0, R, W, P, N)[1]  # ny x (m * samples), true outputs
     out = np.full(m, np.nan)
     for i in range(m):
         F_true = Yt[iF, i * prof.n : (i + 1) * prof.n]

@@ -70,7 +70,7 @@ from ..plant import (
 from ._instruments import Instrumentation, InstrumentChain, SensorNoise, TraceClock
 from ._logs import Trajectory
 from ._pi import DiscreteVelocityLoop, with_velocity_loop
-from ._simulator import Controller, SimulationSettings, Simulator
+from ._simulator import Controller, SimulationSettings, Simulator, evaluate
 
 __all__ = ["DEFAULT_SPOOL", "LoopRun", "RigLoop", "RigPreset", "VirtualRig"]
 
@@ -426,8 +426,8 @@ class RigLoop:
         p = self.rig.p() if p is None else p
         n_periods = R.shape[1]
         N = self.noise(n_periods * self.period, noise_seed) if N is None else N
-        Y, Yt, L, U, _ = self.horizon(n_periods)(self.z0(x0, c0, p), R, W, p, N)
-        return LoopRun(np.array(Y), np.array(Yt), np.array(L), np.array(U))
+        Y, Yt, L, U, _ = evaluate(self.horizon(n_periods), self.z0(x0, c0, p), R, W, p, N)
+        return LoopRun(Y, Yt, L, U)
 
     def trajectory_channels(self, run: LoopRun) -> dict[str, np.ndarray]:
         """The reported channels by SI name, the commands as the PLC computed them (held per period)."""

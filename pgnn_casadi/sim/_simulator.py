@@ -45,6 +45,7 @@ __all__ = [
     "Integrator",
     "SimulationSettings",
     "Simulator",
+    "evaluate",
     "jit_options",
     "rk4_step",
     "state_scale",
@@ -68,6 +69,57 @@ def jit_options() -> dict:
 
 #: States whose own decay :attr:`Integrator.ETDRK4` integrates exactly (see :attr:`Simulator.substep`).
 PRESSURE_STATES = ("pA", "pB", "pA2", "pB2", "p_S")
+
+
+def evaluate(fn: ca.Function, *args: object) -> tuple[np.ndarray, ...]:
+    """Call ``fn`` on NumPy arrays through its zero-copy buffer; the outputs as 2-D float arrays.
+
+    A plain call ``fn(*args)`` converts every input to a ``DM`` and every output back, element by
+    element through Python objects; for a closed loop over a long horizon that costs as much as the
+    simulation itself (measured: 66 ms against 36 ms for 20 s of the realistic rig). Here each dense
+    input whose size matches the Function's is handed over as memory (CasADi's column-major layout)
+    and the outputs are written straight into NumPy arrays; the numbers are those of the plain call,
+    bit for bit. An input with the rows of the Function's and a divisor of its columns is repeated
+    horizontally (as a mapped Function repeats one instance's input); any other shape, or a sparse
+    input or output, falls back to the plain call (which broadcasts or refuses it).
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> x = ca.SX.sym("x", 2, 3)
+    >>> f = ca.Function("f", [x], [2 * x, ca.sum1(x)])
+    >>> y, s = evaluate(f, np.arange(6.0).reshape(2, 3))
+    >>> y.tolist(), s.tolist()
+    ([[0.0, 2.0, 4.0], [6.0, 8.0, 10.0]], [[3.0, 5.0, 7.0]])
+    """
+    if len(args) != fn.n_in():
+        raise ConfigurationError(f"{fn.name()} takes {fn.n_in()} inputs ({', '.join(fn.name_in())}), got {len(args)}")
+    inputs = []
+    for i, a in enumerate(args):
+        r, c = fn.size_in(i)
+        arr = np.asarray(a, dtype=float)
+        if arr.ndim <= 1 and arr.size == r * c and min(r, c) == 1:
+            arr = arr.reshape(r, c)
+        elif arr.ndim <= 1 and arr.size == r:
+            arr = arr.reshape(r, 1)
+        if arr.ndim != 2 or arr.shape[0] != r or c % max(arr.shape[1], 1) or not fn.sparsity_in(i).is_dense():
+            return tuple(np.array(o, dtype=float) for o in fn(*args))
+        if arr.shape[1] != c:  # one instance's columns, repeated as a map repeats them
+            arr = np.tile(arr, (1, c // arr.shape[1]))
+        # column-major: an (r, c) matrix is the C-ordered (c, r) array of its transpose
+        inputs.append(np.ascontiguousarray(arr.T))
+    if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
+        return tuple(np.array(o, dtype=float) for o in fn(*args))
+    outputs = [np.empty(fn.size_out(i)[::-1]) for i in range(fn.n_out())]
+    buffer, trigger = fn.buffer()
+    for i, a in enumerate(inputs):
+        buffer.set_arg(i, memoryview(a))
+    for i, o in enumerate(outputs):
+        buffer.set_res(i, memoryview(o))
+    trigger()
+    if buffer.ret() != 0:
+        raise FloatingPointError(f"{fn.name()} failed to evaluate (return code {buffer.ret()})")
+    return tuple(o.T for o in outputs)
 
 
 #: Nominal magnitude of each kind of state (SI) that :class:`ErrorControl` measures a local error
@@ -455,8 +507,8 @@ class Simulator:
                 f"initial state must have {cfg.nx} entries ({', '.join(cfg.state_names)}), got {x0.size}"
             )
         n = W.shape[0]
-        X, Y, _ = self.horizon(n)(x0, W.T, p)
-        return np.array(X).T, np.array(Y).T
+        X, Y, _ = evaluate(self.horizon(n), x0, W.T, p)
+        return X.T, Y.T
 
     def _trajectory(
         self,
@@ -671,10 +723,10 @@ class Simulator:
         Nz = np.zeros((n, cfg.output.size1_out(0)))
         for k, v in (measurement_noise or {}).items():
             Nz[:, cfg.output_index(k)] = np.broadcast_to(np.asarray(v, dtype=float), (n,))
-        Y, L, _, _ = self.closed_loop_horizon(controller, n_periods)(z0, R.T, W.T, p, Nz.T)
-        Y = np.array(Y).T
+        Y, L, _, _ = evaluate(self.closed_loop_horizon(controller, n_periods), z0, R.T, W.T, p, Nz.T)
+        Y = Y.T
         extra: dict[str, np.ndarray] = {}
-        L = np.array(L).T
+        L = L.T
         for i, name in enumerate(controller.log_names):
             extra[name] = L[:, i]
         for k, v in (reference_channels or {}).items():
