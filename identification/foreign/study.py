@@ -123,15 +123,22 @@ def summary(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--cases", type=int, default=40, help="cases per kind (seeds 1..N)")
+    ap.add_argument("--cases", type=int, default=40, help="cases per kind (seeds FIRST..N)")
     ap.add_argument("--kind", action="append", choices=["steps", "stop_and_go"], help="default: both")
     ap.add_argument("--no-initial", action="store_true", help="write the jobs without [initial]")
     ap.add_argument("--json", type=Path, help="write every case's result here")
+    ap.add_argument("--first", type=int, default=1, help="first seed (to split the seeds over processes)")
+    ap.add_argument(
+        "--summary", type=Path, nargs="+", metavar="JSON", help="only print the summary of these --json files"
+    )
     args = ap.parse_args(argv)
+    if args.summary:
+        print(summary([r for f in args.summary for r in json.loads(f.read_text(encoding="utf-8"))]))
+        return 0
     kinds = args.kind or ["steps", "stop_and_go"]
     rows = []
     for kind in kinds:
-        for seed in range(1, args.cases + 1):
+        for seed in range(args.first, args.cases + 1):
             r = run_case(kind, seed, with_initial=not args.no_initial)
             rows.append(r)
             print(

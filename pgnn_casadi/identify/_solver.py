@@ -19,6 +19,22 @@ still predicted mean the point sits on a kink (e.g. a friction parameter started
 stop is reported as *not* converged. Otherwise it stops at ``max_iter`` iterations (not
 converged).
 
+The statistical stall test (with ``n_residuals`` given, parameters probed, no constraints): at a
+kink the Gauss-Newton step keeps predicting a large decrease that no step achieves; the damped
+steps that are accepted shrink towards the kink and each still lowers the cost by more than the
+relative tolerance, so the two rules above never fire and the fit ran into ``max_iter``. Each
+accepted step is therefore measured in standard errors: its length in the metric ``H / s^2``
+(``s^2`` the variance factor ``2 cost / (N - n)``, at least 1), which bounds ``|step_j| / se_j``
+of every unknown, and the cost decrease in units of ``s^2``. When two accepted steps in a row
+move the unknowns by less than ``NEGLIGIBLE_STEP`` (0.1) standard error and lower the cost by
+less than ``NEGLIGIBLE_STEP**2 / 2`` of ``s^2`` (what such a move changes a quadratic cost by),
+while the undamped Gauss-Newton step still promises more than that, the parameters are probed by
++-0.1 standard error each: a lower point found continues the iteration from there (the point was
+not a minimum, only the Jacobian's direction was useless); none found is a minimum at the kink
+within the probes' resolution (converged). 0.1 standard error is that resolution and shifts a 95 %
+interval by 5 % of its half-width; far from an optimum the steps move many standard errors or
+gain many ``s^2``, so the test does not fire there.
+
 Examples
 --------
 A straight-line fit ``y = a t + b`` is solved in one Gauss-Newton step:
@@ -48,6 +64,12 @@ __all__ = ["Iteration", "Point", "SolverOutcome", "solve"]
 #: Largest relative decrease the undamped Gauss-Newton step may still predict when the solver
 #: stops on stalled steps (a kink of the model); above it the stop is reported as not converged.
 _STALL_PREDICTION = 1e-3
+
+#: Size, in standard errors, below which an accepted step is negligible (the statistical stall
+#: test, see the module docstring): the resolution of the kink probes (+-0.1 standard error), a
+#: move that shifts a 95 % interval by 5 % of its half-width. The cost change of such a move in a
+#: quadratic bowl is ``NEGLIGIBLE_STEP**2 / 2`` of the variance factor.
+NEGLIGIBLE_STEP = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,6 +186,7 @@ def solve(
     message = f"iteration limit ({max_iter}) reached before convergence"
     it = 0
     stalls = 0
+    creeps = 0
     span = np.maximum(upper - lower, 0.0)
     eps_b = 1e-12 * np.where(np.isfinite(span), span, 1.0)
 
@@ -307,6 +330,32 @@ def solve(
                     f"converged: accepted steps change the cost by less than the tolerance "
                     f"(Gauss-Newton still predicts a relative decrease of "
                     f"{pred_gn / max(old_merit, 1e-300):.1e}: the cost is not smooth here)"
+                )
+                break
+        if accepted and n_residuals > z.size and probe > 0 and not pt.c.size:
+            # the statistical stall test: the step measured in standard errors of the unknowns
+            # (Mahalanobis length in the metric H / s^2, which bounds |step_j| / se_j for every j)
+            # and the cost gain in units of the variance factor s^2
+            s2 = max(1.0, 2.0 * old_merit / (n_residuals - z.size))
+            moved = float(step @ H @ step) / s2
+            gained = (old_merit - merit(pt)) / s2
+            promised = pred_gn / s2  # what the undamped Gauss-Newton step predicts, in s^2
+            small = 0.5 * NEGLIGIBLE_STEP**2
+            creeps = creeps + 1 if moved <= NEGLIGIBLE_STEP**2 and gained <= small < promised else 0
+            if creeps >= 2:
+                creeps = 0
+                found = kink_probe()
+                if found is not None:
+                    z, pt = found
+                    lam, nu = 1e-3, 2.0
+                    continue
+                converged = True
+                message = (
+                    f"converged: two accepted steps in a row moved the unknowns by less than "
+                    f"{NEGLIGIBLE_STEP:g} standard error (cost change below {0.5 * NEGLIGIBLE_STEP**2:g} "
+                    f"of the variance factor) and no parameter moved by +-0.1 standard error lowers the "
+                    f"cost, although Gauss-Newton predicts a relative decrease of "
+                    f"{pred_gn / max(pt.cost, 1e-300):.1e} (a kink of the model: stick band, valve)"
                 )
                 break
         if lam > 1e20:

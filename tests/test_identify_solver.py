@@ -1,0 +1,71 @@
+"""The solver's stopping rules (identification guide, "Convergence"): at a kink of the cost the
+damped steps shrink towards it without end, so the solver stops on steps that are negligible in
+standard errors, after probing the parameters; never on a fit that is still far from its optimum."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pgnn_casadi.identify._solver import NEGLIGIBLE_STEP, Point, solve
+
+N_NOISE = 2000  # residuals of unit noise: the variance factor is about 1
+NOISE = np.random.default_rng(7).standard_normal(N_NOISE)
+A, K, B = 20.0, 3.0, 5.0
+
+
+def _kinked(z: np.ndarray, jacobian: bool) -> Point:
+    """V-shaped cost in z0 at 1 (residual a (z0 - 2) left of it, -a (2 z0 - 1) right of it: each side's
+    Gauss-Newton step crosses the kink), a smooth residual b (z1 - 5), and unit noise."""
+    z0, z1 = float(z[0]), float(z[1])
+    if z0 < 1.0:
+        rk, dk = A * (z0 - 2.0), A
+    else:
+        rk, dk = A * (z0 - 2.0) - K * A * (z0 - 1.0), A * (1.0 - K)
+    r = np.concatenate([NOISE, [rk, B * (z1 - 5.0)]])
+    if not jacobian:
+        return Point(0.5 * float(r @ r), np.zeros(0))
+    J = np.zeros((r.size, 2))
+    J[-2, 0], J[-1, 1] = dk, B
+    return Point(0.5 * float(r @ r), np.zeros(0), J.T @ r, J.T @ J)
+
+
+def _solve(z0, **kw):
+    kw.setdefault("max_iter", 50)
+    inf = np.full(2, np.inf)
+    return solve(_kinked, np.asarray(z0, float), -inf, inf, probe=2, n_residuals=N_NOISE + 2, **kw)
+
+
+def test_a_kink_minimum_is_converged_there_not_at_the_iteration_limit():
+    """Started 20 standard errors off, the damped steps shrink towards the kink without end (the
+    rules on the cost change and the Gauss-Newton prediction ran into max_iter); the fit ends at
+    the kink, within the probes' 0.1 standard error, with the smooth parameter at its optimum. (The
+    old rules got there only after the damping had grown to 1e20: 86 iterations.)"""
+    out = _solve([0.0, 5.0])
+    se = np.sqrt(1.0 / np.array([A**2, B**2]))  # variance factor ~1
+    assert out.converged, out.message
+    assert "standard error" in out.message and "kink" in out.message
+    assert 1 < out.iterations < 50
+    assert abs(out.z[0] - 1.0) < NEGLIGIBLE_STEP * se[0]
+    assert abs(out.z[1] - 5.0) < 1e-3 * se[1]
+
+
+def test_a_start_far_from_the_optimum_does_not_stop_early():
+    """Far off (z1 100 standard errors away) every step moves many standard errors: no stop at
+    iteration 1 or 2, and the end is the same optimum as from close by."""
+    out = _solve([0.9, -15.0])
+    assert out.iterations > 2
+    assert out.converged, out.message
+    assert abs(out.z[1] - 5.0) < 1e-3 / B
+    assert abs(out.z[0] - 1.0) < NEGLIGIBLE_STEP / A
+
+
+def test_no_stop_while_the_steps_still_gain_more_than_noise():
+    """From (0, 0) the kink in z0 holds the damped steps short, and z1 creeps towards its optimum
+    with steps that each lower the cost by far more than the variance factor: that is progress,
+    never a negligible step. Whatever the outcome, converged only at the optimum."""
+    out = _solve([0.0, 0.0])
+    assert out.iterations > 2
+    if out.converged:
+        assert abs(out.z[1] - 5.0) < NEGLIGIBLE_STEP / B, out.message
+    else:
+        assert "iteration limit" in out.message
