@@ -187,6 +187,7 @@ def solve(
     it = 0
     stalls = 0
     creeps = 0
+    trusted = False  # the last step was accepted with a good Gauss-Newton prediction
     span = np.maximum(upper - lower, 0.0)
     eps_b = 1e-12 * np.where(np.isfinite(span), span, 1.0)
 
@@ -283,20 +284,25 @@ def solve(
         step = z_new - z
         lin_c = pt.c + (pt.C @ step if pt.C is not None else 0.0)
         pred = -(g @ step + 0.5 * step @ H @ step) + mu * (float(np.abs(pt.c).sum()) - float(np.abs(lin_c).sum()))
-        # the trial point's cost first (a plain simulation); its Jacobian only if it is accepted
+        # the trial point's cost first (a plain simulation), its Jacobian only if it is accepted;
+        # after a step the Gauss-Newton model predicted well (rho > 0.75) the next trial is likely
+        # accepted too, so it is evaluated with the Jacobian at once (saves the plain simulation;
+        # the outcome is the same: a trial whose sensitivities overflow is rejected either way)
+        with_jacobian = trusted
         try:
-            new = evaluate(z_new, False)
+            new = evaluate(z_new, with_jacobian)
             ok = math.isfinite(new.cost)
         except FloatingPointError:
             ok = False
         old_merit = merit(pt)
         rho = (old_merit - merit(new)) / pred if ok and pred > 0 else -1.0
         accepted = rho > 1e-4
-        if accepted:
+        if accepted and not with_jacobian:
             try:
                 new = evaluate(z_new, True)
             except FloatingPointError:
                 accepted = False  # the sensitivities overflow here: treat as a rejected step
+        trusted = accepted and rho > 0.75
         if accepted:
             z, pt = z_new, new
             lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
