@@ -56,7 +56,9 @@ def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
     problem = Problem(job, jit=False, max_step=job.options.max_step)  # layout, data, scaling only
     sims = []
     for d in problem.data:
-        sim = Simulator(d.config, SimulationSettings(fs=float(d.experiment.fs), max_step=job.options.max_step))
+        # the fitted model's own fixed sub-steps (the identification does not use the error control)
+        settings = SimulationSettings(fs=float(d.experiment.fs), max_step=job.options.max_step, error_control=None)
+        sim = Simulator(d.config, settings)
         sims.append(sim.horizon(d.Y.shape[1]))
 
     def residual(z: np.ndarray) -> np.ndarray:
