@@ -5,7 +5,17 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["BufferedFunction"]
+from pgnn_casadi.sim import ErrorControl, Integrator
+
+__all__ = ["INTEGRATORS", "BufferedFunction"]
+
+#: Integrators timed side by side by the simulation benchmarks: ``(label, integrator, error
+#: control)``; the first is the default SimulationSettings and gives the top-level figures.
+INTEGRATORS = (
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
+    ("rk4", Integrator.RK4, None),  # fixed sub-steps only
+    ("etdrk4", Integrator.ETDRK4, None),
+)
 
 
 class BufferedFunction:

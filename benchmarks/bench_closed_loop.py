@@ -41,7 +41,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from _common import BufferedFunction
+from _common import INTEGRATORS, BufferedFunction
 from scipy.integrate import solve_ivp
 
 from pgnn_casadi.closed_loop import ForceController
@@ -57,6 +57,7 @@ from pgnn_casadi.sim import (
     VirtualRig,
     evaluate,
     random_ramps,
+    state_scale,
     stroke_velocity_schedule,
 )
 
@@ -66,27 +67,7 @@ FS = 250.0  #: logging rate = control rate (Hz)
 SCIPY_RTOL = 1e-6
 #: simulated seconds of the Radau reference (rtol 1e-9) the accuracy is measured over (2 s with --quick)
 ACCURACY_S = 10.0
-#: integrators timed side by side (the first is the default, the top-level figures): (label,
-#: integrator, error control)
-INTEGRATORS = (
-    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
-    ("rk4", Integrator.RK4, None),  # fixed sub-steps only
-    ("etdrk4", Integrator.ETDRK4, None),
-)
 ACCURACY_CHANNELS = ("v", "pA", "F")
-_STATE_SCALE = {
-    "x": 0.1,
-    "v": 0.1,
-    "pA": 1e6,
-    "pB": 1e6,
-    "pA2": 1e6,
-    "pB2": 1e6,
-    "I_v": 1e-3,
-    "u_spool": 10.0,
-    "du_spool": 1e4,
-    "u_spool2": 10.0,
-    "du_spool2": 1e4,
-}
 
 
 def _train(rig: VirtualRig, quick: bool) -> Any:
@@ -201,7 +182,7 @@ def _radau(rig: VirtualRig, fc: ForceController, scn: dict[str, Any], n: int) ->
     f = cfg.rhs(x_s, w_s, p)
     rhs = BufferedFunction(ca.Function("rhs_p", [x_s, w_s], [f], ["x", "w"], ["xdot"]))
     jac = ca.Function("jac_p", [x_s, w_s], [ca.densify(ca.jacobian(f, x_s))], ["x", "w"], ["J"])
-    atol = np.array([1e-9 * _STATE_SCALE[s] for s in cfg.state_names])
+    atol = np.array([1e-9 * state_scale(s) for s in cfg.state_names])
     y_idx = [cfg.output_index(k) for k in ctrl.measured]
     u_idx = [cfg.input_index(k) for k in ctrl.commands]
     noise = np.zeros((n, cfg.output.size1_out(0)))
@@ -259,7 +240,7 @@ def _scipy(rig: VirtualRig, fc: ForceController, model: Any, scn: dict[str, Any]
     rhs = BufferedFunction(ca.Function("rhs_p", [x_s, w_s], [cfg.rhs(x_s, w_s, p)], ["x", "w"], ["xdot"]))
     out = BufferedFunction(ca.Function("y_p", [x_s, w_s], [cfg.output(x_s, w_s, p)], ["x", "w"], ["y"]))
     torch_ff = TorchFeedforward(model)
-    atol = np.array([1e-6 * _STATE_SCALE[s] for s in cfg.state_names])
+    atol = np.array([1e-6 * state_scale(s) for s in cfg.state_names])
     g = fc.gains
     iF, iv = cfg.output_index("F"), cfg.output_index("v")
     noise = np.zeros((n, cfg.output.size1_out(0)))

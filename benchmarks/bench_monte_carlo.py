@@ -24,6 +24,7 @@ import time
 from typing import Any
 
 import numpy as np
+from _common import INTEGRATORS
 
 from pgnn_casadi.closed_loop import ForceController, MapParallelization, Perturbation, RandomForceRamps
 from pgnn_casadi.plant import MODEL_PARAMETERS, paper_parameters
@@ -32,12 +33,6 @@ from pgnn_casadi.sim import FORCE_PI_GAINS, ErrorControl, Integrator, Simulation
 __all__ = ["run"]
 
 DURATION = 6.0
-#: (label, integrator, error control); the first gives the top-level figures
-INTEGRATORS = (
-    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
-    ("rk4", Integrator.RK4, None),  # fixed sub-steps only
-    ("etdrk4", Integrator.ETDRK4, None),
-)
 
 
 def _time(fn: Any, args: tuple, repeats: int = 3) -> tuple[float, np.ndarray]:

@@ -52,18 +52,18 @@ from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
-from _common import BufferedFunction
+from _common import INTEGRATORS, BufferedFunction
 from scipy.integrate import solve_ivp
 
 from pgnn_casadi.plant import BAR, LPM, Configuration, ParameterSet, Process, Rig, ValveCharacteristic, paper_parameters
 from pgnn_casadi.sim import (
     FORCE_PI_GAINS,
     ErrorControl,
-    Integrator,
     SimulationSettings,
     Simulator,
     force_pi_controller,
     random_ramps,
+    state_scale,
     stroke_velocity_schedule,
 )
 
@@ -76,17 +76,8 @@ SCIPY_RTOL = 1e-6
 PLAIN_CALL_S = 2.5
 #: simulated seconds of the Radau reference (rtol 1e-9) the accuracy is measured over
 ACCURACY_S = 2.5
-#: integrators timed side by side (the first is the default, the top-level figures): (label,
-#: integrator, error control)
-INTEGRATORS = (
-    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
-    ("rk4", Integrator.RK4, None),  # fixed sub-steps only
-    ("etdrk4", Integrator.ETDRK4, None),
-)
 #: channels whose accuracy is reported
 ACCURACY_CHANNELS = ("v", "pA", "F")
-#: scale of each state; scipy's atol is 1e-6 of it
-_STATE_SCALE = {"x": 0.1, "v": 0.1, "pA": 1e6, "pB": 1e6, "pA2": 1e6, "pB2": 1e6, "F_lag": 1e3, "I_v": 1e-3}
 
 
 class Scenario(NamedTuple):
@@ -191,7 +182,7 @@ def _scipy(
     else:
         rhs = BufferedFunction(rhs_fn)
         force = BufferedFunction(force_fn)
-    atol = np.array([1e-6 * _STATE_SCALE[s] for s in cfg.state_names])
+    atol = np.array([1e-6 * state_scale(s) for s in cfg.state_names])
     g = FORCE_PI_GAINS
     n = n_periods * period
     W = np.zeros((n, cfg.nw))
