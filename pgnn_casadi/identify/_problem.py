@@ -46,7 +46,7 @@ from ..plant import (
     ValveCharacteristic,
     unpack,
 )
-from ..sim import SimulationSettings, Simulator, channel_for
+from ..sim import SimulationSettings, Simulator, channel_for, evaluate
 from ._jit import compiled
 from ._job import (
     FITTABLE,
@@ -896,17 +896,19 @@ class Problem:
         for n in _pieces(W.shape[1]):
             sim_f, sen_f = _horizons(plain, sens, n)
             Wk = W[:, k0 : k0 + n]
+            # through the Functions' buffers: a plain call converts every element of the inputs and
+            # outputs through Python objects (same numbers, bit for bit)
             if S is None:
-                Y, x = sim_f(x, Wk, p)
-                Ys.append(np.array(Y))
+                Y, x = evaluate(sim_f, x, Wk, p)
+                Ys.append(Y)
             else:
-                Y, dY, x, S = sen_f(x, S, Wk, p, D)
-                chunks.append((k0, np.array(Y), np.array(dY)))
-            x = np.array(x).ravel()
+                Y, dY, x, S = evaluate(sen_f, x, S, Wk, p, D)
+                chunks.append((k0, Y, dY))
+            x = x.ravel()
             k0 += n
         if S is None:
             return (np.hstack(Ys) if Ys else np.zeros((plain.size1_out(1), 0))), x
-        return x, np.array(S), chunks
+        return x, S, chunks
 
     # ------------------------------------------------------------- evaluation
     def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
