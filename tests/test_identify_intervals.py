@@ -5,6 +5,7 @@ only when the cost really stays flat as it moves."""
 
 from __future__ import annotations
 
+import math
 import types
 
 import numpy as np
@@ -95,3 +96,31 @@ def test_a_free_log_is_simulated_free_only_while_the_piston_slides():
         before = wins[k - 1]
         assert before.at_rest and HOLD in before.out_idx  # a still window: friction must hold it
         assert np.ptp(before.W[before.config.input_names.index("x")]) == 0.0  # standing
+
+
+def test_a_matrix_singular_in_every_parameter_is_left_to_the_profile(monkeypatch):
+    """A Gauss-Newton matrix whose near-null direction gives every parameter a share (as the F_s0-c_s
+    valley at a kink of the stick band does) is not "the outputs do not depend on them": the profile
+    test finds the cost rising in each parameter, so each interval is unknown with that reason and
+    none is called not identifiable (the covariance is forced singular here, on a real fit)."""
+    from test_identify import PS, TRUTH, blocked_experiment, step_experiments
+
+    from pgnn_casadi.identify import FitOptions, IdentificationJob, _fit, identify
+
+    real = _fit.covariance
+    monkeypatch.setattr(_fit, "covariance", lambda H, C, nt: (real(H, C, nt)[0], np.ones(nt, dtype=bool)))
+    rng = np.random.default_rng(5)
+    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(10.0, 20.0), rng=rng)
+    exps.append(blocked_experiment(fs=500.0, max_step=2.5e-4, seg=80, rng=rng))
+    free = ("sigma", "F_c0", "C_i")
+    job = IdentificationJob.build(
+        PS, free, exps, initial={n: 1.2 * TRUTH[n] for n in free}, options=FitOptions(jit=False, max_step=2.5e-4)
+    )
+    res = identify(job)
+    assert res.converged, res.message
+    for n in free:
+        lo, hi = res.ci95[n]
+        assert math.isnan(lo) and math.isnan(hi), (n, lo, hi)  # unknown, not unbounded
+        assert not any(w.startswith(f"{n} is not identifiable") for w in res.warnings), res.warnings
+    text = " ".join(res.warnings)
+    assert "singular in every parameter" not in text and "the cost rises when it moves" in text

@@ -333,8 +333,9 @@ def _jacobian_reliable(outcome: object, se_gn: np.ndarray, bad: np.ndarray) -> t
     """Whether the Gauss-Newton intervals at the end mean anything, and if not, why."""
     if not outcome.converged:
         return False, f"the fit did not converge ({outcome.message}); the Jacobian at the last iterate is no basis"
-    if np.all(bad):
-        return False, "the Gauss-Newton matrix is singular in every parameter (the outputs do not depend on them)"
+    # a matrix singular in every parameter is left to the profile test (_profile_flat): a near-null
+    # direction at a kink (the F_s0-c_s valley of the stick band) gives every parameter a share in
+    # it although the data determine most of them; only a flat profile calls one undetermined
     if not np.all(np.isfinite(se_gn) | bad):
         return False, "the Gauss-Newton covariance is not finite"
     return True, ""
