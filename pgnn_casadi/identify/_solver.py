@@ -35,16 +35,6 @@ within the probes' resolution (converged). 0.1 standard error is that resolution
 interval by 5 % of its half-width; far from an optimum the steps move many standard errors or
 gain many ``s^2``, so the test does not fire there.
 
-The crawl test (no constraints): where the Gauss-Newton model is no guide (a kink, or a narrow
-curved valley of the piecewise-smooth cost, typically the ``F_s0``-``c_s`` valley of the stick
-band), the damped steps zigzag along the valley, each gaining a small fraction of what Gauss-Newton
-promises, and a fit still making statistically real progress (hundreds of variance factors, measured
-on the foreign-data study) ran into ``max_iter``. When two accepted steps in a row each gain less
-than a tenth of the undamped Gauss-Newton prediction, a pattern move (Hooke and Jeeves) tries their
-joint displacement from the point before them, doubled while the cost keeps falling (at most
-``2**9`` times, cost-only simulations); a lower point found continues the iteration from there with
-the damping unchanged. One pattern move counts as one iteration.
-
 Examples
 --------
 A straight-line fit ``y = a t + b`` is solved in one Gauss-Newton step:
@@ -80,9 +70,6 @@ _STALL_PREDICTION = 1e-3
 #: move that shifts a 95 % interval by 5 % of its half-width. The cost change of such a move in a
 #: quadratic bowl is ``NEGLIGIBLE_STEP**2 / 2`` of the variance factor.
 NEGLIGIBLE_STEP = 0.1
-
-#: Most doublings of a pattern move (``2**9`` times the displacement of the two crawling steps).
-_PATTERN_DOUBLINGS = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,8 +187,6 @@ def solve(
     it = 0
     stalls = 0
     creeps = 0
-    crawl = 0
-    z_anchor = z.copy()
     trusted = False  # the last step was accepted with a good Gauss-Newton prediction
     span = np.maximum(upper - lower, 0.0)
     eps_b = 1e-12 * np.where(np.isfinite(span), span, 1.0)
@@ -233,29 +218,6 @@ def solve(
                     continue
                 if math.isfinite(c) and c < (best[0] if best else pt.cost) - floor:
                     best = (c, zz)
-        if best is None:
-            return None
-        try:
-            return best[1], evaluate(best[1], True)
-        except FloatingPointError:
-            return None
-
-    def pattern_move(d: np.ndarray) -> tuple[np.ndarray, Point] | None:
-        """The lowest of ``z + 2**k d`` (k = 0, 1, ...; while the cost falls), if lower than ``pt``."""
-        best: tuple[float, np.ndarray] | None = None
-        mult = 1.0
-        for _ in range(_PATTERN_DOUBLINGS):
-            zz = np.clip(z + mult * d, lower, upper)
-            if np.array_equal(zz, best[1] if best else z):
-                break
-            try:
-                c = evaluate(zz, False).cost
-            except FloatingPointError:
-                break
-            if not (math.isfinite(c) and c < (best[0] if best else pt.cost) - floor):
-                break
-            best = (c, zz)
-            mult *= 2.0
         if best is None:
             return None
         try:
@@ -376,23 +338,6 @@ def solve(
                     f"{pred_gn / max(old_merit, 1e-300):.1e}: the cost is not smooth here)"
                 )
                 break
-        if accepted and not pt.c.size:
-            # the crawl test: an accepted step that gains less than a tenth of what the undamped
-            # Gauss-Newton step promises means the Gauss-Newton model is no guide (a kink or a curved
-            # valley of the piecewise-smooth cost); the damped steps then zigzag along the valley,
-            # each gaining little. Two such steps in a row trigger a pattern move (Hooke and Jeeves)
-            # along their joint displacement, doubled while the cost keeps falling
-            crawl = crawl + 1 if old_merit - merit(pt) < 0.1 * pred_gn else 0
-            if crawl == 1:
-                z_anchor = z - step
-            if crawl >= 2:
-                crawl = 0
-                found = pattern_move(z - z_anchor)
-                if found is not None:
-                    # the damping stays: it measures how far the Gauss-Newton model is trusted here
-                    z, pt = found
-                    trusted = False
-                    continue
         if accepted and n_residuals > z.size and probe > 0 and not pt.c.size:
             # the statistical stall test: the step measured in standard errors of the unknowns
             # (Mahalanobis length in the metric H / s^2, which bounds |step_j| / se_j for every j)
