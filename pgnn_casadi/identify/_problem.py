@@ -982,8 +982,9 @@ class Problem:
                             raise _NonFinite(d.label)
                         ss += np.sum(r * r, axis=1)
                         Jk = J.reshape(nc * m, -1)
-                        H[np.ix_(gi, gi)] += Jk.T @ Jk
-                        g[gi] += Jk.T @ r.ravel()
+                        with np.errstate(over="ignore", invalid="ignore"):  # checked after the sum
+                            H[np.ix_(gi, gi)] += Jk.T @ Jk
+                            g[gi] += Jk.T @ r.ravel()
                         # per-sample scores for the robust covariance
                         e_scores[s0 + k0 : s0 + k0 + m][:, cols] += np.einsum("ckd,ck->kd", J, r)
                 else:

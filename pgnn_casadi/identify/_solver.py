@@ -241,7 +241,10 @@ def solve(
         free = ~(at_lo | at_hi)
         # undamped Gauss-Newton step: the convergence test
         d_gn, y = _kkt_solve(H, g, pt.C, pt.c, free)
-        pred_gn = -(g @ d_gn + 0.5 * d_gn @ H @ d_gn)
+        with np.errstate(over="ignore", invalid="ignore"):
+            pred_gn = float(-(g @ d_gn + 0.5 * d_gn @ H @ d_gn))
+        if not math.isfinite(pred_gn):
+            pred_gn = math.inf  # sensitivities too large to measure the decrease: not converged
         cviol = float(np.abs(pt.c).max()) if pt.c.size else 0.0
         if y.size:
             mu = max(mu, 1.1 * float(np.abs(y).max()))
