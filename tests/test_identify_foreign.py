@@ -67,3 +67,24 @@ def test_stop_and_go_without_initial_values(tmp_path):
             assert hi > lo
     if unknown:
         assert res.warnings[0].startswith("confidence intervals unknown:")
+
+
+def test_a_velocity_only_fit_through_the_rests(tmp_path, capsys):
+    """One step of the foreign rig fitted on the velocity alone (a user's first try): the rest before
+    the step is a slow window that fits only pressures, so it has no fitted row; the CLI fits, writes
+    and exits without a traceback (it used to end in a numpy reshape error, exit status 1)."""
+    from pgnn_casadi.cli import main
+
+    _case(tmp_path, "steps", seed=3)
+    step = sorted(tmp_path.glob("step_p*.csv"))[0].name
+    (tmp_path / "v_only.toml").write_text(
+        'params = "paper"\nvalve = "valve.csv"\nfree = ["sigma", "F_c0", "C_i"]\n'
+        '[noise]\npA_bar = "0.05 bar"\nv_mm_s = "0.2 mm/s"\n'
+        f'[[experiment]]\nfile = "{step}"\nfit = ["v_mm_s"]\nx0 = ["pA", "pB"]\n'
+        'initial_state = { v = "0 m/s" }\n',
+        encoding="utf-8",
+    )
+    rc = main(["identify", str(tmp_path / "v_only.toml"), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc in (0, 1) and "Traceback" not in err, err
+    assert (tmp_path / "out" / "params.json").is_file()

@@ -981,7 +981,7 @@ class Problem:
                         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
                             raise _NonFinite(d.label)
                         ss += np.sum(r * r, axis=1)
-                        Jk = J.reshape(nc * m, -1)
+                        Jk = J.reshape(nc * m, J.shape[2])  # a window may fit no row (nc = 0)
                         with np.errstate(over="ignore", invalid="ignore"):  # checked after the sum
                             H[np.ix_(gi, gi)] += Jk.T @ Jk
                             g[gi] += Jk.T @ r.ravel()
