@@ -149,3 +149,30 @@ def test_a_fit_that_never_moves_is_not_converged():
 def test_load_job_still_accepts_the_shipped_campaign():
     job = load_job(Path(__file__).parents[1] / "identification" / "paper_rig" / "job.toml")
     assert job.initial_given == ("sigma", "F_c0", "F_s0", "c_s", "C_i")
+
+
+def test_an_unexpected_exception_is_reported_as_a_bug_without_traceback(monkeypatch, capsys):
+    """A bug of the toolkit (any exception that is not a PgnnError, OSError or Ctrl-C) gives
+    ``pgnn-fit: internal error: ...`` and exit status 3, never a traceback or the status 1 that
+    ``identify`` uses for "written, not converged"; ``PGNN_DEBUG=1`` re-raises it."""
+    import argparse
+
+    import pgnn_casadi.cli as cli
+
+    def broken(_args):
+        raise ValueError("cannot reshape array of size 0")
+
+    def parser():
+        p = argparse.ArgumentParser(prog="pgnn-fit")
+        p.set_defaults(handler=broken)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", parser)
+    monkeypatch.delenv("PGNN_DEBUG", raising=False)
+    assert cli.main([]) == 3
+    err = capsys.readouterr().err
+    assert err.startswith("pgnn-fit: internal error: ValueError: cannot reshape") and "Traceback" not in err
+    assert "report" in err
+    monkeypatch.setenv("PGNN_DEBUG", "1")
+    with pytest.raises(ValueError):
+        cli.main([])

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -64,8 +65,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Errors of the toolkit (:class:`~pgnn_casadi.errors.PgnnError`) print ``pgnn-fit: error: ...`` and
     return 2; an operating-system error (disk full, permission denied) prints its message and returns
-    1; Ctrl-C at any moment after start-up prints ``pgnn-fit: interrupted`` and returns 130. No traceback reaches the
-    user, and an interrupted command leaves its ``--out`` as it was (:class:`~pgnn_casadi.files.OutputDir`).
+    1; Ctrl-C at any moment after start-up prints ``pgnn-fit: interrupted`` and returns 130; any other
+    exception is a bug of the toolkit, printed as ``pgnn-fit: internal error: ...`` with status 3
+    (``PGNN_DEBUG=1`` re-raises it). No traceback reaches the user, and an interrupted command leaves
+    its ``--out`` as it was (:class:`~pgnn_casadi.files.OutputDir`).
     """
     try:
         parser = build_parser()
@@ -81,6 +84,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"pgnn-fit: error: {exc}", file=sys.stderr)
         return 1
+    except Exception as exc:  # a bug of the toolkit: said as such, never a traceback or status 1
+        if os.environ.get("PGNN_DEBUG"):
+            raise
+        print(
+            f"pgnn-fit: internal error: {type(exc).__name__}: {exc}. This is a bug of pgnn-casadi, not of "
+            f"your input; nothing was written. Please report it with the command and its input files "
+            f"(PGNN_DEBUG=1 shows the traceback).",
+            file=sys.stderr,
+        )
+        return 3
     return int(status or 0)
 
 
