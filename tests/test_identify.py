@@ -322,8 +322,9 @@ def test_cli_writes_contract_outputs(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "iter" in cap.err and "cost" in cap.err  # progress while it runs
     doc = json.loads((out / "params.json").read_text())
-    assert {"intervals_known", "start", "prefit"} <= set(doc)  # extensions of issue 13
-    assert set(doc) - {"intervals_known", "start", "prefit"} == {
+    extensions = {"intervals_known", "start", "prefit", "variance_factor"}  # of issue 13 and later
+    assert extensions <= set(doc)
+    assert set(doc) - extensions == {
         "estimates",
         "units",
         "std_error",
@@ -410,10 +411,14 @@ def test_not_converged_is_written_and_reported(tmp_path, capsys):
     job = _write_job(tmp_path, GOOD_JOB)
     out = tmp_path / "fit"
     assert main(["identify", str(job), "--out", str(out), "--max-iter", "1", "--no-plots"]) == 1
-    err = capsys.readouterr().err
-    assert "did NOT converge" in err
+    captured = capsys.readouterr()
+    assert "did NOT converge" in captured.err
+    # the summary on stdout says "unknown" (as report.md), never inf or [nan, nan]
+    table = captured.out.split("cost ")[0]
+    assert "unknown" in table and "nan" not in table and "inf" not in table, table
     doc = json.loads((out / "params.json").read_text())
     assert doc["converged"] is False and doc["iterations"] == 1
+    assert doc["variance_factor"] > 0  # a script can check the misfit against the stated noise
     assert any(w.startswith("not converged") for w in doc["warnings"])
 
 

@@ -92,8 +92,15 @@ def _summary(result: FitResult) -> str:
     for n in result.names:
         e, s = result.estimates[n], result.std_error[n]
         lo, hi = result.ci95[n]
-        se = f"{s:11.4g}" if math.isfinite(s) else f"{'inf':>11s}"
-        lines.append(f"{n:10s} {e:13.6g} {se}   [{lo:.5g}, {hi:.5g}] {units[n]}")
+        # as report.md: NaN is an unknown interval (Jacobian no basis), inf an unbounded one (the
+        # data leave the parameter undetermined: not identifiable)
+        if math.isnan(s):
+            se, ci = f"{'unknown':>11s}", "unknown"
+        elif math.isinf(s):
+            se, ci = f"{'unbounded':>11s}", "unbounded (not identifiable)"
+        else:
+            se, ci = f"{s:11.4g}", f"[{lo:.5g}, {hi:.5g}]"
+        lines.append(f"{n:10s} {e:13.6g} {se}   {ci} {units[n]}")
     lines.append(
         f"cost {result.cost:.8g}, variance factor {result.variance_factor:.3g}, "
         f"{result.iterations} iterations, {result.seconds:.1f} s, converged: "

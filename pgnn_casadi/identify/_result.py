@@ -254,7 +254,8 @@ class FitResult:
         """The ``params.json`` document (non-finite numbers become ``null``).
 
         Keys: ``estimates``, ``units``, ``std_error``, ``ci95``, ``correlation`` (``names``,
-        ``matrix``), ``fit_percent``, ``cost``, ``converged``, ``iterations``, ``seconds``,
+        ``matrix``), ``fit_percent``, ``cost``, ``variance_factor`` (``2 cost / (N - n)``: about 1 when
+        the residuals match the stated noise), ``converged``, ``iterations``, ``seconds``,
         ``warnings``, ``intervals_known`` (false when the intervals are unknown: then
         ``std_error`` and ``ci95`` are ``null``), ``start`` and ``prefit``.
         """
@@ -267,6 +268,7 @@ class FitResult:
             "correlation": {"names": list(self.names), "matrix": [[_num(v) for v in row] for row in self.correlation]},
             "fit_percent": {e: {c: _num(v) for c, v in ch.items()} for e, ch in self.fit_percent.items()},
             "cost": _num(self.cost),
+            "variance_factor": _num(self.variance_factor),
             "converged": bool(self.converged),
             "iterations": int(self.iterations),
             "seconds": float(self.seconds),
