@@ -5,6 +5,7 @@ standard errors, after probing the parameters; never on a fit that is still far 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pgnn_casadi.identify._solver import NEGLIGIBLE_STEP, Point, solve
 
@@ -69,3 +70,21 @@ def test_no_stop_while_the_steps_still_gain_more_than_noise():
         assert abs(out.z[1] - 5.0) < NEGLIGIBLE_STEP / B, out.message
     else:
         assert "iteration limit" in out.message
+
+
+def test_a_singular_kkt_system_falls_back_without_a_library_warning():
+    """Multiple shooting with a singular KKT matrix (a parameter without effect): the sparse solve's
+    MatrixRankWarning is not shown to the user; the least-squares fallback gives a finite step."""
+    import warnings
+
+    import scipy.sparse as sp
+
+    from pgnn_casadi.identify._solver import _kkt_solve
+
+    H = np.diag([1.0, 0.0, 1.0])  # the middle unknown has no effect on the cost
+    C = sp.csr_matrix(np.array([[1.0, 0.0, -1.0]]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d, y = _kkt_solve(H, np.array([1.0, 0.0, -1.0]), C, np.array([0.5]), np.ones(3, dtype=bool))
+    assert np.all(np.isfinite(d)) and np.all(np.isfinite(y))
+    assert d[0] - d[2] == pytest.approx(-0.5)  # the linearised constraint holds

@@ -209,7 +209,8 @@ def identify(
         raise IdentificationError(
             f"{job.source or 'job'}: the model's sensitivities overflow at every start (the simulated piston "
             f"stick-slips where the friction's Stribeck branch is unstable); give [initial] values closer to "
-            f"the rig's or fit logs with fewer rests in the motion"
+            f"the rig's or fit logs with fewer rests in the motion. A log of a clamped piston is "
+            f'kind = "prescribed_motion" with inputs = {{ x = "...", v = "0 m/s" }}, not a free experiment'
         )
     say(outcome.message)
     z = outcome.z
@@ -444,9 +445,11 @@ def _warnings(
     out = []
     if not outcome.converged:
         out.append(
-            f"not converged: {outcome.message}; the estimates are the last iterate. Raise "
-            f"max_iter ([solver] or --max-iter), improve [initial] values or try "
-            f'shooting = "multiple"'
+            f"not converged: {outcome.message}; the estimates are the last iterate. Bound the "
+            f"parameters the data determine poorly to a physical range ([bounds], e.g. F_s0 and c_s, "
+            f"which otherwise may drift along their correlation valley), raise max_iter ([solver] or "
+            f"--max-iter), improve [initial] values"
+            + ("" if job.options.shooting is Shooting.MULTIPLE else ' or try shooting = "multiple"')
         )
     ident, flagged = identifiability_warnings(job.free, est, std, ci, corr)
     out += ident

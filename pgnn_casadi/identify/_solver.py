@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -129,7 +130,9 @@ def _kkt_solve(
     K = sp.bmat([[sp.csr_matrix(Hf), Cf.T], [Cf, None]], format="csc")
     rhs = np.concatenate([-g[fi], -c])
     try:
-        sol = spl.spsolve(K, rhs)
+        with warnings.catch_warnings():  # a singular KKT matrix: the least-squares fallback below
+            warnings.simplefilter("ignore", spl.MatrixRankWarning)
+            sol = spl.spsolve(K, rhs)
         if not np.all(np.isfinite(sol)):
             raise RuntimeError
     except (RuntimeError, ValueError):
