@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -525,6 +526,7 @@ def test_warns_about_a_fitted_state_started_from_one_sample_and_a_noise_floor(tm
     assert "x starts from the" in err and "of x_mm, which is also fitted" in err
     assert 'add "x" to x0' in err
     assert "the noise of x_mm estimated from the data is at its floor" in err  # simulated x has none
+    assert re.search(r"floor \([0-9.e+-]+ mm\)", err) and re.search(r"noise \([0-9.e+-]+ mm\)", err)  # units
     body_x0 = body.replace('initial_state = { v = "0 m/s" }', 'x0 = ["x"]\ninitial_state = { v = "0 m/s" }')
     job = _write_job(tmp_path, body_x0, with_log=False)
     main(["identify", str(job), "--out", str(tmp_path / "fit2"), "--quiet", "--max-iter", "1", "--no-plots"])

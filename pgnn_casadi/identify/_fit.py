@@ -487,8 +487,8 @@ def _data_warnings(problem: Problem) -> list[str]:
                 seen_floor.add((e.name, c))
                 out.append(
                     f"experiment {e.name}: the noise of {c} estimated from the data is at its "
-                    f"floor ({channel_for(c).to_log(d.sigma[k]):.3g}): the channel is quantised or "
-                    f"noiseless, so its residuals dominate the fit and the intervals mean little; "
+                    f"floor ({channel_for(c).to_log(d.sigma[k]):.3g} {channel_for(c).unit}): the channel is "
+                    f"quantised or noiseless, so its residuals dominate the fit and the intervals mean little; "
                     f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
                     f"sensor)"
                 )
@@ -507,7 +507,7 @@ def _data_warnings(problem: Problem) -> list[str]:
             where = "the first logged sample" if d.window_index == 0 else "the logged position at the start of a motion"
             out.append(
                 f"experiment {e.name}: {s} starts from {where} of {c}, which is "
-                f"also fitted: noise ({channel_for(c).to_log(d.sigma[k]):.3g}) in that start "
+                f"also fitted: noise ({channel_for(c).to_log(d.sigma[k]):.3g} {channel_for(c).unit}) in that start "
                 f'then biases the estimates; add "{s}" to x0 (estimate it) or leave '
                 f"{c} out of fit"
             )
