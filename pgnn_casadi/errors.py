@@ -36,6 +36,7 @@ __all__ = [
     "StabilityError",
     "UnitError",
     "ValveTableError",
+    "delimiter_hint",
     "optional_import",
 ]
 
@@ -98,6 +99,25 @@ class ExportError(PgnnError):
 
 class MissingDependencyError(PgnnError):
     """An optional package is not installed; the message names the extra that installs it."""
+
+
+def delimiter_hint(header: str) -> str:
+    """The hint for a CSV header that is not comma-delimited, or ``""``.
+
+    >>> delimiter_hint("u_pct;dp_bar;Q_lpm")[:37]
+    '; the file looks semicolon-delimited:'
+    >>> delimiter_hint("u_pct,dp_bar,Q_lpm")
+    ''
+    """
+    if "," in header:
+        return ""
+    for sep, name in ((";", "semicolon"), ("\t", "tab"), ("|", "bar")):
+        if sep in header:
+            return (
+                f"; the file looks {name}-delimited: the format separates columns by commas "
+                f"(and uses a decimal point), e.g. save it as CSV with ',' as the delimiter"
+            )
+    return ""
 
 
 def optional_import(module: str, *, extra: str, purpose: str) -> ModuleType:

@@ -75,6 +75,17 @@ def test_delimiter_hint(tmp_path, sep, word):
         read_log(p)
 
 
+def test_delimiter_hint_for_a_valve_table_and_a_time_column_in_ms(tmp_path):
+    v = tmp_path / "valve.csv"
+    v.write_text("u_pct;dp_bar;Q_lpm\n0;10;0\n100;10;40\n")
+    with pytest.raises(PgnnError, match=r"valve\.csv.*semicolon-delimited"):
+        ValveCharacteristic.from_csv(v)
+    p = tmp_path / "log.csv"
+    p.write_text("t_ms,u_pct,v_mm_s\n0,0,0\n1,0,0\n")
+    with pytest.raises(PgnnError, match=r"rename the column t_s and divide its values by 1000"):
+        read_log(p)
+
+
 def test_names_that_write_the_same_figure_file(tmp_path, capsys):
     body = GOOD_JOB.replace('file = "step_14.csv"', 'file = "step_14.csv"\nname = "Lauf ä"')
     body += '\n[[experiment]]\nfile = "step_14.csv"\nname = "Lauf ö"\nkind = "free"\nfit = ["v_mm_s"]\n'

@@ -44,7 +44,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..errors import ParameterError, ValveTableError
+from ..errors import ParameterError, ValveTableError, delimiter_hint
 from ..files import read_user_text
 
 __all__ = [
@@ -262,7 +262,7 @@ class ValveCharacteristic:
         if missing:
             raise ValveTableError(
                 f"valve table {source}, line {header_no}: missing column(s) {', '.join(missing)}; "
-                f"the header must name u_pct,dp_bar,Q_lpm (found {', '.join(cols)})"
+                f"the header must name u_pct,dp_bar,Q_lpm (found {', '.join(cols)}){delimiter_hint(header)}"
             )
         idx = [cols.index(c) for c in needed]
         triples: dict[tuple[float, float], float] = {}

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import LogFormatError
+from ..errors import LogFormatError, delimiter_hint
 from ..files import atomic_write_text, read_user_text
 
 __all__ = [
@@ -316,14 +316,9 @@ def _parse(text: str, src: str, require: tuple[str, ...]) -> Trajectory:
     header_line = i + 1
     cols = [c.strip() for c in lines[i].split(",")]
     if "t_s" not in cols:
-        hint = ""
-        for sep, name in ((";", "semicolon"), ("\t", "tab"), ("|", "bar")):
-            if sep in lines[i]:
-                hint = (
-                    f"; the file looks {name}-delimited: the log format separates columns by commas "
-                    f"(and uses a decimal point), e.g. save it as CSV with ',' as the delimiter"
-                )
-                break
+        hint = delimiter_hint(lines[i])
+        if not hint and "t_ms" in cols:
+            hint = "; t_ms is a time in milliseconds: rename the column t_s and divide its values by 1000"
         raise LogFormatError(
             f"log {src}, line {header_line}: no t_s column; the first non-comment line must be the "
             f"header and name the time column t_s (seconds), found {', '.join(cols)}{hint}"
