@@ -531,3 +531,19 @@ def test_warns_about_a_fitted_state_started_from_one_sample_and_a_noise_floor(tm
     job = _write_job(tmp_path, body_x0, with_log=False)
     main(["identify", str(job), "--out", str(tmp_path / "fit2"), "--quiet", "--max-iter", "1", "--no-plots"])
     assert "starts from the first logged sample" not in capsys.readouterr().err
+
+
+def test_friction_beyond_the_cylinders_force_is_flagged(tmp_path, capsys):
+    """F_s0 far beyond p_S A (what a new user got with c_s held at a datasheet value): the warnings
+    say the friction is implausible and name the fix; a plausible fit has no such warning."""
+    body = GOOD_JOB.replace('free = ["sigma", "F_c0"]', 'free = ["sigma", "F_c0", "F_s0"]')
+    body = body.replace('sigma = "1500 N*s/m"', 'sigma = "1500 N*s/m"\nF_s0 = "50000 N"')
+    job = _write_job(tmp_path, body)
+    main(["identify", str(job), "--out", str(tmp_path / "fit"), "--quiet", "--max-iter", "1", "--no-plots"])
+    doc = json.loads((tmp_path / "fit" / "params.json").read_text())
+    # the piston never breaks away at 50 kN: the estimates stay there (p_S A of the cylinder: 6914 N)
+    assert doc["estimates"]["F_s0"] + doc["estimates"]["F_c0"] > 6913.5
+    assert any(w.startswith("implausible friction") and "[bounds]" in w for w in doc["warnings"])
+    assert main(["identify", str(_write_job(tmp_path, GOOD_JOB, with_log=False)), "--out", str(tmp_path / "ok")]) == 0
+    ok = json.loads((tmp_path / "ok" / "params.json").read_text())
+    assert not any(w.startswith("implausible friction") for w in ok["warnings"])

@@ -463,6 +463,16 @@ def _warnings(
                 f"{n} ended at its {side} bound {v:.6g} {units[n]}: the best fit lies at or "
                 f"beyond it and its interval ignores the bound; widen [bounds] if physical"
             )
+    # friction beyond what the cylinder can push (supply pressure on the larger area) never holds a
+    # rig: a parameter that drifted along a correlation valley (F_s0 with c_s fixed or unbounded)
+    q = {n: est.get(n, float(getattr(job.params, n))) for n in ("F_c0", "F_s0")}
+    F_max = float(job.params.p_S) * max(float(job.params.A_A), float(job.params.A_B))
+    if any(n in job.free for n in q) and q["F_c0"] + q["F_s0"] > F_max:
+        out.append(
+            f"implausible friction: F_c0 + F_s0 = {q['F_c0'] + q['F_s0']:.4g} N exceeds the largest force the "
+            f"cylinder can produce (p_S A = {F_max:.4g} N); the estimate drifted where the data do not "
+            f"determine it: bound F_s0 and c_s to a physical range ([bounds]) or fit c_s with F_s0"
+        )
     out += _data_warnings(problem)
     if vf > 2.0:
         out.append(
