@@ -124,3 +124,6 @@ def test_a_matrix_singular_in_every_parameter_is_left_to_the_profile(monkeypatch
         assert not any(w.startswith(f"{n} is not identifiable") for w in res.warnings), res.warnings
     text = " ".join(res.warnings)
     assert "singular in every parameter" not in text and "the cost rises when it moves" in text
+    # the first warning gives the reason of every unknown interval, not only of the first parameter
+    assert res.warnings[0].startswith("confidence intervals unknown:")
+    assert all(f"singular in {n} but the cost rises" in res.warnings[0] for n in free), res.warnings[0]

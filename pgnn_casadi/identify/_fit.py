@@ -264,10 +264,11 @@ def identify(
         std = {n: math.nan for n in names}
         ci = {n: (math.nan, math.nan) for n in names}
     else:
+        reasons = []  # every parameter's reason (a kink at one parameter says nothing of the others)
         for n, reason in kinked.items():
             std[n] = math.nan
             ci[n] = (math.nan, math.nan)
-            why = why or reason
+            reasons.append(reason)
         confirmed = _profile_flat(evaluate, z, problem, bad, pt.cost, factor)
         for j, n in enumerate(names):
             if bad[j] and not confirmed[j]:
@@ -275,10 +276,11 @@ def identify(
                 # it moves: the Jacobian is unreliable here (a kink), not the data uninformative
                 std[n] = math.nan
                 ci[n] = (math.nan, math.nan)
-                why = why or (
+                reasons.append(
                     f"the Gauss-Newton matrix is singular in {n} but the cost rises when it moves "
                     f"(a kink of the model at the estimate): its interval is unknown"
                 )
+        why = "; ".join(reasons)
     warnings, flagged = _warnings(job, problem, outcome, est, std, ci, corr, vf, z)
     if not reliable or why:
         warnings.insert(0, f"confidence intervals unknown: {why}")
