@@ -351,7 +351,9 @@ def test_cli_writes_contract_outputs(tmp_path, capsys):
     ps = load_parameters(out / "params.toml")
     assert ps.sigma == doc["estimates"]["sigma"] and ps.F_c0 == doc["estimates"]["F_c0"]
     assert ps.m == PS.m and ps.C_i == PS.C_i
-    assert (out / "report.md").read_text().startswith("# Identification report")
+    report = (out / "report.md").read_text()
+    assert report.startswith("# Identification report")
+    assert "The intervals are the noise part of the uncertainty" in report  # what they do not cover
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert "fit_velocity.png" in pngs and "fit_step_14.png" in pngs and "correlation.png" in pngs
     assert all((out / p).stat().st_size < 400_000 for p in pngs)

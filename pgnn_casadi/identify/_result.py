@@ -561,7 +561,10 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None, 
         "",
         "Standard error = the larger of the Gauss-Newton one (white noise at the stated levels, "
         "times the variance factor if above 1) and the robust sandwich one (Newey-West, for "
-        "time-correlated residuals left by model mismatch).",
+        "time-correlated residuals left by model mismatch). The intervals are the noise part of "
+        "the uncertainty: where the model is not the rig (friction law, valve interpolation), the "
+        "estimates are the values with which the model best reproduces these logs and may differ "
+        "from the rig's own by more than the interval (identification guide, Limits).",
         "",
         "| parameter | initial | estimate | std. error | (Gauss-Newton / robust) | 95 % CI | "
         "rel. CI half-width | unit |",
