@@ -55,6 +55,16 @@ def test_too_few_rows(tmp_path, capsys):
     assert "only 3 samples" in err and "step_14.csv" in err
 
 
+def test_a_gap_in_the_log_names_where_it_is(tmp_path, capsys):
+    lines = _log_text(tmp_path)
+    data = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#") and not ln.startswith("t_s")]
+    del lines[data[20] : data[23]]  # samples 21-23 lost: a step of four sample periods after sample 20
+    (tmp_path / "step_14.csv").write_text("\n".join(lines) + "\n")
+    err = _cli_error(tmp_path, GOOD_JOB, capsys)
+    assert "not sampled at a constant rate" in err and "step_14.csv" in err
+    assert "between samples 20 and 21" in err, err
+
+
 def test_a_sample_beyond_any_physical_range_names_file_sample_and_column(tmp_path, capsys):
     lines = _log_text(tmp_path)
     data = [i for i, ln in enumerate(lines) if ln and not ln.startswith("#") and not ln.startswith("t_s")]

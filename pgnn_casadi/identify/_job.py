@@ -898,9 +898,16 @@ def _parse_experiment(
     check_magnitudes(log, where)
     dt = np.diff(t)
     if dt.size < 1 or np.max(np.abs(dt - np.median(dt))) > 1e-3 * np.median(dt) + 1e-12:
+        first = ""
+        if dt.size:
+            k = int(np.argmax(np.abs(dt - np.median(dt)) > 1e-3 * np.median(dt) + 1e-12))
+            first = (
+                f"; the first irregular step is between samples {k + 1} and {k + 2} "
+                f"(t_s = {t[k]:g} .. {t[k + 1]:g}, a step of {dt[k]:g} s against {np.median(dt):g} s)"
+            )
         raise IdentificationError(
             f"{where}: the log is not sampled at a constant rate (sample spacing "
-            f"{dt.min():g} .. {dt.max():g} s); resample it to a fixed rate first"
+            f"{dt.min():g} .. {dt.max():g} s{first}); resample it to a fixed rate first"
         )
 
     # inputs replaced by constants
