@@ -422,6 +422,9 @@ def test_not_converged_is_written_and_reported(tmp_path, capsys):
     doc = json.loads((out / "params.json").read_text())
     assert doc["converged"] is False and doc["iterations"] == 1
     assert doc["variance_factor"] > 0  # a script can check the misfit against the stated noise
+    # identifiability from the last iterate's Jacobian is a hint, said as such
+    corr = [w for w in doc["warnings"] if "strongly correlated" in w]
+    assert corr and all(w.startswith("at the last iterate (not converged") for w in corr)
     assert any(w.startswith("not converged") for w in doc["warnings"])
 
 

@@ -454,6 +454,8 @@ def _warnings(
             + ("" if job.options.shooting is Shooting.MULTIPLE else ' or try shooting = "multiple"')
         )
     ident, flagged = identifiability_warnings(job.free, est, std, ci, corr)
+    if not outcome.converged:  # the correlations of the last iterate's Jacobian: a hint, no more
+        ident = [f"at the last iterate (not converged, so a hint only): {w}" for w in ident]
     out += ident
     for n in job.free:
         lo, hi = job.bounds[n]
