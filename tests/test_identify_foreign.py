@@ -88,3 +88,24 @@ def test_a_velocity_only_fit_through_the_rests(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc in (0, 1) and "Traceback" not in err, err
     assert (tmp_path / "out" / "params.json").is_file()
+
+
+def test_a_clamped_piston_without_its_inputs_is_told_to_give_v_zero(tmp_path):
+    """The foreign rig's blocked-piston log as a prescribed motion without ``inputs``: the logged
+    (noisy) velocity drives the simulated pressures, the residuals exceed the noise, and the warning
+    names the fix (a new user's case); with ``v = "0 m/s"`` that warning is absent."""
+    _case(tmp_path, "steps", seed=3)
+    body = (
+        'params = "paper"\nvalve = "valve.csv"\nfree = ["C_i"]\n'
+        '[noise]\npA_bar = "0.05 bar"\npB_bar = "0.05 bar"\nv_mm_s = "0.2 mm/s"\n'
+        '[spool]\nf_n = "60 Hz"\nzeta = 0.8\n'
+        '[[experiment]]\nfile = "blocked.csv"\nkind = "prescribed_motion"\nfit = ["pA_bar", "pB_bar"]\n'
+        'x0 = ["pA", "pB"]\n'
+    )
+    (tmp_path / "b.toml").write_text(body, encoding="utf-8")
+    res = identify(load_job(tmp_path / "b.toml"))
+    assert res.variance_factor > 2.0
+    assert any('v = "0 m/s"' in w and "logged velocity" in w for w in res.warnings), res.warnings
+    (tmp_path / "b0.toml").write_text(body + 'inputs = { x = "0 mm", v = "0 m/s" }\n', encoding="utf-8")
+    res0 = identify(load_job(tmp_path / "b0.toml"))
+    assert not any("logged velocity" in w for w in res0.warnings), res0.warnings

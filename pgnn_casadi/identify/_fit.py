@@ -486,6 +486,14 @@ def _warnings(
             f"small); the confidence intervals were widened by this factor, but "
             f"systematic errors are not random and may still bias the estimates"
         )
+        # a clamped piston driven by its own logged (noisy) velocity: the pressures integrate that noise
+        noisy_v = [e.name for e in job.experiments if e.kind is LogKind.PRESCRIBED_MOTION and "v" not in e.inputs]
+        if noisy_v:
+            out.append(
+                f"experiment(s) {', '.join(noisy_v)}: the prescribed motion takes the logged velocity as "
+                f"input, so its sensor noise drives the simulated pressures; if the piston is clamped, give "
+                f'inputs = {{ x = "...", v = "0 m/s" }} in the experiment'
+            )
     return out, flagged
 
 
