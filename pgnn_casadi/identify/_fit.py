@@ -507,9 +507,10 @@ def _data_warnings(problem: Problem) -> list[str]:
         for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
             if d.sigma_at_floor and d.sigma_at_floor[k] and (e.name, c) not in seen_floor:
                 seen_floor.add((e.name, c))
+                ch = channel_for(c)
                 out.append(
                     f"experiment {e.name}: the noise of {c} estimated from the data is at its "
-                    f"floor ({channel_for(c).to_log(d.sigma[k]):.3g} {channel_for(c).unit}): the channel is "
+                    f"floor ({ch.to_log(d.sigma[k]):.3g} {ch.unit}): the channel is "
                     f"quantised or noiseless, so its residuals dominate the fit and the intervals mean little; "
                     f"state its noise level in [noise] (e.g. resolution / sqrt(12) for a quantised "
                     f"sensor)"
@@ -518,7 +519,8 @@ def _data_warnings(problem: Problem) -> list[str]:
             continue  # every interval start is estimated / the motion of a slow window is the log's
         seen_x.add(e.name)  # the first window that simulates the motion
         for k, c in ((j, e.fit[row]) for j, row in enumerate(d.fit_rows)):
-            s = channel_for(c).si_name
+            ch = channel_for(c)
+            s = ch.si_name
             # positions integrate the speed and never forget a start error (pressures and speeds
             # relax within milliseconds)
             if s not in ("x", "x2") or s not in d.config.state_names or s in e.initial_state:
@@ -529,7 +531,7 @@ def _data_warnings(problem: Problem) -> list[str]:
             where = "the first logged sample" if d.window_index == 0 else "the logged position at the start of a motion"
             out.append(
                 f"experiment {e.name}: {s} starts from {where} of {c}, which is "
-                f"also fitted: noise ({channel_for(c).to_log(d.sigma[k]):.3g} {channel_for(c).unit}) in that start "
+                f"also fitted: noise ({ch.to_log(d.sigma[k]):.3g} {ch.unit}) in that start "
                 f'then biases the estimates; add "{s}" to x0 (estimate it) or leave '
                 f"{c} out of fit"
             )

@@ -897,10 +897,11 @@ def _parse_experiment(
     check_sampling(t, where)
     check_magnitudes(log, where)
     dt = np.diff(t)
-    if dt.size < 1 or np.max(np.abs(dt - np.median(dt))) > 1e-3 * np.median(dt) + 1e-12:
+    irregular = np.abs(dt - np.median(dt)) > 1e-3 * np.median(dt) + 1e-12 if dt.size else np.zeros(0, bool)
+    if dt.size < 1 or irregular.any():
         first = ""
         if dt.size:
-            k = int(np.argmax(np.abs(dt - np.median(dt)) > 1e-3 * np.median(dt) + 1e-12))
+            k = int(np.argmax(irregular))
             first = (
                 f"; the first irregular step is between samples {k + 1} and {k + 2} "
                 f"(t_s = {t[k]:g} .. {t[k + 1]:g}, a step of {dt[k]:g} s against {np.median(dt):g} s)"
