@@ -691,3 +691,37 @@ def test_evaluate_equals_the_plain_call_bit_for_bit(free_sim: Simulator, rng: np
     assert all(np.array_equal(a, b) for a, b in zip(plain, fast, strict=True))
     with pytest.raises(RuntimeError):
         evaluate(H, x0, W.T, p)
+
+
+def test_evaluate_reuses_its_buffer_safely(free_sim: Simulator, rng: np.random.Generator) -> None:
+    """The buffer a thread keeps bound to a Function never leaks into results already returned, and
+    two threads evaluating the same Function at once each get the plain call's numbers."""
+    import threading
+
+    cfg = free_sim.config
+    n = 30
+    H = free_sim.horizon(n)
+    p = cfg.p_nominal()
+    cases = [
+        (cfg.state(x=rng.uniform(-0.1, 0.1), pA=20e5, pB=15e5), np.vstack([rng.uniform(-30, 30, n), np.zeros(n)]))
+        for _ in range(6)
+    ]
+    expected = [[np.array(o) for o in H(x0, W, p)] for x0, W in cases]
+    first = evaluate(H, *cases[0], p)
+    evaluate(H, *cases[1], p)  # the same bound buffer, other inputs
+    assert all(np.array_equal(a, b) for a, b in zip(first, expected[0], strict=True))
+    failures = []
+
+    def work(offset: int) -> None:
+        for rep in range(20):
+            k = (offset + rep) % len(cases)
+            got = evaluate(H, *cases[k], p)
+            if not all(np.array_equal(a, b) for a, b in zip(got, expected[k], strict=True)):
+                failures.append(k)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert failures == []

@@ -21,10 +21,12 @@ True
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import functools
 import math
 import os
+import threading
 from collections.abc import Mapping, Sequence
 
 import casadi as ca
@@ -78,17 +80,72 @@ def jit_options() -> dict:
 PRESSURE_STATES = ("pA", "pB", "pA2", "pB2", "p_S")
 
 
+class _Bound:
+    """A Function's buffer in this thread, bound once to input and output arrays of its shapes."""
+
+    __slots__ = ("buffer", "fn", "inputs", "outputs", "shapes", "trigger")
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn  # held, so that its id is not reused while it is cached
+        self.shapes = tuple(fn.size_in(i) for i in range(fn.n_in()))
+        # column-major: an (r, c) matrix is the C-ordered (c, r) array of its transpose
+        self.inputs = tuple(np.zeros((c, r)) for r, c in self.shapes)
+        self.outputs = tuple(np.zeros(fn.size_out(i)[::-1]) for i in range(fn.n_out()))
+        self.buffer, self.trigger = fn.buffer()
+        for i, a in enumerate(self.inputs):
+            self.buffer.set_arg(i, memoryview(a))
+        for i, o in enumerate(self.outputs):
+            self.buffer.set_res(i, memoryview(o))
+
+
+_LOCAL = threading.local()
+#: Functions whose buffers a thread keeps bound (least recently used dropped first).
+_BOUND_PER_THREAD = 64
+
+
+def _bound(fn: ca.Function) -> _Bound | None:
+    """This thread's bound buffer of ``fn``, or ``None`` when an input or output is sparse."""
+    cache = getattr(_LOCAL, "cache", None)
+    if cache is None:
+        cache = _LOCAL.cache = collections.OrderedDict()
+    key = id(fn)
+    hit = cache.get(key)
+    if hit is not None and hit.fn is fn:
+        cache.move_to_end(key)
+        return hit if isinstance(hit, _Bound) else None
+    dense = all(fn.sparsity_in(i).is_dense() for i in range(fn.n_in())) and all(
+        fn.sparsity_out(i).is_dense() for i in range(fn.n_out())
+    )
+    hit = _Bound(fn) if dense else _Sparse(fn)
+    cache[key] = hit
+    if len(cache) > _BOUND_PER_THREAD:
+        cache.popitem(last=False)
+    return hit if dense else None
+
+
+class _Sparse:
+    """Marks a Function with a sparse input or output (evaluated by the plain call)."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+
+
 def evaluate(fn: ca.Function, *args: object) -> tuple[np.ndarray, ...]:
-    """Call ``fn`` on NumPy arrays through its zero-copy buffer; the outputs as 2-D float arrays.
+    """Call ``fn`` on NumPy arrays through its buffer; the outputs as 2-D float arrays.
 
     A plain call ``fn(*args)`` converts every input to a ``DM`` and every output back, element by
     element through Python objects; for a closed loop over a long horizon that costs as much as the
     simulation itself (measured: 66 ms against 36 ms for 20 s of the realistic rig). Here each dense
-    input whose size matches the Function's is handed over as memory (CasADi's column-major layout)
-    and the outputs are written straight into NumPy arrays; the numbers are those of the plain call,
-    bit for bit. An input with the rows of the Function's and a divisor of its columns is repeated
-    horizontally (as a mapped Function repeats one instance's input); any other shape, or a sparse
-    input or output, falls back to the plain call (which broadcasts or refuses it).
+    input whose size matches the Function's is copied into memory bound to the Function's buffer
+    (CasADi's column-major layout), and the outputs are copied out of it; the numbers are those of
+    the plain call, bit for bit. Each thread binds its own buffer once per Function and keeps it
+    (a new buffer and the checks of the shapes cost about 25 us per call, more than a short
+    simulation, and hold the interpreter lock), so threads may evaluate the same Function at once.
+    An input with the rows of the Function's and a divisor of its columns is repeated horizontally
+    (as a mapped Function repeats one instance's input); any other shape, or a sparse input or
+    output, falls back to the plain call (which broadcasts or refuses it).
 
     Examples
     --------
@@ -101,32 +158,28 @@ def evaluate(fn: ca.Function, *args: object) -> tuple[np.ndarray, ...]:
     """
     if len(args) != fn.n_in():
         raise ConfigurationError(f"{fn.name()} takes {fn.n_in()} inputs ({', '.join(fn.name_in())}), got {len(args)}")
-    inputs = []
-    for i, a in enumerate(args):
-        r, c = fn.size_in(i)
+    bound = _bound(fn)
+    if bound is None:
+        return tuple(np.array(o, dtype=float) for o in fn(*args))
+    staged = []
+    for (r, c), a in zip(bound.shapes, args, strict=True):
         arr = np.asarray(a, dtype=float)
         if arr.ndim <= 1 and arr.size == r * c and min(r, c) == 1:
             arr = arr.reshape(r, c)
         elif arr.ndim <= 1 and arr.size == r:
             arr = arr.reshape(r, 1)
-        if arr.ndim != 2 or arr.shape[0] != r or c % max(arr.shape[1], 1) or not fn.sparsity_in(i).is_dense():
+        if arr.ndim != 2 or arr.shape[0] != r or c % max(arr.shape[1], 1):
             return tuple(np.array(o, dtype=float) for o in fn(*args))
-        if arr.shape[1] != c:  # one instance's columns, repeated as a map repeats them
-            arr = np.tile(arr, (1, c // arr.shape[1]))
-        # column-major: an (r, c) matrix is the C-ordered (c, r) array of its transpose
-        inputs.append(np.ascontiguousarray(arr.T))
-    if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
-        return tuple(np.array(o, dtype=float) for o in fn(*args))
-    outputs = [np.empty(fn.size_out(i)[::-1]) for i in range(fn.n_out())]
-    buffer, trigger = fn.buffer()
-    for i, a in enumerate(inputs):
-        buffer.set_arg(i, memoryview(a))
-    for i, o in enumerate(outputs):
-        buffer.set_res(i, memoryview(o))
-    trigger()
-    if buffer.ret() != 0:
-        raise FloatingPointError(f"{fn.name()} failed to evaluate (return code {buffer.ret()})")
-    return tuple(o.T for o in outputs)
+        staged.append(arr)
+    for dst, arr in zip(bound.inputs, staged, strict=True):
+        if arr.shape[1] == dst.shape[0]:
+            np.copyto(dst, arr.T)
+        else:  # one instance's columns, repeated as a map repeats them
+            np.copyto(dst, np.tile(arr, (1, dst.shape[0] // arr.shape[1])).T)
+    bound.trigger()
+    if bound.buffer.ret() != 0:
+        raise FloatingPointError(f"{fn.name()} failed to evaluate (return code {bound.buffer.ret()})")
+    return tuple(o.T.copy(order="K") for o in bound.outputs)
 
 
 #: Nominal magnitude of each kind of state (SI) that :class:`ErrorControl` measures a local error
