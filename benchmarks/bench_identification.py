@@ -5,7 +5,9 @@ the blocked-piston test) with the same scaled unknowns, bounds, start point and 
 residuals, simulated by the same RK4 discretisation.
 
 * toolkit: :func:`pgnn_casadi.identify.identify` (exact AD sensitivities, Levenberg-Marquardt,
-  compiled Functions from the on-disk cache; the one-time compilation is timed separately);
+  compiled Functions from the on-disk cache; the one-time compilation is timed separately), with
+  its default threads (every CPU: independent experiments are simulated at once) and again on one
+  thread (``speedup_vs_scipy_one_thread``; the same numbers bit for bit);
 * scipy: ``least_squares(method="trf", jac="2-point")`` on a residual function that simulates
   every experiment with the toolkit's :class:`~pgnn_casadi.sim.Simulator` (``horizon``,
   default settings, as a user would call it), tolerances tight enough to reach the same minimum.
@@ -16,7 +18,8 @@ the campaign job itself, which also fits the Stribeck pair ``F_s0``, ``c_s``: th
 the cost piecewise smooth in them, with shallow local minima along their correlation valley, so
 the two methods may stop in different ones (reported, not part of the headline). Timing goals are
 reported, never asserted. Last stdout line: ``{"speedup_vs_scipy", "cost_rel_diff", "seconds":
-{"toolkit", "scipy"}}`` plus details.
+{"toolkit", "scipy"}}`` plus details (``threads``, ``speedup_vs_scipy_one_thread``,
+``seconds.toolkit_one_thread``).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from scipy.optimize import least_squares
 
 from pgnn_casadi.identify import PAPER_RIG_CAMPAIGN, Problem, make_identification_campaign
 from pgnn_casadi.identify._fit import IdentificationJob, identify, load_job
-from pgnn_casadi.identify._problem import HOLD
+from pgnn_casadi.identify._problem import HOLD, available_cpus
 from pgnn_casadi.plant import MODEL_PARAMETERS, ModelOptions
 from pgnn_casadi.sim import SimulationSettings, Simulator
 
@@ -80,29 +83,34 @@ def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
     return float(sol.cost), time.perf_counter() - t0, int(sol.nfev + sol.njev * z0.size)
 
 
-def _toolkit_fit(job: IdentificationJob) -> tuple[float, float, float, int]:
+def _toolkit_fit(job: IdentificationJob, threads: int | None = None) -> tuple[float, float, float, int]:
     """identify(); returns (cost, fit seconds, compile/load seconds, iterations)."""
     t0 = time.perf_counter()
     Problem(job, jit=True, max_step=job.options.max_step).functions_ready()
     t_compile = time.perf_counter() - t0
-    res = identify(job, options=dataclasses.replace(job.options, jit=True, tolerance=1e-12))
+    res = identify(job, options=dataclasses.replace(job.options, jit=True, tolerance=1e-12, threads=threads))
     return res.cost, res.seconds, t_compile, res.iterations
 
 
 def _compare(job: IdentificationJob, label: str) -> dict:
     cost_t, sec_t, sec_c, iters = _toolkit_fit(job)
     print(
-        f"[{label}] toolkit: cost {cost_t:.12g} in {sec_t:.2f} s ({iters} iterations; "
-        f"compile or cache load before: {sec_c:.1f} s)",
+        f"[{label}] toolkit: cost {cost_t:.12g} in {sec_t:.2f} s ({iters} iterations, "
+        f"{available_cpus()} threads; compile or cache load before: {sec_c:.1f} s)",
         flush=True,
     )
+    cost_1, sec_1, _, _ = _toolkit_fit(job, threads=1)
+    print(f"[{label}] toolkit: cost {cost_1:.12g} in {sec_1:.2f} s on one thread", flush=True)
     cost_s, sec_s, nsim = _scipy_fit(job)
     print(f"[{label}] scipy  : cost {cost_s:.12g} in {sec_s:.2f} s (~{nsim} residual evaluations)", flush=True)
     rel = abs(cost_t - cost_s) / max(abs(cost_s), 1e-300)
     return {
         "speedup_vs_scipy": sec_s / sec_t,
+        "speedup_vs_scipy_one_thread": sec_s / sec_1,
+        "threads": available_cpus(),
+        "one_thread_same_cost": cost_1 == cost_t,
         "cost_rel_diff": rel,
-        "seconds": {"toolkit": sec_t, "scipy": sec_s},
+        "seconds": {"toolkit": sec_t, "scipy": sec_s, "toolkit_one_thread": sec_1},
         "compile_seconds": sec_c,
         "toolkit_below_scipy": cost_t <= cost_s,
     }
@@ -126,9 +134,11 @@ def run(quick: bool) -> dict:
         main = _compare(smooth, "sigma, F_c0, C_i + initial pressures")
         full = _compare(job, "campaign job: + F_s0, c_s")
     print(
-        f"speedup {main['speedup_vs_scipy']:.1f}x (goal >= 20x), final costs agree to "
+        f"speedup {main['speedup_vs_scipy']:.1f}x (goal >= 20x; one thread "
+        f"{main['speedup_vs_scipy_one_thread']:.1f}x), final costs agree to "
         f"{main['cost_rel_diff']:.2e} relative (goal 1e-6); with the Stribeck pair: "
-        f"{full['speedup_vs_scipy']:.1f}x, costs differ by {full['cost_rel_diff']:.2e} "
+        f"{full['speedup_vs_scipy']:.1f}x (one thread {full['speedup_vs_scipy_one_thread']:.1f}x), "
+        f"costs differ by {full['cost_rel_diff']:.2e} "
         f"(lower: {'toolkit' if full['toolkit_below_scipy'] else 'scipy'})"
     )
     out = dict(main)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from pgnn_casadi.cli import main
-from pgnn_casadi.errors import IdentificationError, InputFileError, OutputExistsError, UnitError
+from pgnn_casadi.errors import ConfigurationError, IdentificationError, InputFileError, OutputExistsError, UnitError
 from pgnn_casadi.identify import (
     FitOptions,
     IdentificationJob,
@@ -244,6 +244,49 @@ def test_multiple_shooting_agrees_with_single_shooting():
     assert multi.cost == pytest.approx(single.cost, rel=1e-8)
 
 
+def test_threads_give_the_same_numbers_bit_for_bit():
+    """Independent windows simulated on two threads give the serial run's cost, Gauss-Newton model,
+    scores, continuity constraints and simulation bit for bit (single and multiple shooting)."""
+    rng = np.random.default_rng(12)
+    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(14.0, -14.0, 20.0), rng=rng)
+    ms = tuple(
+        make_experiment(
+            e.log,
+            name=e.name,
+            fit=e.fit,
+            noise=e.noise,
+            initial_state={"v": 0.0},
+            estimate_x0=("pA", "pB"),
+            shooting=Shooting.MULTIPLE,
+            interval=0.1,
+        )
+        for e in exps
+    )
+    for experiments in (exps, ms):
+        job = IdentificationJob.build(
+            PS, ("sigma", "F_c0", "C_i"), experiments, initial={"sigma": 1500.0, "F_c0": 300.0, "C_i": 1e-12}
+        )
+        one, two = (Problem(job, jit=False, max_step=2.5e-4, threads=t) for t in (1, 2))
+        assert len(one._chains()) == 3 and two._workers(3) == 2
+        z = one.z0() * 1.02
+        for jac in (False, True):
+            a, b = one.evaluate(z, jacobian=jac), two.evaluate(z, jacobian=jac)
+            assert a.cost == b.cost and np.array_equal(a.c, b.c)
+            assert all(np.array_equal(x, y) for x, y in zip(a.channel_ss, b.channel_ss, strict=True))
+            if jac:
+                assert np.array_equal(a.H, b.H) and np.array_equal(a.g, b.g)
+                assert all(
+                    np.array_equal(i, k) and np.array_equal(s, t)
+                    for (i, s), (k, t) in zip(a.scores, b.scores, strict=True)
+                )
+                assert (a.C is None) == (b.C is None)
+                if a.C is not None:
+                    assert (a.C != b.C).nnz == 0
+        assert all(np.array_equal(x, y) for x, y in zip(one.simulate(z), two.simulate(z), strict=True))
+    with pytest.raises(ConfigurationError, match="threads must be a positive integer"):
+        FitOptions(threads=0)
+
+
 def test_process_fit_of_yield_and_lag():
     """F_yield and tau_ext (Eqs. 11-13) from a noiseless pushing-force log."""
     cfg = Process(PS)
@@ -385,6 +428,10 @@ BAD_JOBS = {
         'e.g. ["0 N", "2000 N"] ("inf" for no upper bound)',
     ),
     "nan bound": (GOOD_JOB.replace('["0 N", "2000 N"]', '["nan N", "2000 N"]'), "not finite"),
+    "zero threads": (
+        GOOD_JOB.replace("jit = false", "jit = false\nthreads = 0"),
+        "solver.threads: expected a positive integer (leave it out to use every CPU)",
+    ),
 }
 
 
@@ -399,6 +446,17 @@ def test_bad_jobs_give_clear_errors_and_write_nothing(tmp_path, capsys, case):
     assert "pgnn-fit: error:" in err
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["job.toml", "step_14.csv"]
+
+
+def test_threads_option_of_the_cli(tmp_path, capsys):
+    job = _write_job(tmp_path, GOOD_JOB)
+    assert main(["identify", str(job), "--out", str(tmp_path / "bad"), "--quiet", "--threads", "0"]) == 2
+    assert "--threads must be a positive integer, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    assert main(["identify", str(job), "--out", str(tmp_path / "one"), "--quiet", "--threads", "1"]) == 0
+    assert main(["identify", str(job), "--out", str(tmp_path / "two"), "--quiet", "--threads", "2"]) == 0
+    one, two = (json.loads((tmp_path / d / "params.json").read_text()) for d in ("one", "two"))
+    assert one["estimates"] == two["estimates"] and one["cost"] == two["cost"]
 
 
 def test_bad_job_exception_types(tmp_path):

@@ -62,6 +62,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-jit", action="store_true", help="do not compile the model with the C compiler (slower, no compile wait)"
     )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="threads that simulate independent experiments at once (overrides [solver] threads; "
+        "default: every CPU; the results do not depend on it)",
+    )
     p.add_argument("--no-plots", action="store_true", help="write no figures")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr (warnings are still printed)")
     p.set_defaults(handler=run)
@@ -141,6 +149,10 @@ def _fit(args: argparse.Namespace, job: IdentificationJob) -> FitResult:
         if args.max_iter < 1:
             raise ConfigurationError(f"--max-iter must be a positive integer, got {args.max_iter}")
         opts = dataclasses.replace(opts, max_iter=args.max_iter)
+    if args.threads is not None:
+        if args.threads < 1:
+            raise ConfigurationError(f"--threads must be a positive integer, got {args.threads}")
+        opts = dataclasses.replace(opts, threads=args.threads)
     if args.no_jit:
         opts = dataclasses.replace(opts, jit=False)
     if args.shooting is not None:

@@ -142,7 +142,7 @@ def identify(
     say = progress if progress is not None else (lambda _m: None)
     t_start = time.perf_counter()
     jit = opts.jit if opts.jit is not None else compiler() is not None
-    problem = Problem(job, jit=False, max_step=opts.max_step, timing_noise=opts.timing_noise)
+    problem = Problem(job, jit=False, max_step=opts.max_step, timing_noise=opts.timing_noise, threads=opts.threads)
     if jit:
         problem = _compile(job, problem, opts, say)
     n_res = problem.n_residuals
@@ -427,7 +427,7 @@ def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Pr
             f"compiling {missing} model Function(s) with the C compiler (once; cached for later "
             f"runs, about 10-30 s each)"
         )
-    compiled_problem = Problem(job, jit=True, max_step=opts.max_step, timing_noise=opts.timing_noise)
+    compiled_problem = problem.compiled()
     compiled_problem.functions_ready()
     return compiled_problem
 

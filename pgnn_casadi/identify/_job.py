@@ -232,7 +232,7 @@ _EXPERIMENT_KEYS = (
     "interval",
     "windows",
 )
-_SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit", "windows", "prefit", "timing_noise")
+_SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit", "windows", "prefit", "timing_noise", "threads")
 _SIMULATION_KEYS = ("max_step",)
 
 
@@ -318,6 +318,9 @@ class FitOptions:
     timing_noise
         Add the sub-sample timing error of fast transients to each sample's noise
         (:func:`pgnn_casadi.identify._problem.timing_weights`).
+    threads
+        Threads that simulate independent experiments (and windows) at once; ``None`` uses every
+        CPU available to the process. The fitted numbers do not depend on it, bit for bit.
     """
 
     max_iter: int = 100
@@ -329,6 +332,7 @@ class FitOptions:
     windows: Windows = Windows.AUTO
     prefit: bool = True
     timing_noise: bool = True
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -339,6 +343,10 @@ class FitOptions:
             raise ConfigurationError(f"shooting interval must be positive, got {self.interval!r} s")
         if not self.max_step > 0:
             raise ConfigurationError(f"max_step must be positive, got {self.max_step!r} s")
+        if self.threads is not None and (
+            isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 1
+        ):
+            raise ConfigurationError(f"threads must be a positive integer (or None: every CPU), got {self.threads!r}")
 
 
 DEFAULT_FIT_OPTIONS = FitOptions()
@@ -613,6 +621,14 @@ def _parse_solver(data: Mapping[str, Any], src: str) -> FitOptions:
         if not isinstance(solver["timing_noise"], bool):
             raise IdentificationError(f"{_where(src, 'solver.timing_noise')}: expected true or false")
         kw["timing_noise"] = solver["timing_noise"]
+    if "threads" in solver:
+        v = solver["threads"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise IdentificationError(
+                f"{_where(src, 'solver.threads')}: expected a positive integer (leave it out to use "
+                f"every CPU), got {v!r}"
+            )
+        kw["threads"] = v
     sim = _expect_table(data.get("simulation", {}), src, "[simulation]")
     unknown = [k for k in sim if k not in _SIMULATION_KEYS]
     if unknown:
@@ -725,7 +741,7 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
         pA_bar = "0.05 bar"
         [spool]                          # optional known spool lag: tau, or f_n and zeta
         tau = "4 ms"
-        [solver]                         # optional: max_iter, tolerance, shooting, interval, jit
+        [solver]                         # optional: max_iter, tolerance, shooting, interval, jit, threads
         [simulation]                     # optional: max_step
         [[experiment]]
         file = "step_06.csv"

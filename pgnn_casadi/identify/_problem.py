@@ -26,9 +26,12 @@ Examples
 
 from __future__ import annotations
 
+import concurrent.futures
+import copy
 import dataclasses
 import functools
 import math
+import os
 
 import casadi as ca
 import numpy as np
@@ -692,7 +695,45 @@ def prepare(
     return tuple(out)
 
 
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask where the system has one).
+
+    Examples
+    --------
+    >>> available_cpus() >= 1
+    True
+    """
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@functools.lru_cache(maxsize=4)
+def _executor(workers: int) -> concurrent.futures.ThreadPoolExecutor:
+    """A pool of ``workers`` threads kept for the process (each thread keeps the Functions' buffers
+    bound, see :func:`pgnn_casadi.sim.evaluate`)."""
+    return concurrent.futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="pgnn-fit")
+
+
 # ---------------------------------------------------------------------- the problem
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Share:
+    """One window's share of an evaluation (:meth:`Problem._eval_chain`): its interval starts and
+    ends (and sensitivities at the ends), residual sums per channel and, with the Jacobian, the
+    Gauss-Newton blocks ``(indices, J^T J, J^T r)`` of its chunks and its score series."""
+
+    window: int
+    starts: np.ndarray
+    ends: np.ndarray
+    S_ends: tuple[np.ndarray | None, ...]
+    gidx: np.ndarray
+    ss: np.ndarray
+    blocks: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+    e_idx: np.ndarray | None
+    e_scores: np.ndarray | None
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Linearization:
     """Cost and Gauss-Newton model of the problem at a point ``z``.
@@ -727,10 +768,22 @@ class Problem:
         Largest RK4 step (s) of the simulation.
     timing_noise
         Weight every sample by :func:`timing_weights`.
+    threads
+        Threads that simulate independent windows at once (``None``: :func:`available_cpus`);
+        the results do not depend on it.
     """
 
-    def __init__(self, job: IdentificationJob, *, jit: bool, max_step: float, timing_noise: bool = True) -> None:
+    def __init__(
+        self,
+        job: IdentificationJob,
+        *,
+        jit: bool,
+        max_step: float,
+        timing_noise: bool = True,
+        threads: int | None = None,
+    ) -> None:
         self.job = job
+        self.threads = threads
         self.free = job.free
         self.p_base = np.concatenate([job.params.vector(), [1.0]])
         self.scales = np.array([parameter_scale(n, job.initial[n]) for n in job.free])
@@ -784,6 +837,14 @@ class Problem:
             self.jit,
             self.job.params,
         )
+
+    def compiled(self) -> Problem:
+        """This problem with compiled Functions (:mod:`pgnn_casadi.identify._jit`), its prepared
+        data shared."""
+        new = copy.copy(self)
+        new.jit = True
+        new._functions = tuple(new._build(d) for d in new.data)
+        return new
 
     def functions_ready(self) -> None:
         """Build (and compile) every Function now."""
@@ -911,22 +972,52 @@ class Problem:
         return x, S, chunks
 
     # ------------------------------------------------------------- evaluation
+    def _chains(self) -> tuple[tuple[int, ...], ...]:
+        """The windows in groups that depend on one another: a chained window joins the one before."""
+        out: list[list[int]] = []
+        for w, d in enumerate(self.data):
+            if d.chained and out:
+                out[-1].append(w)
+            else:
+                out.append([w])
+        return tuple(tuple(c) for c in out)
+
+    def _workers(self, n_tasks: int) -> int:
+        return max(1, min(self.threads or available_cpus(), n_tasks))
+
     def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
-        """Cost (and with ``jacobian`` the Gauss-Newton model and the score series) at ``z``."""
+        """Cost (and with ``jacobian`` the Gauss-Newton model and the score series) at ``z``.
+
+        Independent windows (experiments, and windows not chained to the one before) are simulated
+        in parallel on :attr:`threads` threads (CasADi releases the GIL while a Function runs); their
+        shares are summed in window order afterwards, so the numbers are the same bit for bit with
+        any number of threads.
+        """
         p = self.parameters(z)
+        chains = self._chains()
+        workers = self._workers(len(chains))
+        if workers == 1:
+            shares = [s for ch in chains for s in self._eval_chain(ch, z, p, jacobian)]
+        else:
+            # longest first, so that two threads finish close together
+            order = sorted(range(len(chains)), key=lambda c: -sum(self.data[w].Y.shape[1] for w in chains[c]))
+            ex = _executor(workers)
+            futures = {c: ex.submit(self._eval_chain, chains[c], z, p, jacobian) for c in order}
+            # in window order: the first window that fails is the one reported, as in a serial run
+            shares = [s for c in range(len(chains)) for s in futures[c].result()]
+        return self._assemble(shares, jacobian)
+
+    def _eval_chain(self, ws: tuple[int, ...], z: np.ndarray, p: np.ndarray, jacobian: bool) -> list[_Share]:
+        """Simulate the windows ``ws`` (a chain: each after the first starts where the one before
+        ended) at ``z``; every window's residual sums and, with ``jacobian``, its Gauss-Newton
+        blocks per chunk, in the order the serial sum takes them."""
         nt = self.n_theta
-        cost = 0.0
-        cons: list[np.ndarray] = []
-        H = np.zeros((self.nz, self.nz)) if jacobian else None
-        g = np.zeros(self.nz) if jacobian else None
-        C_rows: list[np.ndarray] = []
-        C_cols: list[np.ndarray] = []
-        C_vals: list[np.ndarray] = []
-        row0 = 0
-        channel_ss = []
-        score_list = []
+        out: list[_Share] = []
         carry_x = carry_S = None
-        for w, (d, (plain, sens), (_, nodes)) in enumerate(zip(self.data, self._functions, self.offsets, strict=True)):
+        for w in ws:
+            d = self.data[w]
+            plain, sens = self._functions[w]
+            _, nodes = self.offsets[w]
             nx = d.config.nx
             K = len(d.intervals)
             starts = np.empty((nx, K))
@@ -957,6 +1048,8 @@ class Problem:
             S_ends: list[np.ndarray | None] = [None] * K
             ss = np.zeros(len(d.out_idx))
             nc = len(d.out_idx)
+            blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+            e_idx = e_scores = None
             if jacobian:
                 e_idx = np.unique(gidx[gidx >= 0])
                 e_scores = np.zeros((d.Y.shape[1], e_idx.size))
@@ -983,8 +1076,7 @@ class Problem:
                         ss += np.sum(r * r, axis=1)
                         Jk = J.reshape(nc * m, J.shape[2])  # a window may fit no row (nc = 0)
                         with np.errstate(over="ignore", invalid="ignore"):  # checked after the sum
-                            H[np.ix_(gi, gi)] += Jk.T @ Jk
-                            g[gi] += Jk.T @ r.ravel()
+                            blocks.append((gi, Jk.T @ Jk, Jk.T @ r.ravel()))
                         # per-sample scores for the robust covariance
                         e_scores[s0 + k0 : s0 + k0 + m][:, cols] += np.einsum("ckd,ck->kd", J, r)
                 else:
@@ -997,13 +1089,36 @@ class Problem:
                     ss += np.sum(r * r, axis=1)
                 ends[:, i] = x_end
             carry_x, carry_S = ends[:, -1].copy(), S_ends[-1]
-            cost += 0.5 * float(ss.sum())
-            channel_ss.append(ss)
+            out.append(_Share(w, starts, ends, tuple(S_ends), gidx, ss, tuple(blocks), e_idx, e_scores))
+        return out
+
+    def _assemble(self, shares: list[_Share], jacobian: bool) -> Linearization:
+        """The windows' shares summed in window order, the continuity residuals and their Jacobian."""
+        cost = 0.0
+        cons: list[np.ndarray] = []
+        H = np.zeros((self.nz, self.nz)) if jacobian else None
+        g = np.zeros(self.nz) if jacobian else None
+        C_rows: list[np.ndarray] = []
+        C_cols: list[np.ndarray] = []
+        C_vals: list[np.ndarray] = []
+        row0 = 0
+        channel_ss = []
+        score_list = []
+        for s in shares:
+            d = self.data[s.window]
+            _, nodes = self.offsets[s.window]
+            nx = d.config.nx
             if jacobian:
-                score_list.append((e_idx, e_scores))
+                with np.errstate(over="ignore", invalid="ignore"):  # checked after the sum
+                    for gi, A, b in s.blocks:
+                        H[np.ix_(gi, gi)] += A
+                        g[gi] += b
+                score_list.append((s.e_idx, s.e_scores))
+            cost += 0.5 * float(s.ss.sum())
+            channel_ss.append(s.ss)
             # continuity: node_{k+1} - x_end_k = 0, scaled
-            for k in range(K - 1):
-                ck = (starts[:, k + 1] - ends[:, k]) / d.x_scale
+            for k in range(len(d.intervals) - 1):
+                ck = (s.starts[:, k + 1] - s.ends[:, k]) / d.x_scale
                 if not np.all(np.isfinite(ck)):
                     raise _NonFinite(d.label)
                 cons.append(ck)
@@ -1013,9 +1128,9 @@ class Problem:
                     C_rows.append(rows)
                     C_cols.append(nodes + k * nx + np.arange(nx))
                     C_vals.append(np.ones(nx))
-                    Sk = -S_ends[k] / d.x_scale[:, None]
-                    keep = gidx[k] >= 0
-                    rr, cc = np.meshgrid(rows, gidx[k][keep], indexing="ij")
+                    Sk = -s.S_ends[k] / d.x_scale[:, None]
+                    keep = s.gidx[k] >= 0
+                    rr, cc = np.meshgrid(rows, s.gidx[k][keep], indexing="ij")
                     C_rows.append(rr.ravel())
                     C_cols.append(cc.ravel())
                     C_vals.append(Sk[:, keep].ravel())
@@ -1042,15 +1157,27 @@ class Problem:
     # ------------------------------------------------------------- final simulation
     def simulate(self, z: np.ndarray) -> tuple[np.ndarray, ...]:
         """Fitted channels (``nc x n``, SI) of every window, simulated from its initial state
-        (single shooting within the window, as MATLAB's ``compare``)."""
+        (single shooting within the window, as MATLAB's ``compare``); independent windows on
+        :attr:`threads` threads."""
         p = self.parameters(z)
-        out = []
-        x_end = None
-        for k, (d, (plain, sens)) in enumerate(zip(self.data, self._functions, strict=True)):
-            x0 = self._carry(self.data[k - 1], d, x_end) if d.chained else self.initial_state(d, z)
-            Y, x_end = self._run(plain, sens, d.W, x0, p)
-            out.append(Y)
-        return tuple(out)
+
+        def chain(ws: tuple[int, ...]) -> list[np.ndarray]:
+            out = []
+            x_end = None
+            for k in ws:
+                d = self.data[k]
+                plain, sens = self._functions[k]
+                x0 = self._carry(self.data[k - 1], d, x_end) if d.chained else self.initial_state(d, z)
+                Y, x_end = self._run(plain, sens, d.W, x0, p)
+                out.append(Y)
+            return out
+
+        chains = self._chains()
+        workers = self._workers(len(chains))
+        if workers == 1:
+            return tuple(Y for ch in chains for Y in chain(ch))
+        futures = [_executor(workers).submit(chain, ch) for ch in chains]
+        return tuple(Y for f in futures for Y in f.result())
 
 
 def _check_substeps(e: LoggedExperiment, max_step: float) -> None:
@@ -1079,6 +1206,8 @@ class _NonFinite(Exception):
         self.experiment = experiment
 
 
-def build_problem(job: IdentificationJob, *, jit: bool, max_step: float, timing_noise: bool = True) -> Problem:
+def build_problem(
+    job: IdentificationJob, *, jit: bool, max_step: float, timing_noise: bool = True, threads: int | None = None
+) -> Problem:
     """The :class:`Problem` of ``job``."""
-    return Problem(job, jit=jit, max_step=max_step, timing_noise=timing_noise)
+    return Problem(job, jit=jit, max_step=max_step, timing_noise=timing_noise, threads=threads)
