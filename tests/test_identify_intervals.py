@@ -22,7 +22,8 @@ def _problem(n: int):
 
 
 def _evaluate(cost):
-    return lambda z, jacobian=False: Point(float(cost(np.asarray(z, dtype=float))), np.zeros(0))
+    """The batch cost function the checks take: the cost at each point."""
+    return lambda zs: [float(cost(np.asarray(z, dtype=float))) for z in zs]
 
 
 def test_a_quadratic_cost_keeps_its_interval():

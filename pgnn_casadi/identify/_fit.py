@@ -157,6 +157,10 @@ def identify(
         except _NonFinite as exc:
             raise FloatingPointError(exc.experiment) from None
 
+    def costs(zs: list[np.ndarray]) -> list[float]:
+        """The cost at each point (inf where the model cannot be simulated), all at once."""
+        return [math.inf if r is None else r.cost for r in problem.evaluate_many(zs)]
+
     lo, hi = problem.bounds()
     theta_init = np.array([job.initial[n] for n in job.free])
     pre = prefit(job) if opts.prefit else None
@@ -166,12 +170,13 @@ def identify(
         theta_pre = np.array([pre.values.get(n, job.initial[n]) for n in job.free])
         candidates.append(("pre-fit", theta_pre))
     first_error = None
-    for label, th in candidates:
-        try:
-            start_costs[label] = evaluate(problem.z0(th), False).cost
-        except FloatingPointError as exc:
-            start_costs[label] = math.inf
-            first_error = first_error or str(exc)
+    for (label, th), c in zip(candidates, costs([problem.z0(th) for _, th in candidates]), strict=True):
+        if not math.isfinite(c):
+            try:  # again, for the name of the experiment that fails
+                evaluate(problem.z0(th), False)
+            except FloatingPointError as exc:
+                first_error = first_error or str(exc)
+        start_costs[label] = c
     start = min(start_costs, key=lambda k: start_costs[k])
     if not math.isfinite(start_costs[start]):
         raise IdentificationError(
@@ -201,6 +206,7 @@ def identify(
                 progress=say,
                 probe=problem.n_theta,
                 n_residuals=n_res,
+                costs=costs,
             )
             break
         except FloatingPointError as exc:
@@ -259,7 +265,7 @@ def identify(
     for i in range(nt):
         corr[i, i] = 1.0 if not bad[i] else np.nan
     reliable, why = _jacobian_reliable(outcome, se_gn, bad)
-    kinked = _quadratic_check(evaluate, z, problem, pt, se / scales, bad) if reliable else {}
+    kinked = _quadratic_check(costs, z, problem, pt, se / scales, bad) if reliable else {}
     if not reliable:
         std = {n: math.nan for n in names}
         ci = {n: (math.nan, math.nan) for n in names}
@@ -269,7 +275,7 @@ def identify(
             std[n] = math.nan
             ci[n] = (math.nan, math.nan)
             reasons.append(reason)
-        confirmed = _profile_flat(evaluate, z, problem, bad, pt.cost, factor)
+        confirmed = _profile_flat(costs, z, problem, bad, pt.cost, factor)
         for j, n in enumerate(names):
             if bad[j] and not confirmed[j]:
                 # the Gauss-Newton matrix is singular in this parameter, but the cost does rise when
@@ -345,7 +351,12 @@ def _jacobian_reliable(outcome: object, se_gn: np.ndarray, bad: np.ndarray) -> t
 
 
 def _quadratic_check(
-    evaluate: Callable, z: np.ndarray, problem: Problem, pt: Point, se: np.ndarray, bad: np.ndarray
+    costs: Callable[[list[np.ndarray]], list[float]],
+    z: np.ndarray,
+    problem: Problem,
+    pt: Point,
+    se: np.ndarray,
+    bad: np.ndarray,
 ) -> dict[str, str]:
     """The parameters at whose interval scale the Gauss-Newton model fails, with the reason.
 
@@ -360,20 +371,22 @@ def _quadratic_check(
     if problem.n_constraints:
         return out  # multiple shooting: a parameter moved alone breaks the continuity
     lo, hi = problem.bounds()
+    probes: list[tuple[int, float, np.ndarray]] = []  # (parameter, its move, the point)
     for j in range(problem.n_theta):
         if bad[j] or not math.isfinite(se[j]) or se[j] <= 0:
             continue
-        rises = []
         for sgn in (1.0, -1.0):
             zz = z.copy()
             zz[j] = min(max(z[j] + sgn * se[j], lo[j]), hi[j])
-            d = zz[j] - z[j]
-            if d == 0.0:
-                continue
-            try:
-                rises.append((evaluate(zz, False).cost - pt.cost, 0.5 * float(pt.H[j, j]) * d * d))
-            except FloatingPointError:
-                rises.append((math.inf, 0.0))
+            if zz[j] != z[j]:
+                probes.append((j, zz[j] - z[j], zz))
+    values = costs([zz for _, _, zz in probes])  # at once: every probe's experiments on the threads
+    for j in range(problem.n_theta):
+        rises = [
+            (c - pt.cost, 0.5 * float(pt.H[j, j]) * d * d if math.isfinite(c) else 0.0)
+            for (k, d, _), c in zip(probes, values, strict=True)
+            if k == j
+        ]
         if not rises:
             continue
         act = sum(r for r, _ in rises) / len(rises)
@@ -390,7 +403,12 @@ def _quadratic_check(
 
 
 def _profile_flat(
-    evaluate: Callable, z: np.ndarray, problem: Problem, bad: np.ndarray, cost: float, factor: float
+    costs: Callable[[list[np.ndarray]], list[float]],
+    z: np.ndarray,
+    problem: Problem,
+    bad: np.ndarray,
+    cost: float,
+    factor: float,
 ) -> np.ndarray:
     """For every parameter the Gauss-Newton matrix calls undetermined: does the cost stay flat?
 
@@ -399,19 +417,17 @@ def _profile_flat(
     either side, the data do determine it and the singular matrix is an artefact of a kink.
     """
     out = np.ones(bad.size, dtype=bool)
+    lo, hi = problem.bounds()
+    probes: list[tuple[int, np.ndarray]] = []
     for j in np.nonzero(bad)[0]:
         for f in (0.5, 2.0):
             zz = z.copy()
             zz[j] = z[j] * f if z[j] != 0 else z[j] + (f - 1.0)
-            lo, hi = problem.bounds()
             zz[j] = min(max(zz[j], lo[j]), hi[j])
-            try:
-                c = evaluate(zz, False).cost
-            except FloatingPointError:
-                c = math.inf
-            if c - cost > 1.92 * factor:
-                out[j] = False
-                break
+            probes.append((j, zz))
+    for (j, _), c in zip(probes, costs([zz for _, zz in probes]), strict=True):
+        if c - cost > 1.92 * factor:
+            out[j] = False
     return out
 
 

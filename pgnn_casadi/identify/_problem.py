@@ -1007,6 +1007,48 @@ class Problem:
             shares = [s for c in range(len(chains)) for s in futures[c].result()]
         return self._assemble(shares, jacobian)
 
+    def evaluate_many(self, zs: list[np.ndarray]) -> list[Linearization | None]:
+        """The cost at each of the points ``zs`` (``None`` where the model cannot be simulated);
+        every point's independent windows on the thread pool at once (the numbers of
+        :meth:`evaluate`, bit for bit)."""
+        chains = self._chains()
+        ps = [self.parameters(z) for z in zs]
+        tasks = [(i, c) for c in range(len(chains)) for i in range(len(zs))]
+        workers = self._workers(len(tasks))
+
+        def run(i: int, c: int) -> list[_Share]:
+            return self._eval_chain(chains[c], zs[i], ps[i], False)
+
+        if workers == 1:
+            results = {}
+            for i, c in tasks:
+                try:
+                    results[i, c] = run(i, c)
+                except (_NonFinite, FloatingPointError) as exc:
+                    results[i, c] = exc
+        else:
+            ex = _executor(workers)
+            lengths = [sum(self.data[w].Y.shape[1] for w in ch) for ch in chains]
+            order = sorted(tasks, key=lambda t: -lengths[t[1]])  # longest first
+            futures = {t: ex.submit(run, *t) for t in order}
+            results = {}
+            for t in tasks:
+                try:
+                    results[t] = futures[t].result()
+                except (_NonFinite, FloatingPointError) as exc:
+                    results[t] = exc
+        out: list[Linearization | None] = []
+        for i in range(len(zs)):
+            parts = [results[i, c] for c in range(len(chains))]
+            if any(isinstance(r, Exception) for r in parts):
+                out.append(None)
+                continue
+            try:
+                out.append(self._assemble([s for r in parts for s in r], False))
+            except _NonFinite:
+                out.append(None)
+        return out
+
     def _eval_chain(self, ws: tuple[int, ...], z: np.ndarray, p: np.ndarray, jacobian: bool) -> list[_Share]:
         """Simulate the windows ``ws`` (a chain: each after the first starts where the one before
         ended) at ``z``; every window's residual sums and, with ``jacobian``, its Gauss-Newton

@@ -152,6 +152,7 @@ def solve(
     progress: Callable[[Iteration], None] | None = None,
     probe: int = 0,
     n_residuals: int = 0,
+    costs: Callable[[list[np.ndarray]], list[float]] | None = None,
 ) -> SolverOutcome:
     """Minimise ``cost`` subject to ``c = 0`` and the bounds (see the module docstring).
 
@@ -176,6 +177,10 @@ def solve(
         (converged). 0: no probes (that stop is then not converged). Not with constraints.
     n_residuals
         Number of residuals (for the variance factor that scales the probes' standard errors).
+    costs
+        ``costs(points) -> list`` of the cost at each point (``inf`` where it cannot be
+        evaluated), used for the probes, which are independent of one another (e.g. evaluated in
+        parallel); ``None``: one ``evaluate`` after the other.
     """
     z = np.clip(np.asarray(z0, dtype=float), lower, upper)
     z_start = z.copy()
@@ -199,13 +204,24 @@ def solve(
     def merit(p: Point) -> float:
         return p.cost + mu * float(np.abs(p.c).sum())
 
+    def _costs(points: list[np.ndarray]) -> list[float]:
+        if costs is not None:
+            return list(costs(points))
+        out = []
+        for zz in points:
+            try:
+                out.append(evaluate(zz, False).cost)
+            except FloatingPointError:
+                out.append(math.inf)
+        return out
+
     def kink_probe() -> tuple[np.ndarray, Point] | None:
         """The lowest of the coordinate probes of the parameters, if any is lower than ``pt``."""
         if probe <= 0 or pt.c.size:
             return None
         cov = np.linalg.pinv(pt.H, rcond=1e-12, hermitian=True)
         vf = max(1.0, 2.0 * pt.cost / max(n_residuals - z.size, 1)) if n_residuals else 1.0
-        best: tuple[float, np.ndarray] | None = None
+        points = []
         for j in range(min(probe, z.size)):
             # the unknowns are scaled to order one (a parameter at 0 or on a bound included)
             scale = max(abs(float(z[j])), 1.0)
@@ -213,14 +229,12 @@ def solve(
             for sgn in (1.0, -1.0):
                 zz = z.copy()
                 zz[j] = min(max(z[j] + sgn * step, lower[j]), upper[j])
-                if zz[j] == z[j]:
-                    continue
-                try:
-                    c = evaluate(zz, False).cost
-                except FloatingPointError:
-                    continue
-                if math.isfinite(c) and c < (best[0] if best else pt.cost) - floor:
-                    best = (c, zz)
+                if zz[j] != z[j]:
+                    points.append(zz)
+        best: tuple[float, np.ndarray] | None = None
+        for zz, c in zip(points, _costs(points), strict=True):
+            if math.isfinite(c) and c < (best[0] if best else pt.cost) - floor:
+                best = (c, zz)
         if best is None:
             return None
         try:
