@@ -283,6 +283,13 @@ def test_threads_give_the_same_numbers_bit_for_bit():
                 if a.C is not None:
                     assert (a.C != b.C).nnz == 0
         assert all(np.array_equal(x, y) for x, y in zip(one.simulate(z), two.simulate(z), strict=True))
+        # several points at once: each point's cost as evaluate gives it, None where it fails
+        bad = z.copy()
+        bad[one.n_theta :] = 1e300  # initial states beyond any range: the simulation overflows
+        for pb in (one, two):
+            many = pb.evaluate_many([z, 1.01 * z, bad])
+            assert [m.cost for m in many[:2]] == [pb.evaluate(w, jacobian=False).cost for w in (z, 1.01 * z)]
+            assert many[2] is None
     with pytest.raises(ConfigurationError, match="threads must be a positive integer"):
         FitOptions(threads=0)
 

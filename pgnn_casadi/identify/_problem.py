@@ -1115,7 +1115,8 @@ class Problem:
                             J = J * wk[:, :, None]
                         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
                             raise _NonFinite(d.label)
-                        ss += np.sum(r * r, axis=1)
+                        with np.errstate(over="ignore"):  # an overflow is an infinite cost (checked)
+                            ss += np.sum(r * r, axis=1)
                         Jk = J.reshape(nc * m, J.shape[2])  # a window may fit no row (nc = 0)
                         with np.errstate(over="ignore", invalid="ignore"):  # checked after the sum
                             blocks.append((gi, Jk.T @ Jk, Jk.T @ r.ravel()))
@@ -1128,7 +1129,8 @@ class Problem:
                         r = r * d.weight[:, s0 : s0 + n]
                     if not np.all(np.isfinite(r)):
                         raise _NonFinite(d.label)
-                    ss += np.sum(r * r, axis=1)
+                    with np.errstate(over="ignore"):  # an overflow is an infinite cost (checked)
+                        ss += np.sum(r * r, axis=1)
                 ends[:, i] = x_end
             carry_x, carry_S = ends[:, -1].copy(), S_ends[-1]
             out.append(_Share(w, starts, ends, tuple(S_ends), gidx, ss, tuple(blocks), e_idx, e_scores))
