@@ -148,7 +148,8 @@ def identify(
     n_res = problem.n_residuals
     say(
         f"{len(job.experiments)} experiment(s), {n_res} residuals, {problem.nz} unknowns "
-        f"({problem.n_theta} parameters), {problem.n_constraints} continuity constraints"
+        f"({problem.n_theta} parameters), {problem.n_constraints} continuity constraints; "
+        f"{len(problem.chains())} independent simulation(s) on {problem.workers(len(problem.chains()))} thread(s)"
     )
 
     def evaluate(z: np.ndarray, jacobian: bool) -> Point:

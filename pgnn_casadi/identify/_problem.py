@@ -972,7 +972,7 @@ class Problem:
         return x, S, chunks
 
     # ------------------------------------------------------------- evaluation
-    def _chains(self) -> tuple[tuple[int, ...], ...]:
+    def chains(self) -> tuple[tuple[int, ...], ...]:
         """The windows in groups that depend on one another: a chained window joins the one before."""
         out: list[list[int]] = []
         for w, d in enumerate(self.data):
@@ -982,7 +982,8 @@ class Problem:
                 out.append([w])
         return tuple(tuple(c) for c in out)
 
-    def _workers(self, n_tasks: int) -> int:
+    def workers(self, n_tasks: int) -> int:
+        """Threads used for ``n_tasks`` independent tasks (:attr:`threads`, at most one per task)."""
         return max(1, min(self.threads or available_cpus(), n_tasks))
 
     def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
@@ -994,8 +995,8 @@ class Problem:
         any number of threads.
         """
         p = self.parameters(z)
-        chains = self._chains()
-        workers = self._workers(len(chains))
+        chains = self.chains()
+        workers = self.workers(len(chains))
         if workers == 1:
             shares = [s for ch in chains for s in self._eval_chain(ch, z, p, jacobian)]
         else:
@@ -1011,10 +1012,10 @@ class Problem:
         """The cost at each of the points ``zs`` (``None`` where the model cannot be simulated);
         every point's independent windows on the thread pool at once (the numbers of
         :meth:`evaluate`, bit for bit)."""
-        chains = self._chains()
+        chains = self.chains()
         ps = [self.parameters(z) for z in zs]
         tasks = [(i, c) for c in range(len(chains)) for i in range(len(zs))]
-        workers = self._workers(len(tasks))
+        workers = self.workers(len(tasks))
 
         def run(i: int, c: int) -> list[_Share]:
             return self._eval_chain(chains[c], zs[i], ps[i], False)
@@ -1216,8 +1217,8 @@ class Problem:
                 out.append(Y)
             return out
 
-        chains = self._chains()
-        workers = self._workers(len(chains))
+        chains = self.chains()
+        workers = self.workers(len(chains))
         if workers == 1:
             return tuple(Y for ch in chains for Y in chain(ch))
         futures = [_executor(workers).submit(chain, ch) for ch in chains]
