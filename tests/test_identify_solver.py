@@ -72,6 +72,42 @@ def test_no_stop_while_the_steps_still_gain_more_than_noise():
         assert "iteration limit" in out.message
 
 
+def _misleading(z: np.ndarray, jacobian: bool) -> Point:
+    """A smooth cost a (z0 - 2)^2 / 2 + b (z1 - 5)^2 / 2 whose Jacobian has z0's sensitivity with the
+    wrong sign (as a one-sided derivative across a kink of the stick band may): the Gauss-Newton
+    steps in z0 all go uphill, only the probes can move it."""
+    r = np.concatenate([NOISE, [A * (float(z[0]) - 2.0), B * (float(z[1]) - 5.0)]])
+    if not jacobian:
+        return Point(0.5 * float(r @ r), np.zeros(0))
+    J = np.zeros((r.size, 2))
+    J[-2, 0], J[-1, 1] = -A, B
+    return Point(0.5 * float(r @ r), np.zeros(0), J.T @ r, J.T @ J)
+
+
+def test_a_probe_that_finds_a_downhill_coordinate_follows_it():
+    """Every probe moves z0 by 0.1 standard error (0.005); the solver then tries 2, 4, 8, 16 times
+    that move at once, again from the largest while it is the lowest, so z0 reaches its optimum
+    (2 away, 400 probe lengths) within a few probes. Before, each probe (after a dozen rejected
+    Gauss-Newton steps) moved it by one probe length, and the fit ran into the iteration limit.
+    Each batch of probes goes through ``costs`` when given (the same result)."""
+    inf = np.full(2, np.inf)
+    calls = []
+
+    def costs(points):
+        calls.append(len(points))
+        return [_misleading(p, False).cost for p in points]
+
+    outs = []
+    for kw in ({}, {"costs": costs}):
+        out = solve(_misleading, np.array([0.0, 4.0]), -inf, inf, probe=2, n_residuals=N_NOISE + 2, max_iter=80, **kw)
+        assert out.converged, out.message
+        # at the optimum within the probes' resolution, 0.1 standard error
+        assert abs(out.z[0] - 2.0) < NEGLIGIBLE_STEP / A and abs(out.z[1] - 5.0) < NEGLIGIBLE_STEP / B
+        outs.append(out)
+    assert np.array_equal(outs[0].z, outs[1].z)
+    assert calls and set(calls) <= {4}
+
+
 def test_a_singular_kkt_system_falls_back_without_a_library_warning():
     """Multiple shooting with a singular KKT matrix (a parameter without effect): the sparse solve's
     MatrixRankWarning is not shown to the user; the least-squares fallback gives a finite step."""

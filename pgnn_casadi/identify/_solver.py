@@ -215,6 +215,26 @@ def solve(
                 out.append(math.inf)
         return out
 
+    def _expand(c_best: float, z_best: np.ndarray) -> tuple[float, np.ndarray]:
+        """Continue a successful probe along its coordinate: moves of 2, 4, 8 and 16 times it at
+        once, again from the largest while that one is the lowest (at most 16^8 times the probe).
+
+        Where the Gauss-Newton direction is useless (a kink), the coordinate that a probe found
+        downhill often stays downhill for many probe lengths; one probe per cycle of rejected
+        Gauss-Newton steps crawled there at 0.1 standard error per cycle (measured)."""
+        move = z_best - z
+        for _ in range(8):
+            trial = [np.clip(z + f * move, lower, upper) for f in (2.0, 4.0, 8.0, 16.0)]
+            values = _costs(trial)
+            k = min(range(4), key=lambda i: values[i] if math.isfinite(values[i]) else math.inf)
+            if not (math.isfinite(values[k]) and values[k] < c_best - floor):
+                break
+            c_best, z_best = values[k], trial[k]
+            if k < 3 or np.array_equal(trial[3], trial[2]):  # the lowest inside, or a bound reached
+                break
+            move = trial[3] - z
+        return c_best, z_best
+
     def kink_probe() -> tuple[np.ndarray, Point] | None:
         """The lowest of the coordinate probes of the parameters, if any is lower than ``pt``."""
         if probe <= 0 or pt.c.size:
@@ -237,6 +257,7 @@ def solve(
                 best = (c, zz)
         if best is None:
             return None
+        best = _expand(*best)
         try:
             return best[1], evaluate(best[1], True)
         except FloatingPointError:
