@@ -33,7 +33,11 @@ while the undamped Gauss-Newton step still promises more than that, the paramete
 not a minimum, only the Jacobian's direction was useless); none found is a minimum at the kink
 within the probes' resolution (converged). 0.1 standard error is that resolution and shifts a 95 %
 interval by 5 % of its half-width; far from an optimum the steps move many standard errors or
-gain many ``s^2``, so the test does not fire there.
+gain many ``s^2``, so the test does not fire there. The lowest probe is followed along its
+coordinate: 2, 4, 8 and 16 times its move are tried at once, and again from the largest while
+that one is the lowest (where the Jacobian's direction is useless, a coordinate found downhill
+often stays downhill for many probe lengths, and one probe per cycle of rejected Gauss-Newton
+steps crawled).
 
 Examples
 --------
