@@ -725,3 +725,27 @@ def test_evaluate_reuses_its_buffer_safely(free_sim: Simulator, rng: np.random.G
     for t in threads:
         t.join()
     assert failures == []
+
+
+def test_evaluate_keeps_a_bounded_amount_of_memory(free_sim: Simulator, monkeypatch) -> None:
+    """A thread keeps buffers up to a byte limit (least recently used dropped first); a buffer above
+    the limit serves its call only. The numbers are the plain call's either way."""
+    import pgnn_casadi.sim._simulator as sm
+
+    cfg = free_sim.config
+    p = cfg.p_nominal()
+    x0 = cfg.state(x=0.0, pA=20e5, pB=15e5)
+    horizons = [free_sim.horizon(n) for n in (20, 40, 80)]
+    sizes = [sm._Bound(H).nbytes for H in horizons]
+    monkeypatch.setattr(sm, "_BOUND_BYTES_PER_THREAD", sizes[1] + sizes[0])
+    monkeypatch.setattr(sm._LOCAL, "cache", sm.collections.OrderedDict(), raising=False)
+    monkeypatch.setattr(sm._LOCAL, "nbytes", 0, raising=False)
+    for H in (*horizons, horizons[0], horizons[1]):
+        n = H.size_in(1)[1]
+        W = np.vstack([np.full(n, 10.0), np.zeros(n)])
+        got = evaluate(H, x0, W, p)
+        assert all(np.array_equal(a, np.array(b)) for a, b in zip(got, H(x0, W, p), strict=True))
+        assert sm._LOCAL.nbytes == sum(b.nbytes for b in sm._LOCAL.cache.values()) <= sm._BOUND_BYTES_PER_THREAD
+    kept = [b.fn for b in sm._LOCAL.cache.values()]
+    assert horizons[2] not in kept  # above the limit: never kept
+    assert kept == [horizons[0], horizons[1]]

@@ -83,7 +83,7 @@ PRESSURE_STATES = ("pA", "pB", "pA2", "pB2", "p_S")
 class _Bound:
     """A Function's buffer in this thread, bound once to input and output arrays of its shapes."""
 
-    __slots__ = ("buffer", "fn", "inputs", "outputs", "shapes", "trigger")
+    __slots__ = ("buffer", "fn", "inputs", "nbytes", "outputs", "shapes", "trigger")
 
     def __init__(self, fn: ca.Function) -> None:
         self.fn = fn  # held, so that its id is not reused while it is cached
@@ -92,6 +92,8 @@ class _Bound:
         self.inputs = tuple(np.zeros((c, r)) for r, c in self.shapes)
         self.outputs = tuple(np.zeros(fn.size_out(i)[::-1]) for i in range(fn.n_out()))
         self.buffer, self.trigger = fn.buffer()
+        # the buffer owns the Function's work vectors: a long closed loop's are tens of MiB
+        self.nbytes = 8 * (fn.sz_w() + fn.sz_iw()) + sum(a.nbytes for a in (*self.inputs, *self.outputs))
         for i, a in enumerate(self.inputs):
             self.buffer.set_arg(i, memoryview(a))
         for i, o in enumerate(self.outputs):
@@ -99,8 +101,21 @@ class _Bound:
 
 
 _LOCAL = threading.local()
-#: Functions whose buffers a thread keeps bound (least recently used dropped first).
+#: Functions whose buffers a thread keeps bound (least recently used dropped first) ...
 _BOUND_PER_THREAD = 64
+#: ... and the memory they may hold together per thread (work vectors and bound arrays); a buffer
+#: larger than this is used for its call only, as a new buffer every call.
+_BOUND_BYTES_PER_THREAD = 256 * 2**20
+
+
+class _Sparse:
+    """Marks a Function with a sparse input or output (evaluated by the plain call)."""
+
+    __slots__ = ("fn", "nbytes")
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self.nbytes = 0
 
 
 def _bound(fn: ca.Function) -> _Bound | None:
@@ -108,6 +123,7 @@ def _bound(fn: ca.Function) -> _Bound | None:
     cache = getattr(_LOCAL, "cache", None)
     if cache is None:
         cache = _LOCAL.cache = collections.OrderedDict()
+        _LOCAL.nbytes = 0
     key = id(fn)
     hit = cache.get(key)
     if hit is not None and hit.fn is fn:
@@ -117,19 +133,15 @@ def _bound(fn: ca.Function) -> _Bound | None:
         fn.sparsity_out(i).is_dense() for i in range(fn.n_out())
     )
     hit = _Bound(fn) if dense else _Sparse(fn)
+    if hit.nbytes > _BOUND_BYTES_PER_THREAD:
+        return hit  # too large to keep: this call only
+    if key in cache:  # an earlier Function with the same id, gone since
+        _LOCAL.nbytes -= cache.pop(key).nbytes
     cache[key] = hit
-    if len(cache) > _BOUND_PER_THREAD:
-        cache.popitem(last=False)
+    _LOCAL.nbytes += hit.nbytes
+    while len(cache) > _BOUND_PER_THREAD or _LOCAL.nbytes > _BOUND_BYTES_PER_THREAD:
+        _LOCAL.nbytes -= cache.popitem(last=False)[1].nbytes
     return hit if dense else None
-
-
-class _Sparse:
-    """Marks a Function with a sparse input or output (evaluated by the plain call)."""
-
-    __slots__ = ("fn",)
-
-    def __init__(self, fn: ca.Function) -> None:
-        self.fn = fn
 
 
 def evaluate(fn: ca.Function, *args: object) -> tuple[np.ndarray, ...]:
@@ -142,7 +154,10 @@ def evaluate(fn: ca.Function, *args: object) -> tuple[np.ndarray, ...]:
     (CasADi's column-major layout), and the outputs are copied out of it; the numbers are those of
     the plain call, bit for bit. Each thread binds its own buffer once per Function and keeps it
     (a new buffer and the checks of the shapes cost about 25 us per call, more than a short
-    simulation, and hold the interpreter lock), so threads may evaluate the same Function at once.
+    simulation, and hold the interpreter lock; and the buffer owns the Function's work vectors,
+    which a new one allocates afresh: 67 MiB and 17 000 page faults, 20 % of the time, for 60 s of
+    the realistic rig's closed loop), so threads may evaluate the same Function at once. A thread
+    keeps at most 64 buffers and 256 MiB; a larger one serves its call only.
     An input with the rows of the Function's and a divisor of its columns is repeated horizontally
     (as a mapped Function repeats one instance's input); any other shape, or a sparse input or
     output, falls back to the plain call (which broadcasts or refuses it).
