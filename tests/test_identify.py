@@ -213,14 +213,10 @@ def test_jacobian_matches_finite_differences():
         assert fd == pytest.approx(lin.g[i], rel=1e-5, abs=1e-6 * np.abs(lin.g).max())
 
 
-def test_multiple_shooting_agrees_with_single_shooting():
-    rng = np.random.default_rng(2)
-    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(14.0, -14.0), rng=rng)
-    opts = FitOptions(jit=False, max_step=2.5e-4)
-    single = identify(
-        IdentificationJob.build(PS, ("sigma", "F_c0"), exps, initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts)
-    )
-    ms = [
+def _multiple_shooting(exps):
+    """The step experiments in multiple shooting (0.1 s intervals), starting at rest with the
+    initial pressures estimated."""
+    return tuple(
         make_experiment(
             e.log,
             name=e.name,
@@ -232,7 +228,17 @@ def test_multiple_shooting_agrees_with_single_shooting():
             interval=0.1,
         )
         for e in exps
-    ]
+    )
+
+
+def test_multiple_shooting_agrees_with_single_shooting():
+    rng = np.random.default_rng(2)
+    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(14.0, -14.0), rng=rng)
+    opts = FitOptions(jit=False, max_step=2.5e-4)
+    single = identify(
+        IdentificationJob.build(PS, ("sigma", "F_c0"), exps, initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts)
+    )
+    ms = _multiple_shooting(exps)
     multi = identify(
         IdentificationJob.build(PS, ("sigma", "F_c0"), ms, initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts)
     )
@@ -249,19 +255,7 @@ def test_threads_give_the_same_numbers_bit_for_bit():
     scores, continuity constraints and simulation bit for bit (single and multiple shooting)."""
     rng = np.random.default_rng(12)
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(14.0, -14.0, 20.0), rng=rng)
-    ms = tuple(
-        make_experiment(
-            e.log,
-            name=e.name,
-            fit=e.fit,
-            noise=e.noise,
-            initial_state={"v": 0.0},
-            estimate_x0=("pA", "pB"),
-            shooting=Shooting.MULTIPLE,
-            interval=0.1,
-        )
-        for e in exps
-    )
+    ms = _multiple_shooting(exps)
     for experiments in (exps, ms):
         job = IdentificationJob.build(
             PS, ("sigma", "F_c0", "C_i"), experiments, initial={"sigma": 1500.0, "F_c0": 300.0, "C_i": 1e-12}

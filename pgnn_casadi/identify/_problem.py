@@ -32,6 +32,7 @@ import dataclasses
 import functools
 import math
 import os
+from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
@@ -986,6 +987,28 @@ class Problem:
         """Threads used for ``n_tasks`` independent tasks (:attr:`threads`, at most one per task)."""
         return max(1, min(self.threads or available_cpus(), n_tasks))
 
+    def _parallel(self, jobs: list[Callable[[], object]], weights: list[int]) -> list[object]:
+        """Each job's result, or the error it raised where the model cannot be simulated (NaN,
+        inf, a failed evaluation), in the order of ``jobs``; on
+        :meth:`workers` threads of the kept pool, the heaviest first (so that the threads finish
+        close together)."""
+
+        def safe(job: Callable[[], object]) -> object:
+            try:
+                return job()
+            except (_NonFinite, FloatingPointError) as exc:
+                return exc
+
+        workers = self.workers(len(jobs))
+        if workers == 1:
+            return [safe(j) for j in jobs]
+        ex = _executor(workers)
+        futures = {k: ex.submit(safe, jobs[k]) for k in sorted(range(len(jobs)), key=lambda k: -weights[k])}
+        return [futures[k].result() for k in range(len(jobs))]
+
+    def _chain_lengths(self) -> list[int]:
+        return [sum(self.data[w].Y.shape[1] for w in ch) for ch in self.chains()]
+
     def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
         """Cost (and with ``jacobian`` the Gauss-Newton model and the score series) at ``z``.
 
@@ -995,56 +1018,27 @@ class Problem:
         any number of threads.
         """
         p = self.parameters(z)
-        chains = self.chains()
-        workers = self.workers(len(chains))
-        if workers == 1:
-            shares = [s for ch in chains for s in self._eval_chain(ch, z, p, jacobian)]
-        else:
-            # longest first, so that two threads finish close together
-            order = sorted(range(len(chains)), key=lambda c: -sum(self.data[w].Y.shape[1] for w in chains[c]))
-            ex = _executor(workers)
-            futures = {c: ex.submit(self._eval_chain, chains[c], z, p, jacobian) for c in order}
-            # in window order: the first window that fails is the one reported, as in a serial run
-            shares = [s for c in range(len(chains)) for s in futures[c].result()]
-        return self._assemble(shares, jacobian)
+        jobs = [functools.partial(self._eval_chain, ch, z, p, jacobian) for ch in self.chains()]
+        results = self._parallel(jobs, self._chain_lengths())
+        for r in results:  # in window order: the first window that fails is the one reported
+            if isinstance(r, Exception):
+                raise r
+        return self._assemble([s for r in results for s in r], jacobian)
 
     def evaluate_many(self, zs: list[np.ndarray]) -> list[Linearization | None]:
         """The cost at each of the points ``zs`` (``None`` where the model cannot be simulated);
         every point's independent windows on the thread pool at once (the numbers of
         :meth:`evaluate`, bit for bit)."""
         chains = self.chains()
-        ps = [self.parameters(z) for z in zs]
-        tasks = [(i, c) for c in range(len(chains)) for i in range(len(zs))]
-        workers = self.workers(len(tasks))
-
-        def run(i: int, c: int) -> list[_Share]:
-            return self._eval_chain(chains[c], zs[i], ps[i], False)
-
-        if workers == 1:
-            results = {}
-            for i, c in tasks:
-                try:
-                    results[i, c] = run(i, c)
-                except (_NonFinite, FloatingPointError) as exc:
-                    results[i, c] = exc
-        else:
-            ex = _executor(workers)
-            lengths = [sum(self.data[w].Y.shape[1] for w in ch) for ch in chains]
-            order = sorted(tasks, key=lambda t: -lengths[t[1]])  # longest first
-            futures = {t: ex.submit(run, *t) for t in order}
-            results = {}
-            for t in tasks:
-                try:
-                    results[t] = futures[t].result()
-                except (_NonFinite, FloatingPointError) as exc:
-                    results[t] = exc
+        nc = len(chains)
+        jobs = [functools.partial(self._eval_chain, ch, z, self.parameters(z), False) for z in zs for ch in chains]
+        results = self._parallel(jobs, self._chain_lengths() * len(zs))
         out: list[Linearization | None] = []
         for i in range(len(zs)):
-            parts = [results[i, c] for c in range(len(chains))]
-            if any(isinstance(r, Exception) for r in parts):
-                out.append(None)
-                continue
+            parts = results[i * nc : (i + 1) * nc]
             try:
+                if any(isinstance(r, Exception) for r in parts):
+                    raise _NonFinite("")
                 out.append(self._assemble([s for r in parts for s in r], False))
             except _NonFinite:
                 out.append(None)
@@ -1217,12 +1211,11 @@ class Problem:
                 out.append(Y)
             return out
 
-        chains = self.chains()
-        workers = self.workers(len(chains))
-        if workers == 1:
-            return tuple(Y for ch in chains for Y in chain(ch))
-        futures = [_executor(workers).submit(chain, ch) for ch in chains]
-        return tuple(Y for f in futures for Y in f.result())
+        results = self._parallel([functools.partial(chain, ch) for ch in self.chains()], self._chain_lengths())
+        for r in results:
+            if isinstance(r, Exception):
+                raise r
+        return tuple(Y for r in results for Y in r)
 
 
 def _check_substeps(e: LoggedExperiment, max_step: float) -> None:
