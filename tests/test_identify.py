@@ -29,6 +29,7 @@ from pgnn_casadi.identify import (
     nrmse_fit,
     write_outputs,
 )
+from pgnn_casadi.identify._problem import _NonFinite
 from pgnn_casadi.plant import (
     MODEL_PARAMETERS,
     FreeCylinder,
@@ -284,6 +285,11 @@ def test_threads_give_the_same_numbers_bit_for_bit():
             many = pb.evaluate_many([z, 1.01 * z, bad])
             assert [m.cost for m in many[:2]] == [pb.evaluate(w, jacobian=False).cost for w in (z, 1.01 * z)]
             assert many[2] is None
+            nan = z.copy()
+            nan[0] = np.nan  # passes the friction's min/max: would give a finite cost
+            assert pb.evaluate_many([nan]) == [None]
+            with pytest.raises(_NonFinite):
+                pb.evaluate(nan, jacobian=False)
     with pytest.raises(ConfigurationError, match="threads must be a positive integer"):
         FitOptions(threads=0)
 

@@ -1048,6 +1048,9 @@ class Problem:
         """Simulate the windows ``ws`` (a chain: each after the first starts where the one before
         ended) at ``z``; every window's residual sums and, with ``jacobian``, its Gauss-Newton
         blocks per chunk, in the order the serial sum takes them."""
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(p))):
+            # a NaN parameter would pass the friction's min/max and give a finite cost
+            raise _NonFinite("(the unknowns are not finite)")
         nt = self.n_theta
         out: list[_Share] = []
         carry_x = carry_S = None
