@@ -262,7 +262,7 @@ def test_threads_give_the_same_numbers_bit_for_bit():
             PS, ("sigma", "F_c0", "C_i"), experiments, initial={"sigma": 1500.0, "F_c0": 300.0, "C_i": 1e-12}
         )
         one, two = (Problem(job, jit=False, max_step=2.5e-4, threads=t) for t in (1, 2))
-        assert len(one.chains()) == 3 and two.workers(3) == 2
+        assert len(one.chains) == 3 and two.workers(3) == 2
         z = one.z0() * 1.02
         for jac in (False, True):
             a, b = one.evaluate(z, jacobian=jac), two.evaluate(z, jacobian=jac)

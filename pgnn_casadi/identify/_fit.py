@@ -149,7 +149,7 @@ def identify(
     say(
         f"{len(job.experiments)} experiment(s), {n_res} residuals, {problem.nz} unknowns "
         f"({problem.n_theta} parameters), {problem.n_constraints} continuity constraints; "
-        f"{len(problem.chains())} independent simulation(s) on {problem.workers(len(problem.chains()))} thread(s)"
+        f"{len(problem.chains)} independent simulation(s) on {problem.workers(len(problem.chains))} thread(s)"
     )
 
     def evaluate(z: np.ndarray, jacobian: bool) -> Point:

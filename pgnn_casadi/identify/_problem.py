@@ -973,6 +973,7 @@ class Problem:
         return x, S, chunks
 
     # ------------------------------------------------------------- evaluation
+    @functools.cached_property
     def chains(self) -> tuple[tuple[int, ...], ...]:
         """The windows in groups that depend on one another: a chained window joins the one before."""
         out: list[list[int]] = []
@@ -1006,8 +1007,9 @@ class Problem:
         futures = {k: ex.submit(safe, jobs[k]) for k in sorted(range(len(jobs)), key=lambda k: -weights[k])}
         return [futures[k].result() for k in range(len(jobs))]
 
+    @functools.cached_property
     def _chain_lengths(self) -> list[int]:
-        return [sum(self.data[w].Y.shape[1] for w in ch) for ch in self.chains()]
+        return [sum(self.data[w].Y.shape[1] for w in ch) for ch in self.chains]
 
     def evaluate(self, z: np.ndarray, *, jacobian: bool) -> Linearization:
         """Cost (and with ``jacobian`` the Gauss-Newton model and the score series) at ``z``.
@@ -1018,8 +1020,8 @@ class Problem:
         any number of threads.
         """
         p = self.parameters(z)
-        jobs = [functools.partial(self._eval_chain, ch, z, p, jacobian) for ch in self.chains()]
-        results = self._parallel(jobs, self._chain_lengths())
+        jobs = [functools.partial(self._eval_chain, ch, z, p, jacobian) for ch in self.chains]
+        results = self._parallel(jobs, self._chain_lengths)
         for r in results:  # in window order: the first window that fails is the one reported
             if isinstance(r, Exception):
                 raise r
@@ -1029,10 +1031,10 @@ class Problem:
         """The cost at each of the points ``zs`` (``None`` where the model cannot be simulated);
         every point's independent windows on the thread pool at once (the numbers of
         :meth:`evaluate`, bit for bit)."""
-        chains = self.chains()
+        chains = self.chains
         nc = len(chains)
         jobs = [functools.partial(self._eval_chain, ch, z, self.parameters(z), False) for z in zs for ch in chains]
-        results = self._parallel(jobs, self._chain_lengths() * len(zs))
+        results = self._parallel(jobs, self._chain_lengths * len(zs))
         out: list[Linearization | None] = []
         for i in range(len(zs)):
             parts = results[i * nc : (i + 1) * nc]
@@ -1214,7 +1216,7 @@ class Problem:
                 out.append(Y)
             return out
 
-        results = self._parallel([functools.partial(chain, ch) for ch in self.chains()], self._chain_lengths())
+        results = self._parallel([functools.partial(chain, ch) for ch in self.chains], self._chain_lengths)
         for r in results:
             if isinstance(r, Exception):
                 raise r

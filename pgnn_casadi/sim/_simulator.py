@@ -126,7 +126,7 @@ def _bound(fn: ca.Function) -> _Bound | None:
         _LOCAL.nbytes = 0
     key = id(fn)
     hit = cache.get(key)
-    if hit is not None and hit.fn is fn:
+    if hit is not None:  # the cache holds its Functions, so an id in it is still that Function's
         cache.move_to_end(key)
         return hit if isinstance(hit, _Bound) else None
     dense = all(fn.sparsity_in(i).is_dense() for i in range(fn.n_in())) and all(
@@ -135,8 +135,6 @@ def _bound(fn: ca.Function) -> _Bound | None:
     hit = _Bound(fn) if dense else _Sparse(fn)
     if hit.nbytes > _BOUND_BYTES_PER_THREAD:
         return hit  # too large to keep: this call only
-    if key in cache:  # an earlier Function with the same id, gone since
-        _LOCAL.nbytes -= cache.pop(key).nbytes
     cache[key] = hit
     _LOCAL.nbytes += hit.nbytes
     while len(cache) > _BOUND_PER_THREAD or _LOCAL.nbytes > _BOUND_BYTES_PER_THREAD:
