@@ -294,6 +294,38 @@ def test_threads_give_the_same_numbers_bit_for_bit():
         FitOptions(threads=0)
 
 
+def test_chains_own_unknowns_separate_once_the_parameters_are_held():
+    """The solver's block steps rely on it: each chain's share of the cost depends on the parameters
+    and its own unknowns only (moving another chain's initial states leaves it bit for bit), the
+    shares sum to the cost, and the Gauss-Newton matrix has no entries between two chains' own
+    unknowns. Every unknown but the parameters belongs to exactly one chain."""
+    rng = np.random.default_rng(12)
+    exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(14.0, -14.0, 20.0), rng=rng)
+    for experiments in (exps, _multiple_shooting(exps)):
+        job = IdentificationJob.build(
+            PS, ("sigma", "F_c0", "C_i"), experiments, initial={"sigma": 1500.0, "F_c0": 300.0, "C_i": 1e-12}
+        )
+        pb = Problem(job, jit=False, max_step=2.5e-4)
+        blocks = pb.chain_unknowns
+        owned = np.sort(np.concatenate(blocks))
+        assert np.array_equal(owned, np.arange(pb.n_theta, pb.nz))
+        z = pb.z0() * 1.02
+        base = pb.evaluate(z, jacobian=True)
+        shares = pb.chain_costs(base)
+        assert shares.shape == (len(pb.chains),)
+        assert shares.sum() == pytest.approx(base.cost, rel=1e-12)
+        for a, ba in enumerate(blocks):
+            for b, bb in enumerate(blocks):
+                if a != b:
+                    assert not np.any(base.H[np.ix_(ba, bb)])
+        moved = z.copy()
+        moved[blocks[0]] *= 1.01
+        plain = pb.chain_costs(pb.evaluate(z, jacobian=False))  # (the sums run in another order)
+        after = pb.chain_costs(pb.evaluate(moved, jacobian=False))
+        assert after[0] != plain[0]
+        assert np.array_equal(after[1:], plain[1:])
+
+
 def test_process_fit_of_yield_and_lag():
     """F_yield and tau_ext (Eqs. 11-13) from a noiseless pushing-force log."""
     cfg = Process(PS)

@@ -4,10 +4,12 @@ standard errors, after probing the parameters; never on a fit that is still far 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from pgnn_casadi.identify._solver import NEGLIGIBLE_STEP, Point, solve
+from pgnn_casadi.identify._solver import NEGLIGIBLE_STEP, Point, Separable, solve
 
 N_NOISE = 2000  # residuals of unit noise: the variance factor is about 1
 NOISE = np.random.default_rng(7).standard_normal(N_NOISE)
@@ -124,3 +126,48 @@ def test_a_singular_kkt_system_falls_back_without_a_library_warning():
         d, y = _kkt_solve(H, np.array([1.0, 0.0, -1.0]), C, np.array([0.5]), np.ones(3, dtype=bool))
     assert np.all(np.isfinite(d)) and np.all(np.isfinite(y))
     assert d[0] - d[2] == pytest.approx(-0.5)  # the linearised constraint holds
+
+
+@dataclasses.dataclass(frozen=True)
+class _Shared(Point):
+    shares: tuple[float, ...] = ()
+
+
+def _two_blocks(z: np.ndarray, jacobian: bool) -> _Shared:
+    """A parameter z0 (smooth, at its optimum 2) and two blocks of its own unknowns (as two
+    experiments' initial states): z1 smooth with optimum 5, z2 the V-shaped kink of ``_kinked`` at
+    1. Block 1 holds z0's and z1's residuals, block 2 the kink and the noise."""
+    k = _kinked(np.array([z[2], 5.0]), jacobian)
+    r1 = np.array([A * (float(z[0]) - 2.0), B * (float(z[1]) - 5.0)])
+    c1 = 0.5 * float(r1 @ r1)
+    if not jacobian:
+        return _Shared(c1 + k.cost, np.zeros(0), shares=(c1, k.cost))
+    g = np.array([A * r1[0], B * r1[1], k.g[0]])
+    H = np.diag([A**2, B**2, k.H[0, 0]])
+    return _Shared(c1 + k.cost, np.zeros(0), g, H, shares=(c1, k.cost))
+
+
+def test_block_steps_free_a_smooth_block_from_a_kinked_one():
+    """The kink in z2 rejects the Gauss-Newton steps and drives the one damping up, so z1 creeps
+    with it; the steps shrink until the stall test calls a point 1.4 standard errors short of z1's
+    optimum converged (only the parameter z0 is probed). With the blocks given (``Separable``),
+    z1 takes its own step after a rejection and the fit converges at the optimum of both blocks;
+    each round evaluates its damping factors at once."""
+    inf = np.full(3, np.inf)
+    z0 = np.array([2.0, 4.0, 0.5])
+    rounds = []
+
+    def points(zs):
+        rounds.append(len(zs))
+        return [_two_blocks(p, False) for p in zs]
+
+    sep = Separable((np.array([1]), np.array([2])), points, lambda p: np.array(p.shares))
+    kw = dict(probe=1, n_residuals=N_NOISE + 3, max_iter=60)
+    plain = solve(_two_blocks, z0, -inf, inf, **kw)
+    blocks = solve(_two_blocks, z0, -inf, inf, separable=sep, **kw)
+    se1 = 1.0 / B  # z1's standard error (variance factor about 1)
+    assert abs(plain.z[1] - 5.0) > se1, plain.z  # the false stop, measured
+    assert blocks.converged, blocks.message
+    assert abs(blocks.z[1] - 5.0) < 1e-3 * se1
+    assert abs(blocks.z[2] - 1.0) < NEGLIGIBLE_STEP / A
+    assert rounds and set(rounds) == {4}

@@ -80,7 +80,7 @@ from ._result import (
     robust_covariance,
     updated_parameters,
 )
-from ._solver import Iteration, Point, solve
+from ._solver import Iteration, Point, Separable, solve
 
 __all__ = [
     "LoggedExperiment",
@@ -162,6 +162,11 @@ def identify(
         """The cost at each point (inf where the model cannot be simulated), all at once."""
         return [math.inf if r is None else r.cost for r in problem.evaluate_many(zs)]
 
+    def points(zs: list[np.ndarray]) -> list[Point | None]:
+        return list(problem.evaluate_many(zs))
+
+    # the windows' own unknowns (initial states, nodes) separate once the parameters are held
+    separable = Separable(problem.chain_unknowns, points, problem.chain_costs)
     lo, hi = problem.bounds()
     theta_init = np.array([job.initial[n] for n in job.free])
     pre = prefit(job) if opts.prefit else None
@@ -208,6 +213,7 @@ def identify(
                 probe=problem.n_theta,
                 n_residuals=n_res,
                 costs=costs,
+                separable=separable,
             )
             break
         except FloatingPointError as exc:

@@ -984,6 +984,20 @@ class Problem:
                 out.append([w])
         return tuple(tuple(c) for c in out)
 
+    @functools.cached_property
+    def chain_unknowns(self) -> tuple[np.ndarray, ...]:
+        """Indices of the unknowns that belong to each chain of :attr:`chains` alone (its windows'
+        initial states and shooting nodes): with the parameters held, a chain's cost depends on
+        these and on nothing else."""
+        ends = [est0 for est0, _ in self.offsets[1:]] + [self.nz]
+        return tuple(
+            np.concatenate([np.arange(self.offsets[w][0], ends[w], dtype=int) for w in ch]) for ch in self.chains
+        )
+
+    def chain_costs(self, lin: Linearization) -> np.ndarray:
+        """Each chain's share of ``lin.cost`` (``0.5 |r|^2`` of its windows' residuals)."""
+        return np.array([0.5 * sum(float(np.sum(lin.channel_ss[w])) for w in ch) for ch in self.chains])
+
     def workers(self, n_tasks: int) -> int:
         """Threads used for ``n_tasks`` independent tasks (:attr:`threads`, at most one per task)."""
         return max(1, min(self.threads or available_cpus(), n_tasks))

@@ -39,6 +39,17 @@ that one is the lowest (where the Jacobian's direction is useless, a coordinate 
 often stays downhill for many probe lengths, and one probe per cycle of rejected Gauss-Newton
 steps crawled).
 
+Block steps (with ``separable``, no constraints): the unknowns other than the parameters often
+fall apart into blocks that no other block's residuals depend on (in identification each chain of
+windows has its own initial states). One damping for all of them couples the blocks: where one
+block's model is kinked (a stick event that its initial pressures move), the rejected steps drive
+the damping up and every other block, however smooth, crawls with it. So after a rejected step
+(once, until a step is accepted again) and before a stop at a kink, each block takes a damped
+Gauss-Newton step of its own (its block of ``H`` and ``g``, the parameters held), with its own
+damping, tried at four damping factors at once, and keeps the lowest that lowers its own share
+of the cost. A round that gains less than a move of ``NEGLIGIBLE_STEP`` standard errors would
+(``NEGLIGIBLE_STEP**2 / 2`` of the variance factor) is no progress and is not taken.
+
 Examples
 --------
 A straight-line fit ``y = a t + b`` is solved in one Gauss-Newton step:
@@ -64,7 +75,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["Iteration", "Point", "SolverOutcome", "solve"]
+__all__ = ["Iteration", "Point", "Separable", "SolverOutcome", "solve"]
 
 #: Largest relative decrease the undamped Gauss-Newton step may still predict when the solver
 #: stops on stalled steps (a kink of the model); above it the stop is reported as not converged.
@@ -86,6 +97,26 @@ class Point:
     g: np.ndarray | None = None
     H: np.ndarray | None = None
     C: object | None = None  # scipy.sparse matrix of the constraint Jacobian
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Separable:
+    """Unknowns that fall apart into independent blocks once the parameters are held.
+
+    ``blocks`` holds the indices of each block (in identification: the initial states and
+    shooting nodes of one chain of windows, which no other window's residuals depend on);
+    ``points(zs)`` evaluates several points at once (``None`` where the model cannot be
+    simulated) and ``split(point)`` gives each block's share of a point's cost (the shares sum
+    to the cost). See :func:`solve`, "block steps".
+    """
+
+    blocks: tuple[np.ndarray, ...]
+    points: Callable[[list[np.ndarray]], list[Point | None]]
+    split: Callable[[Point], np.ndarray]
+
+
+#: Damping factors (times a block's own damping) tried at once by a round of block steps.
+_BLOCK_FACTORS = (0.1, 1.0, 10.0, 100.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -157,6 +188,7 @@ def solve(
     probe: int = 0,
     n_residuals: int = 0,
     costs: Callable[[list[np.ndarray]], list[float]] | None = None,
+    separable: Separable | None = None,
 ) -> SolverOutcome:
     """Minimise ``cost`` subject to ``c = 0`` and the bounds (see the module docstring).
 
@@ -185,6 +217,14 @@ def solve(
         ``costs(points) -> list`` of the cost at each point (``inf`` where it cannot be
         evaluated), used for the probes, which are independent of one another (e.g. evaluated in
         parallel); ``None``: one ``evaluate`` after the other.
+    separable
+        Blocks of unknowns that are independent of one another once the parameters are held
+        (:class:`Separable`; not with constraints). After a rejected step (once per accepted
+        step) and before a stop at a kink, every block takes a damped Gauss-Newton step of its
+        own, with its own damping, accepted on its own share of the cost (a round of block steps,
+        counted as one iteration): one global damping couples the blocks, so that a single block
+        where the model is kinked (a stick event that its initial pressures move) holds every
+        other block to tiny steps.
     """
     z = np.clip(np.asarray(z0, dtype=float), lower, upper)
     z_start = z.copy()
@@ -199,6 +239,7 @@ def solve(
     it = 0
     stalls = 0
     creeps = 0
+    blocks_armed = True  # a round of block steps may follow the next rejected step
     trusted = False  # the last step was accepted with a good Gauss-Newton prediction
     span = np.maximum(upper - lower, 0.0)
     eps_b = 1e-12 * np.where(np.isfinite(span), span, 1.0)
@@ -260,12 +301,58 @@ def solve(
             if math.isfinite(c) and c < (best[0] if best else pt.cost) - floor:
                 best = (c, zz)
         if best is None:
-            return None
+            return block_round()  # no parameter moves it: the blocks on their own might
         best = _expand(*best)
         try:
             return best[1], evaluate(best[1], True)
         except FloatingPointError:
             return None
+
+    n_blocks = len(separable.blocks) if separable is not None else 0
+    lam_b = np.full(n_blocks, 1e-3)  # each block's own damping
+
+    def block_round() -> tuple[np.ndarray, Point] | None:
+        """One round of block steps (see ``separable``): every block's step at the damping
+        factors ``_BLOCK_FACTORS`` at once, each block takes its lowest that lowers its share."""
+        if separable is None or not n_blocks or pt.c.size or pt.H is None:
+            return None
+        base = separable.split(pt)
+        trials = []
+        for f in _BLOCK_FACTORS:
+            zz = z.copy()
+            for b, lb in zip(separable.blocks, lam_b, strict=True):
+                if b.size == 0:
+                    continue
+                Hb = pt.H[np.ix_(b, b)]
+                try:
+                    zz[b] = z[b] + np.linalg.solve(Hb + lb * f * np.diag(diag[b]), -pt.g[b])
+                except np.linalg.LinAlgError:
+                    pass
+            trials.append(np.clip(zz, lower, upper))
+        values = [None if q is None else separable.split(q) for q in separable.points(trials)]
+        z_new = z.copy()
+        moved = False
+        for k, b in enumerate(separable.blocks):
+            shares = [v[k] if v is not None and math.isfinite(v[k]) else math.inf for v in values]
+            best = min(range(len(trials)), key=lambda i: shares[i])
+            if b.size and shares[best] < base[k] - 1e-14 * abs(base[k]):
+                z_new[b] = trials[best][b]
+                lam_b[k] = max(lam_b[k] * _BLOCK_FACTORS[best] / 3.0, 1e-12)
+                moved = True
+            else:
+                lam_b[k] = min(lam_b[k] * 1e3, 1e20)
+        if not moved:
+            return None
+        try:
+            new = evaluate(z_new, True)
+        except FloatingPointError:
+            return None
+        # a gain below what a move of NEGLIGIBLE_STEP standard errors gives is no progress: the
+        # blocks sit at their own kinks, and the stopping rules decide
+        s2 = max(1.0, 2.0 * pt.cost / max(n_residuals - z.size, 1)) if n_residuals > z.size else 1.0
+        if not (math.isfinite(new.cost) and pt.cost - new.cost > 0.5 * NEGLIGIBLE_STEP**2 * s2):
+            return None
+        return z_new, new
 
     def at_kink(pred: float) -> str:
         return (
@@ -367,6 +454,22 @@ def solve(
         history.append(rec)
         if progress is not None:
             progress(rec)
+        if accepted:
+            blocks_armed = True
+        elif blocks_armed and it < max_iter:
+            # a rejected step: the blocks on their own (once, until a step succeeds again)
+            found = block_round()
+            blocks_armed = found is not None
+            if found is not None:
+                it += 1
+                b_step = float(np.linalg.norm(found[0] - z))
+                z, pt = found
+                trusted = False
+                rec = Iteration(it, pt.cost, True, lam, b_step, 0.0, float(pred_gn))
+                history.append(rec)
+                if progress is not None:
+                    progress(rec)
+                continue
         if accepted and (pt.c.size == 0 or float(np.abs(pt.c).max()) <= 1e-7):
             # the cost is only piecewise smooth (stick band, valve blend): near a kink the
             # Gauss-Newton prediction need not drop below the tolerance, so also stop when two
