@@ -171,3 +171,6 @@ def test_block_steps_free_a_smooth_block_from_a_kinked_one():
     assert abs(blocks.z[1] - 5.0) < 1e-3 * se1
     assert abs(blocks.z[2] - 1.0) < NEGLIGIBLE_STEP / A
     assert rounds and set(rounds) == {4}
+    # the rounds are reported, and not counted in max_iter (the Gauss-Newton steps, as the probes)
+    assert any(h.blocks for h in blocks.history)
+    assert blocks.iterations == sum(not h.blocks for h in blocks.history)

@@ -80,7 +80,7 @@ def _progress(quiet: bool):
         if quiet:
             return
         if isinstance(msg, Iteration):
-            mark = " " if msg.accepted else "x"
+            mark = "b" if msg.blocks else " " if msg.accepted else "x"  # b: the windows' own states
             extra = f"  |c| {msg.constraint:.2e}" if msg.constraint else ""
             print(
                 f"  iter {msg.iteration:3d}{mark} cost {msg.cost:.10g}  step {msg.step:.2e}  "

@@ -130,6 +130,7 @@ class Iteration:
     step: float
     constraint: float
     predicted: float
+    blocks: bool = False  # a round of block steps (see ``solve``), after the rejected step ``iteration``
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -221,8 +222,9 @@ def solve(
         Blocks of unknowns that are independent of one another once the parameters are held
         (:class:`Separable`; not with constraints). After a rejected step (once per accepted
         step) and before a stop at a kink, every block takes a damped Gauss-Newton step of its
-        own, with its own damping, accepted on its own share of the cost (a round of block steps,
-        counted as one iteration): one global damping couples the blocks, so that a single block
+        own, with its own damping, accepted on its own share of the cost (a round of block steps;
+        like the probes not counted in ``max_iter``, which counts Gauss-Newton steps, and reported
+        with ``Iteration.blocks``): one global damping couples the blocks, so that a single block
         where the model is kinked (a stick event that its initial pressures move) holds every
         other block to tiny steps.
     """
@@ -460,12 +462,11 @@ def solve(
             # a rejected step: the blocks on their own (once, until a step succeeds again)
             found = block_round()
             blocks_armed = found is not None
-            if found is not None:
-                it += 1
+            if found is not None:  # not counted: max_iter counts Gauss-Newton steps (as with the probes)
                 b_step = float(np.linalg.norm(found[0] - z))
                 z, pt = found
                 trusted = False
-                rec = Iteration(it, pt.cost, True, lam, b_step, 0.0, float(pred_gn))
+                rec = Iteration(it, pt.cost, True, lam, b_step, 0.0, float(pred_gn), blocks=True)
                 history.append(rec)
                 if progress is not None:
                     progress(rec)
