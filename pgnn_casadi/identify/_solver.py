@@ -39,16 +39,17 @@ that one is the lowest (where the Jacobian's direction is useless, a coordinate 
 often stays downhill for many probe lengths, and one probe per cycle of rejected Gauss-Newton
 steps crawled).
 
-Block steps (with ``separable``, no constraints): the unknowns other than the parameters often
-fall apart into blocks that no other block's residuals depend on (in identification each chain of
+Block steps (with ``separable``, no constraints): the unknowns other than the parameters often fall
+apart into blocks that no other block's residuals depend on (in identification each chain of
 windows has its own initial states). One damping for all of them couples the blocks: where one
 block's model is kinked (a stick event that its initial pressures move), the rejected steps drive
 the damping up and every other block, however smooth, crawls with it. So after a rejected step
-(once, until a step is accepted again) and before a stop at a kink, each block takes a damped
-Gauss-Newton step of its own (its block of ``H`` and ``g``, the parameters held), with its own
-damping, tried at four damping factors at once, and keeps the lowest that lowers its own share
-of the cost. A round that gains less than a move of ``NEGLIGIBLE_STEP`` standard errors would
-(``NEGLIGIBLE_STEP**2 / 2`` of the variance factor) is no progress and is not taken.
+(unless the last round found nothing and no step was accepted since) and before a stop at a kink,
+each block takes a damped Gauss-Newton step of its own (its block of ``H`` and ``g``, the
+parameters held), with its own damping, tried at four damping factors at once, and keeps the lowest
+that lowers its own share of the cost. A round that gains less than a move of ``NEGLIGIBLE_STEP``
+standard errors would (``NEGLIGIBLE_STEP**2 / 2`` of the variance factor) is no progress and is not
+taken.
 
 Examples
 --------
@@ -220,13 +221,13 @@ def solve(
         parallel); ``None``: one ``evaluate`` after the other.
     separable
         Blocks of unknowns that are independent of one another once the parameters are held
-        (:class:`Separable`; not with constraints). After a rejected step (once per accepted
-        step) and before a stop at a kink, every block takes a damped Gauss-Newton step of its
-        own, with its own damping, accepted on its own share of the cost (a round of block steps;
-        like the probes not counted in ``max_iter``, which counts Gauss-Newton steps, and reported
-        with ``Iteration.blocks``): one global damping couples the blocks, so that a single block
-        where the model is kinked (a stick event that its initial pressures move) holds every
-        other block to tiny steps.
+        (:class:`Separable`; not with constraints). After a rejected step (unless the last round
+        found nothing and no step was accepted since) and before a stop at a kink, every block
+        takes a damped Gauss-Newton step of its own, with its own damping, accepted on its own
+        share of the cost (a round of block steps; like the probes not counted in ``max_iter``,
+        which counts Gauss-Newton steps, and reported with ``Iteration.blocks``): one global
+        damping couples the blocks, so that a single block where the model is kinked (a stick event
+        that its initial pressures move) holds every other block to tiny steps.
     """
     z = np.clip(np.asarray(z0, dtype=float), lower, upper)
     z_start = z.copy()
@@ -333,26 +334,26 @@ def solve(
             trials.append(np.clip(zz, lower, upper))
         values = [None if q is None else separable.split(q) for q in separable.points(trials)]
         z_new = z.copy()
-        moved = False
+        gain = 0.0  # the blocks are independent: the new point's cost is the sum of their choices
         for k, b in enumerate(separable.blocks):
             shares = [v[k] if v is not None and math.isfinite(v[k]) else math.inf for v in values]
             best = min(range(len(trials)), key=lambda i: shares[i])
             if b.size and shares[best] < base[k] - 1e-14 * abs(base[k]):
                 z_new[b] = trials[best][b]
                 lam_b[k] = max(lam_b[k] * _BLOCK_FACTORS[best] / 3.0, 1e-12)
-                moved = True
+                gain += base[k] - shares[best]
             else:
                 lam_b[k] = min(lam_b[k] * 1e3, 1e20)
-        if not moved:
+        # a gain below what a move of NEGLIGIBLE_STEP standard errors gives is no progress: the
+        # blocks sit at their own kinks, and the stopping rules decide
+        s2 = max(1.0, 2.0 * pt.cost / max(n_residuals - z.size, 1)) if n_residuals > z.size else 1.0
+        if not gain > 0.5 * NEGLIGIBLE_STEP**2 * s2:
             return None
         try:
             new = evaluate(z_new, True)
         except FloatingPointError:
             return None
-        # a gain below what a move of NEGLIGIBLE_STEP standard errors gives is no progress: the
-        # blocks sit at their own kinks, and the stopping rules decide
-        s2 = max(1.0, 2.0 * pt.cost / max(n_residuals - z.size, 1)) if n_residuals > z.size else 1.0
-        if not (math.isfinite(new.cost) and pt.cost - new.cost > 0.5 * NEGLIGIBLE_STEP**2 * s2):
+        if not (math.isfinite(new.cost) and new.cost < pt.cost - floor):
             return None
         return z_new, new
 
@@ -459,7 +460,7 @@ def solve(
         if accepted:
             blocks_armed = True
         elif blocks_armed and it < max_iter:
-            # a rejected step: the blocks on their own (once, until a step succeeds again)
+            # a rejected step: the blocks on their own (again only after a success)
             found = block_round()
             blocks_armed = found is not None
             if found is not None:  # not counted: max_iter counts Gauss-Newton steps (as with the probes)
