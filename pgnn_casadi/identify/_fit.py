@@ -162,11 +162,8 @@ def identify(
         """The cost at each point (inf where the model cannot be simulated), all at once."""
         return [math.inf if r is None else r.cost for r in problem.evaluate_many(zs)]
 
-    def points(zs: list[np.ndarray]) -> list[Point | None]:
-        return list(problem.evaluate_many(zs))
-
     # the windows' own unknowns (initial states, nodes) separate once the parameters are held
-    separable = Separable(problem.chain_unknowns, points, problem.chain_costs)
+    separable = Separable(problem.chain_unknowns, problem.evaluate_many, problem.chain_costs)
     lo, hi = problem.bounds()
     theta_init = np.array([job.initial[n] for n in job.free])
     pre = prefit(job) if opts.prefit else None

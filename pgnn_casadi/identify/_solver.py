@@ -320,18 +320,17 @@ def solve(
         if separable is None or not n_blocks or pt.c.size or pt.H is None:
             return None
         base = separable.split(pt)
-        trials = []
-        for f in _BLOCK_FACTORS:
-            zz = z.copy()
-            for b, lb in zip(separable.blocks, lam_b, strict=True):
-                if b.size == 0:
-                    continue
-                Hb = pt.H[np.ix_(b, b)]
+        trials = [z.copy() for _ in _BLOCK_FACTORS]
+        for b, lb in zip(separable.blocks, lam_b, strict=True):
+            if b.size == 0:
+                continue
+            Hb, Db, gb = pt.H[np.ix_(b, b)], np.diag(diag[b]), pt.g[b]
+            for zz, f in zip(trials, _BLOCK_FACTORS, strict=True):
                 try:
-                    zz[b] = z[b] + np.linalg.solve(Hb + lb * f * np.diag(diag[b]), -pt.g[b])
+                    zz[b] = z[b] + np.linalg.solve(Hb + lb * f * Db, -gb)
                 except np.linalg.LinAlgError:
                     pass
-            trials.append(np.clip(zz, lower, upper))
+        trials = [np.clip(zz, lower, upper) for zz in trials]
         values = [None if q is None else separable.split(q) for q in separable.points(trials)]
         z_new = z.copy()
         gain = 0.0  # the blocks are independent: the new point's cost is the sum of their choices
