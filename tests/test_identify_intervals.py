@@ -9,6 +9,7 @@ import math
 import types
 
 import numpy as np
+import pytest
 
 from pgnn_casadi.identify._fit import _profile_flat, _quadratic_check
 from pgnn_casadi.identify._solver import Point
@@ -128,3 +129,42 @@ def test_a_matrix_singular_in_every_parameter_is_left_to_the_profile(monkeypatch
     # the first warning gives the reason of every unknown interval, not only of the first parameter
     assert res.warnings[0].startswith("confidence intervals unknown:")
     assert all(f"singular in {n} but the cost rises" in res.warnings[0] for n in free), res.warnings[0]
+
+
+@pytest.mark.slow
+def test_intervals_cover_the_truth_at_their_nominal_rate_when_the_model_is_right():
+    """Calibration of the 95 % intervals where the model is right (data from the fitted model itself,
+    sensor noise as stated): over 20 noise seeds each of sigma, F_c0 and C_i lies inside its interval
+    in at least 16 (80 %; 95 % expected), and the errors in units of the standard error have an rms
+    between 0.5 and 1.5 (about 1 expected; twice too wide intervals give about 0.5, half as wide
+    about 2). The foreign-data study, whose rig is not the model, misses that coverage: what is
+    missing there is the bias of the mismatch, not a wrong interval formula."""
+    from test_identify import BOUNDS5, PS, TRUTH, blocked_experiment, step_experiments
+
+    from pgnn_casadi.identify import FitOptions, IdentificationJob, identify
+
+    free = ("sigma", "F_c0", "C_i")
+    z = {n: [] for n in free}
+    for seed in range(1, 21):
+        rng = np.random.default_rng(seed)
+        exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(10.0, -10.0, 20.0), rng=rng)
+        exps.append(blocked_experiment(fs=500.0, max_step=2.5e-4, seg=80, rng=rng))
+        job = IdentificationJob.build(
+            PS,
+            free,
+            exps,
+            initial={n: 1.2 * TRUTH[n] for n in free},
+            bounds={n: BOUNDS5[n] for n in free},
+            options=FitOptions(jit=False, max_step=2.5e-4),
+        )
+        res = identify(job)
+        assert res.converged, (seed, res.message)
+        for n in free:
+            lo, hi = res.ci95[n]
+            assert math.isfinite(lo) and math.isfinite(hi), (seed, n, res.warnings)
+            z[n].append((res.estimates[n] - TRUTH[n]) / res.std_error[n])
+    for n in free:
+        covered = int(np.sum(np.abs(np.array(z[n])) <= 1.96))
+        assert covered >= 16, (n, covered, np.round(z[n], 2))
+    rms = float(np.sqrt(np.mean(np.concatenate([np.array(v) for v in z.values()]) ** 2)))
+    assert 0.5 <= rms <= 1.5, rms
