@@ -26,6 +26,7 @@ the clamped piston as ``inputs = { x = ..., v = "0 m/s" }``, sensor noise given)
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from pathlib import Path
 
@@ -60,12 +61,27 @@ K_VALVE = 0.0472497  # L/min / % / sqrt(bar)
 R_VALVE = 0.0168381  # 1/%
 
 
+class Valve(enum.Enum):
+    """How the foreign rig's valve computes its flow (and which table the job is given)."""
+
+    #: the datasheet table (``U_GRID x DP_GRID``) interpolated bilinearly in ``(u, dp)``: the
+    #: study's default, a mismatch of the model like a real valve's
+    TABLE = "table"
+    #: the law the table samples, evaluated exactly (the job gets the same table: the model's
+    #: spline in ``(u, sqrt(dp))`` follows this law between the grid points, except for a little
+    #: ringing next to the overlap kink): the valve mismatch removed, a diagnostic of which
+    #: mismatch moves the estimates
+    LAW = "law"
+
+
+def _law_lpm(u: np.ndarray, dp_bar: np.ndarray) -> np.ndarray:
+    w = np.maximum(np.asarray(u, float) - OVERLAP, 0.0)
+    return K_VALVE * (w + R_VALVE * w * w) * np.sqrt(np.asarray(dp_bar, float))
+
+
 def valve_table() -> np.ndarray:
     """``Q_lpm[i, j]`` of one metering edge on ``U_GRID x DP_GRID``."""
-    u = np.asarray(U_GRID, float)[:, None]
-    dp = np.asarray(DP_GRID, float)[None, :]
-    w = np.maximum(u - OVERLAP, 0.0)
-    return K_VALVE * (w + R_VALVE * w * w) * np.sqrt(dp)
+    return _law_lpm(np.asarray(U_GRID, float)[:, None], np.asarray(DP_GRID, float)[None, :])
 
 
 def valve_csv_text() -> str:
@@ -93,7 +109,16 @@ class Noise:
 class ForeignRig:
     """The foreign rig with true parameters ``truth`` (``FREE`` names, SI)."""
 
-    def __init__(self, truth: dict[str, float], *, v_t: float = 2e-5, f_n: float = 60.0, zeta: float = 0.8):
+    def __init__(
+        self,
+        truth: dict[str, float],
+        *,
+        v_t: float = 2e-5,
+        f_n: float = 60.0,
+        zeta: float = 0.8,
+        valve: Valve = Valve.TABLE,
+    ):
+        self.valve = valve
         self.p = dict(TABLE1)
         self.p.update(truth)
         self.v_t = v_t
@@ -106,10 +131,12 @@ class ForeignRig:
 
     # ------------------------------------------------------------------ valve
     def edge_flow(self, u: float, dp: float) -> float:
-        """Flow across one edge, bilinear in (u, dp), odd in dp, zero for u <= 0."""
+        """Flow across one edge, bilinear in (u, dp) (or the law, :attr:`Valve.LAW`), odd in dp, zero for u <= 0."""
         if u <= 0.0:
             return 0.0
         s = 1.0 if dp >= 0 else -1.0
+        if self.valve is Valve.LAW:
+            return s * float(_law_lpm(u, abs(dp) / BAR)) * LPM
         d = min(abs(dp), self._dp[-1])
         uu = min(u, self._u[-1])
         i = min(int(np.searchsorted(self._u, uu, side="right")) - 1, self._u.size - 2)
@@ -313,18 +340,27 @@ def _q(v: float, unit: str) -> str:
     return f'"{v:.6g} {unit}"'
 
 
-def job_text(logs: dict[str, dict], initial: dict[str, float] | None, noise: Noise = Noise()) -> str:
-    """The job a user writes from the manual (``initial`` in SI, or ``None`` for no [initial])."""
+def job_text(
+    logs: dict[str, dict], initial: dict[str, float] | None, noise: Noise = Noise(), *, free_valve_gain: bool = False
+) -> str:
+    """The job a user writes from the manual (``initial`` in SI, or ``None`` for no [initial]).
+
+    ``free_valve_gain`` also fits ``valve_gain`` (a multiplier on every flow of the table), started
+    at the datasheet's 1.
+    """
+    free = FREE + (("valve_gain",) if free_valve_gain else ())
     L = [
         "# foreign rig: a job written from the manual",
         'params = "paper"',
         'valve = "valve.csv"',
-        "free = [" + ", ".join(f'"{n}"' for n in FREE) + "]",
+        "free = [" + ", ".join(f'"{n}"' for n in free) + "]",
         "",
     ]
     if initial is not None:
         L.append("[initial]")
         L += [f"{n} = {_q(initial[n], UNITS[n])}" for n in FREE]
+        if free_valve_gain:
+            L.append("valve_gain = 1.0")
         L.append("")
     L += [
         "[noise]",
@@ -367,16 +403,30 @@ def random_initial(truth: dict[str, float], rng: np.random.Generator) -> dict[st
     return {n: truth[n] * math.exp(rng.uniform(-math.log(2), math.log(2))) for n in FREE}
 
 
-def write_case(out: Path, kind: str, seed: int, *, with_initial: bool = True, seconds: float = 4.0) -> dict:
-    """Simulate one case (``kind`` "steps" or "stop_and_go") into ``out``; returns its truth and initial values."""
+def write_case(
+    out: Path,
+    kind: str,
+    seed: int,
+    *,
+    with_initial: bool = True,
+    seconds: float = 4.0,
+    valve: Valve = Valve.TABLE,
+    free_valve_gain: bool = False,
+) -> dict:
+    """Simulate one case (``kind`` "steps" or "stop_and_go") into ``out``; returns its truth and initial values.
+
+    ``valve`` is the rig's valve (:class:`Valve`); the random draws do not depend on it, so a seed
+    gives the same truth, initial values, rest pressures and noise with either valve.
+    """
     rng = np.random.default_rng(seed)
     truth = random_truth(rng)
     initial = random_initial(truth, rng)
-    rig = ForeignRig(truth)
+    rig = ForeignRig(truth, valve=valve)
     logs = step_campaign(rig, rng) if kind == "steps" else stop_and_go(rig, rng, seconds=seconds)
     out.mkdir(parents=True, exist_ok=True)
     for name, cols in logs.items():
         (out / f"{name}.csv").write_text(csv_text(cols, f"foreign rig, case {kind} seed {seed}"), encoding="utf-8")
     (out / "valve.csv").write_text(valve_csv_text(), encoding="utf-8")
-    (out / "job.toml").write_text(job_text(logs, initial if with_initial else None), encoding="utf-8")
+    job = job_text(logs, initial if with_initial else None, free_valve_gain=free_valve_gain)
+    (out / "job.toml").write_text(job, encoding="utf-8")
     return {"truth": truth, "initial": initial}

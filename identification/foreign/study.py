@@ -30,10 +30,19 @@ from pgnn_casadi.errors import PgnnError  # noqa: E402
 from pgnn_casadi.identify import identify, load_job  # noqa: E402
 
 
-def run_case(kind: str, seed: int, *, with_initial: bool = True) -> dict:
+def run_case(
+    kind: str,
+    seed: int,
+    *,
+    with_initial: bool = True,
+    valve: fr.Valve = fr.Valve.TABLE,
+    free_valve_gain: bool = False,
+) -> dict:
     """Simulate and fit one case; returns truth, estimates, intervals and the outcome."""
     with tempfile.TemporaryDirectory(prefix="pgnn_foreign_") as tmp:
-        case = fr.write_case(Path(tmp), kind, seed, with_initial=with_initial)
+        case = fr.write_case(
+            Path(tmp), kind, seed, with_initial=with_initial, valve=valve, free_valve_gain=free_valve_gain
+        )
         job = load_job(Path(tmp) / "job.toml")
         t0 = time.perf_counter()
         try:
@@ -44,6 +53,9 @@ def run_case(kind: str, seed: int, *, with_initial: bool = True) -> dict:
     truth = case["truth"]
     out = {
         "kind": kind,
+        "valve": valve.value,
+        "free_valve_gain": free_valve_gain,
+        "valve_gain": res.estimates.get("valve_gain"),
         "seed": seed,
         "converged": res.converged,
         "seconds": sec,
@@ -127,6 +139,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kind", action="append", choices=["steps", "stop_and_go"], help="default: both")
     ap.add_argument("--no-initial", action="store_true", help="write the jobs without [initial]")
     ap.add_argument("--json", type=Path, help="write every case's result here")
+    ap.add_argument(
+        "--valve",
+        choices=[v.value for v in fr.Valve],
+        default=fr.Valve.TABLE.value,
+        help="the rig's valve: the datasheet table interpolated bilinearly (default) or the exact law "
+        "with a fine table in the job (a diagnostic without valve mismatch)",
+    )
+    ap.add_argument(
+        "--free-valve-gain", action="store_true", help="also fit valve_gain (a multiplier on the table's flows)"
+    )
     ap.add_argument("--first", type=int, default=1, help="first seed (to split the seeds over processes)")
     ap.add_argument(
         "--summary", type=Path, nargs="+", metavar="JSON", help="only print the summary of these --json files"
@@ -139,7 +161,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for kind in kinds:
         for seed in range(args.first, args.cases + 1):
-            r = run_case(kind, seed, with_initial=not args.no_initial)
+            r = run_case(
+                kind,
+                seed,
+                with_initial=not args.no_initial,
+                valve=fr.Valve(args.valve),
+                free_valve_gain=args.free_valve_gain,
+            )
             rows.append(r)
             print(
                 f"{kind} seed {seed}: converged {r['converged']}, "
