@@ -15,6 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
+from _by_hand import sample_by_hand
 
 from pgnn_casadi.cli import main
 from pgnn_casadi.closed_loop import (
@@ -172,17 +173,18 @@ def test_feedforward_rate_must_match_the_pi(models, rig) -> None:
 
 
 # ----------------------------------------------------------------------------- acceptance check 2
-def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER, casadi_benchmark=False):
+def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER, casadi_ff=False):
     """Plain step-by-step loop: torch feedforward (float64 copy), the simulator's RK4 step, PI.
 
     Each 4 ms sample is the error control's coarse step where its estimate allows (the default
-    settings), else ``substeps`` calls of the simulator's RK4 sub-step Function (the same
-    arithmetic as its sample step; the unrolled, CSE-simplified ``Simulator.step`` rounds
-    differently, and the discontinuous friction at break-away turns 1e-16 into 1e-2 N).
+    settings), else the sub-steps (each first one step of the pair, refined where rejected), one
+    Function call at a time (:func:`_by_hand.sample_by_hand`: the same arithmetic as the sample
+    step; the unrolled, CSE-simplified ``Simulator.step`` rounds differently, and the
+    discontinuous friction at break-away turns 1e-16 into 1e-2 N).
     """
     cfg = rig.configuration()
     sim = Simulator(cfg, SimulationSettings(fs=250.0))
-    rk4, out, m = sim.rk4, cfg.output, sim.settings.substeps
+    out = cfg.output
     p = rig.p()
     A = rig.params.A_bar
     torch_ff = TorchFeedforward(spec, dtype="float64") if spec is not None else None
@@ -207,12 +209,15 @@ def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER,
             u_ff = 0.0
         elif spec.spec.recurrent:
             pL_next = prof.F_ref[k + 1] / A
-            u_ff = float(torch_ff(np.array([[pL_next, *hist]]))[0])
+            if casadi_ff:  # the exported ff_step in place of torch (same arithmetic as the graph)
+                u_ff = float(spec.spec.step_function()(np.array([pL_next, *hist[:3]]), hist[3])[0])
+            else:
+                u_ff = float(torch_ff(np.array([[pL_next, *hist]]))[0])
             u_ff = min(max(u_ff, spec.spec.u_min), spec.spec.u_max)
             hist = [pL_next, hist[0], hist[1], u_ff]
         else:
             v_f = v_f + a_f * (v_meas - v_f) if filtered else v_meas
-            if casadi_benchmark:  # the exported ff_step in place of torch (same arithmetic as the graph)
+            if casadi_ff:  # the exported ff_step in place of torch (same arithmetic as the graph)
                 u_nn = float(spec.spec.step_function()(v_f, prof.F_ref[k])[0])
             else:
                 u_nn = float(torch_ff(np.array([[v_f, prof.F_ref[k]]]))[0])
@@ -220,16 +225,7 @@ def _python_loop(rig, spec, prof, noise_seed, speed_filter=DEFAULT_SPEED_FILTER,
         u, integ = _pi_by_hand(prof.F_ref[k] - F_meas, u_ff, integ)
         F_log[k], u_log[k] = F_meas, u
         wk = np.array([u, prof.v_ref[k]])
-        coarse = None
-        if sim.settings.error_control is not None:  # the coarse step where its estimate allows
-            x_c, err = sim.coarse_step(x, wk, p)
-            coarse = np.array(x_c).ravel() if float(err) <= 1.0 else None
-        if coarse is None:
-            for _ in range(m):
-                x = rk4(x, wk, p)
-            x = np.array(x).ravel()
-        else:
-            x = coarse
+        x = sample_by_hand(sim, x, wk, p)  # the coarse step where its estimate allows, else the sub-steps
     return F_log, u_log
 
 
@@ -260,7 +256,7 @@ def test_closed_loop_with_filtered_benchmark_speed_equals_python_loop(models, ri
     res = run_experiment(SHORT, {"ctl": m.spec}, rig, noise_seed=9)
     tr = res.runs[0].trajectory
     prof = SHORT.profile(rig.params.stroke, fs=250.0, period=1)
-    F_py, u_py = _python_loop(rig, m, prof, noise_seed=9, casadi_benchmark=True)
+    F_py, u_py = _python_loop(rig, m, prof, noise_seed=9, casadi_ff=True)
     assert np.max(np.abs(tr["F_N"] - F_py)) <= 1e-8 * np.max(np.abs(F_py))
     assert np.max(np.abs(tr["u_pct"] - u_py)) <= 1e-8 * max(1.0, np.max(np.abs(u_py)))
     # and the filter matters: the raw-speed run differs
@@ -269,13 +265,15 @@ def test_closed_loop_with_filtered_benchmark_speed_equals_python_loop(models, ri
 
 
 def test_closed_loop_equals_python_loop_bitwise_through_stick_slip(models, rig) -> None:
-    """With the same operation order (the linear physical model), the two loops agree even through
-    the stick-slip limit cycle of the rig at low speed, where any rounding difference is amplified
-    about 1000x per sample (torch and CasADi sum the network's products in different orders)."""
+    """With the same arithmetic (the linear physical model by its exported ff_step), the two loops
+    agree even through the stick-slip limit cycle of the rig at low speed, where any rounding
+    difference is amplified about 1000x per sample (torch and CasADi may round the model's sums
+    differently by 1 ulp, depending on its coefficients)."""
     m = models[FeedforwardKind.PHYSICAL]
     exp = ConstantForceSpeedSteps(settle=0.4, n_steps=2, step_time=0.3, hold_end=0.0)
     tr = run_experiment(exp, {"ctl": m.spec}, rig, noise_seed=9).runs[0].trajectory
-    F_py, u_py = _python_loop(rig, m, exp.profile(rig.params.stroke, fs=250.0, period=1), noise_seed=9)
+    prof = exp.profile(rig.params.stroke, fs=250.0, period=1)
+    F_py, u_py = _python_loop(rig, m, prof, noise_seed=9, casadi_ff=True)
     assert np.max(np.abs(tr["F_N"] - F_py)) <= 1e-8 * np.max(np.abs(F_py))
     assert np.max(np.abs(tr["u_pct"] - u_py)) <= 1e-8 * max(1.0, np.max(np.abs(u_py)))
     assert np.std(tr["v_mm_s"]) > 0.5  # the piston does stick and slip here

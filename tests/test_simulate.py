@@ -12,7 +12,8 @@
   exponential and exact on a linear decay; the Rosenbrock methods are L-stable; against Radau on
   the step, the closed loop and a stiff blocked piston at the stroke end, RK4 and ETDRK4 at the
   default step stay within 0.5 % of range where they are claimed to; at the stroke end with an
-  open valve ETDRK4 rests at the stop at the default step, RK4 does not (strict xfail).
+  open valve ETDRK4 and RK4 with ``ErrorControl(refine=2)`` rest at the stop at the default step,
+  RK4 with fixed steps or the default error control does not (strict xfail).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from fractions import Fraction
 import casadi as ca
 import numpy as np
 import pytest
+from _by_hand import sample_by_hand
 from scipy.integrate import solve_ivp
 
 from pgnn_casadi.errors import ConfigurationError
@@ -54,13 +56,8 @@ def _free_inputs(n: int, u: float) -> np.ndarray:
 
 
 def _sample(sim: Simulator, x: np.ndarray, w: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """One output sample as the settings say, written out: the error control's coarse step where its
-    estimate is within the tolerance, else the fixed sub-steps (``Simulator.step``)."""
-    if sim.settings.error_control is not None:
-        x_c, err = sim.coarse_step(x, w, p)
-        if float(err) <= 1.0:
-            return np.array(x_c).ravel()
-    return np.array(sim.step(x, w, p)).ravel()
+    """One output sample as the settings say, written out (:func:`_by_hand.sample_by_hand`)."""
+    return sample_by_hand(sim, x, w, p)
 
 
 # ------------------------------------------------------------------------------ check 5
@@ -142,34 +139,43 @@ def closed_loop_reference(process_orifice: Process) -> np.ndarray:
 
 
 _CAVITATION = (
-    "known limit at the default step: when the saturated PI reverses the valve at 0.22 m/s chamber A "
+    "known limit of the fixed step: when the saturated PI reverses the valve at 0.22 m/s chamber A "
     "cavitates (p_A ~ 100 Pa, the outflow fade); both methods are ~1 % of p_A's and F's range off "
-    "there at 0.125 ms; at 62.5 us ETDRK4 is within 0.004 %, RK4 within 0.4 %"
+    "there at a fixed 0.125 ms; at 62.5 us ETDRK4 is within 0.004 %, RK4 within 0.4 %; "
+    "ErrorControl(refine=2) refines the steps there"
 )
 
 
 @pytest.mark.parametrize(
-    ("method", "max_step"),
+    ("method", "max_step", "error_control"),
     [
-        pytest.param(Integrator.RK4, 1.25e-4, marks=pytest.mark.xfail(strict=True, reason=_CAVITATION)),
-        pytest.param(Integrator.ETDRK4, 1.25e-4, marks=pytest.mark.xfail(strict=True, reason=_CAVITATION)),
-        (Integrator.RK4, 6.25e-5),
-        (Integrator.ETDRK4, 6.25e-5),
+        (Integrator.RK4, 1.25e-4, ErrorControl(refine=2)),
+        (Integrator.ETDRK4, 1.25e-4, ErrorControl(refine=2)),
+        pytest.param(Integrator.RK4, 1.25e-4, None, marks=pytest.mark.xfail(strict=True, reason=_CAVITATION)),
+        pytest.param(Integrator.ETDRK4, 1.25e-4, None, marks=pytest.mark.xfail(strict=True, reason=_CAVITATION)),
+        (Integrator.RK4, 6.25e-5, None),
+        (Integrator.ETDRK4, 6.25e-5, None),
     ],
 )
 def test_closed_loop_agrees_with_scipy_radau(
-    process_orifice: Process, closed_loop_reference: np.ndarray, method: Integrator, max_step: float
+    process_orifice: Process,
+    closed_loop_reference: np.ndarray,
+    method: Integrator,
+    max_step: float,
+    error_control: ErrorControl | None,
 ) -> None:
     """The force PI on the process (the closed-loop case below: 100 kN saturating the valve, then 3 kN)
-    against the same PI around Radau (rtol 1e-9): v, pA and F within 0.5 % of their range."""
+    against the same PI around Radau (rtol 1e-9): v, pA and F within 0.5 % of their range with the
+    error control refined twice (``ErrorControl(refine=2)``, steps down to 1.95 us where the estimate
+    asks for them) and with fixed steps of 62.5 us; not with fixed steps of 0.125 ms."""
     cfg = process_orifice
-    sim = Simulator(cfg, SimulationSettings(integrator=method, max_step=max_step))
+    sim = Simulator(cfg, SimulationSettings(integrator=method, max_step=max_step, error_control=error_control))
     tr = sim.run_closed_loop(force_pi_controller(), _CL_F_REF[:, None], x0=cfg.default_state())
     errors = {}
     for name in ("v", "pA", "F"):
         r = closed_loop_reference[:, cfg.output_index(name)]
         errors[name] = float(np.abs(tr.si(name) - r).max() / np.ptp(r))
-    print(f"{method.name} at {max_step:g} s: closed loop, max error / range vs Radau: {errors}")
+    print(f"{method.name} at {max_step:g} s, {error_control}: closed loop, max error / range vs Radau: {errors}")
     assert max(errors.values()) <= 5e-3, errors
 
 
@@ -329,18 +335,31 @@ def test_end_stop_holds_the_piston_fine_step(free_paper: FreeCylinder) -> None:
 
 
 _RK4_STROKE_END = (
-    "known limit of RK4: with the default 0.125 ms step the rod chamber's pressure mode at the stroke "
+    "known limit of fixed RK4: with a fixed 0.125 ms step the rod chamber's pressure mode at the stroke "
     "end (V_B ~ 4 cm^3, open B->T edge: time constant ~7 us) is unstable; the simulation settles "
-    "into a limit cycle (v sampled at 6-8 mm/s, p_B ~ 17.6 bar) instead of rest at p_T; ETDRK4 is stable there"
+    "into a limit cycle (v sampled at 6-8 mm/s, p_B ~ 17.6 bar) instead of rest at p_T; ETDRK4 is stable "
+    "there, and so is RK4 with ErrorControl(refine=2)"
 )
 
 
 @pytest.mark.parametrize(
-    "method",
-    [pytest.param(Integrator.RK4, marks=pytest.mark.xfail(strict=True, reason=_RK4_STROKE_END)), Integrator.ETDRK4],
+    ("method", "error_control"),
+    [
+        (Integrator.RK4, ErrorControl(refine=2)),
+        (Integrator.ETDRK4, ErrorControl()),
+        pytest.param(Integrator.RK4, ErrorControl(), marks=pytest.mark.xfail(strict=True, reason=_RK4_STROKE_END)),
+        pytest.param(Integrator.RK4, None, marks=pytest.mark.xfail(strict=True, reason=_RK4_STROKE_END)),
+        (Integrator.ETDRK4, None),
+    ],
 )
-def test_end_stop_holds_the_piston_default_step(free_sim: Simulator, method: Integrator) -> None:
-    sim = free_sim if method is Integrator.RK4 else Simulator(free_sim.config, SimulationSettings(integrator=method))
+def test_end_stop_holds_the_piston_default_step(
+    free_sim: Simulator, method: Integrator, error_control: ErrorControl | None
+) -> None:
+    """Into the +170 mm stop at 30 % with the default 0.125 ms step: RK4 with the error control
+    refined twice and ETDRK4 (with or without error control) rest at the stop; RK4 with the default
+    error control (no refinement) or fixed steps does not."""
+    st = SimulationSettings(integrator=method, error_control=error_control)
+    sim = free_sim if st == free_sim.settings else Simulator(free_sim.config, st)
     X, _ = sim.run_arrays(_free_inputs(300, 30.0), x0=free_sim.config.state(x=0.16))
     _assert_resting_at_stop(X[-1], free_sim.config.params)
 
@@ -640,11 +659,13 @@ def test_error_control_takes_the_coarse_step_only_where_the_motion_is_smooth(fre
     assert np.all(np.abs(coarse - fine) <= 1e-6 * np.array([state_scale(k) for k in cfg.state_names]))
 
 
-def test_error_control_that_rejects_every_step_is_the_fixed_step_bit_for_bit(free_sim: Simulator) -> None:
-    """With a tolerance nothing meets, every sample takes the fixed sub-steps: the same numbers."""
+@pytest.mark.parametrize("refine", [0, 2])
+def test_error_control_that_rejects_every_step_is_the_fixed_step_bit_for_bit(free_sim: Simulator, refine: int) -> None:
+    """With a tolerance nothing meets, every sample takes the fixed sub-steps (refined ``refine``
+    times by 8): the same numbers as the fixed steps of ``max_step / 8**refine``."""
     cfg = free_sim.config
-    strict = Simulator(cfg, SimulationSettings(error_control=ErrorControl(tolerance=1e-300)))
-    fixed = Simulator(cfg, SimulationSettings(error_control=None))
+    strict = Simulator(cfg, SimulationSettings(error_control=ErrorControl(tolerance=1e-300, refine=refine)))
+    fixed = Simulator(cfg, SimulationSettings(error_control=None, max_step=1.25e-4 / 8**refine))
     a, _ = fixed.run_arrays(_free_inputs(200, 14.0), x0=cfg.state(x=-0.10))
     b, _ = strict.run_arrays(_free_inputs(200, 14.0), x0=cfg.state(x=-0.10))
     assert np.array_equal(a, b)

@@ -195,6 +195,9 @@ def evaluate(fn: ca.Function, *args: object) -> tuple[np.ndarray, ...]:
     return tuple(o.T.copy(order="K") for o in bound.outputs)
 
 
+#: How many steps a rejected step of :attr:`ErrorControl.refine` is split into.
+REFINE_FACTOR = 8
+
 #: Nominal magnitude of each kind of state (SI) that :class:`ErrorControl` measures a local error
 #: in; a state is matched by its name without the trailing "2" of cylinder 2.
 STATE_SCALES: Mapping[str, float] = {
@@ -247,6 +250,12 @@ class ErrorControl:
         Largest accepted local error, relative to each state's nominal magnitude.
     max_step
         Largest coarse step (s).
+    refine
+        Levels of refinement below the fixed sub-steps. ``0``: a rejected sample takes the fixed
+        sub-steps of ``integrator`` (every one unchecked). ``L > 0``: each of those sub-steps is
+        itself first tried as one step of ``pair`` and kept where its estimate allows, else split
+        into ``REFINE_FACTOR`` (8) steps, checked the same way down to ``L`` levels; the last level
+        takes ``integrator`` steps unchecked (``h / 8**L``).
 
     Notes
     -----
@@ -272,6 +281,7 @@ class ErrorControl:
     pair: EmbeddedPair = EmbeddedPair.MERSON43
     tolerance: float = 1e-5
     max_step: float = 1e-3
+    refine: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.pair, EmbeddedPair):
@@ -282,6 +292,8 @@ class ErrorControl:
             raise ConfigurationError(f"tolerance must be a positive number, got {self.tolerance!r}")
         if not (self.max_step > 0 and math.isfinite(self.max_step)):
             raise ConfigurationError(f"max_step must be a positive number of seconds, got {self.max_step!r}")
+        if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= 4:
+            raise ConfigurationError(f"refine must be a whole number of levels from 0 to 4, got {self.refine!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -450,9 +462,12 @@ class Simulator:
         x = ca.MX.sym("x", cfg.nx)
         w = ca.MX.sym("w", cfg.nw)
         p = ca.MX.sym("p", cfg.rhs.size1_in(2))
-        X = self.substep.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
-        fine = ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
         ec = self.settings.error_control
+        sub = self.substep
+        if ec is not None and ec.refine > 0:
+            sub = self._refined_substep(ec.refine)
+        X = sub.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
+        fine = ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
         if ec is None:
             return fine
         # one step of the pair over the sample; the fine sub-steps only where it is rejected. The
@@ -466,6 +481,65 @@ class Simulator:
         x_next = choose(err <= 1.0, xc, x, w, p)
         return ca.Function("sample_step", [x, w, p], [x_next], ["x", "w", "p"], ["x_next"])
 
+    @functools.lru_cache(maxsize=16)  # noqa: B019 - simulators are few and long-lived
+    def _fixed_step(self, h: float) -> ca.Function:
+        """``(x, w, p) -> x_next``: one step of the settings' integrator of length ``h`` (SX)."""
+        cfg = self.config
+        x = ca.SX.sym("x", cfg.nx)
+        w = ca.SX.sym("w", cfg.nw)
+        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
+        step = one_step(self.settings.integrator, cfg.rhs, x, w, p, h, exponential=self._exponential_states)
+        inner = ca.Function("fixed", [x, w, p], [step]).expand()
+        return ca.Function("fixed_step", [x, w, p], [ca.cse(inner(x, w, p))], ["x", "w", "p"], ["x_next"])
+
+    @functools.lru_cache(maxsize=16)  # noqa: B019
+    def _pair_step(self, h: float, n: int = 1) -> ca.Function:
+        """``(x, w, p) -> (x_next, error)``: ``n`` steps of the error control's pair of length ``h``
+        (SX); ``error`` is the largest local error estimate in units of the tolerance."""
+        ec = self.settings.error_control
+        cfg = self.config
+        x = ca.SX.sym("x", cfg.nx)
+        w = ca.SX.sym("w", cfg.nw)
+        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
+        inv = ca.DM([1.0 / (ec.tolerance * state_scale(k)) for k in cfg.state_names])
+        x_next, worst = x, ca.SX(0.0)
+        for _ in range(n):
+            x_next, err = embedded_step(ec.pair, cfg.rhs, x_next, w, p, h)
+            worst = ca.fmax(worst, ca.mmax(ca.fabs(err) * inv))
+        # one expression for both outputs: merged apart, they would share no operation
+        both = ca.cse(ca.vertcat(x_next, worst))
+        return ca.Function("pair_step", [x, w, p], [both[: cfg.nx], both[cfg.nx]], ["x", "w", "p"], ["x_next", "error"])
+
+    def _checked(self, name: str, h: float, n: int, fallback: ca.Function) -> ca.Function:
+        """``(x, w, p) -> x_next``: ``n`` pair steps of ``h`` where their estimate allows, else
+        ``fallback`` (MX; a conditional, so ``fallback`` runs only where the pair is rejected)."""
+        cfg = self.config
+        x = ca.MX.sym("x", cfg.nx)
+        w = ca.MX.sym("w", cfg.nw)
+        p = ca.MX.sym("p", cfg.rhs.size1_in(2))
+        x_c = ca.MX.sym("x_pair", cfg.nx)
+        keep = ca.Function(f"keep_{name}", [x_c, x, w, p], [x_c])
+        redo = ca.Function(f"refine_{name}", [x_c, x, w, p], [fallback(x, w, p)])
+        choose = ca.Function.conditional(f"choose_{name}", [redo], keep)  # 0: refine, otherwise keep
+        xc, err = self._pair_step(h, n)(x, w, p)
+        return ca.Function(name, [x, w, p], [choose(err <= 1.0, xc, x, w, p)], ["x", "w", "p"], ["x_next"])
+
+    def _refined_substep(self, levels: int) -> ca.Function:
+        """One fixed sub-step of the sample, tried as a pair step and refined ``levels`` times
+        by :data:`REFINE_FACTOR` where rejected (see :attr:`ErrorControl.refine`)."""
+        cfg = self.config
+        h = self.settings.dt / self.settings.substeps
+        k = REFINE_FACTOR
+        inner = self._fixed_step(h / k**levels)
+        for level in range(levels, 0, -1):
+            x = ca.MX.sym("x", cfg.nx)
+            w = ca.MX.sym("w", cfg.nw)
+            p = ca.MX.sym("p", cfg.rhs.size1_in(2))
+            X = inner.mapaccum(f"split_{level}", k)(x, ca.repmat(w, 1, k), ca.repmat(p, 1, k))
+            split = ca.Function(f"split_{level}", [x, w, p], [X[:, k - 1]], ["x", "w", "p"], ["x_next"])
+            inner = self._checked(f"level_{level}", h / k ** (level - 1), 1, split)
+        return inner
+
     @functools.cached_property
     def coarse_step(self) -> ca.Function:
         """``coarse_step(x, w, p) -> (x_next, error)``: one step of the error control's pair over a
@@ -474,21 +548,10 @@ class Simulator:
         ec = self.settings.error_control
         if ec is None:
             raise ConfigurationError("coarse_step needs SimulationSettings(error_control=ErrorControl(...))")
-        cfg = self.config
-        x = ca.SX.sym("x", cfg.nx)
-        w = ca.SX.sym("w", cfg.nw)
-        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
         n = max(1, math.ceil(self.settings.dt / ec.max_step - 1e-9))
-        inv = ca.DM([1.0 / (ec.tolerance * state_scale(k)) for k in cfg.state_names])
-        x_next, worst = x, ca.SX(0.0)
-        for _ in range(n):
-            x_next, err = embedded_step(ec.pair, cfg.rhs, x_next, w, p, self.settings.dt / n)
-            worst = ca.fmax(worst, ca.mmax(ca.fabs(err) * inv))
-        # one expression for both outputs: merged apart, they would share no operation
-        both = ca.cse(ca.vertcat(x_next, worst))
-        return ca.Function(
-            "coarse_step", [x, w, p], [both[: cfg.nx], both[cfg.nx]], ["x", "w", "p"], ["x_next", "error"]
-        )
+        step = self._pair_step(self.settings.dt / n, n)
+        x, w, p = step.sx_in()
+        return ca.Function("coarse_step", [x, w, p], step(x, w, p), ["x", "w", "p"], ["x_next", "error"])
 
     @functools.lru_cache(maxsize=8)  # noqa: B019 - simulators are few and long-lived
     def horizon(self, n: int) -> ca.Function:
