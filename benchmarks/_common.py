@@ -13,6 +13,8 @@ __all__ = ["INTEGRATORS", "BufferedFunction"]
 #: control)``; the first is the default SimulationSettings and gives the top-level figures.
 INTEGRATORS = (
     ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
+    # the error control with two levels of refinement below the 0.125 ms sub-steps (15.6 and 1.95 us)
+    ("rk4_refined", Integrator.RK4, ErrorControl(refine=2)),
     ("rk4", Integrator.RK4, None),  # fixed sub-steps only
     ("etdrk4", Integrator.ETDRK4, None),
 )
