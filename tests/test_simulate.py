@@ -28,7 +28,7 @@ from _by_hand import sample_by_hand
 from scipy.integrate import solve_ivp
 
 from pgnn_casadi.errors import ConfigurationError
-from pgnn_casadi.plant import BAR, FreeCylinder, ParameterSet, PrescribedMotion, Process
+from pgnn_casadi.plant import BAR, FreeCylinder, ParameterSet, PrescribedMotion, Process, paper_parameters
 from pgnn_casadi.sim import (
     FORCE_PI_GAINS,
     EmbeddedPair,
@@ -770,3 +770,51 @@ def test_evaluate_keeps_a_bounded_amount_of_memory(free_sim: Simulator, monkeypa
     kept = [b.fn for b in sm._LOCAL.cache.values()]
     assert horizons[2] not in kept  # above the limit: never kept
     assert kept == [horizons[0], horizons[1]]
+
+
+@pytest.mark.slow
+def test_refined_error_control_follows_the_break_away_from_rest() -> None:
+    """The rig's two cylinders from rest, cylinder 2 at 40 mm/s, cylinder 1's force PI on ramps of
+    1-5 kN (the closed_loop benchmark's loop, PI alone, ideal preset, 4 ms samples), 2 s against the
+    same PI around Radau (rtol 1e-9) sample by sample. The slow break-away (the Stribeck branch is
+    unstable, time constant ~33 us) is under-resolved by the 0.125 ms sub-steps: the default settings
+    are several % of v's range off; ErrorControl(refine=3) refines the steps there and stays within
+    0.5 % of every channel's range (simulation guide, "Refinement")."""
+    from pgnn_casadi.closed_loop import ForceController
+    from pgnn_casadi.sim import VirtualRig, random_ramps, stroke_velocity_schedule
+
+    rig = VirtualRig.ideal(paper_parameters())
+    cfg, p = rig.configuration(), rig.p()
+    fs, n = 250.0, 500
+    fc = ForceController(A_bar=rig.params.A_bar, feedforward=None, gains=FORCE_PI_GAINS)
+    ctrl = fc.controller(fs=fs)
+    v_ref = stroke_velocity_schedule(n / fs, fs=fs, speed=0.04, x0=-0.15, x_limit=0.15)
+    F_ref = random_ramps((n + 1) / fs, fs=fs, low=1000.0, high=5000.0, seed=2, start=1000.0)
+    x0 = np.array(cfg.state(x=-0.15)).ravel()
+    c0 = np.array(fc.initial_state(float(F_ref[0])), dtype=float)
+    chans = [cfg.output_index(k) for k in ("v", "pA", "F")]
+    y_idx = [cfg.output_index(k) for k in ctrl.measured]
+    u_idx = [cfg.input_index(k) for k in ctrl.commands]
+    atol = [1e-9 * state_scale(s) for s in cfg.state_names]
+    x, c, ref = x0.copy(), c0.copy(), []
+    for k in range(n):  # the same controller Function around Radau, inputs held per sample
+        w = np.zeros(cfg.nw)
+        w[cfg.input_index("v_ref")] = v_ref[k]
+        y = np.array(cfg.output(x, w, p)).ravel()
+        u, c = (np.array(o).ravel() for o in ctrl.function(y[y_idx], np.array([F_ref[k], F_ref[k + 1]]), c)[:2])
+        w[u_idx] = u
+        ref.append(np.array(cfg.output(x, w, p)).ravel()[chans])
+        x = _radau(cfg.rhs, x, w, p, 1 / fs, [1 / fs], atol)[:, -1]
+    ref = np.array(ref)
+    R = np.vstack([F_ref[:n], F_ref[1 : n + 1]])
+    W = np.zeros((cfg.nw, n))
+    W[cfg.input_index("v_ref")] = v_ref
+    errors = {}
+    for label, ec in (("default", ErrorControl()), ("refine=3", ErrorControl(refine=3))):
+        sim = Simulator(cfg, SimulationSettings(fs=fs, error_control=ec))
+        N = np.zeros((cfg.output.size1_out(0), n))
+        Y = evaluate(sim.closed_loop_horizon(ctrl, n), np.r_[x0, c0], R, W, p, N)[0]
+        errors[label] = (np.abs(Y[chans].T - ref).max(axis=0) / np.ptp(ref, axis=0)).tolist()
+    print(f"break-away from rest, max error / range (v, pA, F) vs Radau: {errors}")
+    assert max(errors["refine=3"]) <= 5e-3, errors
+    assert errors["default"][0] > 0.02, errors  # the default's limit, as the guide states it
