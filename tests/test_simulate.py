@@ -810,7 +810,8 @@ def test_refined_error_control_follows_the_break_away_from_rest() -> None:
     W = np.zeros((cfg.nw, n))
     W[cfg.input_index("v_ref")] = v_ref
     errors = {}
-    for label, ec in (("default", ErrorControl()), ("refine=3", ErrorControl(refine=3))):
+    cases = (("default", ErrorControl()), ("refine=2", ErrorControl(refine=2)), ("refine=3", ErrorControl(refine=3)))
+    for label, ec in cases:
         sim = Simulator(cfg, SimulationSettings(fs=fs, error_control=ec))
         N = np.zeros((cfg.output.size1_out(0), n))
         Y = evaluate(sim.closed_loop_horizon(ctrl, n), np.r_[x0, c0], R, W, p, N)[0]
