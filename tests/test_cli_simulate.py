@@ -167,6 +167,7 @@ def test_simulate_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFix
         (["--init", "v_mm_s=nan"], "must be a finite number"),
         (["--F-ext", "nan"], "--F-ext nan: give a finite number"),
         (["--config", "prescribed", "--x-mm", "400"], "the prescribed position reaches 400 mm"),
+        (["--refine", "7"], "--refine 7: give 0 to 4 levels"),
     ],
 )
 def test_simulate_errors_write_nothing(
@@ -185,6 +186,22 @@ def test_simulate_refuses_a_bad_input_profile(tmp_path: Path, capsys: pytest.Cap
     assert main(["simulate", "--config", "free", "--input", str(profile), "--out", str(out)]) == 2
     assert "profile.csv, line 3, column u_pct" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_simulate_refine_rests_at_the_stroke_end(tmp_path: Path) -> None:
+    """Into the +170 mm stop at 30 % with the valve open: the default settings settle into RK4's
+    numerical limit cycle there (the chamber's pressure mode is too fast for 0.125 ms), --refine 2
+    refines the steps and the piston rests at the stop (simulation guide, Refinement)."""
+    v_end = {}
+    for refine in (0, 2):
+        out = tmp_path / f"end_{refine}.csv"
+        argv = ["simulate", "--config", "free", "--u", "30", "--t-step", "0", "--duration", "0.3"]
+        argv += ["--init", "x_mm=160,v_mm_s=0,pA_bar=5,pB_bar=5", "--refine", str(refine), "--out", str(out)]
+        assert main(argv) == 0
+        log = read_log(out)
+        v_end[refine] = float(np.abs(log["v_mm_s"][-50:]).max())
+        assert log["x_mm"][-1] > 169.9
+    assert v_end[2] < 0.1 < v_end[0], v_end
 
 
 # ------------------------------------------------------------------------------ input profiles

@@ -11,7 +11,16 @@ import numpy as np
 
 from ..errors import ConfigurationError, LogFormatError, OutputExistsError
 from ..plant import ConfigKind, ParameterSet, SpoolDynamics, load_parameters, make_configuration
-from ..sim import SimulationSettings, Simulator, channel_for, hold_input, ramp_profile, read_log, step_profile
+from ..sim import (
+    ErrorControl,
+    SimulationSettings,
+    Simulator,
+    channel_for,
+    hold_input,
+    ramp_profile,
+    read_log,
+    step_profile,
+)
 
 __all__ = ["register"]
 
@@ -107,6 +116,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--max-step", type=float, default=1.25e-4, metavar="S", help="largest RK4 step in s (default 1.25e-4)"
     )
     p.add_argument(
+        "--refine",
+        type=int,
+        default=0,
+        metavar="L",
+        help="levels of step refinement where the error estimate rejects a sub-step (0-4, default 0): "
+        "2 or 3 follow a slow break-away, a cavitating chamber or a stroke end within 0.5 %% of range "
+        "(about half the speed; simulation guide, Refinement)",
+    )
+    p.add_argument(
         "--spool-tau",
         type=float,
         default=None,
@@ -190,7 +208,9 @@ def _run(args: argparse.Namespace) -> int:
     params = load_parameters(args.params)
     spool = SpoolDynamics.first_order(args.spool_tau) if args.spool_tau else None
     cfg = make_configuration(args.config, params, spool=spool)
-    settings = SimulationSettings(fs=args.fs, max_step=args.max_step)
+    if not 0 <= args.refine <= 4:
+        raise ConfigurationError(f"--refine {args.refine}: give 0 to 4 levels of refinement (2 or 3 for accuracy)")
+    settings = SimulationSettings(fs=args.fs, max_step=args.max_step, error_control=ErrorControl(refine=args.refine))
     columns = _INPUT_COLUMNS[cfg.kind]
     defaults = {"F_ext": args.F_ext, "v_ref": args.v_ref * 1e-3, "x": args.x_mm * 1e-3, "v": 0.0}
 
