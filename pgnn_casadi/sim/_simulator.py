@@ -443,15 +443,7 @@ class Simulator:
         """
         if self.settings.integrator is Integrator.RK4:
             return self.rk4
-        cfg = self.config
-        x = ca.SX.sym("x", cfg.nx)
-        w = ca.SX.sym("w", cfg.nw)
-        p = ca.SX.sym("p", cfg.rhs.size1_in(2))
-        h = self.settings.dt / self.settings.substeps
-        name = self.settings.integrator.value
-        step = one_step(self.settings.integrator, cfg.rhs, x, w, p, h, exponential=self._exponential_states)
-        inner = ca.Function(name, [x, w, p], [step]).expand()
-        return ca.Function(name, [x, w, p], [ca.cse(inner(x, w, p))], ["x", "w", "p"], ["x_next"])
+        return self._fixed_step(self.settings.dt / self.settings.substeps)
 
     @functools.cached_property
     def _sample_loop(self) -> ca.Function:
@@ -467,19 +459,17 @@ class Simulator:
         if ec is not None and ec.refine > 0:
             sub = self._refined_substep(ec.refine)
         X = sub.mapaccum("substeps", m)(x, ca.repmat(w, 1, m), ca.repmat(p, 1, m))
-        fine = ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
         if ec is None:
-            return fine
-        # one step of the pair over the sample; the fine sub-steps only where it is rejected. The
-        # branches take the coarse result as an input, so the coarse step is computed once.
-        coarse = self.coarse_step
-        x_c = ca.MX.sym("x_coarse", cfg.nx)
-        keep = ca.Function("keep_coarse", [x_c, x, w, p], [x_c])
-        redo = ca.Function("fine_substeps", [x_c, x, w, p], [fine(x, w, p)])
-        choose = ca.Function.conditional("choose_step", [redo], keep)  # 0: fine, otherwise coarse
-        xc, err = coarse(x, w, p)
-        x_next = choose(err <= 1.0, xc, x, w, p)
-        return ca.Function("sample_step", [x, w, p], [x_next], ["x", "w", "p"], ["x_next"])
+            return ca.Function("sample_step", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
+        fine = ca.Function("fine_substeps", [x, w, p], [X[:, m - 1]], ["x", "w", "p"], ["x_next"])
+        # the steps of the pair over the sample; the fine sub-steps only where they are rejected
+        n = self._coarse_steps
+        return self._checked("sample_step", self.settings.dt / n, n, fine)
+
+    @property
+    def _coarse_steps(self) -> int:
+        """Steps of the error control's pair per output sample (``ceil(dt / max_step)``)."""
+        return max(1, math.ceil(self.settings.dt / self.settings.error_control.max_step - 1e-9))
 
     @functools.lru_cache(maxsize=16)  # noqa: B019 - simulators are few and long-lived
     def _fixed_step(self, h: float) -> ca.Function:
@@ -512,7 +502,8 @@ class Simulator:
 
     def _checked(self, name: str, h: float, n: int, fallback: ca.Function) -> ca.Function:
         """``(x, w, p) -> x_next``: ``n`` pair steps of ``h`` where their estimate allows, else
-        ``fallback`` (MX; a conditional, so ``fallback`` runs only where the pair is rejected)."""
+        ``fallback`` (MX; a conditional, so ``fallback`` runs only where the pair is rejected; the
+        branches take the pair's result as an input, so the pair is computed once)."""
         cfg = self.config
         x = ca.MX.sym("x", cfg.nx)
         w = ca.MX.sym("w", cfg.nw)
@@ -548,7 +539,7 @@ class Simulator:
         ec = self.settings.error_control
         if ec is None:
             raise ConfigurationError("coarse_step needs SimulationSettings(error_control=ErrorControl(...))")
-        n = max(1, math.ceil(self.settings.dt / ec.max_step - 1e-9))
+        n = self._coarse_steps
         step = self._pair_step(self.settings.dt / n, n)
         x, w, p = step.sx_in()
         return ca.Function("coarse_step", [x, w, p], step(x, w, p), ["x", "w", "p"], ["x_next", "error"])
