@@ -684,6 +684,10 @@ def test_bad_error_control_settings_are_refused() -> None:
         ErrorControl(tolerance=0.0)
     with pytest.raises(ConfigurationError, match="EmbeddedPair"):
         ErrorControl(pair="dp54")  # type: ignore[arg-type]
+    for bad in (True, 2.5, 2.0, -1, 5):
+        with pytest.raises(ConfigurationError, match="refine must be an integer number of levels from 0 to 4"):
+            ErrorControl(refine=bad)  # type: ignore[arg-type]
+    assert ErrorControl(refine=np.int64(2)).refine == 2 and type(ErrorControl(refine=np.int64(2)).refine) is int
     with pytest.raises(ConfigurationError, match="max_step"):
         ErrorControl(max_step=float("nan"))
     with pytest.raises(ConfigurationError, match="ErrorControl"):

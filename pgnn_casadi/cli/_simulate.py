@@ -120,9 +120,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=0,
         metavar="L",
-        help="levels of step refinement where the error estimate rejects a sub-step (0-4, default 0): "
-        "2 or 3 follow a slow break-away, a cavitating chamber or a stroke end within 0.5 %% of range "
-        "(about half the speed; simulation guide, Refinement)",
+        help="levels of step refinement where the error estimate rejects a sub-step (0-4, default 0; "
+        "each level splits a rejected step by 8): 2 or 3 resolve what the default under-resolves, a "
+        "break-away from rest, a cavitating chamber, a stroke end, at 1-3x the run time (measured "
+        "accuracy per case: simulation guide, Refinement)",
     )
     p.add_argument(
         "--spool-tau",
@@ -264,7 +265,11 @@ def _run(args: argparse.Namespace) -> int:
         inputs,
         x0=x0,
         t0=t0,
-        metadata={"source": "pgnn-fit simulate", "input": args.input or f"{args.profile} to {args.u:g} %"},
+        metadata={
+            "source": "pgnn-fit simulate",
+            "input": args.input or f"{args.profile} to {args.u:g} %",
+            "settings": f"RK4 sub-steps of {args.max_step:g} s, error control Merson 4(3) refine {args.refine}",
+        },
     )
     tr.write(out, force=args.force)
     from ..plots.model import plot_trajectory

@@ -25,6 +25,7 @@ import collections
 import dataclasses
 import functools
 import math
+import numbers
 import os
 import threading
 from collections.abc import Mapping, Sequence
@@ -292,8 +293,9 @@ class ErrorControl:
             raise ConfigurationError(f"tolerance must be a positive number, got {self.tolerance!r}")
         if not (self.max_step > 0 and math.isfinite(self.max_step)):
             raise ConfigurationError(f"max_step must be a positive number of seconds, got {self.max_step!r}")
-        if isinstance(self.refine, bool) or not isinstance(self.refine, int) or not 0 <= self.refine <= 4:
-            raise ConfigurationError(f"refine must be a whole number of levels from 0 to 4, got {self.refine!r}")
+        if isinstance(self.refine, bool) or not isinstance(self.refine, numbers.Integral) or not 0 <= self.refine <= 4:
+            raise ConfigurationError(f"refine must be an integer number of levels from 0 to 4, got {self.refine!r}")
+        object.__setattr__(self, "refine", int(self.refine))  # numpy integers too
 
 
 @dataclasses.dataclass(frozen=True)
