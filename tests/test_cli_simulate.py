@@ -167,7 +167,7 @@ def test_simulate_refuses_to_overwrite(tmp_path: Path, capsys: pytest.CaptureFix
         (["--init", "v_mm_s=nan"], "must be a finite number"),
         (["--F-ext", "nan"], "--F-ext nan: give a finite number"),
         (["--config", "prescribed", "--x-mm", "400"], "the prescribed position reaches 400 mm"),
-        (["--refine", "7"], "--refine 7: give 0 to 4 levels"),
+        (["--refine", "7"], "--refine 7: refine must be an integer number of levels from 0 to 4"),
     ],
 )
 def test_simulate_errors_write_nothing(

@@ -62,7 +62,7 @@ R_VALVE = 0.0168381  # 1/%
 
 
 class Valve(enum.Enum):
-    """How the foreign rig's valve computes its flow (and which table the job is given)."""
+    """How the foreign rig's valve computes its flow (the job is given the datasheet table either way)."""
 
     #: the datasheet table (``U_GRID x DP_GRID``) interpolated bilinearly in ``(u, dp)``: the
     #: study's default, a mismatch of the model like a real valve's

@@ -143,8 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         "--valve",
         choices=[v.value for v in fr.Valve],
         default=fr.Valve.TABLE.value,
-        help="the rig's valve: the datasheet table interpolated bilinearly (default) or the exact law "
-        "with a fine table in the job (a diagnostic without valve mismatch)",
+        help="the rig's valve: the datasheet table interpolated bilinearly (default) or the law the table "
+        "samples, evaluated exactly (a diagnostic without valve mismatch; the job gets the same table)",
     )
     ap.add_argument(
         "--free-valve-gain", action="store_true", help="also fit valve_gain (a multiplier on the table's flows)"

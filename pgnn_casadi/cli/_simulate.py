@@ -209,9 +209,11 @@ def _run(args: argparse.Namespace) -> int:
     params = load_parameters(args.params)
     spool = SpoolDynamics.first_order(args.spool_tau) if args.spool_tau else None
     cfg = make_configuration(args.config, params, spool=spool)
-    if not 0 <= args.refine <= 4:
-        raise ConfigurationError(f"--refine {args.refine}: give 0 to 4 levels of refinement (2 or 3 for accuracy)")
-    settings = SimulationSettings(fs=args.fs, max_step=args.max_step, error_control=ErrorControl(refine=args.refine))
+    try:  # ErrorControl checks the range; the message names the option
+        ec = ErrorControl(refine=args.refine)
+    except ConfigurationError as exc:
+        raise ConfigurationError(f"--refine {args.refine}: {exc} (2 or 3 for accuracy)") from None
+    settings = SimulationSettings(fs=args.fs, max_step=args.max_step, error_control=ec)
     columns = _INPUT_COLUMNS[cfg.kind]
     defaults = {"F_ext": args.F_ext, "v_ref": args.v_ref * 1e-3, "x": args.x_mm * 1e-3, "v": 0.0}
 
@@ -268,7 +270,10 @@ def _run(args: argparse.Namespace) -> int:
         metadata={
             "source": "pgnn-fit simulate",
             "input": args.input or f"{args.profile} to {args.u:g} %",
-            "settings": f"RK4 sub-steps of {args.max_step:g} s, error control Merson 4(3) refine {args.refine}",
+            "settings": (
+                f"{settings.integrator.value} sub-steps of {settings.max_step:g} s, error control "
+                f"{ec.pair.value} tolerance {ec.tolerance:g} refine {ec.refine}"
+            ),
         },
     )
     tr.write(out, force=args.force)
