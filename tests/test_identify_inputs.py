@@ -77,6 +77,44 @@ def test_a_sample_beyond_any_physical_range_names_file_sample_and_column(tmp_pat
     assert "step_14.csv" in err and "sample 11" in err and "pA_bar" in err and "experiment ?" not in err
 
 
+def _scale_column(lines: list[str], column: str, factor: float) -> list[str]:
+    header = next(ln for ln in lines if ln.startswith("t_s")).split(",")
+    j = header.index(column)
+    out = []
+    for ln in lines:
+        if ln and not ln.startswith("#") and not ln.startswith("t_s"):
+            f = ln.split(",")
+            f[j] = repr(float(f[j]) * factor)
+            ln = ",".join(f)
+        out.append(ln)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("column", "factor", "says"),
+    [
+        ("v_mm_s", 1e-3, "a velocity in m/s is 1000 times too small"),  # v logged in m/s
+        ("x_mm", 1e-3, "a position in m is 1000 times too small"),  # x logged in m
+        ("v_mm_s", -1.0, "opposite sign"),  # another sign convention for v
+    ],
+)
+def test_a_velocity_that_disagrees_with_the_position_names_the_unit(tmp_path, capsys, column, factor, says):
+    """A new user's log with v in m/s got "the model's sensitivities overflow at every start", nothing
+    about the column; the slope of x against v (1 for a consistent log) now names it."""
+    lines = _log_text(tmp_path)
+    (tmp_path / "step_14.csv").write_text("\n".join(_scale_column(lines, column, factor)) + "\n")
+    err = _cli_error(tmp_path, GOOD_JOB, capsys)
+    assert "step_14.csv" in err and "v_mm_s" in err and says in err, err
+
+
+def test_a_consistent_log_passes_the_velocity_check(tmp_path):
+    """The same log unchanged, and with v 20 % off (a sensor's gain error is no unit error), loads."""
+    lines = _log_text(tmp_path)
+    load_job(tmp_path / "job.toml")
+    (tmp_path / "step_14.csv").write_text("\n".join(_scale_column(lines, "v_mm_s", 1.2)) + "\n")
+    load_job(tmp_path / "job.toml")
+
+
 @pytest.mark.parametrize(("sep", "word"), [(";", "semicolon"), ("\t", "tab")])
 def test_delimiter_hint(tmp_path, sep, word):
     p = tmp_path / "log.csv"

@@ -169,6 +169,79 @@ def check_magnitudes(log: Trajectory, where: str) -> None:
                 )
 
 
+#: Largest factor by which a logged velocity may differ from the slope of the logged position
+#: (a velocity sensor's gain error, a filter's lag): beyond it a column is in the wrong unit.
+VELOCITY_SLOPE_FACTOR = 3.0
+
+
+def check_velocity_against_position(log: Trajectory, where: str) -> None:
+    """Refuse a log whose velocity disagrees with the slope of its position (a unit or sign error).
+
+    The least-squares factor ``k`` of ``d x_mm / dt ~ k v_mm_s`` over the whole log (both in their
+    log units; the position smoothed over 5 ms against encoder steps) is 1 for a consistent log. A
+    velocity in m/s gives ``k`` = 1000, a position in m gives 0.001, a sign convention that differs
+    gives -1. Checked only where the piston moves by more than 1 mm by either column (a clamped
+    piston's log is not checked).
+
+    Examples
+    --------
+    >>> t = np.arange(2000) * 1e-3
+    >>> x = 0.05 * np.sin(3.0 * t)  # m
+    >>> check_velocity_against_position(Trajectory.from_si(t, {"x": x, "v": 0.15 * np.cos(3.0 * t)}), "log")
+    >>> check_velocity_against_position(Trajectory.from_si(t, {"x": x, "v": 1.5e-4 * np.cos(3.0 * t)}), "log a.csv")
+    Traceback (most recent call last):
+    ...
+    pgnn_casadi.errors.IdentificationError: log a.csv: the velocity column v_mm_s is 0.001 times the slope ...
+    """
+    if "x_mm" not in log or "v_mm_s" not in log or len(log) < MIN_SAMPLES:
+        return
+    x = np.asarray(log["x_mm"], dtype=float)
+    v = np.asarray(log["v_mm_s"], dtype=float)
+    t = np.asarray(log.t, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
+        return
+    travel_v = float(np.sum(np.abs(v))) * dt  # mm, as the velocity column has it
+    if max(float(np.ptp(x)), travel_v) <= 1.0:
+        return
+    n = max(1, int(round(0.005 / dt))) if dt > 0 else 1
+    xs = np.convolve(x, np.ones(n) / n, mode="same") if n > 1 else x
+    keep = slice(n, len(x) - n) if len(x) > 2 * n + 2 else slice(None)
+    slope = np.gradient(xs, t)[keep]
+    vv = v[keep]
+    den = float(vv @ vv)
+    if den <= 0.0:
+        raise IdentificationError(
+            f"{where}: the position x_mm moves by {float(np.ptp(x)):.4g} mm but the velocity column v_mm_s is "
+            f"zero throughout; check the v_mm_s column (mm/s) or leave it out of the log"
+        )
+    k = float(slope @ vv) / den
+    if 1.0 / VELOCITY_SLOPE_FACTOR <= k <= VELOCITY_SLOPE_FACTOR:
+        return
+    if k < 0:
+        raise IdentificationError(
+            f"{where}: the velocity column v_mm_s has the opposite sign of the slope of x_mm (factor {k:.3g}); "
+            f"v must be the time derivative of x (positive when x grows): flip the sign of one of them"
+        )
+    if k == 0.0:
+        raise IdentificationError(
+            f"{where}: the velocity column v_mm_s says the piston travels {travel_v:.4g} mm, but the position "
+            f"x_mm does not move; check the x_mm column (mm)"
+        )
+    ratio = 1.0 / k
+    hint = (
+        "; a velocity in m/s is 1000 times too small: multiply v by 1000"
+        if 300.0 <= k <= 3000.0
+        else "; a position in m is 1000 times too small: multiply x by 1000"
+        if 1.0 / 3000.0 <= k <= 1.0 / 300.0
+        else ""
+    )
+    raise IdentificationError(
+        f"{where}: the velocity column v_mm_s is {ratio:.3g} times the slope of the position x_mm "
+        f"(it should be 1): one of the two is in the wrong unit (x_mm in mm, v_mm_s in mm/s){hint}"
+    )
+
+
 #: Physical kind of every channel that can be fitted or given as a noise level.
 _CHANNEL_KINDS: dict[str, str] = {
     "x": "length",
@@ -912,6 +985,7 @@ def _parse_experiment(
     t = log.t
     check_sampling(t, where)
     check_magnitudes(log, where)
+    check_velocity_against_position(log, where)
     dt = np.diff(t)
     irregular = np.abs(dt - np.median(dt)) > 1e-3 * np.median(dt) + 1e-12 if dt.size else np.zeros(0, bool)
     if dt.size < 1 or irregular.any():
