@@ -301,6 +301,9 @@ def identify(
             + ", ".join(f"{n} = {theta_start[j]:.4g}" for j, n in enumerate(names))
             + "); see the pre-fit section of the report"
         )
+    stuck = stuck_at_start(names, theta, theta_start, vf, start)
+    if stuck and outcome.converged:
+        warnings.append(stuck)
     experiments, fit_pct = _experiment_fits(problem, z)
     params = updated_parameters(job.params, est)
     return FitResult(
@@ -352,6 +355,51 @@ def _jacobian_reliable(outcome: object, se_gn: np.ndarray, bad: np.ndarray) -> t
     if not np.all(np.isfinite(se_gn) | bad):
         return False, "the Gauss-Newton covariance is not finite"
     return True, ""
+
+
+#: Relative change below which a parameter counts as not moved from its start value.
+STUCK_RELATIVE = 1e-4
+
+
+def stuck_at_start(
+    names: Sequence[str], theta: np.ndarray, theta_start: np.ndarray, vf: float, start: str
+) -> str | None:
+    """A warning naming the parameters a fit left at their start values, if any (else ``None``).
+
+    A parameter that ended within ``STUCK_RELATIVE`` (0.01 %) of its start while the residuals are
+    above the noise (variance factor above 2) was not fitted from the data: the solver stopped
+    without moving it (at a kink of the model, the stick band, its steps there are tiny). When every
+    parameter is stuck the fit is reported not converged instead.
+
+    Examples
+    --------
+    >>> w = stuck_at_start(["sigma", "C_i"], np.array([1100.0, 1.2e-12]), np.array([1100.0, 0.8e-12]), 205.0,
+    ...                    "initial values")
+    >>> w.startswith("sigma ended within 0.01 % of its start value (the initial values: sigma = 1100)")
+    True
+    >>> stuck_at_start(["sigma"], np.array([1100.0]), np.array([1100.0]), 1.1, "pre-fit") is None
+    True
+    """
+    if not vf > 2.0:
+        return None
+    idx = [
+        j
+        for j in range(len(names))
+        if abs(float(theta[j]) - float(theta_start[j])) <= STUCK_RELATIVE * max(abs(float(theta_start[j])), 1e-300)
+    ]
+    if not idx or len(idx) == len(names):
+        return None
+    which = ", ".join(names[j] for j in idx)
+    values = ", ".join(f"{names[j]} = {float(theta_start[j]):.4g}" for j in idx)
+    one = len(idx) == 1
+    return (
+        f"{which} ended within {100 * STUCK_RELATIVE:g} % of {'its start value' if one else 'their start values'} "
+        f"(the {start}: {values}) although the residuals are {math.sqrt(vf):.3g} times the noise: the solver "
+        f"stopped without moving {'it' if one else 'them'} (at a kink of the model, the stick band, its "
+        f"steps in {'it' if one else 'them'} are tiny), so read {'it' if one else 'them'} as the start, not "
+        f"as fitted from the data; fit again from other start values (the pre-fit, prefit = true, or other "
+        f"[initial] values) and compare the costs"
+    )
 
 
 def _quadratic_check(
