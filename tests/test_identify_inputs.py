@@ -115,6 +115,17 @@ def test_a_consistent_log_passes_the_velocity_check(tmp_path):
     load_job(tmp_path / "job.toml")
 
 
+def test_a_clamped_piston_with_a_noisy_velocity_sensor_is_not_checked():
+    """20 s of a clamped piston: x constant, v white noise of 0.2 mm/s (its absolute values sum to
+    3 mm, its integral wanders by hundredths of a millimetre): no motion, so no unit check."""
+    from pgnn_casadi.identify._job import check_velocity_against_position
+    from pgnn_casadi.sim import Trajectory
+
+    t = np.arange(20000) * 1e-3
+    v = np.random.default_rng(3).normal(0.0, 2e-4, t.size)
+    check_velocity_against_position(Trajectory.from_si(t, {"x": np.full(t.size, -0.1), "v": v}), "blocked.csv")
+
+
 @pytest.mark.parametrize(("sep", "word"), [(";", "semicolon"), ("\t", "tab")])
 def test_delimiter_hint(tmp_path, sep, word):
     p = tmp_path / "log.csv"

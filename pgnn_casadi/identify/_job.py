@@ -180,8 +180,9 @@ def check_velocity_against_position(log: Trajectory, where: str) -> None:
     The least-squares factor ``k`` of ``d x_mm / dt ~ k v_mm_s`` over the whole log (both in their
     log units; the position smoothed over 5 ms against encoder steps) is 1 for a consistent log. A
     velocity in m/s gives ``k`` = 1000, a position in m gives 0.001, a sign convention that differs
-    gives -1. Checked only where the piston moves by more than 1 mm by either column (a clamped
-    piston's log is not checked).
+    gives -1. Checked only where the piston moves by more than 1 mm by either column (the position's
+    span, or that of the velocity's integral), so a clamped piston's log with a noisy velocity
+    sensor is not checked.
 
     Examples
     --------
@@ -201,7 +202,9 @@ def check_velocity_against_position(log: Trajectory, where: str) -> None:
     dt = float(np.median(np.diff(t)))
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
         return
-    travel_v = float(np.sum(np.abs(v))) * dt  # mm, as the velocity column has it
+    # the span of the position the velocity column integrates to (mm): sensor noise on a clamped
+    # piston's velocity integrates to a random walk of hundredths of a millimetre
+    travel_v = float(np.ptp(np.cumsum(v))) * dt
     if max(float(np.ptp(x)), travel_v) <= 1.0:
         return
     n = max(1, int(round(0.005 / dt))) if dt > 0 else 1
@@ -225,7 +228,7 @@ def check_velocity_against_position(log: Trajectory, where: str) -> None:
         )
     if k == 0.0:
         raise IdentificationError(
-            f"{where}: the velocity column v_mm_s says the piston travels {travel_v:.4g} mm, but the position "
+            f"{where}: the velocity column v_mm_s integrates to a travel of {travel_v:.4g} mm, but the position "
             f"x_mm does not move; check the x_mm column (mm)"
         )
     ratio = 1.0 / k
