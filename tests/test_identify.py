@@ -626,13 +626,17 @@ def test_warns_about_a_fitted_state_started_from_one_sample_and_a_noise_floor(tm
     main(["identify", str(job), "--out", str(tmp_path / "fit"), "--quiet", "--max-iter", "1", "--no-plots"])
     err = capsys.readouterr().err
     assert "x starts from the" in err and "of x_mm, which is also fitted" in err
-    assert 'add "x" to x0' in err
+    # the log starts at rest: its first slide is a later window, which x0 does not reach (a new user
+    # followed the old advice 'add "x" to x0' and x was estimated nowhere)
+    assert "start of a motion" in err and "leave x_mm out of fit" in err and 'add "x" to x0' not in err
     assert "the noise of x_mm estimated from the data is at its floor" in err  # simulated x has none
     assert re.search(r"floor \([0-9.e+-]+ mm\)", err) and re.search(r"noise \([0-9.e+-]+ mm\)", err)  # units
     body_x0 = body.replace('initial_state = { v = "0 m/s" }', 'x0 = ["x"]\ninitial_state = { v = "0 m/s" }')
     job = _write_job(tmp_path, body_x0, with_log=False)
     main(["identify", str(job), "--out", str(tmp_path / "fit2"), "--quiet", "--max-iter", "1", "--no-plots"])
-    assert "starts from the first logged sample" not in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "starts from the first logged sample" not in err
+    assert "x (in x0) is not estimated" in err  # and the fit says so when x0 names it anyway
 
 
 def test_friction_beyond_the_cylinders_force_is_flagged(tmp_path, capsys):

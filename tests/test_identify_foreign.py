@@ -109,3 +109,25 @@ def test_a_clamped_piston_without_its_inputs_is_told_to_give_v_zero(tmp_path):
     (tmp_path / "b0.toml").write_text(body + 'inputs = { x = "0 mm", v = "0 m/s" }\n', encoding="utf-8")
     res0 = identify(load_job(tmp_path / "b0.toml"))
     assert not any("logged velocity" in w for w in res0.warnings), res0.warnings
+
+
+def test_x_in_x0_of_a_log_that_starts_at_rest_is_said_to_be_unused(tmp_path):
+    """A new user listed x0 = ["x", "pA", "pB"] (every step log starts with a rest) and the report's
+    initial states showed only the pressures, without a word on x: the first window of such a log
+    is a rest with the pressures as its only states, and each slide starts at its logged position.
+    The fit's warnings now say so per experiment; with x0 = ["pA", "pB"] there is no such warning."""
+    from pgnn_casadi.identify._fit import _unused_x0
+    from pgnn_casadi.identify._problem import Problem
+
+    _case(tmp_path, "steps")
+    job_text = (tmp_path / "job.toml").read_text(encoding="utf-8")
+    assert 'x0 = ["pA", "pB"]' in job_text
+    (tmp_path / "x.toml").write_text(job_text.replace('x0 = ["pA", "pB"]', 'x0 = ["x", "pA", "pB"]'), encoding="utf-8")
+    for name, expect in (("job.toml", False), ("x.toml", True)):
+        job = load_job(tmp_path / name)
+        problem = Problem(job, jit=False, max_step=job.options.max_step)
+        warned = _unused_x0(problem)
+        free_logs = [e.name for e in job.experiments if "x" in e.estimate_x0]
+        assert bool(warned) is expect, warned
+        if expect:
+            assert len(warned) == len(free_logs) and all("x (in x0) is not estimated" in w for w in warned), warned

@@ -500,6 +500,31 @@ def _compile(job: IdentificationJob, problem: Problem, opts: FitOptions, say: Pr
     return compiled_problem
 
 
+def _unused_x0(problem: Problem) -> list[str]:
+    """A warning per experiment whose ``x0`` lists states its first window does not have.
+
+    A log cut into windows (``windows = "auto"``) estimates ``x0``'s states in its first window
+    only; a first window where the piston rests is a prescribed motion, whose only states are the
+    pressures (and the spool's), and every later slide starts at its logged position, from rest,
+    with its start pressures estimated. So ``x`` or ``v`` in ``x0`` is then estimated nowhere.
+    """
+    out = []
+    for d in problem.data:
+        if d.window[0] != 0:
+            continue
+        e = d.experiment
+        unused = [s for s in e.estimate_x0 if s not in d.config.state_names]
+        if unused:
+            out.append(
+                f"experiment {e.name}: {', '.join(unused)} (in x0) {'is' if len(unused) == 1 else 'are'} "
+                f"not estimated: the log starts with the piston at rest, a window with only the pressures as "
+                f"states, and each slide from rest starts at its logged position (the report's 'Initial states "
+                f"used' lists the first window's states); leave {', '.join(unused)} out of x0, or give "
+                f'windows = "none" to simulate the whole log as one free experiment'
+            )
+    return out
+
+
 def _warnings(
     job: IdentificationJob,
     problem: Problem,
@@ -546,6 +571,7 @@ def _warnings(
             f"determine it: bound F_s0 and c_s to a physical range ([bounds]) or fit c_s with F_s0"
         )
     out += _data_warnings(problem)
+    out += _unused_x0(problem)
     if vf > 2.0:
         out.append(
             f"the weighted residuals are {math.sqrt(vf):.2f} times the noise levels "
@@ -596,12 +622,14 @@ def _data_warnings(problem: Problem) -> list[str]:
             i = d.config.state_names.index(s)
             if i in d.est_idx or not d.sigma[k] > 0:
                 continue
-            where = "the first logged sample" if d.window_index == 0 else "the logged position at the start of a motion"
+            first = d.window_index == 0
+            where = "the first logged sample" if first else "the logged position at the start of a motion"
+            # x0 reaches the log's first window only (a later slide starts at its logged position)
+            fix = f'add "{s}" to x0 (estimate it) or leave {c} out of fit' if first else f"leave {c} out of fit"
             out.append(
                 f"experiment {e.name}: {s} starts from {where} of {c}, which is "
                 f"also fitted: noise ({ch.to_log(d.sigma[k]):.3g} {ch.unit}) in that start "
-                f'then biases the estimates; add "{s}" to x0 (estimate it) or leave '
-                f"{c} out of fit"
+                f"then biases the estimates; {fix}"
             )
     return out
 
