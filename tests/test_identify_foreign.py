@@ -130,4 +130,6 @@ def test_x_in_x0_of_a_log_that_starts_at_rest_is_said_to_be_unused(tmp_path):
         free_logs = [e.name for e in job.experiments if "x" in e.estimate_x0]
         assert bool(warned) is expect, warned
         if expect:
-            assert len(warned) == len(free_logs) and all("x (in x0) is not estimated" in w for w in warned), warned
+            # one warning naming every such experiment
+            assert len(warned) == 1 and "x (in x0) is not estimated" in warned[0], warned
+            assert all(n in warned[0] for n in free_logs), warned

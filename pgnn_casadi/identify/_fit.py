@@ -392,13 +392,17 @@ def stuck_at_start(
     which = ", ".join(names[j] for j in idx)
     values = ", ".join(f"{names[j]} = {float(theta_start[j]):.4g}" for j in idx)
     one = len(idx) == 1
+    again = (
+        "fit again with prefit = false from [initial] values of your own"
+        if start == "pre-fit"
+        else "fit again from the pre-fit (prefit = true) or other [initial] values"
+    )
     return (
         f"{which} ended within {100 * STUCK_RELATIVE:g} % of {'its start value' if one else 'their start values'} "
         f"(the {start}: {values}) although the residuals are {math.sqrt(vf):.3g} times the noise: the solver "
         f"stopped without moving {'it' if one else 'them'} (at a kink of the model, the stick band, its "
         f"steps in {'it' if one else 'them'} are tiny), so read {'it' if one else 'them'} as the start, not "
-        f"as fitted from the data; fit again from other start values (the pre-fit, prefit = true, or other "
-        f"[initial] values) and compare the costs"
+        f"as fitted from the data; {again} and compare the costs"
     )
 
 
@@ -508,20 +512,24 @@ def _unused_x0(problem: Problem) -> list[str]:
     pressures (and the spool's), and every later slide starts at its logged position, from rest,
     with its start pressures estimated. So ``x`` or ``v`` in ``x0`` is then estimated nowhere.
     """
-    out = []
+    by_states: dict[tuple[str, ...], list[str]] = {}  # one warning per set of unused states
     for d in problem.data:
         if d.window[0] != 0:
             continue
         e = d.experiment
-        unused = [s for s in e.estimate_x0 if s not in d.config.state_names]
+        unused = tuple(s for s in e.estimate_x0 if s not in d.config.state_names)
         if unused:
-            out.append(
-                f"experiment {e.name}: {', '.join(unused)} (in x0) {'is' if len(unused) == 1 else 'are'} "
-                f"not estimated: the log starts with the piston at rest, a window with only the pressures as "
-                f"states, and each slide from rest starts at its logged position (the report's 'Initial states "
-                f"used' lists the first window's states); leave {', '.join(unused)} out of x0, or give "
-                f'windows = "none" to simulate the whole log as one free experiment'
-            )
+            by_states.setdefault(unused, []).append(e.name)
+    out = []
+    for unused, names in by_states.items():
+        which = ", ".join(unused)
+        out.append(
+            f"experiment{'s' if len(names) > 1 else ''} {', '.join(names)}: {which} (in x0) "
+            f"{'is' if len(unused) == 1 else 'are'} not estimated: the log starts with the piston at rest, a "
+            f"window with only the pressures as states, and each slide from rest starts at its logged position "
+            f"(the report's 'Initial states used' lists the first window's states); leave {which} out of x0, "
+            f'or give windows = "none" to simulate the whole log as one free experiment'
+        )
     return out
 
 
