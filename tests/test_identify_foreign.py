@@ -133,3 +133,29 @@ def test_x_in_x0_of_a_log_that_starts_at_rest_is_said_to_be_unused(tmp_path):
             # one warning naming every such experiment
             assert len(warned) == 1 and "x (in x0) is not estimated" in warned[0], warned
             assert all(n in warned[0] for n in free_logs), warned
+
+
+def test_a_position_measured_from_the_retracted_end_is_refused(tmp_path):
+    """A new user's logs with x_mm read from the retracted end (+170 mm) loaded and fitted without a
+    word (variance factor about 470); the step from x = +150 mm now lies beyond the stroke, and the
+    error names the file, the sample and the fix."""
+    from pgnn_casadi.errors import PgnnError
+
+    _case(tmp_path, "steps")
+    logs = sorted(p for p in tmp_path.glob("*.csv") if p.name != "valve.csv" and p.name != "blocked.csv")
+    shifted = None
+    for p in logs:
+        lines = p.read_text(encoding="utf-8").splitlines()
+        header_at = next(i for i, ln in enumerate(lines) if ln.startswith("t_s"))
+        j = lines[header_at].split(",").index("x_mm")
+        rows = [ln.split(",") for ln in lines[header_at + 1 :] if ln]
+        if max(float(r[j]) for r in rows) > 100.0:  # a step that starts at the extended end
+            for r in rows:
+                r[j] = repr(float(r[j]) + 170.0)
+            p.write_text("\n".join(lines[: header_at + 1] + [",".join(r) for r in rows]) + "\n", encoding="utf-8")
+            shifted = p.name
+            break
+    assert shifted is not None
+    with pytest.raises(PgnnError, match=r"subtract 170 mm") as info:
+        load_job(tmp_path / "job.toml")
+    assert shifted in str(info.value) and "x_mm" in str(info.value)

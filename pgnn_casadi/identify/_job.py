@@ -245,6 +245,36 @@ def check_velocity_against_position(log: Trajectory, where: str) -> None:
     )
 
 
+def check_within_stroke(log: Trajectory, stroke: float, where: str) -> None:
+    """Refuse a logged position beyond the stroke's ends (x is measured from the stroke midpoint).
+
+    A margin of 1 % of the stroke (at least 1 mm) allows for the end stops' give and the sensor's
+    noise; beyond it the position is measured from another origin, e.g. the retracted end.
+
+    Examples
+    --------
+    >>> t = np.arange(100) * 1e-3
+    >>> check_within_stroke(Trajectory.from_si(t, {"x": np.linspace(-0.16, 0.16, 100)}), 0.34, "log")
+    >>> check_within_stroke(Trajectory.from_si(t, {"x": np.linspace(0.0, 0.3, 100)}), 0.34, "log a.csv")
+    Traceback (most recent call last):
+    ...
+    pgnn_casadi.errors.IdentificationError: log a.csv, sample 59 (t = 0.058 s): x_mm = 175.8 mm lies beyond ...
+    """
+    if "x_mm" not in log or not stroke > 0:
+        return
+    x = np.asarray(log.si("x"), dtype=float)
+    limit = 0.5 * stroke + max(0.01 * stroke, 1e-3)
+    out = np.nonzero(np.abs(x) > limit)[0]
+    if out.size:
+        k = int(out[0])
+        raise IdentificationError(
+            f"{where}, sample {k + 1} (t = {log.t[k]:g} s): x_mm = {x[k] * 1e3:.4g} mm lies beyond the stroke's "
+            f"end (|x| <= {0.5 * stroke * 1e3:g} mm for a stroke of {stroke * 1e3:g} mm): x_mm is measured from "
+            f"the stroke midpoint; if the sensor reads from the retracted end, subtract {0.5 * stroke * 1e3:g} mm "
+            f"(or set stroke in the parameter file if the cylinder's is another)"
+        )
+
+
 #: Physical kind of every channel that can be fitted or given as a noise level.
 _CHANNEL_KINDS: dict[str, str] = {
     "x": "length",
@@ -930,7 +960,7 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
     experiments = []
     used: dict[str, int] = {}
     for i, e in enumerate(exps):
-        experiments.append(_parse_experiment(e, i, src, base_dir, noise, options, used))
+        experiments.append(_parse_experiment(e, i, src, base_dir, noise, options, used, float(params.stroke)))
     try:
         return IdentificationJob(
             params, free_t, initial, bounds, tuple(experiments), spool, options, src, initial_given
@@ -954,6 +984,7 @@ def _parse_experiment(
     noise: Mapping[str, float],
     options: FitOptions,
     used: dict[str, int],
+    stroke: float,
 ) -> LoggedExperiment:
     key = f"experiment {i + 1}"
     tbl = _expect_table(e, src, key)
@@ -989,6 +1020,7 @@ def _parse_experiment(
     check_sampling(t, where)
     check_magnitudes(log, where)
     check_velocity_against_position(log, where)
+    check_within_stroke(log, stroke, where)
     dt = np.diff(t)
     irregular = np.abs(dt - np.median(dt)) > 1e-3 * np.median(dt) + 1e-12 if dt.size else np.zeros(0, bool)
     if dt.size < 1 or irregular.any():
