@@ -368,8 +368,9 @@ def stuck_at_start(
 
     A parameter that ended within ``STUCK_RELATIVE`` (0.01 %) of its start while the residuals are
     above the noise (variance factor above 2) was not fitted from the data: the solver stopped
-    without moving it (at a kink of the model, the stick band, its steps there are tiny). When every
-    parameter is stuck the fit is reported not converged instead.
+    without moving it (at a kink of the model, the stick band, its steps there are tiny). A fit
+    whose every estimate equals its start exactly is reported not converged instead (and gets no
+    such warning: the caller adds it to converged fits only).
 
     Examples
     --------
@@ -379,6 +380,8 @@ def stuck_at_start(
     True
     >>> stuck_at_start(["sigma"], np.array([1100.0]), np.array([1100.0]), 1.1, "pre-fit") is None
     True
+    >>> stuck_at_start(["sigma"], np.array([1100.01]), np.array([1100.0]), 205.0, "pre-fit")[:24]
+    'sigma ended within 0.01 '
     """
     if not vf > 2.0:
         return None
@@ -387,7 +390,7 @@ def stuck_at_start(
         for j in range(len(names))
         if abs(float(theta[j]) - float(theta_start[j])) <= STUCK_RELATIVE * max(abs(float(theta_start[j])), 1e-300)
     ]
-    if not idx or len(idx) == len(names):
+    if not idx:
         return None
     which = ", ".join(names[j] for j in idx)
     values = ", ".join(f"{names[j]} = {float(theta_start[j]):.4g}" for j in idx)
