@@ -160,13 +160,23 @@ def check_magnitudes(log: Trajectory, where: str) -> None:
     for c, limit in PLAUSIBLE_LOG.items():
         if c in log:
             col = log[c]
-            big = np.nonzero(np.abs(col) > limit)[0]
-            if big.size:
-                k = int(big[0])
+            k = _first_beyond(col, limit)
+            if k is not None:
                 raise IdentificationError(
-                    f"{where}, sample {k + 1} (t = {log.t[k]:g} s), column {c}: {float(col[k]):g} is beyond any "
+                    f"{_at_sample(log, where, k)}, column {c}: {float(col[k]):g} is beyond any "
                     f"physical range (|{c}| <= {limit:g}); remove or interpolate the bad sample, or check the unit"
                 )
+
+
+def _first_beyond(y: np.ndarray, limit: float) -> int | None:
+    """Index of the first sample with ``|y| > limit`` (``None`` if there is none)."""
+    big = np.nonzero(np.abs(np.asarray(y)) > limit)[0]
+    return int(big[0]) if big.size else None
+
+
+def _at_sample(log: Trajectory, where: str, k: int) -> str:
+    """``where`` with sample ``k``'s number (from 1) and time, for an error that names the row."""
+    return f"{where}, sample {k + 1} (t = {log.t[k]:g} s)"
 
 
 #: Largest factor by which a logged velocity may differ from the slope of the logged position
@@ -264,11 +274,10 @@ def check_within_stroke(log: Trajectory, stroke: float, where: str) -> None:
         return
     x = np.asarray(log.si("x"), dtype=float)
     limit = 0.5 * stroke + max(0.01 * stroke, 1e-3)
-    out = np.nonzero(np.abs(x) > limit)[0]
-    if out.size:
-        k = int(out[0])
+    k = _first_beyond(x, limit)
+    if k is not None:
         raise IdentificationError(
-            f"{where}, sample {k + 1} (t = {log.t[k]:g} s): x_mm = {x[k] * 1e3:.4g} mm lies beyond the stroke's "
+            f"{_at_sample(log, where, k)}: x_mm = {x[k] * 1e3:.4g} mm lies beyond the stroke's "
             f"end (|x| <= {0.5 * stroke * 1e3:g} mm for a stroke of {stroke * 1e3:g} mm): x_mm is measured from "
             f"the stroke midpoint; if the sensor reads from the retracted end, subtract {0.5 * stroke * 1e3:g} mm "
             f"(or set stroke in the parameter file if the cylinder's is another)"
