@@ -12,9 +12,11 @@ __all__ = ["INTEGRATORS", "BufferedFunction"]
 #: Integrators timed side by side by the simulation benchmarks: ``(label, integrator, error
 #: control)``; the first is the default SimulationSettings and gives the top-level figures.
 INTEGRATORS = (
-    ("rk4_error_control", Integrator.RK4, ErrorControl()),  # the default SimulationSettings
-    # the error control with two levels of refinement below the 0.125 ms sub-steps (15.6 and 1.95 us)
-    ("rk4_refined", Integrator.RK4, ErrorControl(refine=2)),
+    # the default SimulationSettings: the error control refined three levels below the 0.125 ms
+    # sub-steps (15.6 us, 1.95 us, 0.24 us)
+    ("rk4_error_control", Integrator.RK4, ErrorControl()),
+    # the error control without refinement (the default before 2026-12-16): fixed sub-steps where rejected
+    ("rk4_unrefined", Integrator.RK4, ErrorControl(refine=0)),
     ("rk4", Integrator.RK4, None),  # fixed sub-steps only
     ("etdrk4", Integrator.ETDRK4, None),
 )

@@ -8,12 +8,14 @@ accuracy does not matter for timing); training time is not measured.
 * Toolkit: the closed loop as one CasADi Function (:meth:`~pgnn_casadi.sim.RigLoop.horizon`: rig
   steps, PI, PGNN recurrence, ``mapaccum`` over the periods), JIT-compiled with the default settings
   (error control: one Merson step per sample where its estimate allows, else RK4 sub-steps of
-  0.125 ms); compile time reported separately, real-time factor
+  0.125 ms, each refined three levels deep where its own estimate rejects it); compile time
+  reported separately, real-time factor
   from the best of 3 warm runs. ``realtime_factor`` is the realistic rig's (the default: its I/O
   chain, discrete velocity loop, supply state and 1 kHz sensor rate included);
   ``realtime_factor_ideal`` the ideal preset's (250 Hz, one sample per period, the earlier graph).
   Variants with coarser fixed RK4 steps on the realistic rig are reported too, and
-  ``by_integrator`` holds ``rk4_error_control`` (the default), ``rk4`` and ``etdrk4`` (fixed
+  ``by_integrator`` holds ``rk4_error_control`` (the default), ``rk4_unrefined`` (the error
+  control with ``refine=0``, the default before 2026-12-16), ``rk4`` and ``etdrk4`` (fixed
   sub-steps of 0.125 ms only).
 * scipy, on the ideal preset: ``solve_ivp`` (RK45, rtol 1e-6, atol 1e-6 of each state's scale) on
   the same right-hand side, evaluated numerically through the configuration's CasADi ``rhs`` Function

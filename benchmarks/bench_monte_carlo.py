@@ -10,7 +10,8 @@ best of 3, for ``w = 1`` and ``w = 2``, the two interleaved.
 
 Keys: ``plants_per_s`` (two threads, the default integrator), ``parallel_efficiency``
 (``t_1 / (2 t_2)``), ``realtime_factor_all_plants`` and ``by_integrator`` with the same for ``rk4``
-``etdrk4`` and ``rk4_error_control`` (RK4 with the default :class:`~pgnn_casadi.sim.ErrorControl`).
+``etdrk4``, ``rk4_error_control`` (RK4 with the default :class:`~pgnn_casadi.sim.ErrorControl`)
+and ``rk4_unrefined`` (its ``refine=0``).
 The maps are checked to return the same trajectories with one and two threads.
 Goal (reported, not asserted): parallel efficiency >= 0.8 with two threads; on a machine shared with
 other jobs the second core is not free, and the figure says so.

@@ -10,8 +10,8 @@ Two closed-loop scenarios, 60 s each (5 s with ``--quick``), 1 kHz logging, the 
   +-150 mm (:func:`pgnn_casadi.sim.stroke_velocity_schedule`), cylinder 1's force PI tracks
   random ramps between 1 and 5 kN (:func:`pgnn_casadi.sim.random_ramps`, seed 2).
 
-Toolkit: :class:`pgnn_casadi.sim.Simulator` with ``jit=True`` and the default RK4 step
-(0.125 ms); the compile time is reported separately and the real-time factor is taken on the second
+Toolkit: :class:`pgnn_casadi.sim.Simulator` with ``jit=True`` and the default settings (the
+error control over RK4 sub-steps of 0.125 ms, refined three levels deep); the compile time is reported separately and the real-time factor is taken on the second
 (warm) run. Scipy: ``solve_ivp`` (RK45, ``rtol = 1e-6``, ``atol`` = 1e-6 of each state's scale)
 on the same right-hand side, evaluated numerically through the configuration's CasADi ``rhs``
 Function (its low-overhead ``buffer()`` call), restarted every control period (and wherever an
@@ -35,8 +35,9 @@ Accuracy: ``accuracy_percent_of_range`` ``{scenario: {v, pA, F}}`` is the worst 
 toolkit run against the same loop around scipy's Radau (rtol 1e-9, exact CasADi Jacobian) over the
 first ``ACCURACY_S`` seconds, in % of each channel's range there. ``by_integrator`` repeats the timed
 run, the scipy ratio and the accuracy for every integrator compared (``rk4_error_control`` is RK4
-with the default :class:`~pgnn_casadi.sim.ErrorControl`; ``rk4``, the default whose
-figures the top-level keys carry, and ``etdrk4``), in the same process.
+with the default :class:`~pgnn_casadi.sim.ErrorControl`, whose figures the top-level keys carry;
+``rk4_unrefined`` the same with ``refine=0``; ``rk4`` and ``etdrk4`` with fixed sub-steps), in the
+same process.
 
 Goals (reported, not asserted): >= 1000x real time, >= 100x faster than scipy.
 """

@@ -238,10 +238,15 @@ def test_casadi_closed_loop_equals_python_loop(models, rig, kind) -> None:
     # (1 ulp), and the filtered speed carries that into the break-away from rest, where the
     # friction's stick band amplifies it ~30x per sample. The filter itself is checked against its
     # recursion by hand (test_benchmark_speed_filter_is_a_first_order_low_pass).
+    # With the refined error control (the default since 2026-12-16) the benchmark NN's 1-ulp torch
+    # rounding grew to 4e-8 of the force by the break-away (more steps through the stick band), so
+    # its Python loop evaluates the exported ff_step, as the bitwise stick-slip loop does; the
+    # network itself equals float64 torch to 1e-12 (tests/test_export_casadi.py).
+    casadi_ff = kind is FeedforwardKind.BENCHMARK_NN
     res = run_experiment(SHORT, {"ctl": None if m is None else m.spec}, rig, noise_seed=9, speed_filter=0.0)
     tr = res.runs[0].trajectory
     prof = SHORT.profile(rig.params.stroke, fs=250.0, period=1)
-    F_py, u_py = _python_loop(rig, m, prof, noise_seed=9, speed_filter=0.0)
+    F_py, u_py = _python_loop(rig, m, prof, noise_seed=9, speed_filter=0.0, casadi_ff=casadi_ff)
     F_ca, u_ca = tr["F_N"], tr["u_pct"]
     assert np.max(np.abs(F_ca - F_py)) <= 1e-8 * np.max(np.abs(F_py))
     assert np.max(np.abs(u_ca - u_py)) <= 1e-8 * max(1.0, np.max(np.abs(u_py)))

@@ -166,7 +166,7 @@ def test_noisy_virtual_rig_recovery_and_coverage():
 def test_standard_error_matches_monte_carlo():
     """Check 5: reported std. error within 30 % of the spread over 60 noisy refits."""
     cfg = FreeCylinder(PS)
-    sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4))
+    sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4, error_control=None))
     u = np.r_[np.zeros(5), np.full(145, 14.0)]
     x0 = cfg.state(x=-0.15)
     clean = sim.run({"u": u}, x0=x0)
@@ -364,7 +364,7 @@ def test_nrmse_matches_definition():
 def _write_job(tmp: Path, body: str, *, with_log: bool = True) -> Path:
     if with_log:
         cfg = FreeCylinder(PS)
-        sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4))
+        sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4, error_control=None))
         u = np.r_[np.zeros(5), np.full(75, 14.0)]
         tr = _add_noise(
             sim.run({"u": u}, x0=cfg.state(x=-0.15)), np.random.default_rng(5), ("v_mm_s", "pA_bar", "pB_bar")

@@ -69,7 +69,7 @@ def test_a_free_log_is_simulated_free_only_while_the_piston_slides():
 
     spool = SpoolDynamics.second_order(60.0, 0.8)
     cfg = FreeCylinder(PS, spool=spool)
-    sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4))
+    sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4, error_control=None))
     u = np.r_[np.zeros(100), np.full(150, 14.0), np.zeros(150), np.full(150, -14.0)]
     tr = sim.run({"u": u}, x0=cfg.state(x=-0.1))
     tr = _add_noise(tr, np.random.default_rng(3), ("v_mm_s", "pA_bar", "pB_bar"))

@@ -12,8 +12,8 @@
   exponential and exact on a linear decay; the Rosenbrock methods are L-stable; against Radau on
   the step, the closed loop and a stiff blocked piston at the stroke end, RK4 and ETDRK4 at the
   default step stay within 0.5 % of range where they are claimed to; at the stroke end with an
-  open valve ETDRK4 and RK4 with ``ErrorControl(refine=2)`` rest at the stop at the default step,
-  RK4 with fixed steps or the default error control does not (strict xfail).
+  open valve ETDRK4 and RK4 with the default error control (refined three times) rest at the stop
+  at the default step, RK4 with fixed steps or the unrefined error control does not (strict xfail).
 """
 
 from __future__ import annotations
@@ -115,6 +115,27 @@ def test_agrees_with_scipy_radau(
     print(f"{method.name}: max error / range vs Radau: {errors}")
 
 
+def test_readme_step_from_the_retracted_end_agrees_with_scipy_radau(free_sim: Simulator) -> None:
+    """The README's first command (14 % from rest at x = -150 mm, 1 s) with the default settings vs
+    Radau (rtol 1e-9): every channel within 0.5 % of its range; the unrefined error control
+    (``refine=0``, the default before 2026-12-16) is more than 1 % of pA's and F's range off
+    (1.95 % and 2.9 % measured: the break-away from rest under-resolved)."""
+    cfg = free_sim.config
+    assert free_sim.settings == SimulationSettings()
+    n = 1000
+    t = np.arange(n) / FS
+    y = _radau(cfg.rhs, cfg.state(x=-0.15), np.array([14.0, 0.0]), cfg.p_nominal(), t[-1], t, _FREE_ATOL)
+    ref = {"v": y[1], "pA": y[2], "F": y[2] * cfg.params.A_A - y[3] * cfg.params.A_B}
+    unrefined = Simulator(cfg, SimulationSettings(error_control=ErrorControl(refine=0)))
+    errors = {}
+    for label, sim in (("default", free_sim), ("refine=0", unrefined)):
+        tr = sim.run(_free_inputs(n, 14.0), x0=cfg.state(x=-0.15))
+        errors[label] = {k: float(np.abs(tr.si(k) - r).max() / np.ptp(r)) for k, r in ref.items()}
+    print(f"README step from x = -150 mm, max error / range vs Radau: {errors}")
+    assert max(errors["default"].values()) <= 5e-3, errors
+    assert min(errors["refine=0"]["pA"], errors["refine=0"]["F"]) > 1e-2, errors
+
+
 _CL_F_REF = np.concatenate([np.full(15, 1e5), np.full(45, 3000.0)])  # the closed-loop case of the plumbing tests
 
 
@@ -149,6 +170,7 @@ _CAVITATION = (
 @pytest.mark.parametrize(
     ("method", "max_step", "error_control"),
     [
+        (Integrator.RK4, 1.25e-4, ErrorControl()),  # the default: refined three times
         (Integrator.RK4, 1.25e-4, ErrorControl(refine=2)),
         (Integrator.ETDRK4, 1.25e-4, ErrorControl(refine=2)),
         pytest.param(Integrator.RK4, 1.25e-4, None, marks=pytest.mark.xfail(strict=True, reason=_CAVITATION)),
@@ -166,8 +188,9 @@ def test_closed_loop_agrees_with_scipy_radau(
 ) -> None:
     """The force PI on the process (the closed-loop case below: 100 kN saturating the valve, then 3 kN)
     against the same PI around Radau (rtol 1e-9): v, pA and F within 0.5 % of their range with the
-    error control refined twice (``ErrorControl(refine=2)``, steps down to 1.95 us where the estimate
-    asks for them) and with fixed steps of 62.5 us; not with fixed steps of 0.125 ms."""
+    default error control (refined three times, steps down to 0.24 us where the estimate asks for
+    them), refined twice (``ErrorControl(refine=2)``, down to 1.95 us) and with fixed steps of
+    62.5 us; not with fixed steps of 0.125 ms."""
     cfg = process_orifice
     sim = Simulator(cfg, SimulationSettings(integrator=method, max_step=max_step, error_control=error_control))
     tr = sim.run_closed_loop(force_pi_controller(), _CL_F_REF[:, None], x0=cfg.default_state())
@@ -338,16 +361,20 @@ _RK4_STROKE_END = (
     "known limit of fixed RK4: with a fixed 0.125 ms step the rod chamber's pressure mode at the stroke "
     "end (V_B ~ 4 cm^3, open B->T edge: time constant ~7 us) is unstable; the simulation settles "
     "into a limit cycle (v sampled at 6-8 mm/s, p_B ~ 17.6 bar) instead of rest at p_T; ETDRK4 is stable "
-    "there, and so is RK4 with ErrorControl(refine=2)"
+    "there, and so is RK4 with the default ErrorControl (refined three times) or refine=2; "
+    "not the unrefined ErrorControl(refine=0), which takes the same fixed sub-steps where it rejects"
 )
 
 
 @pytest.mark.parametrize(
     ("method", "error_control"),
     [
+        (Integrator.RK4, ErrorControl()),  # the default: refined three times
         (Integrator.RK4, ErrorControl(refine=2)),
         (Integrator.ETDRK4, ErrorControl()),
-        pytest.param(Integrator.RK4, ErrorControl(), marks=pytest.mark.xfail(strict=True, reason=_RK4_STROKE_END)),
+        pytest.param(
+            Integrator.RK4, ErrorControl(refine=0), marks=pytest.mark.xfail(strict=True, reason=_RK4_STROKE_END)
+        ),
         pytest.param(Integrator.RK4, None, marks=pytest.mark.xfail(strict=True, reason=_RK4_STROKE_END)),
         (Integrator.ETDRK4, None),
     ],
@@ -355,9 +382,9 @@ _RK4_STROKE_END = (
 def test_end_stop_holds_the_piston_default_step(
     free_sim: Simulator, method: Integrator, error_control: ErrorControl | None
 ) -> None:
-    """Into the +170 mm stop at 30 % with the default 0.125 ms step: RK4 with the error control
-    refined twice and ETDRK4 (with or without error control) rest at the stop; RK4 with the default
-    error control (no refinement) or fixed steps does not."""
+    """Into the +170 mm stop at 30 % with the default 0.125 ms step: RK4 with the default error
+    control (refined three times) or refined twice, and ETDRK4 (with or without error control) rest
+    at the stop; RK4 with the unrefined error control (``refine=0``) or fixed steps does not."""
     st = SimulationSettings(integrator=method, error_control=error_control)
     sim = free_sim if st == free_sim.settings else Simulator(free_sim.config, st)
     X, _ = sim.run_arrays(_free_inputs(300, 30.0), x0=free_sim.config.state(x=0.16))
@@ -781,9 +808,10 @@ def test_refined_error_control_follows_the_break_away_from_rest() -> None:
     """The rig's two cylinders from rest, cylinder 2 at 40 mm/s, cylinder 1's force PI on ramps of
     1-5 kN (the closed_loop benchmark's loop, PI alone, ideal preset, 4 ms samples), 2 s against the
     same PI around Radau (rtol 1e-9) sample by sample. The slow break-away (the Stribeck branch is
-    unstable, time constant ~33 us) is under-resolved by the 0.125 ms sub-steps: the default settings
-    are several % of v's range off; ErrorControl(refine=3) refines the steps there and stays within
-    0.5 % of every channel's range (simulation guide, "Refinement")."""
+    unstable, time constant ~33 us) is under-resolved by the 0.125 ms sub-steps: the unrefined error
+    control (``refine=0``, the default before 2026-12-16) is several % of v's range off; the default
+    (``refine=3``) refines the steps there and stays within 0.5 % of every channel's range
+    (simulation guide, "Refinement")."""
     from pgnn_casadi.closed_loop import ForceController
     from pgnn_casadi.sim import VirtualRig, random_ramps, stroke_velocity_schedule
 
@@ -814,12 +842,16 @@ def test_refined_error_control_follows_the_break_away_from_rest() -> None:
     W = np.zeros((cfg.nw, n))
     W[cfg.input_index("v_ref")] = v_ref
     errors = {}
-    cases = (("default", ErrorControl()), ("refine=2", ErrorControl(refine=2)), ("refine=3", ErrorControl(refine=3)))
+    cases = (
+        ("refine=0", ErrorControl(refine=0)),
+        ("refine=2", ErrorControl(refine=2)),
+        ("default", ErrorControl()),  # refine=3
+    )
     for label, ec in cases:
         sim = Simulator(cfg, SimulationSettings(fs=fs, error_control=ec))
         N = np.zeros((cfg.output.size1_out(0), n))
         Y = evaluate(sim.closed_loop_horizon(ctrl, n), np.r_[x0, c0], R, W, p, N)[0]
         errors[label] = (np.abs(Y[chans].T - ref).max(axis=0) / np.ptp(ref, axis=0)).tolist()
     print(f"break-away from rest, max error / range (v, pA, F) vs Radau: {errors}")
-    assert max(errors["refine=3"]) <= 5e-3, errors
-    assert errors["default"][0] > 0.02, errors  # the default's limit, as the guide states it
+    assert max(errors["default"]) <= 5e-3, errors
+    assert errors["refine=0"][0] > 0.02, errors  # the unrefined limit, as the guide states it

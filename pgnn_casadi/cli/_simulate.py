@@ -118,12 +118,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--refine",
         type=int,
-        default=0,
+        default=ErrorControl().refine,
         metavar="L",
-        help="levels of step refinement where the error estimate rejects a sub-step (0-4, default 0; "
-        "each level splits a rejected step by 8): 2 or 3 resolve what the default under-resolves, a "
-        "break-away from rest, a cavitating chamber, a stroke end, at 1-3x the run time (measured "
-        "accuracy per case: simulation guide, Refinement)",
+        help=f"levels of step refinement where the error estimate rejects a sub-step (0-4, default "
+        f"{ErrorControl().refine}; each level splits a rejected step by 8): the default resolves a "
+        "break-away from rest, a cavitating chamber, a stroke end; 0 takes the fixed sub-steps there, "
+        "up to 1.4x faster and several %% of range off (measured accuracy per case: simulation guide, "
+        "Refinement)",
     )
     p.add_argument(
         "--spool-tau",

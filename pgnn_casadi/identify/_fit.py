@@ -21,7 +21,8 @@ Typical use::
 
 Examples
 --------
-Recover the viscous friction of the paper's cylinder from a short simulated step response:
+Recover the viscous friction of the paper's cylinder from a short step response simulated with the
+fit's own integrator (fixed RK4 sub-steps, ``error_control=None``), so the model is exact:
 
 >>> import numpy as np
 >>> from pgnn_casadi.plant import paper_parameters
@@ -29,7 +30,7 @@ Recover the viscous friction of the paper's cylinder from a short simulated step
 >>> from pgnn_casadi.sim import Simulator, SimulationSettings
 >>> ps = paper_parameters()
 >>> cfg = FreeCylinder(ps)
->>> sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4))
+>>> sim = Simulator(cfg, SimulationSettings(fs=500.0, max_step=2.5e-4, error_control=None))
 >>> u = np.r_[np.zeros(5), np.full(95, 14.0)]
 >>> log = sim.run({"u": u}, x0=cfg.state(x=-0.15))
 >>> exp = make_experiment(log, name="step", fit=("v_mm_s", "pA_bar", "pB_bar"),

@@ -238,7 +238,8 @@ class ErrorControl:
     sample (one step of 1 ms at 1 kHz). They are accepted when the pair's estimate of the local
     error is within ``tolerance`` times the state's nominal magnitude (:data:`STATE_SCALES`) for
     every state and step; otherwise the sample is taken by the fixed sub-steps of the settings'
-    integrator, exactly as without error control. The choice is made per sample inside the CasADi
+    integrator, each refined where its own estimate rejects it (``refine``; with ``refine=0``
+    exactly the fixed sub-steps of a run without error control). The choice is made per sample inside the CasADi
     graph (a conditional: the fine sub-steps run only where the coarse step is rejected), so it is
     deterministic and the results do not depend on the machine. It is the default of
     :class:`SimulationSettings`.
@@ -252,11 +253,12 @@ class ErrorControl:
     max_step
         Largest coarse step (s).
     refine
-        Levels of refinement below the fixed sub-steps. ``0``: a rejected sample takes the fixed
-        sub-steps of ``integrator`` (every one unchecked). ``L > 0``: each of those sub-steps is
-        itself first tried as one step of ``pair`` and kept where its estimate allows, else split
-        into ``REFINE_FACTOR`` (8) steps, checked the same way down to ``L`` levels; the last level
-        takes ``integrator`` steps unchecked (``h / 8**L``).
+        Levels of refinement below the fixed sub-steps (default 3). ``0``: a rejected sample takes
+        the fixed sub-steps of ``integrator`` (every one unchecked). ``L > 0``: each of those
+        sub-steps is itself first tried as one step of ``pair`` and kept where its estimate
+        allows, else split into ``REFINE_FACTOR`` (8) steps, checked the same way down to ``L``
+        levels; the last level takes ``integrator`` steps unchecked (``h / 8**L``: 0.24 us for the
+        default 0.125 ms and 3 levels).
 
     Notes
     -----
@@ -266,6 +268,14 @@ class ErrorControl:
     is possible where the estimate is small by chance; the measured accuracy is in the simulation
     guide. The identification does not use it: its predictions and sensitivities go through the
     fixed sub-steps (``Simulator.step``), which are smooth in the parameters.
+
+    Why three levels by default: the fixed 0.125 ms sub-steps under-resolve a break-away from rest
+    (the Stribeck branch is unstable, time constant ~33 us), a cavitating chamber and a stroke end
+    with an open valve; without refinement (``refine=0``, the default before 2026-12-16) the
+    closed_loop benchmark's loop is 13.7 % of v's range off Radau, with two levels 1.5 %, with
+    three 0.28 %, at about 1.3-1.4x the run time of ``refine=0`` on the realistic rig and hardly
+    more than two levels (simulation guide, "Refinement"). A smooth run costs the same at every
+    level: the refinement runs only where the coarse step is rejected.
 
     Why Merson 4(3) and 1e-5: Merson is fourth order like RK4 with five stages (Dormand-Prince
     needs seven for the same accuracy here; measured 1.1-1.4x slower on the rig), and 1e-5 of
@@ -282,7 +292,7 @@ class ErrorControl:
     pair: EmbeddedPair = EmbeddedPair.MERSON43
     tolerance: float = 1e-5
     max_step: float = 1e-3
-    refine: int = 0
+    refine: int = 3
 
     def __post_init__(self) -> None:
         if not isinstance(self.pair, EmbeddedPair):
