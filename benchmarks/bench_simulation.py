@@ -10,12 +10,13 @@ Two closed-loop scenarios, 60 s each (5 s with ``--quick``), 1 kHz logging, the 
   +-150 mm (:func:`pgnn_casadi.sim.stroke_velocity_schedule`), cylinder 1's force PI tracks
   random ramps between 1 and 5 kN (:func:`pgnn_casadi.sim.random_ramps`, seed 2).
 
-Toolkit: :class:`pgnn_casadi.sim.Simulator` with ``jit=True`` and the default settings (the
-error control over RK4 sub-steps of 0.125 ms, refined three levels deep); the compile time is reported separately and the real-time factor is taken on the second
-(warm) run. Scipy: ``solve_ivp`` (RK45, ``rtol = 1e-6``, ``atol`` = 1e-6 of each state's scale)
-on the same right-hand side, evaluated numerically through the configuration's CasADi ``rhs``
-Function (its low-overhead ``buffer()`` call), restarted every control period (and wherever an
-exogenous input changes inside one, so the inputs are held per sample exactly as in the toolkit),
+Toolkit: :class:`pgnn_casadi.sim.Simulator` with ``jit=True`` and the default settings (the error
+control over RK4 sub-steps of 0.125 ms, refined three levels deep); the compile time is reported
+separately and the real-time factor is taken on the second (warm) run. Scipy: ``solve_ivp`` (RK45,
+``rtol = 1e-6``, ``atol`` = 1e-6 of each state's scale) on the same right-hand side, evaluated
+numerically through the configuration's CasADi ``rhs`` Function (its low-overhead ``buffer()``
+call), restarted every control period (and wherever an exogenous input changes inside one, so the
+inputs are held per sample exactly as in the toolkit),
 with the PI computed in Python. Both run side by side in one process; the agreement of the two
 force traces is reported as a sanity check (max, 99th percentile and median of |F_toolkit -
 F_scipy|): they agree to a fraction of a newton except for some 10-100 ms after each stick-slip

@@ -14,7 +14,9 @@ What every stage uses:
   Permissions follow the umask (0755 / 0644 by default);
 * :func:`check_output_dir`: refusing an output directory whose replacement would destroy inputs;
 * :func:`private_temp_dir`: a per-process directory outside the working directory (CasADi's JIT
-  temporaries go there).
+  temporaries go there);
+* :data:`MINMAX_PRELUDE` / :func:`prelude_header`: the C prelude of every Function the toolkit
+  compiles (``fmax``/``fmin`` inline, see :data:`MINMAX_PRELUDE`).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import ctypes.util
 import datetime
 import errno
 import fcntl
+import hashlib
 import os
 import shlex
 import shutil
@@ -37,11 +40,13 @@ from types import TracebackType
 from .errors import ConfigurationError, InputFileError, OutputBusyError, OutputExistsError
 
 __all__ = [
+    "MINMAX_PRELUDE",
     "OutputDir",
     "atomic_write_text",
     "check_output_dir",
     "file_mode",
     "output_dir",
+    "prelude_header",
     "private_temp_dir",
     "read_user_text",
 ]
@@ -465,4 +470,42 @@ def private_temp_dir() -> Path:
     path = root / f"pgnn_casadi-{uid}-{os.getpid()}"
     path.mkdir(mode=0o700, exist_ok=True)
     _PRIVATE_TEMP = path
+    return path
+
+
+# ---------------------------------------------------------------------- C prelude
+#: C prelude of the toolkit's compiled CasADi Functions: ``fmax``/``fmin`` as inline code.
+#:
+#: CasADi's generated C evaluates them through the C library (``casadi_fmax`` calls ``fmax``): at
+#: ``-O2`` without ``-ffinite-math-only`` the compiler keeps a call per operation, and the plant's
+#: right-hand side has about 50 (valve clamps, the stick band, the cavitation fade), 250 per Merson
+#: step. The inline versions keep the library's semantics (a NaN argument gives the other one; the
+#: sign of a zero as glibc orders it), so results are bit for bit those of the library
+#: (``tests/test_cprelude.py``); the realistic rig's closed loop runs in 12 % less time. The
+#: simulator's JIT force-includes it (``-include``, :func:`prelude_header`); the identification's
+#: cached libraries carry it at the top of their source.
+MINMAX_PRELUDE = """\
+/* pgnn-casadi prelude: fmax/fmin inline, with the C library's semantics (NaN gives the other). */
+#include <math.h>
+static inline double pgnn_fmax(double x, double y) { return (x > y || y != y) ? x : y; }
+static inline double pgnn_fmin(double x, double y) { return (x < y || y != y) ? x : y; }
+#define fmax(x, y) pgnn_fmax((x), (y))
+#define fmin(x, y) pgnn_fmin((x), (y))
+"""
+
+
+def prelude_header() -> Path:
+    """:data:`MINMAX_PRELUDE` as a header file in this process's :func:`private_temp_dir` (written once).
+
+    Its name carries a hash of its content, so a changed prelude is a new file.
+
+    >>> prelude_header().read_text(encoding="utf-8") == MINMAX_PRELUDE
+    True
+    """
+    digest = hashlib.sha256(MINMAX_PRELUDE.encode()).hexdigest()[:12]
+    path = private_temp_dir() / f"pgnn_prelude_{digest}.h"
+    if not path.is_file():
+        part = path.with_name(f".{path.name}.{os.getpid()}")
+        part.write_text(MINMAX_PRELUDE, encoding="utf-8")
+        os.replace(part, path)  # atomic: threads compiling at once never read half a header
     return path

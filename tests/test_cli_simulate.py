@@ -189,19 +189,21 @@ def test_simulate_refuses_a_bad_input_profile(tmp_path: Path, capsys: pytest.Cap
 
 
 def test_simulate_refine_rests_at_the_stroke_end(tmp_path: Path) -> None:
-    """Into the +170 mm stop at 30 % with the valve open: the default settings settle into RK4's
-    numerical limit cycle there (the chamber's pressure mode is too fast for 0.125 ms), --refine 2
-    refines the steps and the piston rests at the stop (simulation guide, Refinement)."""
+    """Into the +170 mm stop at 30 % with the valve open: --refine 0 settles into RK4's numerical
+    limit cycle there (the chamber's pressure mode is too fast for 0.125 ms); the default (three
+    levels) and --refine 2 refine the steps and the piston rests at the stop (simulation guide,
+    Refinement)."""
     v_end = {}
-    for refine in (0, 2):
+    for refine in (None, 0, 2):
         out = tmp_path / f"end_{refine}.csv"
         argv = ["simulate", "--config", "free", "--u", "30", "--t-step", "0", "--duration", "0.3"]
-        argv += ["--init", "x_mm=160,v_mm_s=0,pA_bar=5,pB_bar=5", "--refine", str(refine), "--out", str(out)]
+        argv += ["--init", "x_mm=160,v_mm_s=0,pA_bar=5,pB_bar=5", "--out", str(out)]
+        argv += [] if refine is None else ["--refine", str(refine)]
         assert main(argv) == 0
         log = read_log(out)
         v_end[refine] = float(np.abs(log["v_mm_s"][-50:]).max())
         assert log["x_mm"][-1] > 169.9
-    assert v_end[2] < 0.1 < v_end[0], v_end
+    assert max(v_end[None], v_end[2]) < 0.1 < v_end[0], v_end
 
 
 # ------------------------------------------------------------------------------ input profiles

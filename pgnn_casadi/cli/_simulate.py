@@ -213,7 +213,9 @@ def _run(args: argparse.Namespace) -> int:
     try:  # ErrorControl checks the range; the message names the option
         ec = ErrorControl(refine=args.refine)
     except ConfigurationError as exc:
-        raise ConfigurationError(f"--refine {args.refine}: {exc} (2 or 3 for accuracy)") from None
+        raise ConfigurationError(
+            f"--refine {args.refine}: {exc} (the default 3 for accuracy, 0 for the unrefined steps)"
+        ) from None
     settings = SimulationSettings(fs=args.fs, max_step=args.max_step, error_control=ec)
     columns = _INPUT_COLUMNS[cfg.kind]
     defaults = {"F_ext": args.F_ext, "v_ref": args.v_ref * 1e-3, "x": args.x_mm * 1e-3, "v": 0.0}

@@ -30,6 +30,7 @@ from pathlib import Path
 import casadi as ca
 
 from ..errors import ConfigurationError
+from ..files import MINMAX_PRELUDE
 
 __all__ = ["FLAGS", "cache_dir", "compiled", "compiler", "is_cached"]
 
@@ -56,9 +57,10 @@ def compiler() -> str | None:
 
 
 def _source(f: ca.Function) -> str:
+    """C source of ``f``, the toolkit's prelude first (inline ``fmax``/``fmin``: the same numbers)."""
     cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
     cg.add(f)
-    return cg.dump()
+    return MINMAX_PRELUDE + cg.dump()
 
 
 _SOURCES: dict[int, tuple[ca.Function, str, str]] = {}

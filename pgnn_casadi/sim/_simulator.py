@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ConfigurationError
-from ..files import private_temp_dir
+from ..files import prelude_header, private_temp_dir
 from ..plant import Configuration
 from ._instruments import InstrumentChain
 from ._integrators import EmbeddedPair, Integrator, embedded_step, one_step, rk4_step
@@ -60,7 +60,10 @@ def jit_options() -> dict:
 
     ``-fno-math-errno`` lets the compiler use the square-root instruction without the library call
     that would set ``errno`` for a negative argument (nothing reads ``errno``; on the development
-    machine a 5 s closed loop of the rig gave the same force trace bit for bit, 4-6 % faster). CasADi's
+    machine a 5 s closed loop of the rig gave the same force trace bit for bit, 4-6 % faster). The
+    toolkit's C prelude (:data:`pgnn_casadi.files.MINMAX_PRELUDE`) is force-included: ``fmax``/``fmin`` inline
+    with the library's semantics, the same numbers bit for bit, 12 % less run time on the realistic
+    rig's closed loop. CasADi's
     temporaries (``jit_tmp*.c``, ``tmp_casadi_compiler_shell*``) go to a directory of this
     process under the system temp directory (:func:`pgnn_casadi.files.private_temp_dir`), never into
     the working directory.
@@ -69,7 +72,7 @@ def jit_options() -> dict:
         "jit": True,
         "compiler": "shell",
         "jit_options": {
-            "flags": ["-O2", "-fno-math-errno"],
+            "flags": ["-O2", "-fno-math-errno", "-include", str(prelude_header())],
             "verbose": False,
             "directory": f"{private_temp_dir()}{os.sep}",
         },

@@ -1,0 +1,72 @@
+"""The C prelude's inline fmax/fmin give the C library's numbers bit for bit (pgnn_casadi.files.MINMAX_PRELUDE).
+
+Both compiled paths (the simulator's CasADi JIT with the force-included header and the
+identification's cached libraries with the prelude in their source) are compared on every pair of
+special values (signed zeros, infinities, NaN, subnormals) and on random pairs against the same
+Function compiled without the prelude (the C library's ``fmax``/``fmin``: bit for bit, the sign of
+a zero included) and against CasADi's own evaluation (its virtual machine, C++ ``std::fmax``: equal
+values and NaN pattern; it orders the two zeros the other way round than glibc).
+"""
+
+from __future__ import annotations
+
+import itertools
+import shutil
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pgnn_casadi.files import MINMAX_PRELUDE, prelude_header
+from pgnn_casadi.identify._jit import compiled
+from pgnn_casadi.sim import jit_options
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="no C compiler")
+
+_SPECIAL = [0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 5e-324, -5e-324, 1e308, -2.5]
+
+
+def _pairs() -> tuple[np.ndarray, np.ndarray]:
+    a, b = (np.array(v) for v in zip(*itertools.product(_SPECIAL, _SPECIAL), strict=True))
+    rng = np.random.default_rng(7)
+    r = rng.normal(size=(2, 500)) * 10.0 ** rng.integers(-5, 5, size=(2, 500))
+    r[1, :100] = r[0, :100]  # equal arguments too
+    return np.r_[a, r[0]], np.r_[b, r[1]]
+
+
+def _function() -> ca.Function:
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    return ca.Function("minmax", [x, y], [ca.fmax(x, y), ca.fmin(x, y)])
+
+
+def _bits(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, dtype=np.float64).view(np.uint64)
+
+
+@pytest.mark.parametrize("path", ["simulator_jit", "identification_library"])
+def test_compiled_minmax_equals_casadi_bit_for_bit(path: str) -> None:
+    f = _function()
+    fast = ca.Function("minmax_jit", f.sx_in(), f.call(f.sx_in()), jit_options()) if path == "simulator_jit" else None
+    if fast is None:
+        fast = compiled(f, jit=True)
+    no_prelude = jit_options()
+    no_prelude["jit_options"]["flags"] = [fl for fl in no_prelude["jit_options"]["flags"] if fl != "-include"]
+    no_prelude["jit_options"]["flags"] = [fl for fl in no_prelude["jit_options"]["flags"] if not fl.endswith(".h")]
+    libm = ca.Function("minmax_libm", f.sx_in(), f.call(f.sx_in()), no_prelude)
+    a, b = _pairs()
+    vm = [np.array(o).ravel() for o in f.map(a.size)(a, b)]
+    ref = [np.array(o).ravel() for o in libm.map(a.size)(a, b)]
+    got = [np.array(o).ravel() for o in fast.map(a.size)(a, b)]
+    for r, g, v in zip(ref, got, vm, strict=True):
+        nan = np.isnan(r)
+        assert np.array_equal(nan, np.isnan(g)) and np.array_equal(nan, np.isnan(v))
+        assert np.array_equal(_bits(r[~nan]), _bits(g[~nan]))  # signed zeros included
+        assert np.array_equal(v[~nan], g[~nan])  # as numbers: -0.0 == 0.0
+    # C99: a NaN argument gives the other one
+    assert np.array_equal(got[0][np.isnan(a) & ~np.isnan(b)], b[np.isnan(a) & ~np.isnan(b)])
+
+
+def test_the_header_is_the_prelude_and_is_force_included() -> None:
+    assert prelude_header().read_text(encoding="utf-8") == MINMAX_PRELUDE
+    flags = jit_options()["jit_options"]["flags"]
+    assert flags[flags.index("-include") + 1] == str(prelude_header())
