@@ -505,7 +505,10 @@ def prelude_header() -> Path:
     digest = hashlib.sha256(MINMAX_PRELUDE.encode()).hexdigest()[:12]
     path = private_temp_dir() / f"pgnn_prelude_{digest}.h"
     if not path.is_file():
-        part = path.with_name(f".{path.name}.{os.getpid()}")
-        part.write_text(MINMAX_PRELUDE, encoding="utf-8")
-        os.replace(part, path)  # atomic: threads compiling at once never read half a header
+        # a unique part file per writer, then an atomic rename: threads that compile at once
+        # never read half a header nor rename each other's part
+        fd, part = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(MINMAX_PRELUDE)
+        os.replace(part, path)
     return path
