@@ -43,16 +43,25 @@ def _bits(v: np.ndarray) -> np.ndarray:
     return np.asarray(v, dtype=np.float64).view(np.uint64)
 
 
+def _compiled(path: str, f: ca.Function) -> ca.Function:
+    if path == "simulator_jit":
+        return ca.Function("minmax_jit", f.sx_in(), f.call(f.sx_in()), jit_options())
+    return compiled(f, jit=True)
+
+
+def _without_prelude(f: ca.Function) -> ca.Function:
+    """``f`` JIT-compiled with the simulator's flags minus the force-included prelude."""
+    opts = jit_options()
+    flags = opts["jit_options"]["flags"]
+    i = flags.index("-include")
+    opts["jit_options"]["flags"] = flags[:i] + flags[i + 2 :]
+    return ca.Function("minmax_libm", f.sx_in(), f.call(f.sx_in()), opts)
+
+
 @pytest.mark.parametrize("path", ["simulator_jit", "identification_library"])
-def test_compiled_minmax_equals_casadi_bit_for_bit(path: str) -> None:
+def test_compiled_minmax_equals_the_c_library_bit_for_bit(path: str) -> None:
     f = _function()
-    fast = ca.Function("minmax_jit", f.sx_in(), f.call(f.sx_in()), jit_options()) if path == "simulator_jit" else None
-    if fast is None:
-        fast = compiled(f, jit=True)
-    no_prelude = jit_options()
-    no_prelude["jit_options"]["flags"] = [fl for fl in no_prelude["jit_options"]["flags"] if fl != "-include"]
-    no_prelude["jit_options"]["flags"] = [fl for fl in no_prelude["jit_options"]["flags"] if not fl.endswith(".h")]
-    libm = ca.Function("minmax_libm", f.sx_in(), f.call(f.sx_in()), no_prelude)
+    fast, libm = _compiled(path, f), _without_prelude(f)
     a, b = _pairs()
     vm = [np.array(o).ravel() for o in f.map(a.size)(a, b)]
     ref = [np.array(o).ravel() for o in libm.map(a.size)(a, b)]
