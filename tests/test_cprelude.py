@@ -79,3 +79,32 @@ def test_the_header_is_the_prelude_and_is_force_included() -> None:
     assert prelude_header().read_text(encoding="utf-8") == MINMAX_PRELUDE
     flags = jit_options()["jit_options"]["flags"]
     assert flags[flags.index("-include") + 1] == str(prelude_header())
+
+
+def test_the_jit_flags_leave_a_simulation_bit_for_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The README's valve step from rest (break-away, the stick band, the valve clamps) and the force
+    PI on the process through cavitation, JIT-compiled with the toolkit's flags (prelude,
+    -fno-semantic-interposition) and with plain ``-O2 -fno-math-errno``: the same numbers bit for
+    bit (the flags change how the code calls its helpers, not one operation)."""
+    import pgnn_casadi.sim._simulator as simulator
+    from pgnn_casadi.plant import FreeCylinder, Process, paper_parameters
+    from pgnn_casadi.sim import SimulationSettings, Simulator, force_pi_controller
+
+    ps = paper_parameters()
+    free, process = FreeCylinder(ps), Process(ps)
+    u = np.r_[np.zeros(5), np.full(995, 14.0)]
+    F_ref = np.concatenate([np.full(15, 1e5), np.full(45, 3000.0)])[:, None]
+
+    def run() -> list[np.ndarray]:
+        st = SimulationSettings(jit=True)
+        a = Simulator(free, st).run_arrays(np.column_stack([u, np.zeros_like(u)]), x0=free.state(x=-0.15))
+        b = Simulator(process, st).run_closed_loop(force_pi_controller(), F_ref, x0=process.default_state())
+        return [*a, *(b[c] for c in b.columns)]
+
+    toolkit = run()
+    plain = jit_options()
+    plain["jit_options"]["flags"] = ["-O2", "-fno-math-errno"]
+    monkeypatch.setattr(simulator, "jit_options", lambda: plain)
+    reference = run()
+    assert all(np.array_equal(t, r, equal_nan=True) for t, r in zip(toolkit, reference, strict=True))
+    assert np.ptp(toolkit[0][:, 1]) > 0.05  # the piston really broke away and slid

@@ -35,8 +35,10 @@ from ..files import MINMAX_PRELUDE
 __all__ = ["FLAGS", "cache_dir", "compiled", "compiler", "is_cached"]
 
 #: Compiler flags: -O1 compiles the long straight-line step functions about twice as fast as
-#: -O2 and runs within 15 % of it.
-FLAGS: tuple[str, ...] = ("-O1", "-fno-var-tracking", "-fPIC", "-shared")
+#: -O2 and runs within 15 % of it; -fno-semantic-interposition lets the library call its own
+#: helper functions directly instead of through its PLT (the same numbers, see
+#: :func:`pgnn_casadi.sim.jit_options`).
+FLAGS: tuple[str, ...] = ("-O1", "-fno-var-tracking", "-fno-semantic-interposition", "-fPIC", "-shared")
 
 
 def cache_dir() -> Path:
