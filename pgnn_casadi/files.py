@@ -41,6 +41,7 @@ from .errors import ConfigurationError, InputFileError, OutputBusyError, OutputE
 
 __all__ = [
     "MINMAX_PRELUDE",
+    "SAME_NUMBERS_CFLAGS",
     "OutputDir",
     "atomic_write_text",
     "check_output_dir",
@@ -484,6 +485,13 @@ def private_temp_dir() -> Path:
 #: (``tests/test_cprelude.py``); the realistic rig's closed loop runs in 12 % less time. The
 #: simulator's JIT force-includes it (``-include``, :func:`prelude_header`); the identification's
 #: cached libraries carry it at the top of their source.
+#: Compiler flags every compiled Function of the toolkit gets (the simulator's JIT and the
+#: identification's cached libraries) that change how the code is called, not one number:
+#: ``-fno-semantic-interposition`` lets the library call its own helpers (``casadi_copy``,
+#: ``casadi_sign``, ...) directly instead of through its PLT (0.61 of the run time on the realistic
+#: rig's closed loop, bit for bit the same; ``tests/test_cprelude.py``).
+SAME_NUMBERS_CFLAGS: tuple[str, ...] = ("-fno-semantic-interposition",)
+
 MINMAX_PRELUDE = """\
 /* pgnn-casadi prelude: fmax/fmin inline, with the C library's semantics (NaN gives the other). */
 #include <math.h>

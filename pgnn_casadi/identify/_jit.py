@@ -30,15 +30,14 @@ from pathlib import Path
 import casadi as ca
 
 from ..errors import ConfigurationError
-from ..files import MINMAX_PRELUDE
+from ..files import MINMAX_PRELUDE, SAME_NUMBERS_CFLAGS
 
 __all__ = ["FLAGS", "cache_dir", "compiled", "compiler", "is_cached"]
 
 #: Compiler flags: -O1 compiles the long straight-line step functions about twice as fast as
-#: -O2 and runs within 15 % of it; -fno-semantic-interposition lets the library call its own
-#: helper functions directly instead of through its PLT (the same numbers, see
-#: :func:`pgnn_casadi.sim.jit_options`).
-FLAGS: tuple[str, ...] = ("-O1", "-fno-var-tracking", "-fno-semantic-interposition", "-fPIC", "-shared")
+#: -O2 and runs within 15 % of it; plus the toolkit's flags that change no number
+#: (:data:`pgnn_casadi.files.SAME_NUMBERS_CFLAGS`).
+FLAGS: tuple[str, ...] = ("-O1", "-fno-var-tracking", *SAME_NUMBERS_CFLAGS, "-fPIC", "-shared")
 
 
 def cache_dir() -> Path:

@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ConfigurationError
-from ..files import prelude_header, private_temp_dir
+from ..files import SAME_NUMBERS_CFLAGS, prelude_header, private_temp_dir
 from ..plant import Configuration
 from ._instruments import InstrumentChain
 from ._integrators import EmbeddedPair, Integrator, embedded_step, one_step, rk4_step
@@ -61,10 +61,11 @@ def jit_options() -> dict:
     ``-fno-math-errno`` lets the compiler use the square-root instruction without the library call
     that would set ``errno`` for a negative argument (nothing reads ``errno``; on the development
     machine a 5 s closed loop of the rig gave the same force trace bit for bit, 4-6 % faster).
-    ``-fno-semantic-interposition`` lets gcc call (and inline) the generated helper functions
-    (``casadi_copy``, ``casadi_sign``, ``casadi_fabs``, ...) directly instead of through the shared
-    library's PLT, which ``-fPIC`` code otherwise must, for every operation: the same numbers bit
-    for bit, 0.61 of the run time on the realistic rig's closed loop (0.56 on the ideal preset).
+    ``-fno-semantic-interposition`` (:data:`pgnn_casadi.files.SAME_NUMBERS_CFLAGS`) lets gcc call
+    (and inline) the generated helper functions (``casadi_copy``, ``casadi_sign``, ``casadi_fabs``,
+    ...) directly instead of through the shared library's PLT, which ``-fPIC`` code otherwise must,
+    for every operation: the same numbers bit for bit, 0.61 of the run time on the realistic rig's
+    closed loop (0.56 on the ideal preset).
     The toolkit's C prelude (:data:`pgnn_casadi.files.MINMAX_PRELUDE`) is force-included:
     ``fmax``/``fmin`` inline with the library's semantics, the same numbers bit for bit, a
     further 12 % less run time. CasADi's
@@ -76,7 +77,7 @@ def jit_options() -> dict:
         "jit": True,
         "compiler": "shell",
         "jit_options": {
-            "flags": ["-O2", "-fno-math-errno", "-fno-semantic-interposition", "-include", str(prelude_header())],
+            "flags": ["-O2", "-fno-math-errno", *SAME_NUMBERS_CFLAGS, "-include", str(prelude_header())],
             "verbose": False,
             "directory": f"{private_temp_dir()}{os.sep}",
         },
