@@ -42,7 +42,7 @@ from ._job import (
     model_parameter_units,
     physical_bounds,
 )
-from ._prefit import PreFit, friction_regression, prefit
+from ._prefit import BALANCE_RATIO, Balance, BalanceCheck, PreFit, balance_checks, friction_regression, prefit
 from ._problem import (
     STATE_SCALES,
     ExperimentData,
@@ -69,6 +69,10 @@ from ._solver import Iteration, Point, SolverOutcome, solve
 
 __all__ = [
     "PreFit",
+    "Balance",
+    "BalanceCheck",
+    "BALANCE_RATIO",
+    "balance_checks",
     "friction_regression",
     "prefit",
     "Example",

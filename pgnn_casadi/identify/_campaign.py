@@ -434,8 +434,9 @@ def make_identification_campaign(
         overlap, hysteresis and edge tolerances are not in the fitted model: fitted with the job
         written here, its campaign ends far from the truth (``quick=True``, 40 noise seeds: sigma
         +131 to +142 %, C_i +177 to +179 %, F_c0 -23 to -27 %, variance factor about 81; identification
-        guide, limits). ``VirtualRig.ideal(...)`` or :data:`PAPER_RIG_CAMPAIGN` give campaigns the
-        model can fit.
+        guide, limits); the fit's balance checks flag it, and the pre-fit, which needs no valve
+        model, is within a few percent (``identification/rig_effects/``). ``VirtualRig.ideal(...)``
+        or :data:`PAPER_RIG_CAMPAIGN` give campaigns the model can fit.
     declared_spool, stated_noise
         Spool model and sensor noise written into the jobs (see :func:`campaign_job_text`).
     fs, max_step

@@ -48,7 +48,7 @@ import dataclasses
 import math
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +68,7 @@ from ._job import (
     make_experiment,
     model_parameter_units,
 )
-from ._prefit import prefit
+from ._prefit import BALANCE_RATIO, FRICTION, LEAKAGE, Balance, BalanceCheck, PreFit, balance_checks, prefit
 from ._problem import Problem, _NonFinite, estimate_noise
 from ._result import (
     ExperimentFit,
@@ -305,6 +305,12 @@ def identify(
     stuck = stuck_at_start(names, theta, theta_start, vf, start)
     if stuck and outcome.converged:
         warnings.append(stuck)
+    checked = {Balance.FORCE: FRICTION, Balance.LEAKAGE: LEAKAGE}
+    values = {n: est.get(n, float(getattr(job.params, n))) for n in FRICTION + LEAKAGE}
+    checks = tuple(c for c in balance_checks(pre, values) if any(n in names for n in checked[c.balance]))
+    contradicted = [c for c in checks if c.contradicts]
+    if contradicted:
+        warnings.append(_balance_warning(contradicted, pre, est, names))
     experiments, fit_pct = _experiment_fits(problem, z)
     params = updated_parameters(job.params, est)
     return FitResult(
@@ -333,6 +339,7 @@ def identify(
         job_source=job.source,
         poorly_identifiable=flagged,
         prefit=pre,
+        balance_checks=checks,
         start=start,
         start_costs=start_costs,
     )
@@ -535,6 +542,39 @@ def _unused_x0(problem: Problem) -> list[str]:
             f'or give windows = "none" to simulate the whole log as one free experiment'
         )
     return out
+
+
+def _balance_warning(
+    checks: Sequence[BalanceCheck], pre: PreFit, est: Mapping[str, float], names: Sequence[str]
+) -> str:
+    """The warning of fitted parameters that contradict the balances the logs measure."""
+    units = model_parameter_units()
+    what = {
+        Balance.FORCE: "the force balance F_act - m a - F_ext on the {n} sliding samples",
+        Balance.LEAKAGE: "the pressure drift of the {n} samples in closed-valve rests",
+    }
+    parts = [
+        f"{what[c.balance].format(n=c.samples)} misses the fitted values by {c.rms_fitted:.3g} {c.unit} rms, "
+        f"the pre-fit's by {c.rms_prefit:.3g} ({c.ratio:.3g} times)"
+        for c in checks
+    ]
+    params = [n for c in checks for n in (FRICTION if c.balance is Balance.FORCE else LEAKAGE)]
+    moved = [
+        f"{n} {est[n]:.4g} {units[n]} (pre-fit {pre.values[n]:.4g}, {100 * (est[n] / pre.values[n] - 1):+.0f} %)"
+        for n in params
+        if n in names and n in pre.values and pre.values[n] != 0
+    ]
+    return (
+        "the fit contradicts what the logs measure without a valve model: "
+        + "; ".join(parts)
+        + f" (more than {BALANCE_RATIO:g} times)"
+        + (f"; {'; '.join(moved)}" if moved else "")
+        + ". The simulation fit bent friction and leakage to make up for a valve side of the model that "
+        "does not match the rig: a spool overlap or edge tolerances the valve table lacks, hysteresis, a "
+        "transport delay, a sagging supply pressure. Measure the valve table on the rig (with its "
+        "overlap), declare the spool dynamics and check the logs' timing; until then the pre-fit's values "
+        "are the ones the measured forces and pressures support (identification guide, Limits)"
+    )
 
 
 def _warnings(

@@ -34,6 +34,7 @@ A friction law recovered from exact force-balance data:
 from __future__ import annotations
 
 import dataclasses
+import enum
 import itertools
 import math
 import types
@@ -47,7 +48,18 @@ from ._job import IdentificationJob, LogKind
 from ._problem import _segments, estimate_noise, position_noise
 from ._windows import moving_mean, rest_runs, rest_threshold
 
-__all__ = ["FRICTION", "LEAKAGE", "PreFit", "friction_regression", "prefit"]
+__all__ = [
+    "BALANCE_RATIO",
+    "FRICTION",
+    "LEAKAGE",
+    "Balance",
+    "BalanceCheck",
+    "PreFit",
+    "balance_checks",
+    "friction_law",
+    "friction_regression",
+    "prefit",
+]
 
 #: Parameters the friction regression determines.
 FRICTION = ("sigma", "F_c0", "F_s0", "c_s")
@@ -78,6 +90,13 @@ class PreFit:
         Closed-valve rests used by the leakage regression.
     table
         Binned friction curve ``(v mm/s, data N, pre-fit N, samples)`` for the report.
+    friction_data
+        The sliding samples of the friction regression, ``(v m/s, F_f N)`` (the force balance
+        ``F_act - m a - F_ext``), for :func:`balance_checks`; ``None`` without them.
+    leakage_data
+        The leakage regression ``(A, y, w, c)``: rows ``A`` (columns ``C_i``, ``C_e``), targets ``y``,
+        weights ``w`` (per unit pressure noise) and the pre-fit's ``(C_i, C_e)``, for
+        :func:`balance_checks`; ``None`` without closed-valve rests.
     """
 
     values: Mapping[str, float]
@@ -86,6 +105,10 @@ class PreFit:
     friction_rms: float = math.nan
     leakage_rests: int = 0
     table: tuple[tuple[float, float, float, int], ...] = ()
+    friction_data: tuple[np.ndarray, np.ndarray] | None = dataclasses.field(default=None, compare=False, repr=False)
+    leakage_data: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = dataclasses.field(
+        default=None, compare=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "values", types.MappingProxyType(dict(self.values)))
@@ -102,7 +125,131 @@ class PreFit:
         }
 
 
-def _stribeck(v: np.ndarray, th: Mapping[str, float]) -> np.ndarray:
+#: A fitted law whose RMS residual on the pre-fit's balance exceeds this many times the pre-fit's
+#: own is reported as contradicting what the logs measure (:class:`BalanceCheck`).
+BALANCE_RATIO = 2.0
+
+
+class Balance(enum.Enum):
+    """The two balances of the pre-fit that need no valve model."""
+
+    FORCE = "force"  #: friction: ``F_act - m a - F_ext`` on the sliding samples (Eq. 1)
+    LEAKAGE = "leakage"  #: leakage: the chamber pressures' drift in closed-valve rests (Eqs. 4-5)
+
+
+@dataclasses.dataclass(frozen=True)
+class BalanceCheck:
+    """The fitted parameters on one of the pre-fit's balances, against the pre-fit's own.
+
+    The pre-fit takes friction from the force balance ``F_f = F_act - m a - F_ext`` (measured
+    pressures and velocity) and leakage from the pressure drift while the valve is closed: neither
+    involves the valve's flows. The simulation fit gets them through the whole model (valve,
+    pressures, motion). Where the valve side of the model does not match the rig (a spool overlap
+    or edge tolerances the table lacks, hysteresis, a delay, a supply that sags), the simulation
+    fit bends friction and leakage to make up for it, and they then miss the balances the logs
+    measure by far more than the pre-fit's values do.
+
+    Attributes
+    ----------
+    balance
+        Which balance (:class:`Balance`).
+    samples
+        Samples of the balance.
+    rms_fitted
+        RMS residual of the balance with the fitted parameters: N for the force balance, units of
+        the stated pressure noise for the leakage balance.
+    rms_prefit
+        The same with the pre-fit's values (the least-squares fit to the balance).
+
+    Examples
+    --------
+    >>> c = BalanceCheck(Balance.FORCE, samples=500, rms_fitted=82.0, rms_prefit=10.0)
+    >>> round(c.ratio, 1), c.contradicts
+    (8.2, True)
+    >>> BalanceCheck(Balance.LEAKAGE, samples=880, rms_fitted=40.7, rms_prefit=9.2).contradicts  # no reference
+    False
+    """
+
+    balance: Balance
+    samples: int
+    rms_fitted: float
+    rms_prefit: float
+
+    @property
+    def ratio(self) -> float:
+        """``rms_fitted / rms_prefit``."""
+        return self.rms_fitted / self.rms_prefit if self.rms_prefit > 0 else math.inf
+
+    @property
+    def reference(self) -> bool:
+        """Whether the pre-fit's values explain the balance, so that it can judge the fit: always
+        for the force balance; for the leakage balance when the rests drift as leakage alone makes
+        them, within :data:`BALANCE_RATIO` times the pressure noise (a valve that does not close,
+        hysteresis keeping it open, leaves a drift no leakage explains)."""
+        return self.balance is Balance.FORCE or self.rms_prefit <= BALANCE_RATIO
+
+    @property
+    def contradicts(self) -> bool:
+        """Whether :attr:`ratio` exceeds :data:`BALANCE_RATIO` on a balance that is a :attr:`reference`."""
+        return self.reference and self.ratio > BALANCE_RATIO
+
+    @property
+    def unit(self) -> str:
+        """Unit of the residuals."""
+        return "N" if self.balance is Balance.FORCE else "x noise"
+
+    def to_json(self) -> dict:
+        """An entry of ``params.json``'s ``prefit.balance_checks``."""
+        return {
+            "samples": int(self.samples),
+            "rms_fitted": float(self.rms_fitted),
+            "rms_prefit": float(self.rms_prefit),
+            "unit": self.unit,
+            "ratio": float(self.ratio) if math.isfinite(self.ratio) else None,
+            "reference": bool(self.reference),
+            "contradicts": bool(self.contradicts),
+        }
+
+
+def balance_checks(pre: PreFit | None, params: Mapping[str, float]) -> tuple[BalanceCheck, ...]:
+    """The balances of ``pre`` with the parameter values ``params`` (SI; friction and leakage
+    entries), one :class:`BalanceCheck` per balance the pre-fit had samples for.
+
+    Examples
+    --------
+    >>> v = np.linspace(0.02, 0.2, 50)
+    >>> th = {"sigma": 2000.0, "F_c0": 400.0, "F_s0": 300.0, "c_s": 0.001}
+    >>> pre = PreFit({}, {}, 50, 1.0, friction_data=(v, friction_law(v, th) + 1.0))
+    >>> (c,) = balance_checks(pre, {**th, "sigma": 2400.0})
+    >>> round(c.rms_fitted, 1), c.contradicts
+    (47.9, True)
+    """
+    out: list[BalanceCheck] = []
+    if pre is None:
+        return ()
+    if pre.friction_data is not None and math.isfinite(pre.friction_rms):
+        v, F = pre.friction_data
+        r = F - friction_law(v, params)
+        out.append(BalanceCheck(Balance.FORCE, int(v.size), float(np.sqrt(np.mean(r * r))), float(pre.friction_rms)))
+    if pre.leakage_data is not None:
+        A, y, w, c_pre = pre.leakage_data
+        c_fit = np.array([params[n] for n in LEAKAGE])
+        r_fit = w * (y - A @ c_fit)
+        r_pre = w * (y - A @ c_pre)
+        out.append(
+            BalanceCheck(
+                Balance.LEAKAGE, int(y.size), float(np.sqrt(np.mean(r_fit**2))), float(np.sqrt(np.mean(r_pre**2)))
+            )
+        )
+    return tuple(out)
+
+
+def friction_law(v: np.ndarray, th: Mapping[str, float]) -> np.ndarray:
+    """Eq. 9 outside the stick band: ``sigma v + sgn(v) (F_c0 + F_s0 exp(-|v| / c_s))`` (N, SI).
+
+    >>> float(friction_law(np.array([0.1]), {"sigma": 2000.0, "F_c0": 400.0, "F_s0": 300.0, "c_s": 0.001})[0])
+    600.0
+    """
     s = np.sign(v)
     return th["sigma"] * v + s * (th["F_c0"] + th["F_s0"] * np.exp(-np.abs(v) / th["c_s"]))
 
@@ -191,7 +338,7 @@ def friction_regression(
         else:
             best = solve_at(grid[i])[1]
         th = {**fixed, **best}
-        r = F - _stribeck(v, th)
+        r = F - friction_law(v, th)
         scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-12
         k = 1.345 * scale
         w = np.where(np.abs(r) <= k, 1.0, k / np.maximum(np.abs(r), 1e-300))
@@ -449,7 +596,7 @@ def prefit(job: IdentificationJob) -> PreFit | None:
                     est["c_s"] = f2.get("c_s", c_s)
                 th = {**f2, **est}
                 breakaway = True
-        r = F_all - _stribeck(v_all, th)
+        r = F_all - friction_law(v_all, th)
         fr_samples = int(v_all.size)
         fr_rms = float(np.sqrt(np.mean(r * r)))
         for n in fr_free:
@@ -479,7 +626,7 @@ def prefit(job: IdentificationJob) -> PreFit | None:
             if k.sum() >= 5:
                 vm = float(np.mean(v_all[k]))
                 table.append(
-                    (vm * 1e3, float(np.median(F_all[k])), float(_stribeck(np.array([vm]), th)[0]), int(k.sum()))
+                    (vm * 1e3, float(np.median(F_all[k])), float(friction_law(np.array([vm]), th)[0]), int(k.sum()))
                 )
 
     # -------------------------------------------------------------- leakage
@@ -539,10 +686,12 @@ def prefit(job: IdentificationJob) -> PreFit | None:
                     rows.append(np.column_stack([c1 - c1.mean(), c2 - c2.mean()]))
                     ys.append(yv - yv.mean())
                     ws.append(np.full(yv.size, wv))
+    leak_data = None
     if rows:
         A = np.vstack(rows)
         y = np.concatenate(ys)
         w = np.sqrt(np.concatenate(ws))
+        y_all = y.copy()
         names = []
         cols = []
         for j, n in enumerate(LEAKAGE):
@@ -561,6 +710,9 @@ def prefit(job: IdentificationJob) -> PreFit | None:
                 lo, hi = job.bounds[n]
                 values[n] = float(min(max(c, lo), hi))
                 sources[n] = f"pressure drift through the leakage in {n_rest} closed-valve rest(s)"
+            c_pre = np.array([values.get(n, value(n)) for n in LEAKAGE])
+            leak_data = (A, y_all, w, c_pre)
     if not values:
         return None
-    return PreFit(values, sources, fr_samples, fr_rms, n_rest, tuple(table))
+    data = (v_all.copy(), F_all.copy()) if fr_samples else None
+    return PreFit(values, sources, fr_samples, fr_rms, n_rest, tuple(table), data, leak_data)

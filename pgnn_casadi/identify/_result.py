@@ -30,6 +30,7 @@ import numpy as np
 from ..plant import ParameterSet
 from ..sim import channel_for
 from ._job import IdentificationJob, LogKind, Shooting, model_parameter_units
+from ._prefit import BALANCE_RATIO, FRICTION, Balance, friction_law
 from ._solver import Iteration
 
 __all__ = [
@@ -195,6 +196,10 @@ class FitResult:
         undetermined, or ``|correlation| > 0.95`` with another one).
     prefit
         The linear pre-fit (:class:`~pgnn_casadi.identify.PreFit`), or ``None``.
+    balance_checks
+        The fitted friction and leakage on the pre-fit's balances, which need no valve model
+        (:class:`~pgnn_casadi.identify.BalanceCheck`, one per balance with a free parameter); where
+        one :attr:`~pgnn_casadi.identify.BalanceCheck.contradicts` the fit, a warning says so.
     start
         Where the fit started: ``"initial values"`` or ``"pre-fit"``.
     start_costs
@@ -229,6 +234,7 @@ class FitResult:
     job_source: str = ""
     poorly_identifiable: tuple[str, ...] = ()
     prefit: object | None = None
+    balance_checks: tuple = ()
     start: str = "initial values"
     start_costs: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
@@ -277,7 +283,12 @@ class FitResult:
                 math.isfinite(self.std_error[n]) or self.std_error[n] == math.inf for n in self.names
             ),
             "start": self.start,
-            "prefit": self.prefit.to_json() if self.prefit is not None else None,
+            "prefit": None
+            if self.prefit is None
+            else {
+                **self.prefit.to_json(),
+                "balance_checks": {c.balance.value: c.to_json() for c in self.balance_checks},
+            },
         }
 
     def json_text(self) -> str:
@@ -691,15 +702,37 @@ def _prefit_markdown(result: FitResult) -> list[str]:
         )
         L.append("")
     if pre.table:
+        th = {n: result.estimates.get(n, float(getattr(result.params, n))) for n in FRICTION}
         L += [
             f"Friction curve ({pre.friction_samples} sliding samples, RMS residual "
-            f"{pre.friction_rms:.3g} N): median force-balance friction per speed bin against the pre-fit's Eq. 9.",
+            f"{pre.friction_rms:.3g} N): median force-balance friction per speed bin against the "
+            f"pre-fit's Eq. 9 and the fitted one.",
             "",
-            "| v (mm/s) | data F_f (N) | pre-fit F_f (N) | samples |",
-            "|---|---|---|---|",
+            "| v (mm/s) | data F_f (N) | pre-fit F_f (N) | fitted F_f (N) | samples |",
+            "|---|---|---|---|---|",
         ]
-        L += [f"| {v:.3g} | {fd:.1f} | {fm:.1f} | {k} |" for v, fd, fm, k in pre.table]
+        L += [
+            f"| {v:.3g} | {fd:.1f} | {fm:.1f} | {float(friction_law(np.array([v * 1e-3]), th)[0]):.1f} | {k} |"
+            for v, fd, fm, k in pre.table
+        ]
         L.append("")
+    what = {Balance.FORCE: "friction law on the sliding samples", Balance.LEAKAGE: "leakage on the closed-valve rests"}
+    for c in result.balance_checks:
+        if not c.reference:
+            verdict = (
+                f"is not judged: the pre-fit's leakage leaves {c.rms_prefit:.3g} times the pressure noise in the "
+                f"rests (more than {BALANCE_RATIO:g}), so something besides the leakage moves the pressures there "
+                f"(a valve that does not close: overlap, hysteresis, a command offset)"
+            )
+        elif c.contradicts:
+            verdict = f"**contradicts** what the logs measure (more than {BALANCE_RATIO:g} times): see the warnings"
+        else:
+            verdict = f"is consistent with what the logs measure (at most {BALANCE_RATIO:g} times)"
+        L += [
+            f"Balance check ({c.balance.value}): the fitted {what[c.balance]} leaves {c.rms_fitted:.3g} {c.unit} "
+            f"rms, the pre-fit's {c.rms_prefit:.3g} ({c.ratio:.3g} times): the fit {verdict}.",
+            "",
+        ]
     return L
 
 
