@@ -554,8 +554,8 @@ def _balance_warning(
         Balance.LEAKAGE: "the pressure drift of the {n} samples in closed-valve rests",
     }
     parts = [
-        f"{what[c.balance].format(n=c.samples)} misses the fitted values by {c.rms_fitted:.3g} {c.unit} rms, "
-        f"the pre-fit's by {c.rms_prefit:.3g} ({c.ratio:.3g} times)"
+        f"{what[c.balance].format(n=c.samples)} misses the fitted values by {c.amount(c.rms_fitted)} rms, "
+        f"the pre-fit's by {c.amount(c.rms_prefit)} ({c.ratio:.3g} times as much)"
         for c in checks
     ]
     params = [n for c in checks for n in (FRICTION if c.balance is Balance.FORCE else LEAKAGE)]

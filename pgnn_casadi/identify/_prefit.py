@@ -198,6 +198,14 @@ class BalanceCheck:
         """Unit of the residuals."""
         return "N" if self.balance is Balance.FORCE else "x noise"
 
+    def amount(self, rms: float) -> str:
+        """A residual of this balance as text.
+
+        >>> BalanceCheck(Balance.LEAKAGE, 880, 9.3, 0.98).amount(9.3)
+        '9.3 times the pressure noise'
+        """
+        return f"{rms:.3g} N" if self.balance is Balance.FORCE else f"{rms:.3g} times the pressure noise"
+
     def to_json(self) -> dict:
         """An entry of ``params.json``'s ``prefit.balance_checks``."""
         return {

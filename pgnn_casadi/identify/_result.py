@@ -30,7 +30,7 @@ import numpy as np
 from ..plant import ParameterSet
 from ..sim import channel_for
 from ._job import IdentificationJob, LogKind, Shooting, model_parameter_units
-from ._prefit import BALANCE_RATIO, FRICTION, Balance, friction_law
+from ._prefit import BALANCE_RATIO, FRICTION, Balance, BalanceCheck, friction_law
 from ._solver import Iteration
 
 __all__ = [
@@ -234,7 +234,7 @@ class FitResult:
     job_source: str = ""
     poorly_identifiable: tuple[str, ...] = ()
     prefit: object | None = None
-    balance_checks: tuple = ()
+    balance_checks: tuple[BalanceCheck, ...] = ()
     start: str = "initial values"
     start_costs: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
@@ -729,8 +729,8 @@ def _prefit_markdown(result: FitResult) -> list[str]:
         else:
             verdict = f"is consistent with what the logs measure (at most {BALANCE_RATIO:g} times)"
         L += [
-            f"Balance check ({c.balance.value}): the fitted {what[c.balance]} leaves {c.rms_fitted:.3g} {c.unit} "
-            f"rms, the pre-fit's {c.rms_prefit:.3g} ({c.ratio:.3g} times): the fit {verdict}.",
+            f"Balance check ({c.balance.value}): the fitted {what[c.balance]} leaves {c.amount(c.rms_fitted)} "
+            f"rms, the pre-fit's {c.amount(c.rms_prefit)} ({c.ratio:.3g} times as much): the fit {verdict}.",
             "",
         ]
     return L

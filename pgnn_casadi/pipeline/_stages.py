@@ -188,7 +188,10 @@ def identification_stage(run: Run, rig: VirtualRig) -> IdentificationStage:
         "warnings": list(result.warnings),
         "fit_percent": {e: dict(c) for e, c in result.fit_percent.items()},
         "truth_inside_ci95": {n: bool(result.ci95[n][0] <= true[n] <= result.ci95[n][1]) for n in true},
+        "prefit": dict(result.prefit.values) if result.prefit is not None else {},
+        "balance_checks": {c.balance.value: c.to_json() for c in result.balance_checks},
     }
+    pre = summary["prefit"]
     lines = [
         "## Identification (Sec. 2.1.1): friction and leakage from the virtual-rig campaign",
         "",
@@ -197,17 +200,27 @@ def identification_stage(run: Run, rig: VirtualRig) -> IdentificationStage:
         f"Levenberg-Marquardt with exact CasADi Jacobians ({result.iterations} iterations, "
         f"{'converged' if result.converged else 'NOT converged'}, {result.seconds:.1f} s).",
         "",
-        "| parameter | rig (Table 2) | estimate | 95 % CI | rel. error | truth in CI |",
-        "|---|---|---|---|---|---|",
+        "| parameter | rig (Table 2) | estimate | 95 % CI | rel. error | truth in CI | pre-fit (rel. error) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for n in result.names:
         lo, hi = result.ci95[n]
         t = true.get(n, float("nan"))
+        p = f"{pre[n]:.4g} ({100 * (pre[n] - t) / t:+.2f} %)" if n in pre else "-"
         lines.append(
             f"| {n} | {t:.4g} | {result.estimates[n]:.4g} | [{lo:.4g}, {hi:.4g}] | "
             f"{100 * (result.estimates[n] - t) / t:+.2f} % | "
-            f"{'yes' if lo <= t <= hi else 'NO'} |"
+            f"{'yes' if lo <= t <= hi else 'NO'} | {p} |"
         )
+    checks = [
+        f"{c.balance.value} {c.ratio:.3g}x" + (" (contradicts)" if c.contradicts else "") for c in result.balance_checks
+    ]
+    if checks:
+        lines += [
+            "",
+            "Balance checks (the fitted values' RMS residual on the pre-fit's force balance and closed-valve "
+            f"drift, relative to the pre-fit's; above 2 the fit contradicts the logs): {', '.join(checks)}.",
+        ]
     if result.warnings:
         lines += ["", "Warnings of the fit:", ""] + [f"- {w}" for w in result.warnings]
     lines += [""] + [f"![{f}]({f})" for f in figs] + [""]
