@@ -53,6 +53,7 @@ def test_a_spool_overlap_the_model_lacks_is_caught_by_both_balances(tmp_path):
     assert c["force"].contradicts and c["leakage"].contradicts, c
     (w,) = [w for w in res.warnings if WARNING in w]
     assert "force balance" in w and "pressure drift" in w and "overlap" in w
+    assert all(f"{n} " in w.split("Fitted against pre-fit:")[1] for n in ("sigma", "F_c0", "C_i"))
     out = write_outputs(res, tmp_path / "fit", job=job)
     doc = json.loads((out / "params.json").read_text())
     force = doc["prefit"]["balance_checks"]["force"]
@@ -74,4 +75,4 @@ def test_rests_the_leakage_alone_does_not_explain_judge_nothing(tmp_path):
     assert c["leakage"].rms_prefit > 2.0
     assert abs(res.estimates["C_i"] / P.C_i - 1) < 0.05
     (w,) = [w for w in res.warnings if WARNING in w]
-    assert "pressure drift" not in w
+    assert "pressure drift" not in w and "C_i " not in w  # no pre-fit leakage to offer

@@ -308,9 +308,8 @@ def identify(
     checked = {Balance.FORCE: FRICTION, Balance.LEAKAGE: LEAKAGE}
     values = {n: est.get(n, float(getattr(job.params, n))) for n in FRICTION + LEAKAGE}
     checks = tuple(c for c in balance_checks(pre, values) if any(n in names for n in checked[c.balance]))
-    contradicted = [c for c in checks if c.contradicts]
-    if contradicted:
-        warnings.append(_balance_warning(contradicted, pre, est, names))
+    if any(c.contradicts for c in checks):
+        warnings.append(_balance_warning(checks, pre, est, names))
     experiments, fit_pct = _experiment_fits(problem, z)
     params = updated_parameters(job.params, est)
     return FitResult(
@@ -547,8 +546,11 @@ def _unused_x0(problem: Problem) -> list[str]:
 def _balance_warning(
     checks: Sequence[BalanceCheck], pre: PreFit, est: Mapping[str, float], names: Sequence[str]
 ) -> str:
-    """The warning of fitted parameters that contradict the balances the logs measure."""
+    """The warning of fitted parameters that contradict the balances the logs measure (``checks``:
+    all of them; the leakage's pre-fit values are offered only where its balance is a reference)."""
     units = model_parameter_units()
+    unfounded = {n for c in checks if not c.reference for n in LEAKAGE}
+    checks = [c for c in checks if c.contradicts]
     what = {
         Balance.FORCE: "the force balance F_act - m a - F_ext on the {n} sliding samples",
         Balance.LEAKAGE: "the pressure drift of the {n} samples in closed-valve rests",
@@ -558,22 +560,22 @@ def _balance_warning(
         f"the pre-fit's by {c.amount(c.rms_prefit)} ({c.ratio:.3g} times as much)"
         for c in checks
     ]
-    params = [n for c in checks for n in (FRICTION if c.balance is Balance.FORCE else LEAKAGE)]
+    # every friction and leakage estimate came through the same valve: name them all
     moved = [
         f"{n} {est[n]:.4g} {units[n]} (pre-fit {pre.values[n]:.4g}, {100 * (est[n] / pre.values[n] - 1):+.0f} %)"
-        for n in params
-        if n in names and n in pre.values and pre.values[n] != 0
+        for n in FRICTION + LEAKAGE
+        if n in names and n in pre.values and pre.values[n] != 0 and n not in unfounded
     ]
     return (
         "the fit contradicts what the logs measure without a valve model: "
         + "; ".join(parts)
         + f" (more than {BALANCE_RATIO:g} times)"
-        + (f"; {'; '.join(moved)}" if moved else "")
+        + (f". Fitted against pre-fit: {'; '.join(moved)}" if moved else "")
         + ". The simulation fit bent friction and leakage to make up for a valve side of the model that "
-        "does not match the rig: a spool overlap or edge tolerances the valve table lacks, hysteresis, a "
-        "transport delay, a sagging supply pressure. Measure the valve table on the rig (with its "
-        "overlap), declare the spool dynamics and check the logs' timing; until then the pre-fit's values "
-        "are the ones the measured forces and pressures support (identification guide, Limits)"
+        "does not match the rig (a spool overlap or edge tolerances the valve table lacks, hysteresis, a "
+        "transport delay, a sagging supply pressure), all of them, whichever balance shows it. Use the "
+        "pre-fit's friction and leakage values, which the measured forces and pressures support: copy them "
+        "into the parameter file and remove them from free (identification guide, Limits)"
     )
 
 
