@@ -68,7 +68,7 @@ def test_stop_and_go_without_initial_values(tmp_path):
     if unknown:
         assert res.warnings[0].startswith("confidence intervals unknown:")
     # a right fit on foreign data agrees with the force balance and the leakage drift of its logs
-    assert {c.balance.value for c in res.balance_checks} == {"force", "leakage"}
+    assert {"force", "leakage"} <= {c.balance.value for c in res.balance_checks}
     assert not any(c.contradicts for c in res.balance_checks), res.balance_checks
     assert not any("contradicts what the logs measure" in w for w in res.warnings)
 

@@ -85,19 +85,21 @@ def table(rows: list[dict]) -> str:
     """Markdown table of the rows, one line per run."""
     out = [
         "| rig | seed | fit sigma / F_c0 / C_i (%) | pre-fit sigma / F_c0 / C_i (%) "
-        "| force check | leakage check | warned |",
-        "|---|---|---|---|---|---|---|",
+        "| force | Stribeck | leakage | warned |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ck = {}
         for k, c in r["checks"].items():
             tag = "" if c["reference"] else " (no reference)"
-            ck[k] = f"{c['ratio']:.2f}{tag}" if c["ratio"] is not None else "-"
+            mark = "**" if c["contradicts"] else ""
+            ck[k] = f"{mark}{c['ratio']:.2f}{mark}{tag}" if c["ratio"] is not None else "-"
         fe, pe = r["fit_error"], r["prefit_error"]
         out.append(
             f"| {r['variant']}{'' if r['quick'] else ' (full campaign)'} | {r['seed']} | "
             f"{' / '.join(_pct(fe, n) for n in REPORTED)} | {' / '.join(_pct(pe, n) for n in REPORTED)} | "
-            f"{ck.get('force', '-')} | {ck.get('leakage', '-')} | {'yes' if r['warned'] else 'no'} |"
+            f"{ck.get('force', '-')} | {ck.get('stribeck', '-')} | {ck.get('leakage', '-')} | "
+            f"{'yes' if r['warned'] else 'no'} |"
         )
     return "\n".join(out)
 

@@ -68,7 +68,17 @@ from ._job import (
     make_experiment,
     model_parameter_units,
 )
-from ._prefit import BALANCE_RATIO, FRICTION, LEAKAGE, Balance, BalanceCheck, PreFit, balance_checks, prefit
+from ._prefit import (
+    BALANCE_RATIO,
+    FRICTION,
+    LEAKAGE,
+    STRIBECK_RANGE,
+    Balance,
+    BalanceCheck,
+    PreFit,
+    balance_checks,
+    prefit,
+)
 from ._problem import Problem, _NonFinite, estimate_noise
 from ._result import (
     ExperimentFit,
@@ -305,11 +315,9 @@ def identify(
     stuck = stuck_at_start(names, theta, theta_start, vf, start)
     if stuck and outcome.converged:
         warnings.append(stuck)
-    checked = {Balance.FORCE: FRICTION, Balance.LEAKAGE: LEAKAGE}
     values = {n: est.get(n, float(getattr(job.params, n))) for n in FRICTION + LEAKAGE}
-    checks = tuple(c for c in balance_checks(pre, values) if any(n in names for n in checked[c.balance]))
-    if any(c.contradicts for c in checks):
-        warnings.append(_balance_warning(checks, pre, est, names))
+    checks = tuple(c for c in balance_checks(pre, values) if any(n in names for n in _JUDGES[c.balance]))
+    warnings += _balance_warnings(checks, pre, est, names)
     experiments, fit_pct = _experiment_fits(problem, z)
     params = updated_parameters(job.params, est)
     return FitResult(
@@ -543,40 +551,62 @@ def _unused_x0(problem: Problem) -> list[str]:
     return out
 
 
-def _balance_warning(
+#: The parameters each balance judges (a check is made when one of them is free).
+_JUDGES = {Balance.FORCE: ("sigma", "F_c0"), Balance.STRIBECK: ("F_s0", "c_s"), Balance.LEAKAGE: LEAKAGE}
+_WHAT = {
+    Balance.FORCE: "the force balance F_act - m a - F_ext on the {n} sliding samples above the Stribeck range",
+    Balance.STRIBECK: "the same on the {n} sliding samples in the Stribeck range (below {k:g} c_s)",
+    Balance.LEAKAGE: "the pressure drift of the {n} samples in closed-valve rests",
+}
+
+
+def _balance_warnings(
     checks: Sequence[BalanceCheck], pre: PreFit, est: Mapping[str, float], names: Sequence[str]
-) -> str:
+) -> list[str]:
     """The warning of fitted parameters that contradict the balances the logs measure (``checks``:
-    all of them; the leakage's pre-fit values are offered only where its balance is a reference)."""
+    all of them; pre-fit values are offered only for the balances that are a reference)."""
     units = model_parameter_units()
-    unfounded = {n for c in checks if not c.reference for n in LEAKAGE}
-    checks = [c for c in checks if c.contradicts]
-    what = {
-        Balance.FORCE: "the force balance F_act - m a - F_ext on the {n} sliding samples",
-        Balance.LEAKAGE: "the pressure drift of the {n} samples in closed-valve rests",
-    }
+    bad = [c for c in checks if c.contradicts]
+    if not bad:
+        return []
     parts = [
-        f"{what[c.balance].format(n=c.samples)} misses the fitted values by {c.amount(c.rms_fitted)} rms, "
-        f"the pre-fit's by {c.amount(c.rms_prefit)} ({c.ratio:.3g} times as much)"
-        for c in checks
+        f"{_WHAT[c.balance].format(n=c.samples, k=STRIBECK_RANGE)} misses the fitted values by "
+        f"{c.amount(c.rms_fitted)} rms, the pre-fit's by {c.amount(c.rms_prefit)} ({c.ratio:.3g} times as much)"
+        for c in bad
     ]
+
+    def against(params: Sequence[str]) -> str:
+        unfounded = {n for c in checks if not c.reference for n in _JUDGES[c.balance]}
+        moved = [
+            f"{n} {est[n]:.4g} {units[n]} (pre-fit {pre.values[n]:.4g}, {100 * (est[n] / pre.values[n] - 1):+.0f} %)"
+            for n in params
+            if n in names and n in pre.values and pre.values[n] != 0 and n not in unfounded
+        ]
+        return f". Fitted against pre-fit: {'; '.join(moved)}" if moved else ""
+
+    head = (
+        f"the fit contradicts what the logs measure without a valve model: {'; '.join(parts)} "
+        f"(more than {BALANCE_RATIO:g} times)"
+    )
+    if {c.balance for c in bad} == {Balance.STRIBECK}:
+        return [
+            head
+            + against(("F_s0", "c_s"))
+            + ". The Stribeck pair drifted along its correlation valley, which the responses barely see, to a "
+            "law the low-speed force balance does not support; above that range the fitted sigma and F_c0 agree "
+            "with it. Bound F_s0 and c_s to a physical range ([bounds]) or fix them at the pre-fit's values "
+            "(identification guide, Limits)"
+        ]
     # every friction and leakage estimate came through the same valve: name them all
-    moved = [
-        f"{n} {est[n]:.4g} {units[n]} (pre-fit {pre.values[n]:.4g}, {100 * (est[n] / pre.values[n] - 1):+.0f} %)"
-        for n in FRICTION + LEAKAGE
-        if n in names and n in pre.values and pre.values[n] != 0 and n not in unfounded
-    ]
-    return (
-        "the fit contradicts what the logs measure without a valve model: "
-        + "; ".join(parts)
-        + f" (more than {BALANCE_RATIO:g} times)"
-        + (f". Fitted against pre-fit: {'; '.join(moved)}" if moved else "")
+    return [
+        head
+        + against(FRICTION + LEAKAGE)
         + ". The simulation fit bent friction and leakage to make up for a valve side of the model that "
         "does not match the rig (a spool overlap or edge tolerances the valve table lacks, hysteresis, a "
         "transport delay, a sagging supply pressure), all of them, whichever balance shows it. Use the "
         "pre-fit's friction and leakage values, which the measured forces and pressures support: copy them "
         "into the parameter file and remove them from free (identification guide, Limits)"
-    )
+    ]
 
 
 def _warnings(

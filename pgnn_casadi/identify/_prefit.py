@@ -55,6 +55,7 @@ __all__ = [
     "Balance",
     "BalanceCheck",
     "PreFit",
+    "STRIBECK_RANGE",
     "balance_checks",
     "friction_law",
     "friction_regression",
@@ -91,8 +92,9 @@ class PreFit:
     table
         Binned friction curve ``(v mm/s, data N, pre-fit N, samples)`` for the report.
     friction_data
-        The sliding samples of the friction regression, ``(v m/s, F_f N)`` (the force balance
-        ``F_act - m a - F_ext``), for :func:`balance_checks`; ``None`` without them.
+        The sliding samples of the friction regression and the pre-fit's friction law on them,
+        ``(v m/s, F_f N, {sigma, F_c0, F_s0, c_s})`` (``F_f`` the force balance ``F_act - m a -
+        F_ext``), for :func:`balance_checks`; ``None`` without them.
     leakage_data
         The leakage regression ``(A, y, w, c)``: rows ``A`` (columns ``C_i``, ``C_e``), targets ``y``,
         weights ``w`` (per unit pressure noise) and the pre-fit's ``(C_i, C_e)``, for
@@ -105,7 +107,9 @@ class PreFit:
     friction_rms: float = math.nan
     leakage_rests: int = 0
     table: tuple[tuple[float, float, float, int], ...] = ()
-    friction_data: tuple[np.ndarray, np.ndarray] | None = dataclasses.field(default=None, compare=False, repr=False)
+    friction_data: tuple[np.ndarray, np.ndarray, Mapping[str, float]] | None = dataclasses.field(
+        default=None, compare=False, repr=False
+    )
     leakage_data: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = dataclasses.field(
         default=None, compare=False, repr=False
     )
@@ -130,11 +134,20 @@ class PreFit:
 BALANCE_RATIO = 2.0
 
 
-class Balance(enum.Enum):
-    """The two balances of the pre-fit that need no valve model."""
+#: The force balance's samples slower than this many ``c_s`` (the larger of the fit's and the
+#: pre-fit's) are the Stribeck range (``exp(-7)``: less than 0.1 % of ``F_s0`` left above it).
+STRIBECK_RANGE = 7.0
 
-    FORCE = "force"  #: friction: ``F_act - m a - F_ext`` on the sliding samples (Eq. 1)
-    LEAKAGE = "leakage"  #: leakage: the chamber pressures' drift in closed-valve rests (Eqs. 4-5)
+
+class Balance(enum.Enum):
+    """The balances of the pre-fit that need no valve model."""
+
+    #: friction: ``F_act - m a - F_ext`` on the sliding samples above the Stribeck range (Eq. 1)
+    FORCE = "force"
+    #: the same on the sliding samples in the Stribeck range (``|v| <=`` :data:`STRIBECK_RANGE` ``c_s``)
+    STRIBECK = "stribeck"
+    #: leakage: the chamber pressures' drift in closed-valve rests (Eqs. 4-5)
+    LEAKAGE = "leakage"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,7 +199,7 @@ class BalanceCheck:
         for the force balance; for the leakage balance when the rests drift as leakage alone makes
         them, within :data:`BALANCE_RATIO` times the pressure noise (a valve that does not close,
         hysteresis keeping it open, leaves a drift no leakage explains)."""
-        return self.balance is Balance.FORCE or self.rms_prefit <= BALANCE_RATIO
+        return self.balance is not Balance.LEAKAGE or self.rms_prefit <= BALANCE_RATIO
 
     @property
     def contradicts(self) -> bool:
@@ -196,7 +209,7 @@ class BalanceCheck:
     @property
     def unit(self) -> str:
         """Unit of the residuals."""
-        return "N" if self.balance is Balance.FORCE else "x noise"
+        return "x noise" if self.balance is Balance.LEAKAGE else "N"
 
     def amount(self, rms: float) -> str:
         """A residual of this balance as text.
@@ -204,7 +217,7 @@ class BalanceCheck:
         >>> BalanceCheck(Balance.LEAKAGE, 880, 9.3, 0.98).amount(9.3)
         '9.3 times the pressure noise'
         """
-        return f"{rms:.3g} N" if self.balance is Balance.FORCE else f"{rms:.3g} times the pressure noise"
+        return f"{rms:.3g} times the pressure noise" if self.balance is Balance.LEAKAGE else f"{rms:.3g} N"
 
     def to_json(self) -> dict:
         """An entry of ``params.json``'s ``prefit.balance_checks``."""
@@ -221,13 +234,13 @@ class BalanceCheck:
 
 def balance_checks(pre: PreFit | None, params: Mapping[str, float]) -> tuple[BalanceCheck, ...]:
     """The balances of ``pre`` with the parameter values ``params`` (SI; friction and leakage
-    entries), one :class:`BalanceCheck` per balance the pre-fit had samples for.
+    entries), one :class:`BalanceCheck` per balance the pre-fit had samples for (at least 10).
 
     Examples
     --------
     >>> v = np.linspace(0.02, 0.2, 50)
     >>> th = {"sigma": 2000.0, "F_c0": 400.0, "F_s0": 300.0, "c_s": 0.001}
-    >>> pre = PreFit({}, {}, 50, 1.0, friction_data=(v, friction_law(v, th) + 1.0))
+    >>> pre = PreFit({}, {}, 50, 1.0, friction_data=(v, friction_law(v, th) + 1.0, th))
     >>> (c,) = balance_checks(pre, {**th, "sigma": 2400.0})
     >>> round(c.rms_fitted, 1), c.contradicts
     (47.9, True)
@@ -235,10 +248,15 @@ def balance_checks(pre: PreFit | None, params: Mapping[str, float]) -> tuple[Bal
     out: list[BalanceCheck] = []
     if pre is None:
         return ()
-    if pre.friction_data is not None and math.isfinite(pre.friction_rms):
-        v, F = pre.friction_data
-        r = F - friction_law(v, params)
-        out.append(BalanceCheck(Balance.FORCE, int(v.size), float(np.sqrt(np.mean(r * r))), float(pre.friction_rms)))
+    if pre.friction_data is not None:
+        v, F, th_pre = pre.friction_data
+        slow = np.abs(v) <= STRIBECK_RANGE * max(float(params["c_s"]), float(th_pre["c_s"]))
+        r_fit = F - friction_law(v, params)
+        r_pre = F - friction_law(v, th_pre)
+        for balance, k in ((Balance.FORCE, ~slow), (Balance.STRIBECK, slow)):
+            if k.sum() >= 10:
+                rms_fit, rms_pre = (float(np.sqrt(np.mean(r[k] ** 2))) for r in (r_fit, r_pre))
+                out.append(BalanceCheck(balance, int(k.sum()), rms_fit, rms_pre))
     if pre.leakage_data is not None:
         A, y, w, c_pre = pre.leakage_data
         c_fit = np.array([params[n] for n in LEAKAGE])
@@ -722,5 +740,5 @@ def prefit(job: IdentificationJob) -> PreFit | None:
             leak_data = (A, y_all, w, c_pre)
     if not values:
         return None
-    data = (v_all.copy(), F_all.copy()) if fr_samples else None
+    data = (v_all.copy(), F_all.copy(), dict(th)) if fr_samples else None
     return PreFit(values, sources, fr_samples, fr_rms, n_rest, tuple(table), data, leak_data)

@@ -716,7 +716,11 @@ def _prefit_markdown(result: FitResult) -> list[str]:
             for v, fd, fm, k in pre.table
         ]
         L.append("")
-    what = {Balance.FORCE: "friction law on the sliding samples", Balance.LEAKAGE: "leakage on the closed-valve rests"}
+    what = {
+        Balance.FORCE: "friction law on the sliding samples above the Stribeck range",
+        Balance.STRIBECK: "friction law on the sliding samples in the Stribeck range",
+        Balance.LEAKAGE: "leakage on the closed-valve rests",
+    }
     for c in result.balance_checks:
         if not c.reference:
             verdict = (
