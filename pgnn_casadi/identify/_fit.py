@@ -72,7 +72,6 @@ from ._prefit import (
     BALANCE_RATIO,
     FRICTION,
     LEAKAGE,
-    STRIBECK_RANGE,
     Balance,
     BalanceCheck,
     PreFit,
@@ -553,11 +552,6 @@ def _unused_x0(problem: Problem) -> list[str]:
 
 #: The parameters each balance judges (a check is made when one of them is free).
 _JUDGES = {Balance.FORCE: ("sigma", "F_c0"), Balance.STRIBECK: ("F_s0", "c_s"), Balance.LEAKAGE: LEAKAGE}
-_WHAT = {
-    Balance.FORCE: "the force balance F_act - m a - F_ext on the {n} sliding samples above the Stribeck range",
-    Balance.STRIBECK: "the same on the {n} sliding samples in the Stribeck range (below {k:g} c_s)",
-    Balance.LEAKAGE: "the pressure drift of the {n} samples in closed-valve rests",
-}
 
 
 def _balance_warnings(
@@ -570,7 +564,7 @@ def _balance_warnings(
     if not bad:
         return []
     parts = [
-        f"{_WHAT[c.balance].format(n=c.samples, k=STRIBECK_RANGE)} misses the fitted values by "
+        f"{c.balance.measured} the {c.samples} {c.balance.samples} misses the fitted values by "
         f"{c.amount(c.rms_fitted)} rms, the pre-fit's by {c.amount(c.rms_prefit)} ({c.ratio:.3g} times as much)"
         for c in bad
     ]

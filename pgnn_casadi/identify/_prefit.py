@@ -149,6 +149,29 @@ class Balance(enum.Enum):
     #: leakage: the chamber pressures' drift in closed-valve rests (Eqs. 4-5)
     LEAKAGE = "leakage"
 
+    @property
+    def measured(self) -> str:
+        """What the logs measure on the balance's samples, as text (ending in its preposition)."""
+        return "the pressure drift of" if self is Balance.LEAKAGE else "the force balance F_act - m a - F_ext on"
+
+    @property
+    def law(self) -> str:
+        """What the fit gives for it, as text."""
+        return "leakage" if self is Balance.LEAKAGE else "friction law"
+
+    @property
+    def samples(self) -> str:
+        """Which samples the balance is made on, as text.
+
+        >>> Balance.STRIBECK.samples
+        'sliding samples in the Stribeck range (below 7 c_s)'
+        """
+        return {
+            Balance.FORCE: "sliding samples above the Stribeck range",
+            Balance.STRIBECK: f"sliding samples in the Stribeck range (below {STRIBECK_RANGE:g} c_s)",
+            Balance.LEAKAGE: "samples in closed-valve rests",
+        }[self]
+
 
 @dataclasses.dataclass(frozen=True)
 class BalanceCheck:

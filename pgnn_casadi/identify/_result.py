@@ -30,7 +30,7 @@ import numpy as np
 from ..plant import ParameterSet
 from ..sim import channel_for
 from ._job import IdentificationJob, LogKind, Shooting, model_parameter_units
-from ._prefit import BALANCE_RATIO, FRICTION, Balance, BalanceCheck, friction_law
+from ._prefit import BALANCE_RATIO, FRICTION, BalanceCheck, friction_law
 from ._solver import Iteration
 
 __all__ = [
@@ -716,11 +716,6 @@ def _prefit_markdown(result: FitResult) -> list[str]:
             for v, fd, fm, k in pre.table
         ]
         L.append("")
-    what = {
-        Balance.FORCE: "friction law on the sliding samples above the Stribeck range",
-        Balance.STRIBECK: "friction law on the sliding samples in the Stribeck range",
-        Balance.LEAKAGE: "leakage on the closed-valve rests",
-    }
     for c in result.balance_checks:
         if not c.reference:
             verdict = (
@@ -733,7 +728,8 @@ def _prefit_markdown(result: FitResult) -> list[str]:
         else:
             verdict = f"is consistent with what the logs measure (at most {BALANCE_RATIO:g} times)"
         L += [
-            f"Balance check ({c.balance.value}): the fitted {what[c.balance]} leaves {c.amount(c.rms_fitted)} "
+            f"Balance check ({c.balance.value}): the fitted {c.balance.law} on the {c.balance.samples} leaves "
+            f"{c.amount(c.rms_fitted)} "
             f"rms, the pre-fit's {c.amount(c.rms_prefit)} ({c.ratio:.3g} times as much): the fit {verdict}.",
             "",
         ]
