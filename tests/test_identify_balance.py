@@ -100,3 +100,7 @@ def test_a_drifted_stribeck_pair_is_told_from_a_valve_mismatch():
     assert not checks[Balance.FORCE].contradicts and checks[Balance.STRIBECK].contradicts, checks
     (w,) = _balance_warnings(tuple(checks.values()), pre, fitted, ("sigma", "F_c0", "F_s0", "c_s"))
     assert "Stribeck pair drifted" in w and "F_s0 3665" in w and "valve" not in w.split("Stribeck range")[1]
+    assert "the fitted sigma and F_c0 agree" in w
+    # without a check above the Stribeck range the warning claims nothing about sigma and F_c0
+    (w,) = _balance_warnings((checks[Balance.STRIBECK],), pre, fitted, ("F_s0", "c_s"))
+    assert "Stribeck pair drifted" in w and "sigma and F_c0 agree" not in w

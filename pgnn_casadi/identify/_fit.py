@@ -583,12 +583,14 @@ def _balance_warnings(
         f"(more than {BALANCE_RATIO:g} times)"
     )
     if {c.balance for c in bad} == {Balance.STRIBECK}:
+        above = any(c.balance is Balance.FORCE for c in checks)  # checked there, and not contradicted
         return [
             head
             + against(("F_s0", "c_s"))
             + ". The Stribeck pair drifted along its correlation valley, which the responses barely see, to a "
-            "law the low-speed force balance does not support; above that range the fitted sigma and F_c0 agree "
-            "with it. Bound F_s0 and c_s to a physical range ([bounds]) or fix them at the pre-fit's values "
+            "law the low-speed force balance does not support"
+            + ("; above that range the fitted sigma and F_c0 agree with it" if above else "")
+            + ". Bound F_s0 and c_s to a physical range ([bounds]) or fix them at the pre-fit's values "
             "(identification guide, Limits)"
         ]
     # every friction and leakage estimate came through the same valve: name them all
