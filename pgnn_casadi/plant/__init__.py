@@ -51,7 +51,16 @@ from ._params import (
     write_parameter_file,
 )
 from ._units import DIMENSIONS, format_quantity, parse_quantity, registry, to_unit
-from ._valve import BAR, LPM, PAPER_VALVE_CSV, ValveCharacteristic, ValveLaw, paper_valve, signed_sqrt
+from ._valve import (
+    BAR,
+    LPM,
+    PAPER_VALVE_CSV,
+    ValveCharacteristic,
+    ValveInterpolation,
+    ValveLaw,
+    paper_valve,
+    signed_sqrt,
+)
 
 __all__ = [
     "MILL_NAMES",
@@ -85,6 +94,7 @@ __all__ = [
     "SpoolDynamics",
     "SpoolOrder",
     "ValveCharacteristic",
+    "ValveInterpolation",
     "ValveLaw",
     "VelocityLoop",
     "actuator_force",

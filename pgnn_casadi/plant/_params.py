@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import InputFileError, ParameterError, UnitError
 from ..files import read_user_text
 from ._units import SI_LABEL, parse_quantity
-from ._valve import BAR, LPM, ValveCharacteristic, ValveLaw
+from ._valve import BAR, LPM, ValveCharacteristic, ValveInterpolation, ValveLaw
 
 __all__ = [
     "DISPLAY_UNITS",
@@ -481,12 +481,23 @@ def _parse_valve(section: Any, path: Path) -> ValveCharacteristic:
     src = str(path)
     if not isinstance(section, Mapping):
         raise ParameterError(f"parameter file {src}: [valve] must be a table")
-    allowed = {"table", "law", "Q_nom", "dp_nom", "dp_smooth"}
+    allowed = {"table", "law", "Q_nom", "dp_nom", "dp_smooth", "interpolation"}
     unknown = [k for k in section if k not in allowed]
     if unknown:
         raise ParameterError(
             f"parameter file {src}: unknown [valve] key(s) {', '.join(map(repr, unknown))}; valid: "
-            f'table, or law = "orifice" with Q_nom, dp_nom (and optional dp_smooth)'
+            f'table (and optional interpolation), or law = "orifice" with Q_nom, dp_nom (and optional dp_smooth)'
+        )
+    interp = section.get("interpolation", ValveInterpolation.SPLINE.value)
+    if interp not in {m.value for m in ValveInterpolation}:
+        raise ParameterError(
+            f"parameter file {src}: [valve] interpolation = {interp!r}; give "
+            + " or ".join(repr(m.value) for m in ValveInterpolation)
+            + ' (default "spline": the cubic spline in (u, sqrt(dp)); "linear": bilinear in (u, dp))'
+        )
+    if "interpolation" in section and "table" not in section:
+        raise ParameterError(
+            f'parameter file {src}: [valve] interpolation applies to a table; remove it or give table = "file.csv"'
         )
     dp_smooth = (
         parse_quantity(section["dp_smooth"], "pressure", name="valve.dp_smooth", source=src)
@@ -503,7 +514,7 @@ def _parse_valve(section: Any, path: Path) -> ValveCharacteristic:
             raise ParameterError(f"parameter file {src}: [valve] table must be a file path string")
         table_path = (path.parent / t) if not Path(t).is_absolute() else Path(t)
         v = ValveCharacteristic.from_csv(table_path)
-        return dataclasses.replace(v, dp_smooth=dp_smooth)
+        return dataclasses.replace(v, dp_smooth=dp_smooth, interpolation=ValveInterpolation(interp))
     law = section.get("law")
     if law == ValveLaw.ORIFICE.value:
         for k in ("Q_nom", "dp_nom"):
@@ -596,6 +607,8 @@ def write_parameter_file(params: ParameterSet, path: str | os.PathLike[str], *, 
         csv_path.write_text(v.to_csv_text(), encoding="utf-8")
         written.append(csv_path)
         lines.append(f'table = "{csv_path.name}"')
+        if v.interpolation is not ValveInterpolation.SPLINE:
+            lines.append(f'interpolation = "{v.interpolation.value}"')
     else:
         lines.append('law = "orifice"')
         lines.append(f'Q_nom = "{v.Q_nom!r} m^3/s"')

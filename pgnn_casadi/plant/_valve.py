@@ -9,7 +9,10 @@ Two laws are offered:
   ``(u, sqrt(dp))``: orifice-like curves are nearly linear in ``sqrt(dp)``, so the spline is
   accurate on coarse grids. The interpolant is the tensor-product not-a-knot cubic spline of the
   table, evaluated as plain CasADi SX arithmetic (see ``_spline_terms``), so it is C2, AD works
-  through it, and it generates compact C code.
+  through it, and it generates compact C code. :attr:`ValveInterpolation.LINEAR` instead
+  interpolates the table piecewise linearly in its own axes ``(u, dp)`` (bilinear, as the 2-D
+  lookup tables of most simulators and PLCs do); the identification refits with the other
+  interpolant to measure how much the table's resolution moves its estimates.
 * :attr:`ValveLaw.ORIFICE` -- the analytic square-root law of Eq. 15 per edge,
   ``Q = Q_nom * (u / 100 %) * sqrt(dp / dp_nom)``.
 
@@ -52,6 +55,7 @@ __all__ = [
     "LPM",
     "PAPER_VALVE_CSV",
     "ValveCharacteristic",
+    "ValveInterpolation",
     "ValveLaw",
     "paper_valve",
     "signed_sqrt",
@@ -69,6 +73,26 @@ class ValveLaw(enum.Enum):
 
     TABLE = "table"
     ORIFICE = "orifice"
+
+
+class ValveInterpolation(enum.Enum):
+    """How a :attr:`ValveLaw.TABLE` characteristic is interpolated between its grid points.
+
+    Examples
+    --------
+    >>> ValveInterpolation("linear").other
+    <ValveInterpolation.SPLINE: 'spline'>
+    """
+
+    #: the tensor-product not-a-knot cubic spline in ``(u, sqrt(dp))`` (C2; the default)
+    SPLINE = "spline"
+    #: piecewise linear in ``u`` and in ``dp`` (bilinear in the table's own axes)
+    LINEAR = "linear"
+
+    @property
+    def other(self) -> ValveInterpolation:
+        """The other interpolant (what the identification's table check refits with)."""
+        return ValveInterpolation.LINEAR if self is ValveInterpolation.SPLINE else ValveInterpolation.SPLINE
 
 
 def signed_sqrt(dp: ca.SX | ca.MX | float, d: float) -> ca.SX | ca.MX | float:
@@ -108,6 +132,8 @@ class ValveCharacteristic:
         (Pa). Zero for tables.
     dp_smooth
         Width (Pa) of the band around ``dp = 0`` where the square root is smoothed.
+    interpolation
+        :class:`ValveInterpolation` of a table between its grid points (ignored by the orifice law).
     source
         Where the characteristic came from (file path or description).
     """
@@ -120,8 +146,14 @@ class ValveCharacteristic:
     dp_nom: float = 0.0
     dp_smooth: float = 1.0 * BAR
     source: str = ""
+    interpolation: ValveInterpolation = ValveInterpolation.SPLINE
 
     def __post_init__(self) -> None:
+        if not isinstance(self.interpolation, ValveInterpolation):
+            raise ParameterError(
+                f"valve {self.source or self.law.value}: interpolation = {self.interpolation!r} is not one of "
+                + ", ".join(repr(m.value) for m in ValveInterpolation)
+            )
         if not (isinstance(self.dp_smooth, (int, float)) and math.isfinite(self.dp_smooth) and self.dp_smooth > 0):
             raise ParameterError(
                 f"valve {self.source or self.law.value}: dp_smooth = {self.dp_smooth!r} Pa must be a "
@@ -319,7 +351,8 @@ class ValveCharacteristic:
         Because 1-D spline interpolation is linear, the sum over all numerically non-zero terms
         *is* the tensor-product cubic spline of the table (to rounding), but it evaluates as cheap
         SX arithmetic (no lookup call) and the ``u`` factors are computed once per sample.
-        Returns ``((a_coefficients, b_coefficients), ...)`` in scipy ``PPoly`` layout.
+        Returns ``((a_coefficients, b_coefficients), ...)`` in scipy ``PPoly`` layout (cubic; for
+        :attr:`ValveInterpolation.LINEAR` linear pieces, the ``b`` factors in ``dp`` in bar).
         """
         Q = np.asarray(self.Q_lpm, dtype=float) * LPM
         U, S, Vt = np.linalg.svd(Q, full_matrices=False)
@@ -332,6 +365,11 @@ class ValveCharacteristic:
                 rank = r
                 break
         u_grid = np.asarray(self.u_pct)
+        if self.interpolation is ValveInterpolation.LINEAR:
+            # bilinear in (u, dp) is the tensor product of 1-D linear interpolants: the same
+            # separable sum, with piecewise-linear factors (the second one in dp, not sqrt(dp))
+            dp_grid = np.asarray(self.dp_bar)
+            return tuple((_linear(u_grid, U[:, k] * S[k]), _linear(dp_grid, Vt[k, :])) for k in range(rank))
         s_grid = np.sqrt(np.asarray(self.dp_bar))
         terms = []
         for k in range(rank):
@@ -340,15 +378,18 @@ class ValveCharacteristic:
 
     @staticmethod
     def _piecewise(x: ca.SX, knots: tuple[float, ...], c: np.ndarray) -> ca.SX:
-        """Evaluate a cubic ``PPoly`` (coefficients ``c``, breakpoints ``knots``) at ``x``.
+        """Evaluate a ``PPoly`` (coefficients ``c``, breakpoints ``knots``) at ``x``.
 
         ``x`` must lie in ``[knots[0], knots[-1]]`` (callers clamp). A single column of ``c`` is
-        a global cubic in ``x - knots[0]``.
+        a global polynomial in ``x - knots[0]``. Cubic (4 rows) or linear (2 rows) pieces.
         """
 
         def seg(i: int) -> ca.SX:
             d = x - knots[i]
-            return ((c[0, i] * d + c[1, i]) * d + c[2, i]) * d + c[3, i]
+            out = c[0, i]
+            for row in range(1, c.shape[0]):
+                out = out * d + c[row, i]
+            return out
 
         out = seg(0)
         for i in range(1, c.shape[1]):
@@ -364,7 +405,7 @@ class ValveCharacteristic:
         pressure drop; :meth:`edge_flow` then clips it at zero. Tables whose spline stays
         non-negative (the paper's) keep their exact spline.
         """
-        if self.law is ValveLaw.ORIFICE:
+        if self.law is ValveLaw.ORIFICE or self.interpolation is ValveInterpolation.LINEAR:
             return False
 
         def ev(grid: np.ndarray, c: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -386,10 +427,13 @@ class ValveCharacteristic:
         u_c = ca.fmin(ca.fmax(u_pct, self.u_pct[0]), self.u_pct[-1])
         s_max = math.sqrt(self.dp_bar[-1])
         s_c = ca.fmin(s, s_max)
-        s_knots = tuple(math.sqrt(d) for d in self.dp_bar)
+        if self.interpolation is ValveInterpolation.LINEAR:
+            x_c, x_knots = s_c * s_c, self.dp_bar  # the second axis is dp itself
+        else:
+            x_c, x_knots = s_c, tuple(math.sqrt(d) for d in self.dp_bar)
         total = 0
         for a, b in self._spline_terms:
-            total = total + self._piecewise(u_c, self.u_pct, a) * self._piecewise(s_c, s_knots, b)
+            total = total + self._piecewise(u_c, self.u_pct, a) * self._piecewise(x_c, x_knots, b)
         if self.rings_negative:
             total = ca.fmax(total, 0.0)
         # beyond the last pressure drop, extrapolate with the orifice law of the last column
@@ -466,9 +510,10 @@ class ValveCharacteristic:
         """One-line human description."""
         if self.law is ValveLaw.ORIFICE:
             return f"orifice law, {self.Q_nom / LPM:g} L/min per edge at 100 % and {self.dp_nom / BAR:g} bar"
+        how = "" if self.interpolation is ValveInterpolation.SPLINE else ", interpolated linearly in (u, dp)"
         return (
             f"table {self.source} ({len(self.u_pct)} openings {self.u_pct[0]:g}..{self.u_pct[-1]:g} %"
-            f" x {len(self.dp_bar)} pressure drops {self.dp_bar[0]:g}..{self.dp_bar[-1]:g} bar)"
+            f" x {len(self.dp_bar)} pressure drops {self.dp_bar[0]:g}..{self.dp_bar[-1]:g} bar{how})"
         )
 
 
@@ -508,6 +553,11 @@ def _synthesise_paper_table() -> str:  # pragma: no cover - used once to write t
             q = K * (u + r * u * u) * math.sqrt(dp)
             out.write(f"{u},{dp},{q:.6f}\n")
     return out.getvalue()
+
+
+def _linear(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Linear ``PPoly`` coefficients (slope, value) of the interpolant through ``(grid, values)``."""
+    return np.vstack([np.diff(values) / np.diff(grid), values[:-1]])
 
 
 def _factor(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
