@@ -405,7 +405,14 @@ def test_cli_writes_contract_outputs(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "iter" in cap.err and "cost" in cap.err  # progress while it runs
     doc = json.loads((out / "params.json").read_text())
-    extensions = {"intervals_known", "start", "prefit", "variance_factor"}  # of issue 13 and later
+    extensions = {
+        "intervals_known",
+        "start",
+        "prefit",
+        "variance_factor",
+        "ci95_noise",
+        "valve_table_shift",
+    }  # issue 13, later
     assert extensions <= set(doc)
     assert set(doc) - extensions == {
         "estimates",
@@ -435,7 +442,9 @@ def test_cli_writes_contract_outputs(tmp_path, capsys):
     assert ps.m == PS.m and ps.C_i == PS.C_i
     report = (out / "report.md").read_text()
     assert report.startswith("# Identification report")
-    assert "The intervals are the noise part of the uncertainty" in report  # what they do not cover
+    # what they cover (the noise and the valve table's interpolation) and what they do not
+    assert "widened on each side by the table shift" in report and "Where the model is not the rig" in report
+    assert set(doc["valve_table_shift"]) == {"sigma", "F_c0"}
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert "fit_velocity.png" in pngs and "fit_step_14.png" in pngs and "correlation.png" in pngs
     assert all((out / p).stat().st_size < 400_000 for p in pngs)

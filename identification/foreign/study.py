@@ -77,6 +77,13 @@ def run_case(
             "std_error_robust": _num(res.std_error_robust[n]),
             "ci_known": math.isfinite(lo) and math.isfinite(hi),
             "covered": bool(lo <= truth[n] <= hi) if math.isfinite(lo) and math.isfinite(hi) else None,
+            # the noise part alone (without the valve table's interpolation shift)
+            "covered_noise": (
+                bool(res.ci95_noise[n][0] <= truth[n] <= res.ci95_noise[n][1])
+                if math.isfinite(lo) and math.isfinite(hi)
+                else None
+            ),
+            "table_shift": _num(res.valve_table_shift.get(n, math.nan)),
         }
     return out
 
@@ -107,9 +114,9 @@ def summary(rows: list[dict]) -> str:
         L.append(f"## {kind}: {len(rs)} cases, {len(conv)} converged ({100 * len(conv) / len(rs):.0f} %)")
         L.append(
             "| parameter | |error| median | |error| 95th pct | within goal (all / converged) "
-            "| CI known | CI covers truth |"
+            "| CI known | CI covers truth | noise part alone covers | median |table shift| / half-width |"
         )
-        L.append("|---|---|---|---|---|---|")
+        L.append("|---|---|---|---|---|---|---|---|")
         goal = {"sigma": 0.03, "F_c0": 0.03, "C_i": 0.10}
         for n in fr.FREE:
             err = sorted(abs(r[n]["error"]) for r in rs)
@@ -124,9 +131,18 @@ def summary(rows: list[dict]) -> str:
             )
             known = [r for r in rs if r[n]["ci_known"]]
             cov = sum(bool(r[n]["covered"]) for r in known)
+            noise = [r for r in known if r[n].get("covered_noise") is not None]
+            cov_n = f"{sum(bool(r[n]['covered_noise']) for r in noise)}/{len(noise)}" if noise else "-"
+            ratios = sorted(
+                abs(r[n]["table_shift"]) / ((r[n]["ci95"][1] - r[n]["ci95"][0]) / 2 - abs(r[n]["table_shift"]))
+                for r in noise
+                if r[n].get("table_shift") is not None
+                and r[n]["ci95"][1] - r[n]["ci95"][0] > 2 * abs(r[n]["table_shift"])
+            )
+            rat = f"{ratios[len(ratios) // 2]:.2f}" if ratios else "-"
             L.append(
                 f"| {n} | {100 * med:.2f} % | {100 * p95:.2f} % | {within} | {len(known)}/{len(rs)} | "
-                f"{cov}/{len(known)} |"
+                f"{cov}/{len(known)} | {cov_n} | {rat} |"
             )
         L.append(f"mean fit time {sum(r['seconds'] for r in rs) / len(rs):.1f} s")
         L.append("")

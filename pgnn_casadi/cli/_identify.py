@@ -109,6 +109,12 @@ def _summary(result: FitResult) -> str:
         else:
             se, ci = f"{s:11.4g}", f"[{lo:.5g}, {hi:.5g}]"
         lines.append(f"{n:10s} {e:13.6g} {se}   {ci} {units[n]}")
+    if result.valve_table_shift:
+        lines.append(
+            "95 % CI: the noise's interval widened by the valve table's interpolation shift ("
+            + ", ".join(f"{n} {v:+.4g}" for n, v in result.valve_table_shift.items())
+            + "; report.md, Estimates)"
+        )
     lines.append(
         f"cost {result.cost:.8g}, variance factor {result.variance_factor:.3g}, "
         f"{result.iterations} iterations, {result.seconds:.1f} s, converged: "

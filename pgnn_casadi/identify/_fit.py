@@ -55,7 +55,7 @@ import numpy as np
 
 from ..errors import IdentificationError
 from ..files import OutputDir, output_dir
-from ..plant import write_parameter_file
+from ..plant import ValveLaw, write_parameter_file
 from ..sim import channel_for
 from ._jit import compiler, is_cached
 from ._job import (
@@ -111,6 +111,10 @@ __all__ = [
 
 #: Progress callback: receives a message string or an :class:`Iteration`.
 Progress = Callable[["str | Iteration"], None]
+
+#: Iterations of the table check's refit (from the estimates, with the table's other interpolant):
+#: the shift is a small change of the model, which Gauss-Newton resolves in a step or two.
+TABLE_CHECK_ITER = 10
 
 
 def _t_quantile(dof: int) -> float:
@@ -304,6 +308,15 @@ def identify(
     warnings, flagged = _warnings(job, problem, outcome, est, std, ci, corr, vf, z)
     if not reliable or why:
         warnings.insert(0, f"confidence intervals unknown: {why}")
+    ci_noise = dict(ci)
+    shift: dict[str, float] = {}
+    if opts.table_check and job.params.valve.law is ValveLaw.TABLE:
+        shift, failed = _table_shift(job, opts, z, theta, say)
+        if failed:
+            warnings.append(failed)
+        for n, d in shift.items():
+            lo_n, hi_n = ci[n]
+            ci[n] = (lo_n - abs(d), hi_n + abs(d))  # NaN (unknown) stays unknown
     if start == "pre-fit" and job.initial_given:
         warnings.append(
             f"the [initial] values gave a cost of {start_costs['initial values']:.6g}, the pre-fit "
@@ -328,6 +341,8 @@ def identify(
         std_error_robust=std_rb,
         bounds=dict(job.bounds),
         ci95=ci,
+        ci95_noise=ci_noise,
+        valve_table_shift=shift,
         correlation=corr,
         cost=float(pt.cost),
         variance_factor=float(vf),
@@ -349,6 +364,61 @@ def identify(
         start=start,
         start_costs=start_costs,
     )
+
+
+def _table_shift(
+    job: IdentificationJob, opts: FitOptions, z: np.ndarray, theta: np.ndarray, say: Progress
+) -> tuple[dict[str, float], str]:
+    """How far the estimates move when the valve table is interpolated the other way.
+
+    A table samples the valve's flow on a grid; between its points the flow is the interpolant's,
+    not the valve's. The fit is repeated from its own end point (``TABLE_CHECK_ITER`` iterations)
+    with :attr:`ValveInterpolation.other` of the table; the difference of the estimates is the
+    part of their uncertainty that comes from the table's resolution. Returns ``(shift by name,
+    "")``, or ``({}, warning)`` when the refit cannot be made.
+    """
+    valve = job.params.valve
+    alt_valve = dataclasses.replace(valve, interpolation=valve.interpolation.other)
+    alt_job = dataclasses.replace(job, params=job.params.replace(valve=alt_valve))
+    jit = opts.jit if opts.jit is not None else compiler() is not None
+    say(
+        f"table check: refitting with the valve table interpolated {alt_valve.interpolation.value}ly "
+        f"(how far the table's resolution moves the estimates)"
+    )
+    try:
+        alt = Problem(alt_job, jit=False, max_step=opts.max_step, timing_noise=opts.timing_noise, threads=opts.threads)
+        if jit:
+            alt = _compile(alt_job, alt, opts, say)
+
+        def evaluate(zz: np.ndarray, jacobian: bool) -> Point:
+            try:
+                return alt.evaluate(zz, jacobian=jacobian)
+            except _NonFinite as exc:
+                raise FloatingPointError(exc.experiment) from None
+
+        def costs(zs: list[np.ndarray]) -> list[float]:
+            return [math.inf if r is None else r.cost for r in alt.evaluate_many(zs)]
+
+        lo, hi = alt.bounds()
+        out = solve(
+            evaluate,
+            z,
+            lo,
+            hi,
+            max_iter=TABLE_CHECK_ITER,
+            tolerance=opts.tolerance,
+            probe=alt.n_theta,
+            n_residuals=alt.n_residuals,
+            costs=costs,
+            separable=Separable(alt.chain_unknowns, alt.evaluate_many, alt.chain_costs),
+        )
+    except FloatingPointError as exc:
+        return {}, (
+            f"table check: the model with the valve table interpolated {alt_valve.interpolation.value}ly cannot "
+            f"be simulated at the estimates ({exc}); the intervals hold the noise part only"
+        )
+    th_alt = alt.theta(out.z)
+    return {n: float(th_alt[j] - theta[j]) for j, n in enumerate(job.free)}, ""
 
 
 def _clusters(problem: Problem) -> list[int]:

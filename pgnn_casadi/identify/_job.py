@@ -347,7 +347,18 @@ _EXPERIMENT_KEYS = (
     "interval",
     "windows",
 )
-_SOLVER_KEYS = ("max_iter", "tolerance", "shooting", "interval", "jit", "windows", "prefit", "timing_noise", "threads")
+_SOLVER_KEYS = (
+    "max_iter",
+    "tolerance",
+    "shooting",
+    "interval",
+    "jit",
+    "windows",
+    "prefit",
+    "timing_noise",
+    "threads",
+    "table_check",
+)
 _SIMULATION_KEYS = ("max_step",)
 
 
@@ -436,6 +447,11 @@ class FitOptions:
     threads
         Threads that simulate independent experiments (and windows) at once; ``None`` uses every
         CPU available to the process. The fitted numbers do not depend on it, bit for bit.
+    table_check
+        With a valve table: refit from the estimates with the table's other interpolant
+        (:class:`~pgnn_casadi.plant.ValveInterpolation`) and widen each 95 % interval by how far
+        that moves the estimate (``valve_table_shift`` in ``params.json``): the part of the
+        uncertainty that comes from the table's resolution, which the noise does not show.
     """
 
     max_iter: int = 100
@@ -448,6 +464,7 @@ class FitOptions:
     prefit: bool = True
     timing_noise: bool = True
     threads: int | None = None
+    table_check: bool = True
 
     def __post_init__(self) -> None:
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -736,6 +753,10 @@ def _parse_solver(data: Mapping[str, Any], src: str) -> FitOptions:
         if not isinstance(solver["timing_noise"], bool):
             raise IdentificationError(f"{_where(src, 'solver.timing_noise')}: expected true or false")
         kw["timing_noise"] = solver["timing_noise"]
+    if "table_check" in solver:
+        if not isinstance(solver["table_check"], bool):
+            raise IdentificationError(f"{_where(src, 'solver.table_check')}: expected true or false")
+        kw["table_check"] = solver["table_check"]
     if "threads" in solver:
         v = solver["threads"]
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -903,7 +924,7 @@ def load_job(path: str | os.PathLike[str]) -> IdentificationJob:
         if not isinstance(vv, str):
             raise IdentificationError(f"{_where(src, 'valve')}: expected a CSV file path string")
         valve = ValveCharacteristic.from_csv(_resolve(base_dir, vv))
-        valve = dataclasses.replace(valve, dp_smooth=params.valve.dp_smooth)
+        valve = dataclasses.replace(valve, dp_smooth=params.valve.dp_smooth, interpolation=params.valve.interpolation)
         op = params.operating_point
         params = params.replace(valve=valve, operating_point=dataclasses.replace(op, QL_hat=None, C_q=None, C_qp=None))
 

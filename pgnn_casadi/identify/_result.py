@@ -168,7 +168,13 @@ class FitResult:
         the Newey-West estimate (correlations over a few samples) and the window-clustered one
         (:func:`cluster_covariance`: residuals correlated over whole windows).
     bounds, ci95
-        Name -> ``(lower, upper)`` (SI).
+        Name -> ``(lower, upper)`` (SI). ``ci95`` is ``ci95_noise`` widened on each side by
+        ``|valve_table_shift|``.
+    ci95_noise
+        The 95 % interval of the noise alone: ``estimate +- t * std_error``.
+    valve_table_shift
+        Name -> how far the estimate moves when the valve table is interpolated the other way
+        (:attr:`FitOptions.table_check`; empty without a table or the check).
     correlation
         Correlation matrix of the estimates (order of ``names``; NaN where undefined).
     cost
@@ -237,10 +243,24 @@ class FitResult:
     balance_checks: tuple[BalanceCheck, ...] = ()
     start: str = "initial values"
     start_costs: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    ci95_noise: Mapping[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
+    valve_table_shift: Mapping[str, float] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "start_costs", _fm(self.start_costs))
-        for f in ("estimates", "initial", "std_error", "std_error_gn", "std_error_robust", "bounds", "ci95"):
+        if not self.ci95_noise:
+            object.__setattr__(self, "ci95_noise", self.ci95)
+        for f in (
+            "estimates",
+            "initial",
+            "std_error",
+            "std_error_gn",
+            "std_error_robust",
+            "bounds",
+            "ci95",
+            "ci95_noise",
+            "valve_table_shift",
+        ):
             object.__setattr__(self, f, _fm(getattr(self, f)))
         object.__setattr__(self, "fit_percent", _fm({k: _fm(v) for k, v in self.fit_percent.items()}))
         object.__setattr__(self, "correlation", _ro(self.correlation))
@@ -263,7 +283,8 @@ class FitResult:
         ``matrix``), ``fit_percent``, ``cost``, ``variance_factor`` (``2 cost / (N - n)``: about 1 when
         the residuals match the stated noise), ``converged``, ``iterations``, ``seconds``,
         ``warnings``, ``intervals_known`` (false when the intervals are unknown: then
-        ``std_error`` and ``ci95`` are ``null``), ``start`` and ``prefit``.
+        ``std_error`` and ``ci95`` are ``null``), ``start`` and ``prefit``; ``ci95_noise`` (the
+        noise part of ``ci95``) and ``valve_table_shift`` (``null`` without the table check).
         """
         units = model_parameter_units()
         return {
@@ -271,6 +292,8 @@ class FitResult:
             "units": {n: units[n] for n in self.names},
             "std_error": {n: _num(self.std_error[n]) for n in self.names},
             "ci95": {n: [_num(self.ci95[n][0]), _num(self.ci95[n][1])] for n in self.names},
+            "ci95_noise": {n: [_num(self.ci95_noise[n][0]), _num(self.ci95_noise[n][1])] for n in self.names},
+            "valve_table_shift": {n: _num(v) for n, v in self.valve_table_shift.items()} or None,
             "correlation": {"names": list(self.names), "matrix": [[_num(v) for v in row] for row in self.correlation]},
             "fit_percent": {e: {c: _num(v) for c, v in ch.items()} for e, ch in self.fit_percent.items()},
             "cost": _num(self.cost),
@@ -572,14 +595,21 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None, 
         "",
         "Standard error = the larger of the Gauss-Newton one (white noise at the stated levels, "
         "times the variance factor if above 1) and the robust sandwich one (Newey-West, for "
-        "time-correlated residuals left by model mismatch). The intervals are the noise part of "
-        "the uncertainty: where the model is not the rig (friction law, valve interpolation), the "
-        "estimates are the values with which the model best reproduces these logs and may differ "
-        "from the rig's own by more than the interval (identification guide, Limits).",
+        "time-correlated residuals left by model mismatch). "
+        + (
+            "The 95 % CI is the noise's interval (estimate +- t * std. error) widened on each side "
+            "by the table shift: how far the estimate moves when the valve table is interpolated "
+            "the other way (the part of the uncertainty that comes from the table's resolution). "
+            if result.valve_table_shift
+            else "The intervals are the noise part of the uncertainty. "
+        )
+        + "Where the model is not the rig otherwise (friction law, valve, spool), the estimates are "
+        "the values with which the model best reproduces these logs and may differ from the rig's "
+        "own by more than the interval (identification guide, Limits).",
         "",
-        "| parameter | initial | estimate | std. error | (Gauss-Newton / robust) | 95 % CI | "
+        "| parameter | initial | estimate | std. error | (Gauss-Newton / robust) | table shift | 95 % CI | "
         "rel. CI half-width | unit |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for n in result.names:
         est = result.estimates[n]
@@ -588,9 +618,11 @@ def report_markdown(result: FitResult, *, job: IdentificationJob | None = None, 
         rel = (hi - lo) / 2 / abs(est) if est != 0 and math.isfinite(se) else math.inf
         rel_s = f"{100 * rel:.3g} %" if math.isfinite(rel) else ("unknown" if math.isnan(se) else "unbounded")
         parts = f"{_fmt_si(n, result.std_error_gn[n])} / {_fmt_si(n, result.std_error_robust[n])}"
+        shift = result.valve_table_shift.get(n)
+        shift_s = "-" if shift is None else f"{shift:+.3g}"
         L.append(
             f"| {n} | {_fmt_si(n, result.initial[n])} | {_fmt_si(n, est)} | {_fmt_si(n, se)} | "
-            f"{parts} | [{_fmt_si(n, lo)}, {_fmt_si(n, hi)}] | {rel_s} | {units[n]} |"
+            f"{parts} | {shift_s} | [{_fmt_si(n, lo)}, {_fmt_si(n, hi)}] | {rel_s} | {units[n]} |"
         )
     L.append("")
     L += [
