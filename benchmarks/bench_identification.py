@@ -20,6 +20,12 @@ the two methods may stop in different ones (reported, not part of the headline).
 reported, never asserted. Last stdout line: ``{"speedup_vs_scipy", "cost_rel_diff", "seconds":
 {"toolkit", "scipy"}}`` plus details (``threads``, ``speedup_vs_scipy_one_thread``,
 ``seconds.toolkit_one_thread``).
+
+The timed toolkit fit is the fit with its interval checks, without the valve table check
+(``[solver] table_check``, on by default: a refit from the estimates with the table's other
+interpolant that widens the intervals; scipy's fit has nothing like it). That run is timed too:
+``seconds.toolkit_with_table_check`` and ``speedup_vs_scipy_with_table_check`` (the same estimates
+and cost, ``table_check_same_cost``).
 """
 
 from __future__ import annotations
@@ -83,12 +89,24 @@ def _scipy_fit(job: IdentificationJob) -> tuple[float, float, int]:
     return float(sol.cost), time.perf_counter() - t0, int(sol.nfev + sol.njev * z0.size)
 
 
-def _toolkit_fit(job: IdentificationJob, threads: int | None = None) -> tuple[float, float, float, int]:
-    """identify(); returns (cost, fit seconds, compile/load seconds, iterations)."""
+def _toolkit_fit(
+    job: IdentificationJob, threads: int | None = None, *, table_check: bool = False
+) -> tuple[float, float, float, int]:
+    """identify(); returns (cost, fit seconds, compile/load seconds, iterations).
+
+    ``table_check``: also the refit with the valve table's other interpolant (its model compiled
+    beforehand too), which widens the intervals and has no counterpart in the scipy fit."""
     t0 = time.perf_counter()
     Problem(job, jit=True, max_step=job.options.max_step).functions_ready()
+    if table_check:
+        v = job.params.valve
+        alt = dataclasses.replace(
+            job, params=job.params.replace(valve=dataclasses.replace(v, interpolation=v.interpolation.other))
+        )
+        Problem(alt, jit=True, max_step=job.options.max_step).functions_ready()
     t_compile = time.perf_counter() - t0
-    res = identify(job, options=dataclasses.replace(job.options, jit=True, tolerance=1e-12, threads=threads))
+    opts = dataclasses.replace(job.options, jit=True, tolerance=1e-12, threads=threads, table_check=table_check)
+    res = identify(job, options=opts)
     return res.cost, res.seconds, t_compile, res.iterations
 
 
@@ -101,16 +119,20 @@ def _compare(job: IdentificationJob, label: str) -> dict:
     )
     cost_1, sec_1, _, _ = _toolkit_fit(job, threads=1)
     print(f"[{label}] toolkit: cost {cost_1:.12g} in {sec_1:.2f} s on one thread", flush=True)
+    cost_c, sec_tc, _, _ = _toolkit_fit(job, table_check=True)
+    print(f"[{label}] toolkit: cost {cost_c:.12g} in {sec_tc:.2f} s with the table check", flush=True)
     cost_s, sec_s, nsim = _scipy_fit(job)
     print(f"[{label}] scipy  : cost {cost_s:.12g} in {sec_s:.2f} s (~{nsim} residual evaluations)", flush=True)
     rel = abs(cost_t - cost_s) / max(abs(cost_s), 1e-300)
     return {
         "speedup_vs_scipy": sec_s / sec_t,
         "speedup_vs_scipy_one_thread": sec_s / sec_1,
+        "speedup_vs_scipy_with_table_check": sec_s / sec_tc,
+        "table_check_same_cost": cost_c == cost_t,
         "threads": available_cpus(),
         "one_thread_same_cost": cost_1 == cost_t,
         "cost_rel_diff": rel,
-        "seconds": {"toolkit": sec_t, "scipy": sec_s, "toolkit_one_thread": sec_1},
+        "seconds": {"toolkit": sec_t, "scipy": sec_s, "toolkit_one_thread": sec_1, "toolkit_with_table_check": sec_tc},
         "compile_seconds": sec_c,
         "toolkit_below_scipy": cost_t <= cost_s,
     }
@@ -139,7 +161,8 @@ def run(quick: bool) -> dict:
         f"{main['cost_rel_diff']:.2e} relative (goal 1e-6); with the Stribeck pair: "
         f"{full['speedup_vs_scipy']:.1f}x (one thread {full['speedup_vs_scipy_one_thread']:.1f}x), "
         f"costs differ by {full['cost_rel_diff']:.2e} "
-        f"(lower: {'toolkit' if full['toolkit_below_scipy'] else 'scipy'})"
+        f"(lower: {'toolkit' if full['toolkit_below_scipy'] else 'scipy'}); with the valve table check "
+        f"{main['speedup_vs_scipy_with_table_check']:.1f}x and {full['speedup_vs_scipy_with_table_check']:.1f}x"
     )
     out = dict(main)
     out["campaign_job"] = full

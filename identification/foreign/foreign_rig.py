@@ -72,6 +72,11 @@ class Valve(enum.Enum):
     #: ringing next to the overlap kink): the valve mismatch removed, a diagnostic of which
     #: mismatch moves the estimates
     LAW = "law"
+    #: the datasheet table interpolated by monotone cubics (PCHIP, Fritsch-Carlson) in ``(u, dp)``:
+    #: a third interpolant, neither the model's spline nor its linear one (the table is a product
+    #: ``a(u) b(dp)``, and PCHIP is scale-invariant, so its tensor product is the product of the
+    #: two 1-D interpolants)
+    PCHIP = "pchip"
 
 
 def _law_lpm(u: np.ndarray, dp_bar: np.ndarray) -> np.ndarray:
@@ -128,6 +133,18 @@ class ForeignRig:
         self._u = np.asarray(U_GRID, float)
         self._dp = np.asarray(DP_GRID, float) * BAR
         self._Q = valve_table() * LPM
+        if valve is Valve.PCHIP:
+            from scipy.interpolate import PchipInterpolator
+
+            i = int(np.argmax(self._Q[:, -1]))
+            j = int(np.argmax(self._Q[i]))
+            # rank one: Q[i, j] = a[i] b[j] with a = Q[:, j] and b = Q[i, :] / Q[i, j]
+            self._pchip = (
+                PchipInterpolator(self._u, self._Q[:, j]),
+                PchipInterpolator(self._dp, self._Q[i, :] / self._Q[i, j]),
+            )
+            if np.abs(np.outer(self._Q[:, j], self._Q[i, :] / self._Q[i, j]) - self._Q).max() > 1e-9 * self._Q.max():
+                raise ValueError("the PCHIP valve needs a table that is a product a(u) b(dp)")
 
     # ------------------------------------------------------------------ valve
     def edge_flow(self, u: float, dp: float) -> float:
@@ -137,6 +154,10 @@ class ForeignRig:
         s = 1.0 if dp >= 0 else -1.0
         if self.valve is Valve.LAW:
             return s * float(_law_lpm(u, abs(dp) / BAR)) * LPM
+        if self.valve is Valve.PCHIP:
+            a, b = self._pchip
+            d = min(abs(dp), self._dp[-1])
+            return s * float(a(min(u, self._u[-1]))) * float(b(d))  # clamped at the grid, as the bilinear table
         d = min(abs(dp), self._dp[-1])
         uu = min(u, self._u[-1])
         i = min(int(np.searchsorted(self._u, uu, side="right")) - 1, self._u.size - 2)

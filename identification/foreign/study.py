@@ -114,7 +114,7 @@ def summary(rows: list[dict]) -> str:
         L.append(f"## {kind}: {len(rs)} cases, {len(conv)} converged ({100 * len(conv) / len(rs):.0f} %)")
         L.append(
             "| parameter | |error| median | |error| 95th pct | within goal (all / converged) "
-            "| CI known | CI covers truth | noise part alone covers | median |table shift| / half-width |"
+            "| CI known | CI covers truth | noise part alone covers | median |table shift| / noise half-width |"
         )
         L.append("|---|---|---|---|---|---|---|---|")
         goal = {"sigma": 0.03, "F_c0": 0.03, "C_i": 0.10}
@@ -159,8 +159,9 @@ def main(argv: list[str] | None = None) -> int:
         "--valve",
         choices=[v.value for v in fr.Valve],
         default=fr.Valve.TABLE.value,
-        help="the rig's valve: the datasheet table interpolated bilinearly (default) or the law the table "
-        "samples, evaluated exactly (a diagnostic without valve mismatch; the job gets the same table)",
+        help="the rig's valve: the datasheet table interpolated bilinearly (default), the law the table "
+        "samples, evaluated exactly (a diagnostic without valve mismatch), or the table interpolated by "
+        "monotone cubics (pchip: a third interpolant); the job gets the same table with each",
     )
     ap.add_argument(
         "--free-valve-gain", action="store_true", help="also fit valve_gain (a multiplier on the table's flows)"
