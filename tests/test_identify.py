@@ -480,6 +480,10 @@ BAD_JOBS = {
         GOOD_JOB.replace("jit = false", "jit = false\nthreads = 0"),
         "solver.threads: expected a positive integer (leave it out to use every CPU)",
     ),
+    "table check not a bool": (
+        GOOD_JOB.replace("jit = false", 'jit = false\ntable_check = "yes"'),
+        "solver.table_check: expected true or false",
+    ),
 }
 
 
