@@ -166,15 +166,7 @@ def identify(
         f"{len(problem.chains)} independent simulation(s) on {problem.workers(len(problem.chains))} thread(s)"
     )
 
-    def evaluate(z: np.ndarray, jacobian: bool) -> Point:
-        try:
-            return problem.evaluate(z, jacobian=jacobian)
-        except _NonFinite as exc:
-            raise FloatingPointError(exc.experiment) from None
-
-    def costs(zs: list[np.ndarray]) -> list[float]:
-        """The cost at each point (inf where the model cannot be simulated), all at once."""
-        return [math.inf if r is None else r.cost for r in problem.evaluate_many(zs)]
+    evaluate, costs = _callbacks(problem)
 
     # the windows' own unknowns (initial states, nodes) separate once the parameters are held
     separable = Separable(problem.chain_unknowns, problem.evaluate_many, problem.chain_costs)
@@ -366,6 +358,24 @@ def identify(
     )
 
 
+def _callbacks(
+    problem: Problem,
+) -> tuple[Callable[[np.ndarray, bool], Point], Callable[[list[np.ndarray]], list[float]]]:
+    """The solver's ``evaluate`` (a model that cannot be simulated raises ``FloatingPointError``)
+    and ``costs`` (the cost at each point, inf where it cannot be simulated, all at once)."""
+
+    def evaluate(z: np.ndarray, jacobian: bool) -> Point:
+        try:
+            return problem.evaluate(z, jacobian=jacobian)
+        except _NonFinite as exc:
+            raise FloatingPointError(exc.experiment) from None
+
+    def costs(zs: list[np.ndarray]) -> list[float]:
+        return [math.inf if r is None else r.cost for r in problem.evaluate_many(zs)]
+
+    return evaluate, costs
+
+
 def _table_shift(
     job: IdentificationJob, opts: FitOptions, z: np.ndarray, theta: np.ndarray, say: Progress
 ) -> tuple[dict[str, float], str]:
@@ -389,16 +399,7 @@ def _table_shift(
         alt = Problem(alt_job, jit=False, max_step=opts.max_step, timing_noise=opts.timing_noise, threads=opts.threads)
         if jit:
             alt = _compile(alt_job, alt, opts, say)
-
-        def evaluate(zz: np.ndarray, jacobian: bool) -> Point:
-            try:
-                return alt.evaluate(zz, jacobian=jacobian)
-            except _NonFinite as exc:
-                raise FloatingPointError(exc.experiment) from None
-
-        def costs(zs: list[np.ndarray]) -> list[float]:
-            return [math.inf if r is None else r.cost for r in alt.evaluate_many(zs)]
-
+        evaluate, costs = _callbacks(alt)
         lo, hi = alt.bounds()
         out = solve(
             evaluate,
