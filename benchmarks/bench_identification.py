@@ -39,7 +39,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pgnn_casadi.identify import PAPER_RIG_CAMPAIGN, Problem, make_identification_campaign
-from pgnn_casadi.identify._fit import IdentificationJob, identify, load_job
+from pgnn_casadi.identify._fit import IdentificationJob, identify, load_job, table_check_job
 from pgnn_casadi.identify._problem import HOLD, available_cpus
 from pgnn_casadi.plant import MODEL_PARAMETERS, ModelOptions
 from pgnn_casadi.sim import SimulationSettings, Simulator
@@ -99,11 +99,7 @@ def _toolkit_fit(
     t0 = time.perf_counter()
     Problem(job, jit=True, max_step=job.options.max_step).functions_ready()
     if table_check:
-        v = job.params.valve
-        alt = dataclasses.replace(
-            job, params=job.params.replace(valve=dataclasses.replace(v, interpolation=v.interpolation.other))
-        )
-        Problem(alt, jit=True, max_step=job.options.max_step).functions_ready()
+        Problem(table_check_job(job), jit=True, max_step=job.options.max_step).functions_ready()
     t_compile = time.perf_counter() - t0
     opts = dataclasses.replace(job.options, jit=True, tolerance=1e-12, threads=threads, table_check=table_check)
     res = identify(job, options=opts)

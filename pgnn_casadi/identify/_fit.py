@@ -376,6 +376,17 @@ def _callbacks(
     return evaluate, costs
 
 
+def table_check_job(job: IdentificationJob) -> IdentificationJob:
+    """``job`` with its valve table interpolated the other way (:attr:`ValveInterpolation.other`).
+
+    This is the model the table check refits with; the fit runs it only for a valve given as a
+    table (an orifice law has no interpolant to swap).
+    """
+    valve = job.params.valve
+    alt_valve = dataclasses.replace(valve, interpolation=valve.interpolation.other)
+    return dataclasses.replace(job, params=job.params.replace(valve=alt_valve))
+
+
 def _table_shift(
     job: IdentificationJob, opts: FitOptions, z: np.ndarray, theta: np.ndarray, say: Progress
 ) -> tuple[dict[str, float], str]:
@@ -387,9 +398,8 @@ def _table_shift(
     part of their uncertainty that comes from the table's resolution. Returns ``(shift by name,
     "")``, or ``({}, warning)`` when the refit cannot be made.
     """
-    valve = job.params.valve
-    alt_valve = dataclasses.replace(valve, interpolation=valve.interpolation.other)
-    alt_job = dataclasses.replace(job, params=job.params.replace(valve=alt_valve))
+    alt_job = table_check_job(job)
+    alt_valve = alt_job.params.valve
     jit = opts.jit if opts.jit is not None else compiler() is not None
     say(
         f"table check: refitting with the valve table interpolated {alt_valve.interpolation.value}ly "
