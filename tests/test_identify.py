@@ -42,6 +42,9 @@ from pgnn_casadi.plant import (
 )
 from pgnn_casadi.sim import SimulationSettings, Simulator, Trajectory
 
+# table_check=False where the valve table check is not what a test is about: it refits with a second
+# model and doubles a fit's time (tests/test_valve_interpolation.py and the CLI contract test keep it)
+
 PS = paper_parameters()
 TRUTH = dict(zip(MODEL_PARAMETERS, parameter_vector(PS), strict=True))
 NOISE = {"v_mm_s": 2e-4, "pA_bar": 5e3, "pB_bar": 5e3}  # SI standard deviations
@@ -113,7 +116,12 @@ def test_noiseless_recovery_or_flagged():
     """Check 1: noiseless data from the model itself; each parameter to 1 % or flagged."""
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=200) + [blocked_experiment(fs=500.0, max_step=2.5e-4, seg=100)]
     job = IdentificationJob.build(
-        PS, FREE5, exps, initial=INIT5, bounds=BOUNDS5, options=FitOptions(jit=False, max_step=2.5e-4)
+        PS,
+        FREE5,
+        exps,
+        initial=INIT5,
+        bounds=BOUNDS5,
+        options=FitOptions(jit=False, max_step=2.5e-4, table_check=False),
     )
     res = identify(job)
     assert res.converged
@@ -147,7 +155,13 @@ def test_noisy_virtual_rig_recovery_and_coverage():
         blocked_experiment(seg=150, spool=spool, rng=rng, **truth_settings)
     ]
     job = IdentificationJob.build(
-        PS, FREE5, exps, initial=INIT5, bounds=BOUNDS5, spool=spool, options=FitOptions(jit=False, max_step=1.25e-4)
+        PS,
+        FREE5,
+        exps,
+        initial=INIT5,
+        bounds=BOUNDS5,
+        spool=spool,
+        options=FitOptions(jit=False, max_step=1.25e-4, table_check=False),
     )
     res = identify(job)
     assert res.converged
@@ -178,7 +192,7 @@ def test_standard_error_matches_monte_carlo():
         tr = _add_noise(clean, rng, ("v_mm_s", "pA_bar", "pB_bar"))
         exp = make_experiment(tr, name="mc", fit=("v_mm_s", "pA_bar", "pB_bar"), noise=NOISE, initial_state=x0_map)
         # white noise only (the log is the model's own: no sub-sample timing error in its transients)
-        opts = FitOptions(jit=False, max_step=2.5e-4, timing_noise=False)
+        opts = FitOptions(jit=False, max_step=2.5e-4, table_check=False, timing_noise=False)
         job = IdentificationJob.build(PS, ("sigma", "F_c0"), [exp], options=opts)
         res = identify(job)
         assert res.converged
@@ -201,7 +215,7 @@ def test_jacobian_matches_finite_differences():
         ("sigma", "F_c0", "C_i"),
         exps,
         initial={"sigma": 1800.0, "F_c0": 380.0, "C_i": 1.5e-12},
-        options=FitOptions(jit=False, max_step=2.5e-4),
+        options=FitOptions(jit=False, max_step=2.5e-4, table_check=False),
     )
     pb = Problem(job, jit=False, max_step=2.5e-4)
     z = pb.z0()
@@ -235,7 +249,7 @@ def _multiple_shooting(exps):
 def test_multiple_shooting_agrees_with_single_shooting():
     rng = np.random.default_rng(2)
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=150, amps=(14.0, -14.0), rng=rng)
-    opts = FitOptions(jit=False, max_step=2.5e-4)
+    opts = FitOptions(jit=False, max_step=2.5e-4, table_check=False)
     single = identify(
         IdentificationJob.build(PS, ("sigma", "F_c0"), exps, initial={"sigma": 1500.0, "F_c0": 300.0}, options=opts)
     )
@@ -345,7 +359,7 @@ def test_process_fit_of_yield_and_lag():
         ("F_yield", "tau_ext"),
         [exp],
         initial={"F_yield": 3500.0, "tau_ext": 0.004},
-        options=FitOptions(jit=False, max_step=1.25e-4),
+        options=FitOptions(jit=False, max_step=1.25e-4, table_check=False),
     )
     res = identify(job)
     assert res.converged
@@ -560,7 +574,9 @@ def test_job_contract_paths_units_and_valve(tmp_path):
 
 def test_write_outputs_is_atomic_and_refuses(tmp_path):
     exps = step_experiments(fs=500.0, max_step=2.5e-4, n=50, amps=(14.0,))
-    res = identify(IdentificationJob.build(PS, ("sigma",), exps, options=FitOptions(jit=False, max_step=2.5e-4)))
+    res = identify(
+        IdentificationJob.build(PS, ("sigma",), exps, options=FitOptions(jit=False, max_step=2.5e-4, table_check=False))
+    )
     out = write_outputs(res, tmp_path / "a")
     assert (out / "params.toml").is_file()
     with pytest.raises(OutputExistsError):
@@ -611,7 +627,7 @@ def test_a_start_on_a_kink_is_not_reported_as_converged():
         ("sigma", "F_c0"),
         exps,
         initial={"sigma": 1500.0, "F_c0": 0.0},
-        options=FitOptions(jit=False, max_step=2.5e-4, prefit=False),
+        options=FitOptions(jit=False, max_step=2.5e-4, table_check=False, prefit=False),
     )
     res = identify(job)
     assert res.estimates["F_c0"] > 0.0
@@ -620,7 +636,7 @@ def test_a_start_on_a_kink_is_not_reported_as_converged():
     else:
         assert any(w.startswith("not converged") for w in res.warnings)
     # with the pre-fit (the default) the force balance gives a start off the kink, and it converges
-    res = identify(job, options=FitOptions(jit=False, max_step=2.5e-4))
+    res = identify(job, options=FitOptions(jit=False, max_step=2.5e-4, table_check=False))
     assert res.converged and res.start == "pre-fit"
     assert res.estimates["sigma"] == pytest.approx(2000.0, rel=1e-6)
 

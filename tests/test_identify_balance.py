@@ -9,6 +9,7 @@ job. Foreign data with a right fit raise no warning (``test_identify_foreign.py`
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -24,7 +25,8 @@ WARNING = "contradicts what the logs measure"
 def _fit(tmp_path, **changes):
     rig = VirtualRig.ideal(P, **changes) if changes else VirtualRig.ideal(P)
     job = load_job(make_identification_campaign(tmp_path / "campaign", seed=1, quick=True, rig=rig))
-    return job, identify(job)
+    # the valve table check is not what these tests are about (it doubles a fit's time)
+    return job, identify(job, options=dataclasses.replace(job.options, table_check=False))
 
 
 def _checks(res) -> dict[str, BalanceCheck]:

@@ -15,6 +15,9 @@ from pgnn_casadi.identify import load_job
 from pgnn_casadi.plant import ValveCharacteristic, load_parameters
 from pgnn_casadi.sim import read_log
 
+# table_check=False where the valve table check is not what a test is about: it refits with a second
+# model and doubles a fit's time (tests/test_valve_interpolation.py and the CLI contract test keep it)
+
 
 def _log_text(tmp: Path) -> list[str]:
     _write_job(tmp, GOOD_JOB)
@@ -208,7 +211,7 @@ def test_a_fit_that_never_moves_is_not_converged():
         exps,
         initial={"sigma": 2000.0, "F_c0": 50000.0},
         bounds={"sigma": (0.0, 1e6), "F_c0": (0.0, 1e6)},
-        options=FitOptions(jit=False, max_step=2.5e-4, prefit=False),
+        options=FitOptions(jit=False, max_step=2.5e-4, table_check=False, prefit=False),
     )
     res = identify(job)
     assert not res.converged

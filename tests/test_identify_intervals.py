@@ -14,6 +14,9 @@ import pytest
 from pgnn_casadi.identify._fit import _profile_flat, _quadratic_check
 from pgnn_casadi.identify._solver import Point
 
+# table_check=False where the valve table check is not what a test is about: it refits with a second
+# model and doubles a fit's time (tests/test_valve_interpolation.py and the CLI contract test keep it)
+
 
 def _problem(n: int):
     lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
@@ -116,7 +119,11 @@ def test_a_matrix_singular_in_every_parameter_is_left_to_the_profile(monkeypatch
     exps.append(blocked_experiment(fs=500.0, max_step=2.5e-4, seg=80, rng=rng))
     free = ("sigma", "F_c0", "C_i")
     job = IdentificationJob.build(
-        PS, free, exps, initial={n: 1.2 * TRUTH[n] for n in free}, options=FitOptions(jit=False, max_step=2.5e-4)
+        PS,
+        free,
+        exps,
+        initial={n: 1.2 * TRUTH[n] for n in free},
+        options=FitOptions(jit=False, max_step=2.5e-4, table_check=False),
     )
     res = identify(job)
     assert res.converged, res.message
@@ -155,7 +162,7 @@ def test_intervals_cover_the_truth_at_their_nominal_rate_when_the_model_is_right
             exps,
             initial={n: 1.2 * TRUTH[n] for n in free},
             bounds={n: BOUNDS5[n] for n in free},
-            options=FitOptions(jit=False, max_step=2.5e-4),
+            options=FitOptions(jit=False, max_step=2.5e-4, table_check=False),
         )
         res = identify(job)
         assert res.converged, (seed, res.message)

@@ -166,8 +166,10 @@ def identification_stage(run: Run, rig: VirtualRig) -> IdentificationStage:
         run.art / "identification_campaign", seed=run.seed, quick=run.quick, rig=rig
     )
     job = load_job(job_path)
-    # a quick run (tests, CI) caps the iterations: a fit that has not converged by then says so
-    result = identify(job, options=dataclasses.replace(job.options, max_iter=25) if run.quick else None)
+    # a quick run (tests, CI) caps the iterations (a fit that has not converged by then says so) and
+    # skips the valve table check (its intervals are the noise part alone)
+    quick = dataclasses.replace(job.options, max_iter=25, table_check=False)
+    result = identify(job, options=quick if run.quick else None)
     fit_dir = write_outputs(result, run.art / "identification_fit", job=job, figures=plot_fit)
     figs = []
     for png in sorted(fit_dir.glob("*.png")):
