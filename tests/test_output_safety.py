@@ -104,7 +104,7 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     make_identification_campaign(d / "camp", quick=True, seed=3, rig=PAPER_RIG_CAMPAIGN)
     # nor about the valve table check, which refits with a second model and doubles every run
     steps = d / "camp" / "job_steps.toml"
-    steps.write_text(steps.read_text().replace("max_iter = 400", "max_iter = 400\ntable_check = false"))
+    steps.write_text(steps.read_text().replace("[solver]\n", "[solver]\ntable_check = false\n"))
     assert run(["dataset", "pgnn", "--out", "data.csv"], d).returncode == 0
     assert run(["train", "physical", "--data", "data.csv", "--out", "model", "--no-progress"], d).returncode == 0
     return d
