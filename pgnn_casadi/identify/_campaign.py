@@ -375,7 +375,7 @@ def campaign_job_text(
             f"zeta = {spool.zeta:g}",
             "",
         ]
-    lines += ["[solver]", "max_iter = 100", "", "[simulation]", 'max_step = "0.125 ms"']
+    lines += ["[solver]", "max_iter = 400", "", "[simulation]", 'max_step = "0.125 ms"']
     for f in step_files:
         lines += [
             "",

@@ -423,7 +423,9 @@ class FitOptions:
     Attributes
     ----------
     max_iter
-        Largest number of Levenberg-Marquardt iterations (accepted or rejected steps).
+        Largest number of Levenberg-Marquardt iterations (accepted or rejected steps). The
+        default, 400, is that of MATLAB's ``lsqnonlin``: fits of stop-and-go logs that creep along
+        the edge of a stick event or the ``F_s0``-``c_s`` valley converge after 100-200.
     tolerance
         Relative tolerance of the stopping tests: cost decrease, step size and scaled gradient.
     shooting
@@ -454,7 +456,7 @@ class FitOptions:
         uncertainty that comes from the table's resolution, which the noise does not show.
     """
 
-    max_iter: int = 100
+    max_iter: int = 400
     tolerance: float = 1e-9
     shooting: Shooting = Shooting.SINGLE
     interval: float = 0.2
