@@ -23,6 +23,31 @@ from pgnn_casadi.plant import (
 )
 from pgnn_casadi.sim import Simulator
 
+#: The longest test modules, longest first (measured: ``pytest --durations=0``, summed per file): they
+#: start first, one per worker, and the short ones fill in behind them. ``--dist loadfile`` runs a
+#: module on one worker, so a long one started last is the suite's tail (the quick reproduction,
+#: over ten minutes, had been scheduled last: xdist orders modules by their number of tests unless
+#: ``--no-loadscope-reorder``). Only the order changes, never what runs.
+LONGEST_FIRST = (
+    "tests/test_reproduce.py",
+    "tests/test_output_safety.py",
+    "tests/test_certified_training.py",
+    "tests/test_notebooks.py",
+    "tests/test_codegen_plc_tools.py",
+    "tests/test_closed_loop.py",
+    "tests/test_identify_foreign.py",
+    "tests/test_codegen_export.py",
+    "tests/test_identify.py",
+    "tests/test_simulate.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Put the modules of :data:`LONGEST_FIRST` first, in its order (a stable sort: the rest keep theirs)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
+
+
 #: Orifice valve used where the tests need a fully analytic valve law: 40 L/min per edge at 100 %
 #: opening and 35 bar drop (a typical proportional valve size; about 3.6 L/min at 14 %, 20 bar).
 ORIFICE_Q_NOM = 40.0 * LPM
