@@ -108,3 +108,38 @@ def test_the_jit_flags_leave_a_simulation_bit_for_bit(monkeypatch: pytest.Monkey
     reference = run()
     assert all(np.array_equal(t, r, equal_nan=True) for t, r in zip(toolkit, reference, strict=True))
     assert np.ptp(toolkit[0][:, 1]) > 0.05  # the piston really broke away and slid
+
+
+def test_jit_loads_one_cached_library_with_casadis_own_jit_numbers(
+    tmp_path: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``SimulationSettings(jit=True)`` compiles a horizon once into the on-disk cache
+    (``$PGNN_CASADI_CACHE``) and a new Simulator, a new graph of the same source, loads that library
+    without compiling; its numbers are those of CasADi's own JIT with :func:`jit_options` (the
+    force-included prelude) bit for bit, on the README's valve step from rest (break-away, the stick
+    band, the valve clamps)."""
+    from pathlib import Path
+
+    from pgnn_casadi.plant import FreeCylinder, paper_parameters
+    from pgnn_casadi.sim import SimulationSettings, Simulator
+
+    cache = Path(str(tmp_path))
+    monkeypatch.setenv("PGNN_CASADI_CACHE", str(cache))
+    free = FreeCylinder(paper_parameters())
+    n = 1000
+    u = np.r_[np.zeros(5), np.full(n - 5, 14.0)]
+    W = np.vstack([u, np.zeros(n)])
+    x0, p = free.state(x=-0.15), free.p_nominal()
+    fast = Simulator(free, SimulationSettings(jit=True)).horizon(n)
+    libs = sorted(cache.glob("*.so"))
+    assert len(libs) == 1
+    stamp = libs[0].stat().st_mtime_ns
+    vm = Simulator(free, SimulationSettings()).horizon(n)
+    own = ca.Function("simulate_jit", vm.mx_in(), vm.call(vm.mx_in()), jit_options())
+    got, ref = fast(x0, W, p), own(x0, W, p)
+    for g, r in zip(got, ref, strict=True):
+        assert np.array_equal(_bits(np.array(g)), _bits(np.array(r)))
+    assert np.ptp(np.array(got[0])[1]) > 0.05  # the piston really broke away and slid
+    again = Simulator(free, SimulationSettings(jit=True)).horizon(n)
+    assert sorted(cache.glob("*.so")) == libs and libs[0].stat().st_mtime_ns == stamp
+    assert all(np.array_equal(np.array(a), np.array(g)) for a, g in zip(again(x0, W, p), got, strict=True))

@@ -6,7 +6,8 @@ with the default :class:`ErrorControl`, one step of an embedded pair where its e
 the sample step is repeated with ``mapaccum`` over the whole horizon. Closed-loop
 simulation puts a controller (a CasADi Function) in the loop at a multiple of the sample period.
 With ``jit=True`` the horizon Function is compiled to machine code with the system C compiler
-(CasADi JIT), which pays for long or repeated runs.
+(once per C source, into the on-disk cache of :func:`~pgnn_casadi.sim.cached_library`), which
+pays for long or repeated runs.
 
 Examples
 --------
@@ -29,6 +30,7 @@ import numbers
 import os
 import threading
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -36,6 +38,7 @@ import numpy as np
 from ..errors import ConfigurationError
 from ..files import SAME_NUMBERS_CFLAGS, prelude_header, private_temp_dir
 from ..plant import Configuration
+from ._compile import cached_library
 from ._instruments import InstrumentChain
 from ._integrators import EmbeddedPair, Integrator, embedded_step, one_step, rk4_step
 from ._logs import Trajectory
@@ -83,6 +86,29 @@ def jit_options() -> dict:
         },
         "jit_cleanup": True,
     }
+
+
+def _compiled(fn: ca.Function) -> ca.Function:
+    """``fn`` compiled with the flags of :func:`jit_options`, through the on-disk library cache.
+
+    What ``jit=True`` does: the same C source and flags as CasADi's own JIT would compile (the
+    force-included prelude at the top of the source), so the same numbers bit for bit
+    (``tests/test_cprelude.py``), but compiled once per source into
+    :func:`~pgnn_casadi.sim.cache_dir` (:func:`~pgnn_casadi.sim.cached_library`) instead of again
+    for every Function and every process.
+
+    Raises
+    ------
+    ConfigurationError
+        If no C compiler is found or compilation fails.
+    """
+    flags = list(jit_options()["jit_options"]["flags"])
+    prelude = ""
+    if "-include" in flags:
+        i = flags.index("-include")
+        prelude = Path(flags[i + 1]).read_text(encoding="utf-8")
+        del flags[i : i + 2]
+    return cached_library(fn, [*flags, "-fPIC", "-shared"], prelude=prelude, fix="give SimulationSettings(jit=False)")
 
 
 #: States whose own decay :attr:`Integrator.ETDRK4` integrates exactly (see :attr:`Simulator.substep`).
@@ -331,7 +357,9 @@ class SimulationSettings:
         valve step from rest, with RK4 and with ETDRK4 alike; 0.25 ms is about twice as fast with
         roughly 1 % error there.
     jit
-        Compile the horizon Function to machine code (takes a few seconds once; runs ~10x faster).
+        Compile the horizon Function to machine code (runs ~10x faster; the first compilation of a
+        horizon takes seconds, later ones, in any process, load it from the cache of
+        :func:`~pgnn_casadi.sim.cached_library`).
     integrator
         The one-step method (:class:`Integrator`): classical RK4 (the default); ``ETDRK4``,
         RK4 on the mechanics with the pressures' own decay integrated exactly, is as accurate and
@@ -580,10 +608,8 @@ class Simulator:
         X_after = acc(x0, W, ca.repmat(p, 1, n))
         X = ca.horzcat(x0, X_after[:, : n - 1]) if n > 1 else x0
         Y = cfg.output.map(n)(X, W, ca.repmat(p, 1, n))
-        opts = jit_options() if self.settings.jit else {}
-        return ca.Function(
-            "simulate", [x0, W, p], [X, Y, X_after[:, n - 1]], ["x0", "W", "p"], ["X", "Y", "x_end"], opts
-        )
+        fn = ca.Function("simulate", [x0, W, p], [X, Y, X_after[:, n - 1]], ["x0", "W", "p"], ["X", "Y", "x_end"])
+        return _compiled(fn) if self.settings.jit else fn
 
     # ------------------------------------------------------------- running
     def _inputs(self, inputs: np.ndarray | Mapping[str, np.ndarray], n: int | None) -> np.ndarray:
@@ -745,15 +771,10 @@ class Simulator:
         P_ = ca.MX.sym("p", cfg.rhs.size1_in(2))
         N = ca.MX.sym("N", ny, m * n_periods)
         Z, Y, L, U = acc(z0, R, W, ca.repmat(P_, 1, n_periods), N)
-        opts = jit_options() if self.settings.jit else {}
-        return ca.Function(
-            "closed_loop",
-            [z0, R, W, P_, N],
-            [Y, L, U, Z[:, -1]],
-            ["z0", "R", "W", "p", "N"],
-            ["Y", "L", "U", "z_end"],
-            opts,
+        fn = ca.Function(
+            "closed_loop", [z0, R, W, P_, N], [Y, L, U, Z[:, -1]], ["z0", "R", "W", "p", "N"], ["Y", "L", "U", "z_end"]
         )
+        return _compiled(fn) if self.settings.jit else fn
 
     @functools.lru_cache(maxsize=8)  # noqa: B019
     def closed_loop_io_horizon(self, controller: Controller, chain: InstrumentChain, n_periods: int) -> ca.Function:
@@ -814,15 +835,14 @@ class Simulator:
         P_ = ca.MX.sym("p", np_)
         N = ca.MX.sym("N", ny, m * n_periods)
         Z, Y, Yt, L, U = acc(z0, R, W, ca.repmat(P_, 1, n_periods), N)
-        opts = jit_options() if self.settings.jit else {}
-        return ca.Function(
+        fn = ca.Function(
             "closed_loop_io",
             [z0, R, W, P_, N],
             [Y, Yt, L, U, Z[:, -1]],
             ["z0", "R", "W", "p", "N"],
             ["Y", "Y_true", "L", "U", "z_end"],
-            opts,
         )
+        return _compiled(fn) if self.settings.jit else fn
 
     def run_closed_loop(
         self,

@@ -1,0 +1,119 @@
+"""Compile CasADi Functions to shared libraries once and reuse them across runs and processes.
+
+CasADi's own JIT (the ``jit`` option) compiles a Function again in every process and for every
+new Function object, even one with the same graph: a closed loop of the realistic rig takes 13-15 s
+to compile each time. Here a Function is generated as C (``CodeGenerator``), compiled with the
+system C compiler and stored in a cache directory under a name that carries a hash of the C
+source, the compiler flags and the CasADi version; a later request for the same source loads the
+library with ``casadi.external`` in milliseconds. The simulator's ``jit=True`` and the
+identification's compiled Functions both go through :func:`cached_library`.
+
+The cache directory is ``$PGNN_CASADI_CACHE`` if set, else ``$XDG_CACHE_HOME/pgnn_casadi`` or
+``~/.cache/pgnn_casadi``. Delete it at any time; it is rebuilt on demand.
+
+Examples
+--------
+>>> import casadi as ca
+>>> x = ca.SX.sym("x")
+>>> f = ca.Function("sq", [x], [x * x])
+>>> library_path(f, ("-O1", "-fPIC", "-shared")).name.startswith("sq_")
+True
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import casadi as ca
+
+from ..errors import ConfigurationError
+
+__all__ = ["c_source", "cache_dir", "cached_library", "compiler", "library_path"]
+
+
+def cache_dir() -> Path:
+    """Directory of the compiled libraries (created on demand)."""
+    env = os.environ.get("PGNN_CASADI_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "pgnn_casadi"
+
+
+def compiler() -> str | None:
+    """The C compiler used (``$CC``, else ``gcc``, ``cc`` or ``clang``), or ``None``."""
+    for c in (os.environ.get("CC"), "gcc", "cc", "clang"):
+        if c and shutil.which(c):
+            return c
+    return None
+
+
+def c_source(f: ca.Function, prelude: str = "") -> str:
+    """C source of ``f`` (CasADi's ``CodeGenerator``, no header) with ``prelude`` first."""
+    cg = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
+    cg.add(f)
+    return prelude + cg.dump()
+
+
+def _key(source: str, flags: Sequence[str]) -> str:
+    return hashlib.sha256("\n".join([source, " ".join(flags), ca.__version__]).encode()).hexdigest()[:20]
+
+
+def library_path(f: ca.Function, flags: Sequence[str], *, prelude: str = "", source: str | None = None) -> Path:
+    """Where the library of ``f`` (compiled with ``flags``, ``prelude`` first in its source) is cached.
+
+    ``source``: the C source of ``f`` with its prelude, if the caller has it already."""
+    src = c_source(f, prelude) if source is None else source
+    return cache_dir() / f"{f.name()}_{_key(src, flags)}.so"
+
+
+def cached_library(
+    f: ca.Function,
+    flags: Sequence[str],
+    *,
+    prelude: str = "",
+    source: str | None = None,
+    fix: str = "run without compiling (jit=False)",
+) -> ca.Function:
+    """``f`` as an external Function from the cache, compiled with ``flags`` (``-shared`` among them) first if
+    it is not there yet.
+
+    Concurrent processes and threads may ask for the same library at once: each compiles in a temporary
+    directory of its own and renames the result into place, so none loads a half-written file.
+    ``fix``: what the error messages tell the user to do instead.
+
+    Raises
+    ------
+    ConfigurationError
+        If no C compiler is found or compilation fails.
+    """
+    src = c_source(f, prelude) if source is None else source
+    lib = library_path(f, flags, source=src)
+    if not lib.is_file():
+        cc = compiler()
+        if cc is None:
+            raise ConfigurationError(
+                f"compiling {f.name()} needs a C compiler (gcc, cc, clang or $CC), and none was found; "
+                f"install one, or {fix}"
+            )
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="pgnn_jit_") as tmp:
+            c_file = Path(tmp) / f"{f.name()}.c"
+            c_file.write_text(src, encoding="utf-8")
+            out = Path(tmp) / "lib.so"
+            proc = subprocess.run([cc, *flags, str(c_file), "-o", str(out), "-lm"], capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise ConfigurationError(
+                    f"compiling {f.name()} with {cc} failed ({fix} to go on): {proc.stderr.strip()[:500]}"
+                )
+            fd, part = tempfile.mkstemp(prefix=f".{lib.name}.", dir=lib.parent)
+            os.close(fd)
+            shutil.copyfile(out, part)
+            os.replace(part, lib)  # atomic: concurrent runs never load a half-written library
+    return ca.external(f.name(), str(lib))
