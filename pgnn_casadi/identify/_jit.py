@@ -1,12 +1,9 @@
 """The identification's compiled Functions: the simulator's on-disk library cache with its own flags.
 
 The identification Functions (one RK4 sample step with its forward sensitivities) take 10-30 s to
-compile; they are compiled once into the cache of :func:`pgnn_casadi.sim.cached_library` (keyed by
-a hash of the C source, the compiler flags and the CasADi version) and later runs load the library
-in milliseconds.
-
-The cache directory is ``$PGNN_CASADI_CACHE`` if set, else ``$XDG_CACHE_HOME/pgnn_casadi`` or
-``~/.cache/pgnn_casadi``. Delete it at any time; it is rebuilt on demand.
+compile; they are compiled once into the cache of :func:`pgnn_casadi.sim.cached_library` (where it
+is, what its keys are and when to delete it: there), and later runs load the library in
+milliseconds.
 
 Examples
 --------
