@@ -143,3 +143,28 @@ def test_jit_loads_one_cached_library_with_casadis_own_jit_numbers(
     again = Simulator(free, SimulationSettings(jit=True)).horizon(n)
     assert sorted(cache.glob("*.so")) == libs and libs[0].stat().st_mtime_ns == stamp
     assert all(np.array_equal(np.array(a), np.array(g)) for a, g in zip(again(x0, W, p), got, strict=True))
+
+
+def test_jit_without_a_writable_cache_compiles_into_the_process_temp_dir(
+    tmp_path: object, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A cache path that cannot be created (a file where its directory would be; root ignores
+    permission bits) does not stop ``jit=True``: the library goes to the process's temp directory and
+    the numbers are those of the run without compiling."""
+    from pathlib import Path
+
+    from pgnn_casadi.files import private_temp_dir
+    from pgnn_casadi.plant import FreeCylinder, paper_parameters
+    from pgnn_casadi.sim import SimulationSettings, Simulator
+
+    blocker = Path(str(tmp_path)) / "not_a_dir"
+    blocker.write_text("a file\n")
+    monkeypatch.setenv("PGNN_CASADI_CACHE", str(blocker / "cache"))
+    free = FreeCylinder(paper_parameters())
+    u = np.r_[np.zeros(5), np.full(395, 14.0)]
+    W = np.column_stack([u, np.zeros_like(u)])
+    fast = Simulator(free, SimulationSettings(jit=True)).run_arrays(W, x0=free.state(x=-0.15))
+    vm = Simulator(free, SimulationSettings()).run_arrays(W, x0=free.state(x=-0.15))
+    assert all(np.array_equal(a, b) for a, b in zip(fast, vm, strict=True))
+    assert blocker.read_text() == "a file\n"
+    assert any((private_temp_dir() / "compiled").glob("simulate_*.so"))

@@ -33,6 +33,7 @@ from pathlib import Path
 import casadi as ca
 
 from ..errors import ConfigurationError
+from ..files import private_temp_dir
 
 __all__ = ["c_source", "cache_dir", "cached_library", "compiler", "library_path"]
 
@@ -85,7 +86,10 @@ def cached_library(
     it is not there yet.
 
     Concurrent processes and threads may ask for the same library at once: each compiles in a temporary
-    directory of its own and renames the result into place, so none loads a half-written file.
+    directory of its own and renames the result into place, so none loads a half-written file. Where
+    the cache cannot be written (a read-only home directory), the library goes into this process's
+    temporary directory (:func:`pgnn_casadi.files.private_temp_dir`) instead: it works, compiled
+    again in the next process.
     ``fix``: what the error messages tell the user to do instead.
 
     Raises
@@ -102,7 +106,6 @@ def cached_library(
                 f"compiling {f.name()} needs a C compiler (gcc, cc, clang or $CC), and none was found; "
                 f"install one, or {fix}"
             )
-        lib.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix="pgnn_jit_") as tmp:
             c_file = Path(tmp) / f"{f.name()}.c"
             c_file.write_text(src, encoding="utf-8")
@@ -112,8 +115,23 @@ def cached_library(
                 raise ConfigurationError(
                     f"compiling {f.name()} with {cc} failed ({fix} to go on): {proc.stderr.strip()[:500]}"
                 )
-            fd, part = tempfile.mkstemp(prefix=f".{lib.name}.", dir=lib.parent)
-            os.close(fd)
-            shutil.copyfile(out, part)
-            os.replace(part, lib)  # atomic: concurrent runs never load a half-written library
+            try:
+                _publish(out, lib)
+            except OSError:  # a cache that cannot be written (read-only home, a file in its place)
+                lib = private_temp_dir() / "compiled" / lib.name  # this process's, removed after it
+                _publish(out, lib)
     return ca.external(f.name(), str(lib))
+
+
+def _publish(built: Path, lib: Path) -> None:
+    """Copy ``built`` to ``lib`` through a part file and an atomic rename: concurrent runs never
+    load a half-written library."""
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    fd, part = tempfile.mkstemp(prefix=f".{lib.name}.", dir=lib.parent)
+    os.close(fd)
+    try:
+        shutil.copyfile(built, part)
+        os.replace(part, lib)
+    finally:
+        if os.path.exists(part):
+            os.unlink(part)
