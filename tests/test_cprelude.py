@@ -149,8 +149,9 @@ def test_jit_without_a_writable_cache_compiles_into_the_process_temp_dir(
     tmp_path: object, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A cache path that cannot be created (a file where its directory would be; root ignores
-    permission bits) does not stop ``jit=True``: the library goes to the process's temp directory and
-    the numbers are those of the run without compiling."""
+    permission bits) does not stop ``jit=True``: the library goes to the process's temp directory, a
+    second Simulator loads it from there without compiling, and the numbers are those of the run
+    without compiling."""
     from pathlib import Path
 
     from pgnn_casadi.files import private_temp_dir
@@ -167,4 +168,10 @@ def test_jit_without_a_writable_cache_compiles_into_the_process_temp_dir(
     vm = Simulator(free, SimulationSettings()).run_arrays(W, x0=free.state(x=-0.15))
     assert all(np.array_equal(a, b) for a, b in zip(fast, vm, strict=True))
     assert blocker.read_text() == "a file\n"
-    assert any((private_temp_dir() / "compiled").glob("simulate_*.so"))
+    libs = sorted((private_temp_dir() / "compiled").glob("simulate_*.so"))
+    assert libs
+    stamps = [p.stat().st_mtime_ns for p in libs]
+    again = Simulator(free, SimulationSettings(jit=True)).run_arrays(W, x0=free.state(x=-0.15))  # loaded, not rebuilt
+    assert sorted((private_temp_dir() / "compiled").glob("simulate_*.so")) == libs
+    assert [p.stat().st_mtime_ns for p in libs] == stamps
+    assert all(np.array_equal(a, b) for a, b in zip(again, vm, strict=True))

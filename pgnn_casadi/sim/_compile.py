@@ -88,8 +88,8 @@ def cached_library(
     Concurrent processes and threads may ask for the same library at once: each compiles in a temporary
     directory of its own and renames the result into place, so none loads a half-written file. Where
     the cache cannot be written (a read-only home directory), the library goes into this process's
-    temporary directory (:func:`pgnn_casadi.files.private_temp_dir`) instead: it works, compiled
-    again in the next process.
+    temporary directory (:func:`pgnn_casadi.files.private_temp_dir`) instead and is loaded from
+    there for the rest of the process: it works, compiled again in the next process.
     ``fix``: what the error messages tell the user to do instead.
 
     Raises
@@ -99,6 +99,9 @@ def cached_library(
     """
     src = c_source(f, prelude) if source is None else source
     lib = library_path(f, flags, source=src)
+    fallback = private_temp_dir() / "compiled" / lib.name  # where it went if the cache was not writable
+    if not lib.is_file() and fallback.is_file():
+        lib = fallback
     if not lib.is_file():
         cc = compiler()
         if cc is None:
@@ -118,7 +121,7 @@ def cached_library(
             try:
                 _publish(out, lib)
             except OSError:  # a cache that cannot be written (read-only home, a file in its place)
-                lib = private_temp_dir() / "compiled" / lib.name  # this process's, removed after it
+                lib = fallback  # this process's, removed after it
                 _publish(out, lib)
     return ca.external(f.name(), str(lib))
 
