@@ -16,12 +16,10 @@ Examples
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import casadi as ca
 
 from ..files import MINMAX_PRELUDE, SAME_NUMBERS_CFLAGS
-from ..sim import c_source, cache_dir, cached_library, compiler, library_path
+from ..sim import c_source, cache_dir, cached_library, compiler, find_library
 
 __all__ = ["FLAGS", "cache_dir", "compiled", "compiler", "is_cached"]
 
@@ -43,13 +41,9 @@ def _source(f: ca.Function) -> str:
     return hit[1]
 
 
-def _library(f: ca.Function) -> Path:
-    return library_path(f, FLAGS, source=_source(f))
-
-
 def is_cached(f: ca.Function) -> bool:
-    """True when the compiled library of ``f`` is already in the cache."""
-    return _library(f).is_file()
+    """True when the compiled library of ``f`` is already there (:func:`pgnn_casadi.sim.find_library`)."""
+    return find_library(f, FLAGS, source=_source(f)) is not None
 
 
 def compiled(f: ca.Function, *, jit: bool) -> ca.Function:

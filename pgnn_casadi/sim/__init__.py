@@ -8,7 +8,7 @@ and returns a :class:`Trajectory`, the in-memory form of the CSV log format (:fu
 experiment, with the presets ``realistic`` (default) and ``ideal`` (:class:`RigPreset`).
 """
 
-from ._compile import c_source, cache_dir, cached_library, compiler, library_path
+from ._compile import c_source, cache_dir, cached_library, compiler, find_library, library_path
 from ._instruments import Instrumentation, InstrumentChain, SensorNoise, TraceClock
 from ._logs import CHANNELS, Channel, Trajectory, channel_for, read_log, write_log
 from ._pi import FORCE_PI_GAINS, DiscretePI, DiscreteVelocityLoop, PIGains, force_pi_controller, with_velocity_loop
@@ -43,6 +43,7 @@ __all__ = [
     "cache_dir",
     "cached_library",
     "compiler",
+    "find_library",
     "library_path",
     "with_velocity_loop",
     "RigPreset",

@@ -35,7 +35,7 @@ import casadi as ca
 from ..errors import ConfigurationError
 from ..files import private_temp_dir
 
-__all__ = ["c_source", "cache_dir", "cached_library", "compiler", "library_path"]
+__all__ = ["c_source", "cache_dir", "cached_library", "compiler", "find_library", "library_path"]
 
 
 def cache_dir() -> Path:
@@ -74,6 +74,19 @@ def library_path(f: ca.Function, flags: Sequence[str], *, prelude: str = "", sou
     return cache_dir() / f"{f.name()}_{_key(src, flags)}.so"
 
 
+def find_library(f: ca.Function, flags: Sequence[str], *, prelude: str = "", source: str | None = None) -> Path | None:
+    """The compiled library of ``f`` if there is one: in the cache (:func:`library_path`), or where
+    :func:`cached_library` put it in this process when the cache could not be written; else ``None``."""
+    lib = library_path(f, flags, prelude=prelude, source=source)
+    fallback = _fallback(lib)
+    return lib if lib.is_file() else fallback if fallback.is_file() else None
+
+
+def _fallback(lib: Path) -> Path:
+    """Where :func:`cached_library` puts ``lib`` when the cache cannot be written (this process's)."""
+    return private_temp_dir() / "compiled" / lib.name
+
+
 def cached_library(
     f: ca.Function,
     flags: Sequence[str],
@@ -98,11 +111,9 @@ def cached_library(
         If no C compiler is found or compilation fails.
     """
     src = c_source(f, prelude) if source is None else source
-    lib = library_path(f, flags, source=src)
-    fallback = private_temp_dir() / "compiled" / lib.name  # where it went if the cache was not writable
-    if not lib.is_file() and fallback.is_file():
-        lib = fallback
-    if not lib.is_file():
+    found = find_library(f, flags, source=src)
+    if found is None:
+        lib = library_path(f, flags, source=src)
         cc = compiler()
         if cc is None:
             raise ConfigurationError(
@@ -121,9 +132,10 @@ def cached_library(
             try:
                 _publish(out, lib)
             except OSError:  # a cache that cannot be written (read-only home, a file in its place)
-                lib = fallback  # this process's, removed after it
+                lib = _fallback(lib)  # this process's, removed after it
                 _publish(out, lib)
-    return ca.external(f.name(), str(lib))
+        found = lib
+    return ca.external(f.name(), str(found))
 
 
 def _publish(built: Path, lib: Path) -> None:
